@@ -1,0 +1,67 @@
+"""GEM e2 lane keeping: kinematic bicycle model + Stanley controller.
+
+Paper Section 3.3 and Appendix A. State (x, y, theta) of the front axle centre; the lane
+runs along +x with its centre line at y = 0; percept z = (d, psi) = m*(x) = (-y, -theta).
+
+    delta = clip(psi + atan2(K d, v), -delta_max, delta_max)     (atan2 as the paper's C)
+    x' = x + v cos(theta + delta) dT
+    y' = y + v sin(theta + delta) dT
+    theta' = theta + v sin(delta) / L dT
+
+Unsafe: |y| > W/2 = 2.0 m. Partition domain |y| <= 1.2 m, |theta| <= 15 deg.
+"""
+
+from __future__ import annotations
+
+import math
+
+from explorer.systems import expr as E
+from explorer.systems.system import (
+    System,
+    UnsafeBound,
+    lane_ground_truth,
+    stanley_tracking_errors,
+)
+
+CONSTANTS = {
+    "v": 2.8,  # forward speed (m/s)
+    "L": 1.75,  # wheel base (m)
+    "dT": 0.1,  # control period (s)
+    "delta_max": 0.61,  # steering limit (rad)
+    "K": 0.45,  # Stanley gain
+    "half_lane_width": 2.0,  # W / 2 (m)
+}
+
+
+def build() -> System:
+    c = CONSTANTS
+    x, y, theta = E.Var("x"), E.Var("y"), E.Var("theta")
+    d, psi, delta = E.Var("d"), E.Var("psi"), E.Var("delta")
+    steering = E.saturate(
+        psi + E.atan2(c["K"] * d, c["v"]),
+        c["delta_max"],
+        inside=lambda raw: raw,
+        above=c["delta_max"],
+        below=-c["delta_max"],
+    )
+    dynamics = {
+        "x": x + c["v"] * E.cos(theta + delta) * c["dT"],
+        "y": y + c["v"] * E.sin(theta + delta) * c["dT"],
+        "theta": theta + c["v"] * E.sin(delta) / c["L"] * c["dT"],
+    }
+    return System(
+        name="gem",
+        title="GEM e2 lane keeping (kinematic bicycle + Stanley)",
+        constants=dict(c),
+        control_name="delta",
+        control=steering,
+        dynamics=dynamics,
+        ground_truth_exprs=lane_ground_truth(),
+        tracking_errors=stanley_tracking_errors(c["K"], c["v"]),
+        unsafe=(UnsafeBound("y", c["half_lane_width"]),),
+        domain={"y": (-1.2, 1.2), "theta": (-math.pi / 12, math.pi / 12)},
+        x_range=(0.0, 40.0),
+        initial_set={"x": (0.0, 0.0), "y": (-1.2, 1.2), "theta": (-math.pi / 12, math.pi / 12)},
+        partitions=("8x5", "8x10", "8x20"),
+        notes="Unsafe set and constants from the paper's Section 5 and Appendix A.",
+    )
