@@ -92,7 +92,10 @@ def check_python() -> Component:
     if sys.version_info[:2] == (3, 11):
         return Component("Python", "OK", version, sys.executable)
     return Component(
-        "Python", "FAILED", version, "explorer needs Python 3.11",
+        "Python",
+        "FAILED",
+        version,
+        "explorer needs Python 3.11",
         fix=f"install python3.11, then {SETUP_COMMAND}",
     )
 
@@ -125,7 +128,7 @@ def check_package(name: str, module: str, distribution: str | None = None) -> Co
     try:
         with _quiet_c_output():
             importlib.import_module(module)
-    except Exception as error:  # any failure to import is this component's failure
+    except Exception as error:  # noqa: BLE001 - any import failure is this line's FAILED
         return Component(name, "FAILED", version, f"import {module}: {error}", SETUP_COMMAND)
     return Component(name, "OK", version)
 
@@ -166,7 +169,7 @@ def check_ipopt() -> Component:
     version = reason.split()[1]
     try:
         optimum = solve_tiny_nlp()
-    except Exception as error:  # a solver crash is a FAILED line, not a traceback
+    except Exception as error:  # noqa: BLE001 - a solver crash is a FAILED line
         return Component("Ipopt", "FAILED", version, f"tiny NLP: {error}", SETUP_COMMAND)
     if abs(optimum - IPOPT_EXPECTED_OPTIMUM) > 1e-6:
         detail = f"tiny NLP optimum {optimum:.9f}, expected {IPOPT_EXPECTED_OPTIMUM:.9f}"
@@ -207,7 +210,11 @@ def run_cbmc(source: str, extra_args: list[str] | None = None) -> CbmcRun:
         program.write_text(source)
         done = subprocess.run(
             [str(cbmc), *(extra_args or []), str(program)],
-            capture_output=True, text=True, timeout=CBMC_TIMEOUT_S, check=False, cwd=tmp,
+            capture_output=True,
+            text=True,
+            timeout=CBMC_TIMEOUT_S,
+            check=False,
+            cwd=tmp,
         )
     output = done.stdout + done.stderr
     verdicts = [line for line in output.splitlines() if line.startswith("VERIFICATION")]
@@ -217,8 +224,9 @@ def run_cbmc(source: str, extra_args: list[str] | None = None) -> CbmcRun:
 def check_cbmc() -> Component:
     try:
         cbmc = tools.cbmc_path()
-    except MissingToolError as error:
-        return Component("CBMC", "MISSING", detail=str(error), fix=SETUP_COMMAND)
+    except MissingToolError:
+        detail = f"cbmc not in {tools.tools_dir() / 'bin'} nor on PATH"
+        return Component("CBMC", "MISSING", detail=detail, fix=SETUP_COMMAND)
     version = tool_version(cbmc).split(" ")[0]
     if not version:
         return Component("CBMC", "FAILED", detail=f"{cbmc} --version fails", fix=SETUP_COMMAND)
@@ -239,12 +247,20 @@ def check_cbmc() -> Component:
 
 
 # --- all ------------------------------------------------------------------------------------
+def _package_check(name: str) -> Callable[[], Component]:
+    spec = next(spec for spec in PACKAGES if spec[0] == name)
+    return lambda: check_package(*spec)
+
+
 def checks() -> list[Callable[[], Component]]:
-    """The checks in report order."""
-    package_checks = [
-        (lambda spec=spec: check_package(*spec)) for spec in PACKAGES
+    """The checks in report order: the numerical stack, the solvers, then the UI parts."""
+    return [
+        check_python,
+        *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo")),
+        check_ipopt,
+        check_cbmc,
+        *(_package_check(name) for name in ("viser", "jupyterlab", "ipywidgets")),
     ]
-    return [check_python, *package_checks, check_ipopt, check_cbmc]
 
 
 def check_all() -> list[Component]:
@@ -270,5 +286,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         for component in components:
             print(component.line())
-        print("all required components work" if ok else f"some parts are missing: run {SETUP_COMMAND}")
+        print(
+            "all required components work" if ok else f"some parts are missing: run {SETUP_COMMAND}"
+        )
     return 0 if ok else 1

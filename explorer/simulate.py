@@ -65,6 +65,7 @@ def plot_trajectories(system: System, trajectories: np.ndarray, out: Path) -> No
     os.close(handle)
     try:
         fig.savefig(tmp, dpi=120, format="png")
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; the picture is for everyone
         os.replace(tmp, out)
     finally:
         plt.close(fig)

@@ -78,11 +78,13 @@ def configure_environment() -> None:
     os.environ["PYOMO_CONFIG_DIR"] = str(config_dir)
     envvar = sys.modules.get("pyomo.common.envvar")
     if envvar is not None:
-        envvar.PYOMO_CONFIG_DIR = str(config_dir)
+        vars(envvar)["PYOMO_CONFIG_DIR"] = str(config_dir)
 
 
 def ipopt_available() -> tuple[bool, str]:
     """Whether Pyomo's ``cyipopt`` solver can run, and in words why (not).
+
+    The fix for any False is :data:`explorer.errors.SETUP_COMMAND`.
 
     Checks the pieces without solving: Pyomo, the cyipopt module and the PyNumero ASL library.
     ``SolverFactory('cyipopt').available()`` alone is not enough: it says True even without
@@ -91,14 +93,18 @@ def ipopt_available() -> tuple[bool, str]:
     configure_environment()
     try:
         import cyipopt
+        import pyomo.environ  # noqa: F401  (registers the solver plugins)
         from pyomo.contrib.pynumero.asl import AmplInterface
         from pyomo.opt import SolverFactory
     except ImportError as error:
-        return False, f"cannot import {error.name or error}; fix: {SETUP_COMMAND}"
+        return False, f"cannot import {error.name or error}"
     if not AmplInterface.available():
         where = os.environ.get("PYOMO_CONFIG_DIR", "~/.pyomo")
-        return False, f"PyNumero ASL library not found in {where}/lib; fix: {SETUP_COMMAND}"
+        return False, f"PyNumero ASL library not found in {where}/lib"
     if not SolverFactory("cyipopt").available(exception_flag=False):
-        return False, f"Pyomo's cyipopt solver is not available; fix: {SETUP_COMMAND}"
+        return False, "Pyomo's cyipopt solver is not available"
     version = ".".join(str(part) for part in cyipopt.IPOPT_VERSION)
-    return True, f"Ipopt {version} (cyipopt {cyipopt.__version__}), PyNumero {AmplInterface.libname}"
+    return (
+        True,
+        f"Ipopt {version} (cyipopt {cyipopt.__version__}), PyNumero {AmplInterface.libname}",
+    )

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One idempotent set-up step for explorer on Debian 12 (bookworm) or Debian 13 (trixie).
 #
-#   sudo bash scripts/setup.sh
+#   sudo bash scripts/setup.sh            install what is missing
+#   bash scripts/setup.sh --check         only report; exit 1 when something is missing
 #
 # Installs: the apt packages below, a Python 3.11 venv with the pinned dependencies,
 # Pyomo's PyNumero library (so Ipopt works through Pyomo), and CBMC + kissat.
@@ -18,8 +19,11 @@ PROJECT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$(realpath -m "${EXPLORER_VENV:-$PROJECT/.venv}")"
 TOOLS="$(realpath -m "${EXPLORER_TOOLS:-$PROJECT/.tools}")"
 
-# Apt packages the project needs; add to this list (one place) when a part needs more.
-APT_PACKAGES=(libamplsolver-dev cmake make g++ gcc python3-venv)
+# Apt packages the project needs on both releases; add to this list (one place) when a part
+# needs more. main() adds the release-specific ones (Python 3.11 on 12, CBMC on 13).
+APT_PACKAGES=(libamplsolver-dev cmake make g++ gcc)
+APT_PACKAGES_BOOKWORM=(python3 python3-venv)  # Debian 12's python3 is 3.11
+APT_PACKAGES_TRIXIE=(cbmc kissat)             # Debian 13 has no python3.11 package to add
 
 # Debian 13 packages that give CBMC on Debian 12 (unpacked privately, never into /).
 CBMC_DEBS=(cbmc minisat libc6 libstdc++6 libgcc-s1 kissat)
@@ -32,6 +36,16 @@ log() { printf '[setup] %s\n' "$*"; }
 die() { printf '[setup] ERROR: %s\n' "$*" >&2; exit 1; }
 now_ms() { echo $(($(date +%s%N) / 1000000)); }
 since() { local ms=$(($(now_ms) - $1)); printf '%d.%d' $((ms / 1000)) $((ms % 1000 / 100)); }
+
+CHECK_ONLY=0
+PENDING=0
+
+# In --check mode a step calls `pending WHAT` instead of doing WHAT, then returns.
+check_only() { [[ $CHECK_ONLY -eq 1 ]]; }
+pending() {
+  STEP_RESULT="MISSING: would $*"
+  PENDING=$((PENDING + 1))
+}
 
 # run_step NAME FUNCTION: runs FUNCTION, then prints what it did and how long it took.
 # A step reports what it did by setting STEP_RESULT.
@@ -62,6 +76,7 @@ step_apt() {
     STEP_RESULT="all ${#APT_PACKAGES[@]} apt packages already installed"
     return
   fi
+  if check_only; then pending "apt-get install ${missing[*]}"; return; fi
   need_root "installing ${missing[*]}"
   log "apt-get install ${missing[*]}"
   apt-get update -qq
@@ -79,7 +94,7 @@ find_python() {
       return
     fi
   done
-  die "Python 3.11 not found (need python3.11, or python3 that is 3.11)"
+  die "Python 3.11 not found (need python3.11, or python3 that is 3.11; Debian 13's python3 is 3.13 and pyproject.toml requires 3.11)"
 }
 
 # The stamp records what the venv was installed from; pip runs only when it changes.
@@ -95,18 +110,26 @@ venv_stamp() {
 step_venv() {
   local stamp_file="$VENV/.explorer-setup-stamp" stamp created=""
   stamp=$(venv_stamp)
+  if [[ -x $VENV/bin/python && -f $stamp_file && $(cat "$stamp_file") == "$stamp" ]]; then
+    STEP_RESULT="venv $VENV up to date"
+    return
+  fi
+  if check_only; then pending "pip install -e '.[test]' into $VENV"; return; fi
   if [[ ! -x $VENV/bin/python ]]; then
     "$(find_python)" -m venv "$VENV"
     created="created venv, "
   fi
-  if [[ -z $created && -f $stamp_file && $(cat "$stamp_file") == "$stamp" ]]; then
-    STEP_RESULT="venv $VENV up to date"
-    return
-  fi
+  "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' ||
+    die "$VENV is not a Python 3.11 venv; remove it and run this again"
   local constraints=()
   [[ -f $PROJECT/requirements.lock ]] && constraints=(-c "$PROJECT/requirements.lock")
-  log "pip install -e '.[test]' into $VENV"
-  "$VENV/bin/python" -m pip install -q -e "$PROJECT[test]" "${constraints[@]}"
+  local pip_log="$VENV/.explorer-setup-pip.log"
+  log "pip install -e '.[test]' into $VENV (log: $pip_log)"
+  # pip's log goes to a file: this machine's pip configuration warns once per package.
+  if ! "$VENV/bin/python" -m pip install -e "$PROJECT[test]" "${constraints[@]}" >"$pip_log" 2>&1; then
+    grep -v "^WARNING: Location 'file:" "$pip_log" | tail -30 >&2
+    die "pip install failed; full log: $pip_log"
+  fi
   # pyproject pins torch; make sure nothing pulled in a different (e.g. CUDA) build.
   "$VENV/bin/python" - <<'EOF'
 import importlib.metadata as md, re, sys
@@ -147,6 +170,9 @@ EOF
 step_ipopt() {
   if ampl_interface_available; then
     STEP_RESULT="PyNumero library present in $TOOLS/pyomo"
+  elif check_only; then
+    pending "build PyNumero into $TOOLS/pyomo"
+    return
   else
     [[ -f $ASL_LIBRARY ]] || die "$ASL_LIBRARY missing (apt package libamplsolver-dev)"
     mkdir -p "$TOOLS/pyomo"
@@ -161,7 +187,7 @@ step_ipopt() {
     ampl_interface_available || die "PyNumero built but AmplInterface is not available"
     STEP_RESULT="built PyNumero into $TOOLS/pyomo"
   fi
-  ipopt_solves || die "Ipopt (cyipopt) failed a tiny solve"
+  ipopt_solves || die "Ipopt (cyipopt) failed a tiny solve; to rebuild: rm -r $TOOLS/pyomo, run again"
   STEP_RESULT+="; tiny solve OK"
 }
 
@@ -169,20 +195,22 @@ step_ipopt() {
 cbmc_works() { "$TOOLS/bin/cbmc" --version >/dev/null 2>&1; }
 
 # Mirror URIs of the machine's own Debian suite (never a hard-coded host).
+# debian_mirrors CODENAME [DEB822_FILE] [ONE_LINE_FILE]
 debian_mirrors() {
-  local codename=$1
-  if [[ -f /etc/apt/sources.list.d/debian.sources ]]; then
+  local codename=$1 deb822=${2:-/etc/apt/sources.list.d/debian.sources}
+  local one_line=${3:-/etc/apt/sources.list}
+  if [[ -f $deb822 ]]; then
     # deb822: stanzas separated by blank lines; take URIs of stanzas listing our suite.
     awk -v suite="$codename" '
       function flush() { if (has && uris != "") print uris; has = 0; uris = "" }
       /^[[:space:]]*$/ { flush(); next }
       /^URIs:/   { sub(/^URIs:[[:space:]]*/, ""); uris = $0 }
       /^Suites:/ { for (i = 2; i <= NF; i++) if ($i == suite) has = 1 }
-      END { flush() }' /etc/apt/sources.list.d/debian.sources | tr ' ' '\n'
+      END { flush() }' "$deb822" | tr ' ' '\n'
   fi
-  if [[ -f /etc/apt/sources.list ]]; then
+  if [[ -f $one_line ]]; then
     # one-line format: deb [options] URI SUITE COMPONENTS...
-    sed -E 's/\[[^]]*\]//' /etc/apt/sources.list |
+    sed -E 's/\[[^]]*\]//' "$one_line" |
       awk -v suite="$codename" '$1 == "deb" && $3 == suite { print $2 }'
   fi
 }
@@ -211,12 +239,16 @@ install_cbmc_private() {
   [[ -f $keyring ]] || die "$keyring missing (apt package debian-archive-keyring)"
   rm -rf "$apt_dir"
   mkdir -p "$apt_dir/lists/partial" "$apt_dir/cache/archives/partial" "$apt_dir/debs"
-  printf "deb [signed-by=$keyring] %s trixie main\n" "${mirrors[@]}" >"$apt_dir/sources.list"
+  local mirror
+  for mirror in "${mirrors[@]}"; do
+    printf 'deb [signed-by=%s] %s trixie main\n' "$keyring" "$mirror"
+  done >"$apt_dir/sources.list"
   # Private sources, lists, cache and an empty status: the system's apt state is untouched.
   local opts=(-o "Dir::Etc::SourceList=$apt_dir/sources.list" -o Dir::Etc::SourceParts=/dev/null
     -o "Dir::State::Lists=$apt_dir/lists" -o "Dir::Cache=$apt_dir/cache"
     -o Dir::State::status=/dev/null -o Dir::Etc::Preferences=/dev/null
-    -o Dir::Etc::PreferencesParts=/dev/null -o APT::Sandbox::User=root)
+    -o Dir::Etc::PreferencesParts=/dev/null -o APT::Sandbox::User=root
+    -o Acquire::Check-Valid-Until=false)  # a snapshot mirror's trixie Release may be "expired"
   log "apt-get download (trixie) ${CBMC_DEBS[*]} from ${mirrors[*]}"
   apt-get "${opts[@]}" update -qq
   (cd "$apt_dir/debs" && apt-get "${opts[@]}" download -qq "${CBMC_DEBS[@]}")
@@ -231,7 +263,7 @@ install_cbmc_private() {
   mkdir -p "$TOOLS/bin"
   local tool
   for tool in "${CBMC_TOOLS[@]}"; do write_tool_wrapper "$tool"; done
-  # kissat is statically simple enough to run on Debian 12's libc; wrap it if it is not.
+  # kissat needs only an old glibc, so it runs natively on Debian 12; wrap it if it does not.
   ln -sfn ../cbmc/root/usr/bin/kissat "$TOOLS/bin/kissat"
   if ! "$TOOLS/bin/kissat" --version >/dev/null 2>&1; then
     rm -f "$TOOLS/bin/kissat"
@@ -269,6 +301,9 @@ step_cbmc() {
   codename=$(os_codename)
   if cbmc_works; then
     STEP_RESULT="CBMC already in $TOOLS/bin"
+  elif check_only; then
+    pending "install CBMC into $TOOLS/bin"
+    return
   elif [[ $codename == bookworm ]]; then
     need_root "downloading CBMC"
     install_cbmc_private
@@ -288,6 +323,7 @@ step_cbmc() {
 # so a warm run does not walk the whole venv).
 step_owner() {
   STEP_RESULT="nothing to change"
+  check_only && return 0
   [[ $(id -u) -eq 0 && -n ${SUDO_UID:-} && ${SUDO_UID} != 0 ]] || return 0
   local dir
   for dir in "$VENV" "$TOOLS"; do
@@ -298,22 +334,45 @@ step_owner() {
   done
 }
 
+usage() {
+  sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'
+}
+
 main() {
+  case ${1:-} in
+    "") ;;
+    --check) CHECK_ONLY=1 ;;
+    -h | --help) usage; return 0 ;;
+    *) usage >&2; die "unknown argument: $1" ;;
+  esac
   local start codename
   start=$(now_ms)
   codename=$(os_codename)
   case $codename in
-    bookworm) ;;
-    trixie | forky | sid) APT_PACKAGES+=(cbmc kissat) ;;
+    bookworm) APT_PACKAGES+=("${APT_PACKAGES_BOOKWORM[@]}") ;;
+    trixie | forky | sid) APT_PACKAGES+=("${APT_PACKAGES_TRIXIE[@]}") ;;
     *) die "unsupported OS '$codename': this script supports Debian 12 (bookworm) and 13 (trixie)" ;;
   esac
   log "project $PROJECT (Debian $codename); venv $VENV; tools $TOOLS"
+  if ! check_only; then
+    # One set-up at a time per tools folder (two engineers, or CI retries, may overlap).
+    mkdir -p "$TOOLS"
+    exec 9>>"$TOOLS/.setup.lock"
+    flock 9
+  fi
   run_step apt step_apt
   run_step venv step_venv
   run_step ipopt step_ipopt
   run_step cbmc step_cbmc
   run_step owner step_owner
+  if check_only && [[ $PENDING -gt 0 ]]; then
+    log "$PENDING step(s) missing: run  sudo bash scripts/setup.sh"
+    return 1
+  fi
   log "done in $(since "$start") s"
 }
 
-main "$@"
+# Sourcing the file (tests do) defines the functions without running anything.
+if [[ ${BASH_SOURCE[0]} == "$0" ]]; then
+  main "$@"
+fi

@@ -1,0 +1,52 @@
+"""Content-addressed pipeline steps: cache hits, resume after a kill, new keys on change."""
+
+from __future__ import annotations
+
+import pytest
+
+from explorer.pipeline.cache import run_step
+
+
+def test_second_run_is_a_cache_hit(tmp_path):
+    calls = []
+
+    def build(folder):
+        calls.append(folder)
+        (folder / "out.txt").write_text("hello")
+
+    first = run_step(tmp_path, "data", {"n": 3}, [], build)
+    second = run_step(tmp_path, "data", {"n": 3}, [], build)
+    assert not first.cached and second.cached
+    assert len(calls) == 1
+    assert second.folder == first.folder
+    assert (second.folder / "out.txt").read_text() == "hello"
+
+
+def test_changed_config_or_upstream_gets_a_new_folder(tmp_path):
+    build = lambda folder: (folder / "x").write_text("x")  # noqa: E731
+    a = run_step(tmp_path, "data", {"n": 3}, [], build)
+    b = run_step(tmp_path, "data", {"n": 4}, [], build)
+    c = run_step(tmp_path, "abstract", {"p": "8x5"}, [a], build)
+    d = run_step(tmp_path, "abstract", {"p": "8x5"}, [b], build)
+    assert len({a.folder, b.folder}) == 2
+    assert c.key != d.key and a.folder.exists()
+
+
+def test_interrupted_step_resumes_in_its_partial_folder(tmp_path):
+    def killed(folder):
+        (folder / "cell_0.npz").write_text("done")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_step(tmp_path, "data", {"n": 2}, [], killed)
+    assert not list(tmp_path.glob("data-*"))  # nothing claims to be complete
+
+    seen = []
+
+    def resumed(folder):
+        seen.extend(sorted(p.name for p in folder.iterdir()))
+        (folder / "cell_1.npz").write_text("done")
+
+    result = run_step(tmp_path, "data", {"n": 2}, [], resumed)
+    assert seen == ["cell_0.npz"]  # the earlier work is handed back, not redone
+    assert sorted(p.name for p in result.folder.iterdir()) == ["cell_0.npz", "cell_1.npz", "step.json"]
