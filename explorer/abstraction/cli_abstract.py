@@ -1,0 +1,188 @@
+"""``explorer abstract --samples DIR --partition 8x10 --out abstraction.json``.
+
+Partition -> per cell: regression (A_i, b_i) on the training split -> Ipopt radius estimate
+(every controller branch, multi-start) -> certified radius (interval branch and bound) ->
+``abstraction.json`` (validated against the packaged schema, written atomically).
+
+Training pairs with a failed perception (flag != 0) or without percepts are left out of the
+regression (their count is recorded under ``samples.excluded``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from explorer.errors import ExplorerError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from explorer.abstraction.certify import DEFAULT_ATOL, DEFAULT_MAX_BOXES, DEFAULT_RTOL
+    from explorer.abstraction.engine import DEFAULT_SEED, DEFAULT_STARTS
+    from explorer.abstraction.regression import MIN_SAMPLES
+    from explorer.abstraction.refine import DEFAULT_FRACTION
+
+    parser.add_argument("--samples", type=Path, required=True, help="samples folder")
+    parser.add_argument("--system", default=None,
+                        help="gem or agbot (default: the system in the samples' manifest)")
+    parser.add_argument("--partition", default=None,
+                        help="NxM grid: N cells along y, M along theta (default: the finest "
+                             "of the paper's partitions: gem 8x20, agbot 20x20; the paper's "
+                             "are gem 8x5, 8x10, 8x20 and agbot 5x5, 10x10, 20x20)")
+    parser.add_argument("--invariant", default=None,
+                        help="tracking error V1, V2 or V3 (default V1)")
+    parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
+    parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
+                        help=f"Ipopt starts per controller branch (default {DEFAULT_STARTS})")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the starts")
+    parser.add_argument("--min-samples", type=int, default=MIN_SAMPLES,
+                        help=f"fewest training pairs for a cell's regression "
+                             f"(default {MIN_SAMPLES})")
+    parser.add_argument("--refine", type=int, default=0, metavar="K",
+                        help="adaptive refinement rounds (default 0)")
+    parser.add_argument("--refine-fraction", type=float, default=DEFAULT_FRACTION,
+                        help=f"share of cells split per round (default {DEFAULT_FRACTION})")
+    parser.add_argument("--rtol", type=float, default=DEFAULT_RTOL,
+                        help=f"certificate relative gap (default {DEFAULT_RTOL})")
+    parser.add_argument("--atol", type=float, default=DEFAULT_ATOL,
+                        help=f"certificate absolute gap (default {DEFAULT_ATOL})")
+    parser.add_argument("--max-boxes", type=int, default=DEFAULT_MAX_BOXES,
+                        help=f"certificate box budget per cell (default {DEFAULT_MAX_BOXES})")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--scheduler", default=None,
+                        help="Dask scheduler address tcp://HOST:PORT (default: local pool)")
+    parser.add_argument("--out", type=Path, required=True, help="abstraction.json to write")
+
+
+def resolve_system(args_system: str | None, manifest: dict[str, Any]) -> str:
+    from explorer.systems import get_system
+
+    recorded = manifest.get("system")
+    if isinstance(recorded, dict):
+        recorded = recorded.get("name")
+    if args_system is None and recorded is None:
+        raise ExplorerError("the samples' manifest names no system: pass --system gem|agbot")
+    if args_system is not None and recorded is not None and \
+            get_system(args_system).name != get_system(recorded).name:
+        raise ExplorerError(f"--system {args_system} disagrees with the samples' system "
+                            f"{recorded}")
+    return get_system(args_system or recorded).name
+
+
+def training_pairs(samples: Any) -> tuple[Any, Any, Any, dict[str, int]]:
+    """(states, z*, z, excluded counts) of the usable training rows."""
+    import numpy as np
+
+    train = samples.select(split="train")
+    z = train.percepts()
+    usable = np.all(np.isfinite(z), axis=1) & (train.flag == 0)
+    excluded = {"no_percept": int((~np.all(np.isfinite(z), axis=1)).sum()),
+                "flagged": int((train.flag != 0).sum())}
+    if not usable.any():
+        if len(train) == 0:
+            raise ExplorerError("the samples hold no training rows (split train)")
+        raise ExplorerError("no training row has a percept: run `explorer perceive` first")
+    return train.states()[usable], train.ground_truth()[usable], z[usable], excluded
+
+
+def main(args: argparse.Namespace) -> int:
+    from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.io import write_abstraction
+    from explorer.abstraction.problem import check_norm
+    from explorer.abstraction.refine import refine
+    from explorer.partition import uniform_grid
+    from explorer.samples import read_samples
+    from explorer.systems import get_system
+
+    samples, manifest = read_samples(args.samples)
+    system_name = resolve_system(args.system, manifest)
+    system = get_system(system_name)
+    invariant = args.invariant or system.default_invariant
+    system.check_invariant(invariant)
+    norm = check_norm(args.norm)
+    if args.jobs < 1:
+        raise ExplorerError(f"--jobs must be at least 1, got {args.jobs}")
+    spec = args.partition or system.partitions[-1]
+    partition = uniform_grid(system.domain, spec)
+    states, zstar, z, excluded = training_pairs(samples)
+    settings = dict(invariant=invariant, norm=norm, starts=args.starts, seed=args.seed,
+                    min_samples=args.min_samples, rtol=args.rtol, atol=args.atol,
+                    max_boxes=args.max_boxes, jobs=args.jobs, scheduler=args.scheduler)
+    bar = _progress_bar(len(partition.cells))
+    try:
+        document = compute_abstraction(system_name, partition, zstar, z, states,
+                                       progress=bar.update_to, **settings)
+        if args.refine:
+            document, partition = refine(
+                document, partition, zstar, z, states, rounds=args.refine,
+                fraction=args.refine_fraction, progress=bar.write, **settings,
+            )
+    finally:
+        bar.close()
+    document["samples"] = {
+        "path": str(Path(args.samples).resolve()),
+        "hash": manifest.get("content_hash"),
+        "split": "train",
+        "n_train": int(states.shape[0]),
+        "excluded": excluded,
+    }
+    document["versions"] = _versions()
+    write_abstraction(args.out, document)
+    _summary(document, args.out)
+    return 0
+
+
+class _Bar:
+    def __init__(self, total: int) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc="cells", unit="cell", file=sys.stderr,
+                         disable=None, leave=False)
+
+    def update_to(self, done: int, total: int) -> None:
+        self._bar.total = total
+        self._bar.n = done
+        self._bar.refresh()
+
+    def write(self, text: str) -> None:
+        self._bar.write(text, file=sys.stderr)
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _progress_bar(total: int) -> _Bar:
+    return _Bar(total)
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import pyomo.version
+
+    from explorer import __version__
+
+    out = {"explorer": __version__, "numpy": numpy.__version__,
+           "pyomo": pyomo.version.version}
+    try:
+        import cyipopt
+
+        out["ipopt"] = ".".join(str(p) for p in cyipopt.IPOPT_VERSION)
+    except ImportError:
+        pass
+    return out
+
+
+def _summary(document: dict[str, Any], out: Path) -> None:
+    cells = document["cells"]
+    radii = [c["radius"] for c in cells]
+    finite = [r for r in radii if isinstance(r, (int, float))]
+    print(
+        f"explorer abstract: {document['system']} {document['partition']['name']}"
+        f" ({len(cells)} cells), {document['invariant']}, {document['norm']}: "
+        f"{sum(1 for r in finite if r > 0)} cells with a certified ball, "
+        f"{sum(1 for r in radii if r == 'inf')} inf, "
+        f"{sum(1 for r in radii if r is None)} without one; "
+        f"{document['timing']['wall_seconds']:.1f} s -> {out}"
+    )

@@ -1,0 +1,328 @@
+"""ComputeAbstraction (Algorithm 1) over a whole partition: regression, radius, certificate.
+
+Per cell: the training pairs (z*, z) whose state lies in the cell give A_i, b_i
+(``regression.py``); then, in a worker, the cell's question (``problem.CellProblem``) is
+answered in four steps:
+
+1. the centre check: if the centre percept itself breaks the invariant at some state of the
+   cell, there is no safe ball (``radius: null``; r_hat = 0);
+2. a numpy ray scan (``scan.py``) for nearby unsafe percepts, which seeds Ipopt's starts;
+3. Ipopt multi-start on every controller branch (``radius.py``): ``radius_estimate`` r_hat;
+4. the interval branch and bound (``certify.py``): ``radius``, the certified value.
+
+Cells are independent and run through the project's executor (``explorer.executor``, a local
+process pool or Dask) with ``jobs`` workers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction import certify as C
+from explorer.abstraction.problem import PERCEPT_DOMAIN, CellProblem, check_norm, norm_of
+from explorer.abstraction.radius import MARGIN, estimate_radius
+from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
+from explorer.abstraction.scan import ray_scan
+from explorer.errors import ExplorerError
+from explorer.partition import Cell, Partition
+from explorer.systems import get_system
+
+SCHEMA = "explorer.abstraction/1"
+DEFAULT_STARTS = 3
+DEFAULT_SEED = 0
+
+
+def radius_to_json(value: float | str | None) -> float | str | None:
+    """A radius as stored: a finite float, the string "inf", or None."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value != "inf":
+            raise ValueError(f"bad radius {value!r}")
+        return "inf"
+    value = float(value)
+    if math.isnan(value):
+        return None
+    return "inf" if math.isinf(value) else value
+
+
+def radius_from_json(value: float | str | None) -> float | None:
+    """The stored radius as a float (inf for "inf"); None stays None."""
+    if value is None:
+        return None
+    if value == "inf":
+        return math.inf
+    return float(value)
+
+
+def solve_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """Radius estimate and certificate of one cell (runs in a worker; plain data in and out).
+
+    ``task`` keys: system, invariant, norm, bounds, A, b, starts, seed, and the certificate
+    settings rtol, atol, max_boxes, use_ipopt.
+    """
+    begin = time.perf_counter()
+    cpu_begin = time.process_time()
+    system = get_system(task["system"])
+    bounds = {k: tuple(v) for k, v in task["bounds"].items()}
+    problem = CellProblem(system, task["invariant"], task["norm"], bounds,
+                          np.asarray(task["A"]), np.asarray(task["b"]))
+    out: dict[str, Any] = {"key": task["key"]}
+
+    def centre_unsafe(bad: dict[str, float]) -> dict[str, Any]:
+        out.update(
+            radius=None,
+            radius_estimate=0.0,
+            reason=(
+                "the centre percept itself breaks the invariant at state "
+                f"y={bad['y']:.6g}, theta={bad['theta']:.6g} of the cell"
+            ),
+            branches={
+                b: {"status": "skipped", "radius": None, "seconds": 0.0, "starts": 0,
+                    "point": None, "ipopt": {}}
+                for b in system.branches
+            },
+            certificate={"status": "centre_unsafe", "seconds": time.perf_counter() - begin,
+                         "boxes": 0, "lower_bound": 0.0, "upper_bound": 0.0,
+                         "counterexample": bad},
+            scan_radius=0.0,
+        )
+        out["seconds"] = time.perf_counter() - begin
+        out["cpu_seconds"] = time.process_time() - cpu_begin
+        return out
+
+    centre_bad = C.check_centre(problem)
+    if centre_bad is not None:
+        return centre_unsafe(centre_bad)
+    cap = problem.domain_cap()
+    t0 = time.perf_counter()
+    scan = ray_scan(problem, cap) if cap > 0 else None
+    scan_seconds = time.perf_counter() - t0
+    incumbent, point = math.inf, None
+    if scan is not None and scan.distance.size and scan.distance[0] == 0.0:
+        c = problem.centre(scan.y[0], scan.theta[0])
+        return centre_unsafe({"y": float(scan.y[0]), "theta": float(scan.theta[0]),
+                              "d": float(c[0]), "psi": float(c[1])})
+    if scan is not None and scan.distance.size:
+        incumbent = float(scan.distance[0])
+        point = {"y": float(scan.y[0]), "theta": float(scan.theta[0]),
+                 "d": float(scan.percepts[0, 0]), "psi": float(scan.percepts[0, 1])}
+    branches: dict[str, Any] = {}
+    r_hat = math.inf
+    radius_seconds = 0.0
+    radius_cpu = time.process_time()
+    if task.get("use_ipopt", True):
+        estimate = estimate_radius(problem, starts=int(task["starts"]), scan=scan,
+                                   seed=int(task["seed"]))
+        branches = {k: v.to_json() for k, v in estimate.branches.items()}
+        r_hat = estimate.radius
+        radius_seconds = estimate.seconds
+        if estimate.radius < incumbent:
+            incumbent, point = estimate.radius, estimate.point
+    radius_cpu = time.process_time() - radius_cpu
+    cert_cpu = time.process_time()
+    cert = C.certify_cell(
+        problem,
+        incumbent if math.isfinite(incumbent) else None,
+        point,
+        rtol=float(task["rtol"]), atol=float(task["atol"]), max_boxes=int(task["max_boxes"]),
+    )
+    cert_cpu = time.process_time() - cert_cpu
+    out.update(
+        radius=radius_to_json(cert.radius),
+        radius_estimate=radius_to_json(r_hat) if task.get("use_ipopt", True) else None,
+        branches=branches,
+        certificate=cert.to_json(),
+        scan_radius=radius_to_json(scan.radius) if scan is not None else None,
+        radius_seconds=radius_seconds,
+        scan_seconds=scan_seconds,
+        radius_cpu_seconds=radius_cpu,
+        certificate_cpu_seconds=cert_cpu,
+    )
+    if cert.radius is None:
+        out["reason"] = {
+            "centre_unsafe": "the centre percept itself breaks the invariant at a state of "
+                             "the cell",
+            "outside_domain": "the centre leaves the percept domain for some state",
+        }.get(cert.status, cert.status)
+    out["seconds"] = time.perf_counter() - begin
+    out["cpu_seconds"] = time.process_time() - cpu_begin
+    return out
+
+
+def _map(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int,
+         scheduler: Any, progress: Callable[[int, int], None] | None) -> list[Any]:
+    """fn over items through the project's executor, in input order."""
+    from explorer.executor import get_executor
+
+    results: list[Any] = [None] * len(items)
+    with get_executor(jobs, scheduler=scheduler) as executor:
+        for done, (index, result) in enumerate(executor.as_completed(fn, items), start=1):
+            results[index] = result
+            if progress:
+                progress(done, len(items))
+    return results
+
+
+def fit_cells(
+    cells: Iterable[Cell], partition: Partition, zstar: np.ndarray, z: np.ndarray,
+    states: np.ndarray, min_samples: int,
+) -> dict[str, dict[str, Any]]:
+    """Regression per cell: {cell key: regression JSON (+ reason)}."""
+    where = partition.locate(states[:, 1], states[:, 2])
+    index_of = {c.key: k for k, c in enumerate(partition.cells)}
+    out = {}
+    for cell in cells:
+        mask = where == index_of[cell.key]
+        reg = fit_affine(zstar[mask], z[mask], min_samples=min_samples)
+        entry = reg.to_json()
+        if reg.reason:
+            entry["reason"] = reg.reason
+        out[cell.key] = entry
+    return out
+
+
+def compute_abstraction(
+    system_name: str,
+    partition: Partition,
+    zstar: np.ndarray,
+    z: np.ndarray,
+    states: np.ndarray,
+    *,
+    invariant: str = "V1",
+    norm: str = "l2",
+    starts: int = DEFAULT_STARTS,
+    seed: int = DEFAULT_SEED,
+    min_samples: int = MIN_SAMPLES,
+    rtol: float = C.DEFAULT_RTOL,
+    atol: float = C.DEFAULT_ATOL,
+    max_boxes: int = C.DEFAULT_MAX_BOXES,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    use_ipopt: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    previous: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The abstraction document (``abstraction.json`` minus the samples reference).
+
+    Args:
+        system_name: "gem" or "agbot".
+        partition: the cells.
+        zstar, z, states: training pairs (n, 2), (n, 2) and their states (n, 3).
+        invariant, norm, starts, seed, min_samples: see the command line.
+        rtol, atol, max_boxes: certificate settings (``certify.py``).
+        jobs, scheduler: executor settings.
+        use_ipopt: False skips Ipopt (radius_estimate null; the certificate still runs,
+            seeded by the numpy scan). For tests and machines without Ipopt.
+        previous: cells already solved (by key, with identical bounds and fit), reused as
+            they are (adaptive refinement re-solves only new cells).
+    """
+    system = get_system(system_name)
+    system.check_invariant(invariant)
+    check_norm(norm)
+    if starts < 1:
+        raise ExplorerError(f"--starts must be at least 1, got {starts}")
+    if use_ipopt:
+        from explorer.abstraction.radius import require_ipopt
+
+        require_ipopt()
+    begin = time.perf_counter()
+    fits = fit_cells(partition.cells, partition, zstar, z, states, min_samples)
+    tasks, cells_json = [], []
+    for cell in partition.cells:
+        fit = fits[cell.key]
+        entry: dict[str, Any] = {
+            "index": list(cell.index),
+            "key": cell.key,
+            "bounds": {a: [float(v) for v in cell.bounds[a]] for a in ("y", "theta")},
+            **{k: v for k, v in fit.items() if k != "reason"},
+            "precision": {},
+        }
+        if "reason" in fit:
+            entry.update(radius=None, radius_estimate=None, reason=fit["reason"],
+                         branches={}, certificate=None)
+        else:
+            old = (previous or {}).get(cell.key)
+            if old is not None and old.get("A") == fit["A"] and old.get("b") == fit["b"] \
+                    and old.get("bounds") == entry["bounds"]:
+                for k, v in old.items():
+                    if k not in entry:
+                        entry[k] = v
+            else:
+                tasks.append({
+                    "key": cell.key, "system": system_name, "invariant": invariant,
+                    "norm": norm, "bounds": entry["bounds"], "A": fit["A"], "b": fit["b"],
+                    "starts": starts, "seed": seed + len(tasks), "rtol": rtol, "atol": atol,
+                    "max_boxes": max_boxes, "use_ipopt": use_ipopt,
+                })
+        cells_json.append(entry)
+    results = {r["key"]: r for r in _map(solve_cell, tasks, jobs, scheduler, progress)}
+    for entry in cells_json:
+        result = results.get(entry["key"])
+        if result is not None:
+            entry.update({k: v for k, v in result.items() if k != "key"})
+    where = partition.locate(states[:, 1], states[:, 2])
+    for k, entry in enumerate(cells_json):
+        mask = where == k
+        if entry.get("A") is None or not mask.any():
+            entry["train_coverage"] = None
+            continue
+        entry["train_coverage"] = float(np.mean(inside_ball(entry, norm, zstar[mask], z[mask])))
+    radius_times = [e.get("radius_seconds", 0.0) for e in cells_json if e["key"] in results]
+    cert_times = [e["certificate"]["seconds"] for e in cells_json
+                  if e["key"] in results and e.get("certificate")]
+    return {
+        "schema": SCHEMA,
+        "system": system_name,
+        "system_description": system.describe(),
+        "constants": dict(system.constants),
+        "invariant": invariant,
+        "norm": norm,
+        "partition": {**partition.to_json(), "cells": len(partition.cells),
+                      "uniform": partition.is_uniform},
+        "percept_domain": {k: [float(v[0]), float(v[1])] for k, v in PERCEPT_DOMAIN.items()},
+        "settings": {
+            "starts": starts, "seed": seed, "min_samples": min_samples,
+            "ipopt_margin": MARGIN, "certificate_rtol": rtol, "certificate_atol": atol,
+            "certificate_max_boxes": max_boxes, "certificate_shrink": C.SHRINK,
+            "ipopt": use_ipopt,
+        },
+        "timing": {
+            "wall_seconds": time.perf_counter() - begin,
+            "cells_solved": len(results),
+            "radius_seconds_median": float(np.median(radius_times)) if radius_times else None,
+            "certificate_seconds_median": float(np.median(cert_times)) if cert_times else None,
+            "radius_seconds_total": float(np.sum(radius_times)),
+            "certificate_seconds_total": float(np.sum(cert_times)),
+            "jobs": jobs,
+        },
+        "cells": cells_json,
+        "precision": {},
+    }
+
+
+def cell_centre(cell: dict[str, Any], zstar: np.ndarray) -> np.ndarray:
+    """A_i z* + b_i for ground truths (n, 2)."""
+    A, b = np.asarray(cell["A"], float), np.asarray(cell["b"], float)
+    return np.asarray(zstar, float) @ A.T + b
+
+
+def inside_ball(cell: dict[str, Any], norm: str, zstar: np.ndarray, z: np.ndarray,
+                percept_domain: dict[str, Sequence[float]] | None = None) -> np.ndarray:
+    """Whether each percept z lies in the cell's safe ball around A z* + b (False: no ball)."""
+    z = np.asarray(z, float).reshape(-1, 2)
+    radius = radius_from_json(cell.get("radius"))
+    if radius is None or cell.get("A") is None or radius <= 0:
+        return np.zeros(z.shape[0], bool)
+    finite = np.all(np.isfinite(z), axis=1)
+    if math.isinf(radius):
+        dom = percept_domain or PERCEPT_DOMAIN
+        (dlo, dhi), (plo, phi) = dom["d"], dom["psi"]
+        return finite & (z[:, 0] >= dlo) & (z[:, 0] <= dhi) & (z[:, 1] >= plo) & (z[:, 1] <= phi)
+    dist = norm_of(z - cell_centre(cell, zstar), check_norm(norm))
+    return finite & (dist <= radius)

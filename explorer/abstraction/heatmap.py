@@ -1,0 +1,106 @@
+"""Precision heatmaps like the paper's Figures 8-10.
+
+Cells are drawn as rectangles on the (y, theta) plane (theta in degrees), filled from the
+Greens colour map by precision (darker green = higher precision). White: the cell has no
+safe ball (radius null or 0, or no abstraction). Light grey with a dot pattern: the cell has
+a ball but no test pairs. A colour bar and a title with the system, partition, invariant and
+test set. Works with any partition, refined ones included.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.engine import radius_from_json
+
+
+def _has_ball(cell: dict[str, Any]) -> bool:
+    r = radius_from_json(cell.get("radius"))
+    return cell.get("A") is not None and r is not None and r > 0
+
+
+def draw_heatmap(ax: Any, document: dict[str, Any], name: str, *, annotate: bool | None = None,
+                 cmap: str = "Greens") -> Any:
+    """Draw the heatmap of test set ``name`` on a matplotlib Axes; returns the ScalarMappable."""
+    import matplotlib as mpl
+    from matplotlib.patches import Rectangle
+
+    colours = mpl.colormaps[cmap]
+    normaliser = mpl.colors.Normalize(vmin=0.0, vmax=1.0)
+    cells = document["cells"]
+    if annotate is None:
+        annotate = len(cells) <= 100
+    for cell in cells:
+        (ylo, yhi), (tlo, thi) = cell["bounds"]["y"], cell["bounds"]["theta"]
+        tlo, thi = math.degrees(tlo), math.degrees(thi)
+        entry = cell.get("precision", {}).get(name)
+        value = None if entry is None else entry.get("value")
+        if not _has_ball(cell):
+            face, hatch, text = "white", None, "–"
+        elif value is None:
+            face, hatch, text = "#eeeeee", "..", ""
+        else:
+            face, hatch, text = colours(normaliser(value)), None, f"{100 * value:.0f}"
+        ax.add_patch(Rectangle((ylo, tlo), yhi - ylo, thi - tlo, facecolor=face,
+                               edgecolor="#999999", linewidth=0.4, hatch=hatch))
+        if annotate and text:
+            dark = value is not None and _has_ball(cell) and value > 0.6
+            ax.text(0.5 * (ylo + yhi), 0.5 * (tlo + thi), text, ha="center", va="center",
+                    fontsize=6, color="white" if dark else "#333333")
+    (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
+        document["partition"]["domain"]["theta"]
+    ax.set_xlim(ylo, yhi)
+    ax.set_ylim(math.degrees(tlo), math.degrees(thi))
+    ax.set_xlabel("y: lateral offset (m)")
+    ax.set_ylabel("θ: heading (deg)")
+    mappable = mpl.cm.ScalarMappable(norm=normaliser, cmap=colours)
+    mappable.set_array(np.array([]))
+    return mappable
+
+
+def heatmap_title(document: dict[str, Any], name: str) -> str:
+    meta = document.get("precision", {}).get(name, {})
+    overall = meta.get("value")
+    env = meta.get("env")
+    parts = [
+        f"{document['system']} {document['partition']['name']}"
+        f"{'' if document['partition'].get('uniform', True) else ' (refined)'}",
+        f"invariant {document['invariant']}, {document['norm']} ball",
+        f"test set {name}" + (f" ({env})" if env else ""),
+    ]
+    title = " · ".join(parts)
+    if overall is not None:
+        title += f"\noverall precision {100 * overall:.1f} % of {meta.get('n', 0)} test pairs"
+    return title
+
+
+def write_heatmap(document: dict[str, Any], name: str, path: str | os.PathLike, *,
+                  dpi: int = 150) -> Path:
+    """Write the heatmap of test set ``name`` as a PNG (atomically).
+
+    Uses a bare Agg canvas (no pyplot), so a notebook's interactive backend is left alone.
+    """
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from explorer.samples import atomic_write_bytes
+
+    path = Path(path)
+    fig = Figure(figsize=(6.4, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    mappable = draw_heatmap(ax, document, name)
+    bar = fig.colorbar(mappable, ax=ax)
+    bar.set_label("precision: share of test percepts inside the safe ball")
+    ax.set_title(heatmap_title(document, name), fontsize=8)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path

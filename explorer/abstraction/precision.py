@@ -1,0 +1,108 @@
+"""Precision of an abstraction (paper Section 4.4): per cell, the share of test pairs
+(z*, z) whose percept z lies inside the cell's safe ball ``||z - (A z* + b)|| <= r``.
+
+A test pair belongs to the cell holding its state (y, theta) (half-open cells, as
+``explorer.partition.Partition.locate``); pairs outside the partition domain are left out.
+A pair whose perception failed (``flag != 0``) counts as outside the ball: the perception
+system produced no usable percept. A cell with no safe ball (radius null or 0, or no
+abstraction) has precision 0 when it has test pairs; a cell without test pairs has
+precision null. Radius "inf" covers the percept domain Z (``percept_domain``).
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.engine import inside_ball
+from explorer.errors import ExplorerError
+from explorer.partition import Cell, Partition
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+
+
+def check_name(name: str) -> str:
+    if not _NAME.match(str(name)):
+        raise ExplorerError(
+            f"bad precision name {name!r}: use letters, digits, '_', '.', '-' "
+            "(starting with a letter or digit)"
+        )
+    return str(name)
+
+
+def partition_of(document: dict[str, Any]) -> Partition:
+    """The partition of an abstraction document, rebuilt from its cells."""
+    part = document["partition"]
+    domain = {a: (float(v[0]), float(v[1])) for a, v in part["domain"].items()}
+    cells = tuple(
+        Cell(tuple(int(k) for k in c["index"]),
+             {a: (float(c["bounds"][a][0]), float(c["bounds"][a][1])) for a in ("y", "theta")})
+        for c in document["cells"]
+    )
+    return Partition(domain, cells, tuple(int(s) for s in part["shape"]))
+
+
+def cell_precision(
+    document: dict[str, Any],
+    states: np.ndarray,
+    zstar: np.ndarray,
+    z: np.ndarray,
+    flags: np.ndarray | None = None,
+) -> list[dict[str, Any]]:
+    """Per cell (in the document's order): {"value", "n", "inside"}.
+
+    Args:
+        states: (n, 3) [x, y, theta]; zstar, z: (n, 2); flags: (n,) perception flags.
+    """
+    states = np.asarray(states, float).reshape(-1, 3)
+    zstar = np.asarray(zstar, float).reshape(-1, 2)
+    z = np.asarray(z, float).reshape(-1, 2)
+    ok = np.ones(states.shape[0], bool) if flags is None else (np.asarray(flags) == 0)
+    if np.any(ok & ~np.all(np.isfinite(z), axis=1)):
+        raise ExplorerError(
+            "test samples without percepts (d, psi are NaN): run `explorer perceive` first"
+        )
+    where = partition_of(document).locate(states[:, 1], states[:, 2])
+    out = []
+    for k, cell in enumerate(document["cells"]):
+        mask = where == k
+        n = int(mask.sum())
+        if n == 0:
+            out.append({"value": None, "n": 0, "inside": 0})
+            continue
+        inside = inside_ball(cell, document["norm"], zstar[mask], z[mask],
+                             document.get("percept_domain")) & ok[mask]
+        hits = int(inside.sum())
+        out.append({"value": hits / n, "n": n, "inside": hits})
+    return out
+
+
+def add_precision(
+    document: dict[str, Any],
+    name: str,
+    per_cell: list[dict[str, Any]],
+    meta: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write ``per_cell`` into ``cells[k].precision[name]`` and a summary into
+    ``precision[name]`` (overall share over all located test pairs); returns the summary."""
+    check_name(name)
+    if len(per_cell) != len(document["cells"]):
+        raise ValueError("one precision entry per cell is needed")
+    for cell, entry in zip(document["cells"], per_cell):
+        cell.setdefault("precision", {})[name] = dict(entry)
+    n = sum(e["n"] for e in per_cell)
+    inside = sum(e["inside"] for e in per_cell)
+    summary = {"value": (inside / n) if n else None, "n": int(n), **(meta or {})}
+    document.setdefault("precision", {})[name] = summary
+    return summary
+
+
+def precision_grid(document: dict[str, Any], name: str) -> list[float | None]:
+    """The per-cell precision values of ``name`` (None where unknown)."""
+    out = []
+    for cell in document["cells"]:
+        entry = cell.get("precision", {}).get(name)
+        out.append(None if entry is None else entry.get("value"))
+    return out
