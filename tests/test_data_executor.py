@@ -1,0 +1,46 @@
+"""The executor interface: local in-process, local pool, Dask."""
+
+from __future__ import annotations
+
+import operator
+import time
+
+import pytest
+
+from explorer.errors import ExplorerError
+from explorer.executor import DaskExecutor, LocalExecutor, get_executor
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_local_map_keeps_order(jobs):
+    items = list(range(-6, 7))
+    with get_executor(jobs) as ex:
+        assert isinstance(ex, LocalExecutor) and ex.jobs == jobs
+        assert list(ex.map(abs, items)) == [abs(i) for i in items]
+        done = dict(ex.as_completed(operator.neg, items))
+        assert done == {k: -i for k, i in enumerate(items)}
+
+
+def test_local_errors_propagate():
+    with get_executor(2) as ex:
+        with pytest.raises(TypeError):
+            list(ex.map(abs, [1, "x", 3]))
+    with pytest.raises(ExplorerError):
+        LocalExecutor(0)
+
+
+def test_unreachable_scheduler_is_a_quick_clear_error():
+    start = time.monotonic()
+    with pytest.raises(ExplorerError, match="cannot reach the Dask scheduler"):
+        get_executor(scheduler="tcp://127.0.0.1:9")
+    assert time.monotonic() - start < 30
+
+
+def test_dask_executor_with_an_in_process_cluster():
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None
+    ) as client:
+        with DaskExecutor(client) as ex:
+            assert list(ex.map(abs, [-3, 2, -1])) == [3, 2, 1]
+            assert sorted(ex.as_completed(abs, [-3, 2])) == [(0, 3), (1, 2)]
