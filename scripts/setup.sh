@@ -21,7 +21,7 @@ TOOLS="$(realpath -m "${EXPLORER_TOOLS:-$PROJECT/.tools}")"
 
 # Apt packages the project needs on both releases; add to this list (one place) when a part
 # needs more. main() adds the release-specific ones (Python 3.11 on 12, CBMC on 13).
-APT_PACKAGES=(libamplsolver-dev cmake make g++ gcc)
+APT_PACKAGES=(libamplsolver-dev cmake make g++ gcc chromium)
 APT_PACKAGES_BOOKWORM=(python3 python3-venv)  # Debian 12's python3 is 3.11
 APT_PACKAGES_TRIXIE=(cbmc kissat)             # Debian 13 has no python3.11 package to add
 

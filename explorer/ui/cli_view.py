@@ -1,0 +1,135 @@
+"""``explorer view abstraction.json``: the 3D viewer without Jupyter, on 127.0.0.1.
+
+Opens the abstraction, loads the test sets it records (``explorer precision`` writes their
+paths into the document) or those given with ``--test NAME=DIR``, starts the viser viewer
+on the loopback interface and prints its URL. Pick cells in the viewer's panel (a dropdown
+and previous/next buttons); the panel shows the cell's numbers, and the scene its samples,
+a camera frustum with a re-rendered image and closed-loop trajectories.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from explorer.errors import ExplorerError
+
+
+def _parse_test(text: str) -> tuple[str, Path]:
+    name, sep, path = text.partition("=")
+    if not sep or not name.strip() or not path.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=DIR, got {text!r}")
+    return name.strip(), Path(path.strip())
+
+
+def _parse_cell(text: str) -> tuple[int, int]:
+    try:
+        i, j = (int(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected I,J (e.g. 3,4), got {text!r}") from None
+    return i, j
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("abstraction", type=Path, help="abstraction.json")
+    parser.add_argument(
+        "--test",
+        type=_parse_test,
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="a test set (samples folder or CSV); repeatable; default the "
+        "test sets the abstraction records",
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=8080,
+        help="port to ask for (the next free one is taken if busy)",
+    )
+    parser.add_argument(
+        "--cell",
+        type=_parse_cell,
+        default=None,
+        metavar="I,J",
+        help="cell shown first (default: the lowest precision)",
+    )
+    parser.add_argument(
+        "--images",
+        choices=("scene", "schematic", "none"),
+        default="scene",
+        help="camera images: PyBullet re-renders, schematic drawings, or none",
+    )
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="OUT.html",
+        help="also write a self-contained HTML report",
+    )
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="stop after this many seconds (default: run until Ctrl-C)",
+    )
+
+
+def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images: str = "scene"):
+    """The CellExplorer ``explorer view`` serves (also used by tests)."""
+    from explorer.ui.images import default_images
+    from explorer.ui.model import Abstraction, recorded_samples
+    from explorer.ui.panel import CellExplorer
+
+    abstraction = Abstraction.load(abstraction_path)
+    train, recorded = recorded_samples(abstraction)
+    test_sets = {name: path for name, path in tests} if tests else recorded
+    if images == "none":
+        source = False
+    else:
+        source = default_images(abstraction.system, prefer=images)
+    return CellExplorer(
+        abstraction, test_sets, train=train, images=source, trajectory_mode="background"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    from explorer.ui.viewer3d import Viewer3D
+
+    explorer = build_explorer(args.abstraction, args.test, args.images)
+    if not explorer.test_sets:
+        print(
+            "explorer view: no test samples found (pass --test NAME=DIR); showing the "
+            "abstraction's numbers only"
+        )
+    viewer = Viewer3D(explorer.system, explorer=explorer, port=args.port)
+    try:
+        start = args.cell
+        if start is None:
+            from explorer.ui.report_html import pick_cells
+
+            start = pick_cells(explorer, 1)[0]
+        try:
+            explorer.on_cell(*start)
+        except ExplorerError as error:
+            raise ExplorerError(f"--cell {start[0]},{start[1]}: {error}") from None
+        if args.report is not None:
+            from explorer.ui.report_html import write_report
+
+            out = write_report(explorer, args.report, viewer=viewer)
+            explorer.on_cell(*start)
+            print(f"explorer view: wrote {out}", flush=True)
+        print(
+            f"explorer view: {explorer.system.name} {explorer.abstraction.partition_name} "
+            f"{explorer.abstraction.invariant}, test sets "
+            f"{', '.join(explorer.test_set_names) or 'none'}",
+            flush=True,
+        )
+        print(f"explorer view: serving the 3D viewer at {viewer.url} (Ctrl-C to stop)", flush=True)
+        deadline = None if args.seconds is None else time.monotonic() + args.seconds
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic())))
+    finally:
+        viewer.close()
+    return 0

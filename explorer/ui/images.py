@@ -1,0 +1,630 @@
+"""Camera images of samples, re-rendered from their records, with the percept drawn on them.
+
+A sample's record (state, env, seed) is enough to re-render its image exactly
+(``explorer.scene.render_sample``). On top of it the explorer draws what the perception
+said: the lane boundaries (GEM) or the row centre (AgBot) as they would lie if the vehicle
+were where the percept puts it, ``y = -d``, ``theta = -psi`` (the project's convention
+m*(x) = (-y, -theta)). Lines of the true pose are drawn thin for comparison.
+
+Two image sources share one small interface (``render(record) -> (H, W, 3) uint8``):
+
+* ``SceneImages``: the project's PyBullet scene (exact re-render).
+* ``SchematicImages``: a flat-shaded pinhole drawing of the same road or field in numpy and
+  OpenCV, for machines without the scene module, for synthetic data, and for speed.
+
+``default_images(system)`` picks the scene when it imports, otherwise the schematic.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+# Overlay colours (RGB).
+PERCEIVED = (255, 40, 200)  # magenta: what the perception saw
+DETECTED = (255, 140, 0)  # orange: the lane boundaries the lane pipeline fitted
+TRUE_POSE = (40, 220, 255)  # cyan: where the lines really are
+ROW_CENTRE = (255, 230, 0)
+
+
+class ImageSource(Protocol):
+    """Something that re-renders a sample's camera image from its record."""
+
+    name: str
+
+    def render(self, record: Mapping[str, Any]) -> np.ndarray:  # (H, W, 3) uint8
+        ...
+
+    def camera(self, record: Mapping[str, Any]) -> Any:  # has .project, .position, .R, .spec
+        ...
+
+
+# --------------------------------------------------------------------------- cameras
+@dataclass(frozen=True)
+class _FallbackSpec:
+    width: int
+    height: int
+    hfov_deg: float
+    mount_height: float
+    forward: float = 0.0
+    lateral: float = 0.0
+    pitch_deg: float = 0.0
+    near: float = 0.05
+    far: float = 200.0
+
+    @property
+    def fx(self) -> float:
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
+
+
+# REFERENCE.md section 2: the GEM's front camera (90 deg, 1.30 m ahead, 1.78 m up) and the
+# CropFollow camera (60 deg, about 0.25 m up); sizes as the perception's input.
+_FALLBACK = {
+    "gem": {
+        "width": 512,
+        "height": 256,
+        "hfov_deg": 90.0,
+        "mount_height": 1.78,
+        "forward": 1.30,
+        "pitch_deg": 0.0,
+    },
+    "agbot": {
+        "width": 320,
+        "height": 240,
+        "hfov_deg": 60.0,
+        "mount_height": 0.25,
+        "forward": 0.2,
+        "pitch_deg": 15.0,
+    },
+}
+
+
+def camera_spec(system: str) -> Any:
+    """The system's camera specification: the scene's, else REFERENCE.md's numbers."""
+    try:
+        from explorer.scene import load_spec
+
+        return load_spec(system).camera
+    except Exception:  # noqa: BLE001 - scene module absent or incomplete: use the fallback
+        values = _FALLBACK.get(system, _FALLBACK["gem"])
+    try:
+        from explorer.scene._camera import CameraSpec
+
+        return CameraSpec(**values)
+    except Exception:  # noqa: BLE001
+        return _FallbackSpec(**values)
+
+
+class PosedCamera:
+    """A pinhole camera at a vehicle state: ``p_cam = R p_world + t`` (OpenCV frame)."""
+
+    def __init__(self, spec: Any, state: npt.ArrayLike) -> None:
+        x, y, theta = (float(v) for v in np.asarray(state, dtype=float).reshape(3))
+        c, s = math.cos(theta), math.sin(theta)
+        self.spec = spec
+        self.position = np.array(
+            [
+                x + spec.forward * c - getattr(spec, "lateral", 0.0) * s,
+                y + spec.forward * s + getattr(spec, "lateral", 0.0) * c,
+                spec.mount_height,
+            ]
+        )
+        pitch = math.radians(spec.pitch_deg)
+        forward = np.array([math.cos(pitch) * c, math.cos(pitch) * s, -math.sin(pitch)])
+        right = np.array([s, -c, 0.0])
+        down = np.cross(forward, right)
+        self.R = np.stack([right, down, forward])
+        self.t = -self.R @ self.position
+        f = spec.fx
+        self.K = np.array([[f, 0, spec.width / 2.0], [0, f, spec.height / 2.0], [0, 0, 1.0]])
+
+    @property
+    def width(self) -> int:
+        return int(self.spec.width)
+
+    @property
+    def height(self) -> int:
+        return int(self.spec.height)
+
+    def project(self, points_world: npt.ArrayLike) -> np.ndarray:
+        pc = np.asarray(points_world, dtype=float).reshape(-1, 3) @ self.R.T + self.t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uvw = pc @ self.K.T
+            uv = uvw[:, :2] / uvw[:, 2:3]
+        uv[pc[:, 2] <= 1e-6] = np.nan
+        return uv
+
+
+def posed_camera(spec: Any, state: npt.ArrayLike) -> Any:
+    """The scene's ``Camera`` when the spec provides ``at``, else ``PosedCamera``."""
+    if hasattr(spec, "at"):
+        try:
+            return spec.at(state)
+        except Exception:  # noqa: BLE001 - a spec without the scene's Camera: ours
+            return PosedCamera(spec, state)
+    return PosedCamera(spec, state)
+
+
+def camera_wxyz(camera: Any) -> np.ndarray:
+    """Quaternion (w, x, y, z) of the camera-to-world rotation (OpenCV camera axes)."""
+    return rotation_to_wxyz(np.asarray(camera.R).T)
+
+
+def rotation_to_wxyz(m: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z)."""
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = math.sqrt(trace + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+# --------------------------------------------------------------------------- world lines
+def _env_values(env: str | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for pair in str(env or "").split(","):
+        name, sep, value = pair.partition("=")
+        if sep:
+            out[name.strip()] = value.strip()
+    return out
+
+
+@functools.lru_cache(maxsize=256)
+def world_lines(system: str, env: str | None = None) -> tuple[tuple[float, str], ...]:
+    """Lines along x on the ground as ``(y, kind)``: lane markings or crop rows.
+
+    kinds: ``"edge"``, ``"dashed"``, ``"centre"`` (road markings), ``"row"`` (crop rows).
+    From the scene's geometry when the scene module is there (no rendering needed).
+    """
+    try:
+        from explorer.scene import load_scene
+
+        scene = load_scene(system)
+        if env is None:
+            env = scene.space.labels()[0] if hasattr(scene.space, "labels") else None
+        geometry = scene.geometry(env) if env else None
+    except Exception:  # noqa: BLE001 - the scene module is optional for the UI
+        geometry = None
+    if geometry is not None and geometry.get("type") == "road":
+        return tuple(
+            zip((float(v) for v in geometry["lane_boundaries"]), geometry["marking_kinds"])
+        )
+    if geometry is not None and geometry.get("type") == "field":
+        return tuple((float(v), "row") for v in geometry["rows"])
+    if system == "agbot":
+        spacing = 0.76
+        return tuple((k * spacing + spacing / 2.0, "row") for k in range(-3, 3))
+    lanes = 2
+    road = _env_values(env).get("road", "2lane")
+    digits = "".join(ch for ch in road if ch.isdigit())
+    if digits:
+        lanes = max(1, int(digits))
+    half = 2.0
+    # Ego lane centred; other lanes to its left (the way a right-hand road extends).
+    ys = [-half + k * 2 * half for k in range(lanes + 1)]
+    kinds = ["edge"] + ["dashed"] * (lanes - 1) + ["edge"]
+    if lanes >= 4:
+        kinds[lanes // 2] = "centre"
+    return tuple(zip(ys, kinds))
+
+
+def _clip_ahead(
+    camera: Any, y: float, x0: float, x1: float, near: float = 0.3
+) -> tuple[float, float] | None:
+    """The part [a, b] of the ground segment (x0..x1, y) at least ``near`` m ahead."""
+    forward = np.asarray(camera.R)[2]
+    position = np.asarray(camera.position)
+    # depth(x) = (x - px) f0 + (y - py) f1 - pz f2, linear in x
+    base = (y - position[1]) * forward[1] - position[2] * forward[2] - position[0] * forward[0]
+    slope = forward[0]
+    d0, d1 = base + slope * x0, base + slope * x1
+    if d0 < near and d1 < near:
+        return None
+    if abs(slope) > 1e-12:
+        x_near = (near - base) / slope
+        if d0 < near:
+            x0 = x_near
+        elif d1 < near:
+            x1 = x_near
+    return (x0, x1) if x1 > x0 else None
+
+
+def _draw_ground_line(
+    image: np.ndarray,
+    camera: Any,
+    state: np.ndarray,
+    y: float,
+    color: Sequence[int],
+    thickness: int,
+    ahead: float = 80.0,
+) -> None:
+    import cv2
+
+    x = float(state[0])
+    span = _clip_ahead(camera, y, x - 20.0, x + ahead)
+    if span is None:
+        return
+    uv = camera.project(np.array([[span[0], y, 0.0], [span[1], y, 0.0]]))
+    if not np.isfinite(uv).all():
+        return
+    uv = np.clip(uv, -16 * image.shape[1], 16 * image.shape[1])
+    pts = np.round(uv * 8).astype(np.int32)  # 3 fractional bits
+    cv2.line(
+        image,
+        tuple(pts[0]),
+        tuple(pts[1]),
+        tuple(int(c) for c in color),
+        thickness,
+        lineType=cv2.LINE_AA,
+        shift=3,
+    )
+
+
+def draw_percept(
+    image: np.ndarray,
+    system: str,
+    spec: Any,
+    record: Mapping[str, Any],
+    *,
+    lines: Sequence[tuple[float, str]] | None = None,
+    show_truth: bool = True,
+    label: bool = True,
+) -> np.ndarray:
+    """A copy of ``image`` with the perceived (and true) lines drawn on it.
+
+    The perceived pose is (x, -d, -psi); for GEM the ego lane's two boundaries are drawn,
+    for AgBot the row centre line and the two rows beside it.
+    """
+    import cv2
+
+    out = np.ascontiguousarray(image[..., :3], dtype=np.uint8).copy()
+    h, w = out.shape[:2]
+    if (w, h) != (int(spec.width), int(spec.height)) and hasattr(spec, "resized"):
+        spec = spec.resized(w, h)
+    x = float(record.get("x", 0.0))
+    true_state = np.array([x, float(record["y"]), float(record["theta"])])
+    if system == "agbot":
+        drawn = [(0.0, "centre")] + [(s * 0.38, "row") for s in (-1, 1)]
+    else:
+        all_lines = lines if lines is not None else world_lines(system, record.get("env"))
+        ys = sorted(y for y, _ in all_lines)
+        left = min((y for y in ys if y > 0), default=2.0)
+        right = max((y for y in ys if y < 0), default=-2.0)
+        drawn = [(right, "edge"), (left, "edge")]
+    scale = max(1, round(w / 256))
+    if show_truth:
+        cam = posed_camera(spec, true_state)
+        for y, _ in drawn:
+            _draw_ground_line(out, cam, true_state, y, TRUE_POSE, scale)
+    d, psi = record.get("d"), record.get("psi")
+    if d is not None and psi is not None and np.isfinite(d) and np.isfinite(psi):
+        perceived = np.array([x, -float(d), -float(psi)])
+        cam = posed_camera(spec, perceived)
+        for y, kind in drawn:
+            color = ROW_CENTRE if kind == "centre" else PERCEIVED
+            _draw_ground_line(out, cam, perceived, y, color, 2 * scale)
+    if label:
+        text = _label(record)
+        font = 0.33 * w / 320.0
+        cv2.rectangle(out, (0, 0), (w, int(16 * w / 320.0)), (0, 0, 0), -1)
+        cv2.putText(
+            out,
+            text,
+            (3, int(11 * w / 320.0)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+    return out
+
+
+def _label(record: Mapping[str, Any]) -> str:
+    parts = []
+    d, psi = record.get("d"), record.get("psi")
+    if d is not None and np.isfinite(d):
+        parts.append(f"d={d:+.2f} psi={math.degrees(psi):+.1f}deg")
+    else:
+        parts.append("no percept")
+    dt, pt = record.get("d_true"), record.get("psi_true")
+    if dt is not None and np.isfinite(dt):
+        parts.append(f"(true {dt:+.2f}, {math.degrees(pt):+.1f})")
+    return " ".join(parts)
+
+
+# --------------------------------------------------------------------------- sources
+class SchematicImages:
+    """Flat-shaded pinhole drawings of the road or field (numpy + OpenCV, about 1 ms each).
+
+    Args:
+        system: ``"gem"`` or ``"agbot"``.
+        size: (width, height) of the images; default the system camera's size.
+    """
+
+    name = "schematic"
+
+    def __init__(self, system: str, size: tuple[int, int] | None = None) -> None:
+        self.system = system
+        spec = camera_spec(system)
+        if size is not None:
+            spec = (
+                spec.resized(*size)
+                if hasattr(spec, "resized")
+                else _FallbackSpec(**{**spec.__dict__, "width": size[0], "height": size[1]})
+            )
+        self.spec = spec
+
+    def camera(self, record: Mapping[str, Any]) -> Any:
+        return posed_camera(self.spec, _state(record))
+
+    def render(self, record: Mapping[str, Any]) -> np.ndarray:
+        import cv2
+
+        spec = self.spec
+        w, h = int(spec.width), int(spec.height)
+        state = _state(record)
+        camera = self.camera(record)
+        env = _env_values(record.get("env"))
+        dawn = env.get("light", "day") != "day"
+        sky = (150, 170, 200) if dawn else (170, 205, 240)
+        ground = (70, 110, 50) if self.system == "gem" else (120, 90, 60)
+        image = np.empty((h, w, 3), dtype=np.uint8)
+        image[:] = sky
+        # Ground: everything below the horizon of level ground.
+        far = camera.project(
+            np.array(
+                [[state[0] + 1e4 * math.cos(state[2]), state[1] + 1e4 * math.sin(state[2]), 0.0]]
+            )
+        )
+        horizon = float(far[0, 1]) if np.isfinite(far).all() else h / 2.0
+        top = int(np.clip(math.floor(horizon), 0, h))
+        image[top:] = ground
+        x = state[0]
+        lines = world_lines(self.system, record.get("env"))
+        if self.system == "gem":
+            ys = [y for y, _ in lines]
+            self._fill_strip(image, camera, x, min(ys) - 0.5, max(ys) + 0.5, (85, 85, 90))
+            for y, kind in lines:
+                color = (235, 200, 40) if kind == "centre" else (240, 240, 240)
+                self._fill_strip(image, camera, x, y - 0.1, y + 0.1, color, dashed=kind == "dashed")
+        else:
+            stage = env.get("field", "small")
+            height = {"baby": 0.06, "small": 0.15, "adult": 0.5, "early": 0.1, "late": 0.3}.get(
+                stage, 0.15
+            )
+            green = (60, 150, 50) if stage not in ("early", "late") else (90, 160, 60)
+            for y, _ in lines:
+                self._fill_strip(
+                    image, camera, x, y - 0.06 - height / 4, y + 0.06 + height / 4, green
+                )
+        if dawn:
+            image = (image.astype(np.float32) * 0.75).astype(np.uint8)
+        cv2.putText(
+            image,
+            "schematic",
+            (w - 64, h - 6),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.3,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+        return image
+
+    @staticmethod
+    def _fill_strip(
+        image: np.ndarray,
+        camera: Any,
+        x: float,
+        y0: float,
+        y1: float,
+        color: Sequence[int],
+        dashed: bool = False,
+        ahead: float = 80.0,
+    ) -> None:
+        import cv2
+
+        if dashed:
+            starts = np.arange(math.floor(x / 6.0) * 6.0, x + ahead, 6.0)
+            spans = [(s, s + 3.0) for s in starts]
+        else:
+            spans = [(x - 20.0, x + ahead)]
+        polygons = []
+        for a, b in spans:
+            # Straight ground edges stay straight in the image: clip each edge to the part
+            # in front of the camera and draw the quadrilateral.
+            near_edge = _clip_ahead(camera, y0, a, b)
+            far_edge = _clip_ahead(camera, y1, a, b)
+            if near_edge is None or far_edge is None:
+                continue
+            quad = np.array(
+                [
+                    [near_edge[0], y0, 0.0],
+                    [near_edge[1], y0, 0.0],
+                    [far_edge[1], y1, 0.0],
+                    [far_edge[0], y1, 0.0],
+                ]
+            )
+            uv = camera.project(quad)
+            if not np.isfinite(uv).all():
+                continue
+            uv = np.clip(uv, -16 * image.shape[1], 16 * image.shape[1])
+            polygons.append(np.round(uv * 8).astype(np.int32))
+        if polygons:
+            cv2.fillPoly(
+                image, polygons, tuple(int(c) for c in color), lineType=cv2.LINE_AA, shift=3
+            )
+
+
+class SceneImages:
+    """Exact re-renders through ``explorer.scene.render_sample`` (PyBullet).
+
+    Args:
+        system: ``"gem"`` or ``"agbot"``.
+        image_size: (width, height) to render at; default the scene camera's size. A
+            smaller size is the same scene and pose, re-rendered faster (thumbnails).
+    """
+
+    name = "scene"
+
+    def __init__(self, system: str, image_size: tuple[int, int] | None = None) -> None:
+        from explorer.scene import load_scene, render_sample
+
+        self.system = system
+        self._render_sample = render_sample
+        self._scene = load_scene(system)
+        self.image_size = tuple(image_size) if image_size else None
+        spec = self._scene.camera_spec()
+        self.spec = spec.resized(*self.image_size) if self.image_size else spec
+
+    def camera(self, record: Mapping[str, Any]) -> Any:
+        return self.spec.at(self._scene.render_state(_state(record)))
+
+    def render(self, record: Mapping[str, Any]) -> np.ndarray:
+        image = self._render_sample(self.system, record, image_size=self.image_size)
+        image = np.asarray(image)
+        if image.ndim == 3 and image.shape[2] == 4:
+            image = image[..., :3]
+        return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+# Thumbnail widths for the panel: what renders fast enough for a click (the AgBot's fields
+# hold many plants, so its renders cost more per pixel).
+THUMBNAIL_WIDTH = {"gem": 256, "agbot": 160}
+
+
+def thumbnail_size(system: str, width: int | None = None) -> tuple[int, int] | None:
+    """A render size at most ``width`` pixels wide with the camera's aspect (None: as is)."""
+    width = width or THUMBNAIL_WIDTH.get(system, 256)
+    spec = camera_spec(system)
+    if spec.width <= width:
+        return None
+    return width, max(8, round(spec.height * width / spec.width))
+
+
+def draw_lane_fit(
+    image: np.ndarray,
+    spec: Any,
+    fit: Any,
+    *,
+    x_range: tuple[float, float] = (3.0, 22.0),
+    color: Sequence[int] = DETECTED,
+) -> np.ndarray:
+    """A copy of ``image`` with a lane fit's boundary lines drawn on it.
+
+    ``fit`` is an ``explorer.perception.LaneFit``: ``left``/``right`` are ``(a, c)`` of the
+    lines ``y = a x + c`` in the vehicle frame (x forward from the state's reference point,
+    y to the left), as the lane pipeline fitted them in the bird's-eye view.
+    """
+    import cv2
+
+    out = np.ascontiguousarray(image[..., :3], dtype=np.uint8).copy()
+    h, w = out.shape[:2]
+    if (w, h) != (int(spec.width), int(spec.height)) and hasattr(spec, "resized"):
+        spec = spec.resized(w, h)
+    camera = posed_camera(spec, (0.0, 0.0, 0.0))  # the vehicle frame is the world frame
+    xs = np.linspace(*x_range, 24)
+    for line in (getattr(fit, "left", None), getattr(fit, "right", None)):
+        if line is None:
+            continue
+        a, c = (float(v) for v in line)
+        uv = camera.project(np.column_stack([xs, a * xs + c, np.zeros_like(xs)]))
+        uv = uv[np.isfinite(uv).all(axis=1)]
+        if len(uv) >= 2:
+            pts = np.round(np.clip(uv, -4 * w, 4 * w) * 8).astype(np.int32).reshape(-1, 1, 2)
+            cv2.polylines(
+                out,
+                [pts],
+                False,
+                tuple(int(v) for v in color),
+                max(1, round(w / 200)),
+                lineType=cv2.LINE_AA,
+                shift=3,
+            )
+    return out
+
+
+class DetectedLinesImages:
+    """Images with the lane pipeline's own detections drawn on (GEM's LanePipeline).
+
+    Renders at the camera's size (what the CNN takes), runs
+    ``pipeline.perceive_detailed`` and draws the fitted boundaries (orange) over the
+    percept lines; the result is scaled to ``image_size``. Slower than ``SceneImages``
+    by one CNN pass per image.
+    """
+
+    name = "scene+detections"
+
+    def __init__(
+        self, system: str, pipeline: Any, image_size: tuple[int, int] | None = None
+    ) -> None:
+        self.system = system
+        self.pipeline = pipeline
+        self.full = SceneImages(system, None)
+        self.image_size = tuple(image_size) if image_size else None
+        spec = self.full.spec
+        self.spec = spec.resized(*self.image_size) if self.image_size else spec
+        self.last_fit: Any = None
+
+    def camera(self, record: Mapping[str, Any]) -> Any:
+        return self.spec.at(self.full._scene.render_state(_state(record)))
+
+    def render(self, record: Mapping[str, Any]) -> np.ndarray:
+        import cv2
+
+        image = self.full.render(record)
+        _, _, fits, _ = self.pipeline.perceive_detailed(image[None])
+        self.last_fit = fits[0]
+        image = draw_lane_fit(image, self.full.spec, fits[0])
+        if self.image_size:
+            image = cv2.resize(image, self.image_size, interpolation=cv2.INTER_AREA)
+        return image
+
+
+def default_images(
+    system: str, prefer: str = "scene", image_size: tuple[int, int] | str | None = "thumbnail"
+) -> ImageSource:
+    """The scene renderer when it works here, otherwise the schematic drawing.
+
+    ``image_size``: ``"thumbnail"`` (``THUMBNAIL_WIDTH``, for quick clicks), None (the
+    camera's own size) or (width, height).
+    """
+    size = thumbnail_size(system) if image_size == "thumbnail" else image_size
+    if prefer == "scene":
+        try:
+            return SceneImages(system, size)
+        except Exception:  # noqa: BLE001 - the scene module is optional for the UI
+            return SchematicImages(system, size)
+    return SchematicImages(system, size)
+
+
+def _state(record: Mapping[str, Any]) -> np.ndarray:
+    return np.array([float(record.get("x", 0.0)), float(record["y"]), float(record["theta"])])
+
+
+def annotated_image(source: ImageSource, system: str, record: Mapping[str, Any]) -> np.ndarray:
+    """``source``'s image of ``record`` with the percept drawn on it."""
+    image = source.render(record)
+    spec = getattr(source, "spec", None) or camera_spec(system)
+    return draw_percept(image, system, spec, record)

@@ -1,0 +1,717 @@
+"""The cell explorer: state plus ``on_cell(i, j)``, which gathers everything about a cell.
+
+``CellExplorer`` holds an abstraction, its test sets (and optionally the training samples),
+an image source and a perception for closed-loop runs. ``on_cell(i, j)`` returns a
+``CellView``: plain data that the widgets, the 3D viewer and the HTML report draw, and
+that tests inspect directly. Views listening with ``subscribe`` are told of every click.
+
+    >>> from explorer.ui import CellExplorer
+    >>> explorer = CellExplorer("abstraction.json", test_sets={"two_lane": "data/test2"})
+    >>> view = explorer.on_cell(3, 4)
+    >>> view.precision["two_lane"].value, view.radius, view.cbmc
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from explorer.errors import ExplorerError
+from explorer.systems import System, get_system
+from explorer.ui import trajectories as traj
+from explorer.ui.images import ImageSource, annotated_image, default_images
+from explorer.ui.model import Abstraction, CellRecord, SampleTable, as_sample_table, percept_norm
+
+
+@dataclass
+class CellSamples:
+    """One test set's samples in a cell.
+
+    Attributes:
+        rows: row numbers in the test set's table.
+        truth: (n, 2) ground truths z*; percept: (n, 2) perceived z (NaN where perception
+            failed); centre: (n, 2) ball centres A z* + b; distance: (n,) ||z - centre||.
+        inside: (n,) whether z lies in the safe ball (failed percepts are outside).
+    """
+
+    name: str
+    rows: np.ndarray
+    truth: np.ndarray
+    percept: np.ndarray
+    centre: np.ndarray
+    distance: np.ndarray
+    inside: np.ndarray
+    failed: int
+    stored: dict[str, Any] | None  # the abstraction's own precision entry {value, n}
+
+    @property
+    def n(self) -> int:
+        return int(self.rows.size)
+
+    @property
+    def value(self) -> float | None:
+        """Fraction of samples inside the ball (None without samples)."""
+        return float(self.inside.mean()) if self.rows.size else None
+
+
+@dataclass
+class CellImage:
+    """A re-rendered camera image with the percept drawn on it."""
+
+    test_set: str
+    row: int
+    record: dict[str, Any]
+    image: np.ndarray  # (H, W, 3) uint8
+    inside: bool
+    distance: float
+    camera: Any = None  # posed camera (position, R, spec) for the 3D frustum
+
+
+@dataclass
+class CellView:
+    """Everything the panel shows about one cell (plain data)."""
+
+    system: str
+    index: tuple[int, ...]
+    position: int
+    cell: CellRecord
+    invariant: str
+    norm: str
+    order: float
+    precision: dict[str, CellSamples]
+    train_count: int | None
+    images: list[CellImage]
+    trajectories: dict[str, traj.Trajectories]
+    selected_image: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    trajectories_ready: bool = True  # False until background trajectories arrive
+
+    # ------------------------------------------------------------------ convenience
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return self.cell.bounds
+
+    @property
+    def A(self) -> np.ndarray:
+        return self.cell.A
+
+    @property
+    def b(self) -> np.ndarray:
+        return self.cell.b
+
+    @property
+    def radius(self) -> float | None:
+        return self.cell.radius
+
+    @property
+    def radius_estimate(self) -> float | None:
+        return self.cell.radius_estimate
+
+    @property
+    def cbmc(self) -> dict[str, Any] | None:
+        return self.cell.cbmc
+
+    @property
+    def certified(self) -> bool:
+        """Whether the radius carries a rigorous certificate."""
+        cert = self.cell.certificate
+        if isinstance(cert, Mapping):
+            if "rigorous" in cert:
+                return bool(cert["rigorous"])
+            status = str(cert.get("status", cert.get("result", ""))).lower()
+            return status in ("proven", "certified", "proved", "ok", "valid")
+        return bool(cert) and self.radius is not None
+
+    @property
+    def title(self) -> str:
+        return f"Cell {tuple(self.index)}"
+
+    def summary(self) -> list[tuple[str, str]]:
+        """(label, value) rows of the cell's numbers, formatted for people."""
+        b = self.bounds
+        rows = [
+            ("cell", f"{tuple(self.index)}"),
+            ("y", f"[{b['y'][0]:+.3f}, {b['y'][1]:+.3f}] m"),
+            (
+                "theta",
+                (f"[{math.degrees(b['theta'][0]):+.2f}, {math.degrees(b['theta'][1]):+.2f}] deg"),
+            ),
+            ("A", _matrix(self.A)),
+            ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
+            ("invariant / norm", f"{self.invariant} / {self.norm}"),
+            (
+                "radius (certified)",
+                _radius_text(self.radius) + ("" if self.certified else "  (not rigorous)"),
+            ),
+            ("radius estimate", _radius_text(self.radius_estimate)),
+        ]
+        diagnostics = self.cell.diagnostics()
+        for key, label in DIAGNOSTICS.items():
+            if diagnostics.get(key) is not None:
+                rows.append((label, _value_text(diagnostics[key])))
+        cert = self.cell.certificate
+        if isinstance(cert, Mapping):
+            parts = [str(cert.get("status", cert.get("method", "")))]
+            if cert.get("lower_bound") is not None:
+                parts.append(
+                    f"r* in [{_value_text(cert['lower_bound'])}, "
+                    f"{_value_text(cert.get('upper_bound'))}]"
+                )
+            if cert.get("boxes") is not None:
+                parts.append(f"{cert['boxes']} boxes")
+            rows.append(("certificate", ", ".join(p for p in parts if p)))
+        if isinstance(self.cell.branches, Mapping):
+            for name, branch in self.cell.branches.items():
+                if isinstance(branch, Mapping) and "radius" in branch:
+                    rows.append(
+                        (
+                            f"branch {name}",
+                            f"{branch.get('status', '')}, radius "
+                            + _radius_text(branch.get("radius")),
+                        )
+                    )
+        if self.train_count is not None and self.train_count != diagnostics.get("n_train"):
+            rows.append(("training samples in the cell", str(self.train_count)))
+        cbmc = self.cbmc or {}
+        result = cbmc.get("result", "not run")
+        seconds = cbmc.get("seconds")
+        rows.append(("CBMC", f"{result}" + (f" in {seconds:.1f} s" if seconds else "")))
+        if cbmc.get("counterexample"):
+            rows.append(("counterexample", _value_text(cbmc["counterexample"])))
+        for name, s in self.precision.items():
+            stored = s.stored or {}
+            value = s.value
+            text = "no samples" if value is None else f"{100 * value:.1f} % of {s.n}"
+            if s.failed:
+                text += f" ({s.failed} perception failures)"
+            if stored.get("value") is not None:
+                text += f"; abstraction.json: {100 * float(stored['value']):.1f} %"
+            rows.append((f"precision {name}", text))
+        for mode, t in self.trajectories.items():
+            rows.append(
+                (
+                    f"trajectories {mode}",
+                    f"{int(t.unsafe.sum())} of {len(t.unsafe)} reach the unsafe set",
+                )
+            )
+        if not self.trajectories_ready:
+            rows.append(("trajectories", "computing..."))
+        return rows
+
+    def html_table(self, title: bool = True) -> str:
+        """The summary as a small HTML table (escaped)."""
+        import html
+
+        body = "".join(
+            f"<tr><th style='text-align:left;padding-right:1em'>{html.escape(k)}</th>"
+            f"<td style='font-family:monospace'>{html.escape(v)}</td></tr>"
+            for k, v in self.summary()
+        )
+        return (
+            f"<div class='explorer-cell' data-cell='{'_'.join(map(str, self.index))}'>"
+            + (f"<b>{html.escape(self.title)}</b>" if title else "")
+            + f"<table>{body}</table></div>"
+        )
+
+    def markdown(self) -> str:
+        lines = [f"**{self.title}**", "", "| | |", "|---|---|"]
+        lines += [f"| {k} | `{v}` |" for k, v in self.summary()]
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able numbers of the view (no images)."""
+        return {
+            "system": self.system,
+            "index": list(self.index),
+            "bounds": {k: list(v) for k, v in self.bounds.items()},
+            "A": self.A.tolist(),
+            "b": self.b.tolist(),
+            "radius": _json_radius(self.radius),
+            "radius_estimate": _json_radius(self.radius_estimate),
+            "certified": self.certified,
+            "cbmc": self.cbmc,
+            "precision": {
+                n: {"value": s.value, "n": s.n, "failed": s.failed}
+                for n, s in self.precision.items()
+            },
+            "trajectories": {
+                m: {"n": len(t.unsafe), "unsafe": int(t.unsafe.sum())}
+                for m, t in self.trajectories.items()
+            },
+        }
+
+
+# Regression diagnostics shown in the panel (all keys stay in ``CellRecord.raw``).
+DIAGNOSTICS = {
+    "n_train": "training pairs (regression)",
+    "r2": "R^2 (d, psi)",
+    "residual_std": "residual std (d, psi)",
+    "train_coverage": "training pairs in the ball",
+    "reason": "note",
+}
+
+
+def _matrix(a: np.ndarray) -> str:
+    return "[" + "; ".join(" ".join(f"{v:+.3f}" for v in row) for row in a) + "]"
+
+
+def _radius_text(r: float | None) -> str:
+    if r is None:
+        return "none (no safe ball)"
+    if math.isinf(r):
+        return "inf (every percept is safe)"
+    return f"{r:.4g}"
+
+
+def _json_radius(r: float | None) -> float | str | None:
+    if r is None:
+        return None
+    return "inf" if math.isinf(r) else float(r)
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_value_text(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k}: {_value_text(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+Listener = Callable[[CellView], None]
+
+
+class CellExplorer:
+    """State of an exploration and the click logic.
+
+    Args:
+        abstraction: path to ``abstraction.json``, its parsed document or an Abstraction.
+        test_sets: name -> samples (a samples folder, a CSV file, a table or a mapping of
+            columns); precision is shown per name. A single table with a ``split`` column
+            may be given as ``samples`` instead.
+        train: the training samples (for counts).
+        system: the system; default the abstraction's.
+        images: where camera images come from (default: the PyBullet scene if it works,
+            else the schematic drawing); ``False`` for no images.
+        perceive: perception in the loop, ``states (N, 3) -> percepts (N, 2)``, for the
+            ``cnn`` trajectories; None leaves them out.
+        perceive_label: what the ``cnn`` trajectories are called in legends.
+        cnn_on_click: run the ``cnn`` trajectories on every click (rendering + CNN per
+            step is slow: by default they run on request, ``add_cnn_trajectories``).
+        trajectory_mode: ``"sync"`` (``on_cell`` returns with the trajectories),
+            ``"background"`` (the views are told first, the trajectories follow from a
+            thread: ``subscribe_trajectories``, ``wait_trajectories``) or ``"off"``.
+        n_images: images re-rendered per click.
+        n_trajectories: initial states per trajectory kind.
+        horizon_s: simulated seconds per trajectory.
+    """
+
+    def __init__(
+        self,
+        abstraction: Any,
+        test_sets: Mapping[str, Any] | None = None,
+        *,
+        samples: Any = None,
+        train: Any = None,
+        system: System | str | None = None,
+        images: ImageSource | bool | None = None,
+        perceive: Callable[[np.ndarray], np.ndarray] | None = None,
+        perceive_label: str = "CNN in the loop",
+        cnn_on_click: bool = False,
+        trajectory_mode: str = "sync",
+        n_images: int = 4,
+        n_trajectories: int = 3,
+        horizon_s: float = 8.0,
+        seed: int = 0,
+    ) -> None:
+        self.abstraction = Abstraction.load(abstraction)
+        if system is None:
+            system = self.abstraction.system
+        self.system = get_system(system) if isinstance(system, str) else system
+        sets: dict[str, SampleTable] = {}
+        if samples is not None:
+            table = as_sample_table(samples)
+            if "split" in table:
+                for name in sorted(set(table["split"].tolist())):
+                    if name != "train":
+                        sets[name] = table.where("split", name)
+                if train is None and (table["split"] == "train").any():
+                    train = table.where("split", "train")
+            else:
+                sets["test"] = table
+        for name, source in (test_sets or {}).items():
+            sets[str(name)] = as_sample_table(source)
+        self.test_sets = sets
+        self.train = as_sample_table(train) if train is not None else None
+        if images is None or images is True:
+            self.images: ImageSource | None = default_images(self.system.name)
+        elif images is False:
+            self.images = None
+        else:
+            self.images = images
+        self.perceive = perceive
+        self.perceive_label = perceive_label
+        self.cnn_on_click = bool(cnn_on_click)
+        if trajectory_mode not in ("sync", "background", "off"):
+            raise ExplorerError(
+                f"trajectory_mode must be sync, background or off, not {trajectory_mode!r}"
+            )
+        self.trajectory_mode = trajectory_mode
+        self.n_images = int(n_images)
+        self.n_trajectories = int(n_trajectories)
+        self.steps = traj.default_steps(self.system, horizon_s)
+        self.seed = seed
+        names = list(self.test_sets) or self.abstraction.test_set_names()
+        self.test_set: str | None = names[0] if names else None
+        self.current: CellView | None = None
+        self._listeners: list[Listener] = []
+        self._lock = threading.RLock()  # clicks arrive from Jupyter and from viser's thread
+        self._trajectory_listeners: list[Listener] = []
+        self._generation = 0
+        self._thread: threading.Thread | None = None
+        self._image_cache: dict[tuple[str, int], tuple[np.ndarray, Any]] = {}
+        self._fallback_images: ImageSource | None = None
+        self.image_errors: list[str] = []
+        # Cell membership of every test sample, once (positions into abstraction.cells).
+        self._members: dict[str, list[np.ndarray]] = {}
+        for name, table in self.test_sets.items():
+            self._members[name] = self._group(table)
+        self._train_members = self._group(self.train) if self.train is not None else None
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.abstraction.shape
+
+    @property
+    def test_set_names(self) -> list[str]:
+        return list(self.test_sets) or self.abstraction.test_set_names()
+
+    def _group(self, table: SampleTable) -> list[np.ndarray]:
+        where = self.abstraction.locate(table["y"], table["theta"])
+        order = np.argsort(where, kind="stable")
+        counts = np.bincount(where[where >= 0], minlength=len(self.abstraction.cells))
+        start = int((where < 0).sum())
+        groups = []
+        for count in counts:
+            groups.append(order[start : start + count])
+            start += count
+        return groups
+
+    def subscribe(self, listener: Listener) -> Listener:
+        """Call ``listener(view)`` after every ``on_cell``; returns it (for unsubscribe)."""
+        self._listeners.append(listener)
+        return listener
+
+    def unsubscribe(self, listener: Listener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+        if listener in self._trajectory_listeners:
+            self._trajectory_listeners.remove(listener)
+
+    def subscribe_trajectories(self, listener: Listener) -> Listener:
+        """Call ``listener(view)`` whenever a view's trajectories change (background runs,
+        ``add_cnn_trajectories``)."""
+        self._trajectory_listeners.append(listener)
+        return listener
+
+    def wait_trajectories(self, timeout: float | None = 60.0) -> CellView | None:
+        """Wait for the current cell's background trajectories; returns the current view."""
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+        return self.current
+
+    # ------------------------------------------------------------------ numbers per cell
+    def cell_samples(self, name: str, position: int) -> CellSamples:
+        """The test set ``name``'s samples in the cell at ``position`` with the ball test."""
+        table = self.test_sets[name]
+        cell = self.abstraction.cells[position]
+        rows = self._members[name][position]
+        truth = table.truths(rows)
+        percept = table.percepts(rows)
+        centre = truth @ cell.A.T + cell.b
+        distance = percept_norm(percept - centre, self.abstraction.order)
+        failed = ~np.isfinite(percept).all(axis=1)
+        if "flag" in table:
+            failed |= table["flag"][rows] != 0
+        inside = _inside_ball(self.abstraction, cell, truth, percept, distance) & ~failed
+        return CellSamples(
+            name,
+            rows,
+            truth,
+            percept,
+            centre,
+            distance,
+            inside,
+            int(failed.sum()),
+            cell.precision.get(name),
+        )
+
+    def precision_by_cell(self, name: str | None = None) -> dict[tuple[int, ...], float]:
+        """Precision of every cell (refined ones too) by index; NaN without samples."""
+        name = name or self.test_set
+        out = {}
+        for position, cell in enumerate(self.abstraction.cells):
+            if name in self.test_sets:
+                value = self.cell_samples(name, position).value
+            else:
+                entry = cell.precision.get(name or "") or {}
+                value = entry.get("value") if isinstance(entry, Mapping) else None
+            out[cell.index] = np.nan if value is None else float(value)
+        return out
+
+    def precision_grid(self, name: str | None = None) -> np.ndarray:
+        """Precision per cell of a test set (shape of the grid; NaN without samples).
+
+        From the samples when the explorer has them, else from ``abstraction.json``.
+        """
+        name = name or self.test_set
+        if name not in self.test_sets:
+            return self.abstraction.grid("precision", name)
+        grid = np.full(self.shape, np.nan)
+        for position, cell in enumerate(self.abstraction.cells):
+            if len(cell.index) == 2:
+                value = self.cell_samples(name, position).value
+                grid[cell.index] = np.nan if value is None else value
+        return grid
+
+    # ------------------------------------------------------------------ the click
+    def on_cell(self, i: int, j: int, *more: int, test_set: str | None = None) -> CellView:
+        """Everything about cell (i, j) (a refined cell: its longer index, e.g. 3, 4, 1, 0);
+        tells the subscribed views."""
+        with self._lock:
+            return self._on_cell((i, j, *more), test_set)
+
+    def _on_cell(self, index: tuple[int, ...], test_set: str | None) -> CellView:
+        started = time.perf_counter()
+        timings: dict[str, float] = {}
+        if test_set is not None:
+            if test_set not in self.test_set_names:
+                raise ExplorerError(f"unknown test set {test_set!r}; have {self.test_set_names}")
+            self.test_set = test_set
+        position = self.abstraction.position(tuple(int(k) for k in index))
+        cell = self.abstraction.cells[position]
+        precision = {name: self.cell_samples(name, position) for name in self.test_sets}
+        for name, entry in cell.precision.items():  # test sets known only from the JSON
+            if name not in precision:
+                precision[name] = CellSamples(
+                    name,
+                    np.zeros(0, int),
+                    *(np.zeros((0, 2)),) * 3,
+                    np.zeros(0),
+                    np.zeros(0, bool),
+                    0,
+                    entry,
+                )
+        train_count = (
+            int(self._train_members[position].size)
+            if self._train_members is not None
+            else cell.n_train
+        )
+        timings["numbers"] = _ms(started)
+
+        t0 = time.perf_counter()
+        images = self._images(precision.get(self.test_set)) if self.images else []
+        timings["images"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        trajectories = self.trajectories(position) if self.trajectory_mode == "sync" else {}
+        timings["trajectories"] = _ms(t0)
+
+        view = CellView(
+            system=self.system.name,
+            index=cell.index,
+            position=position,
+            cell=cell,
+            invariant=self.abstraction.invariant,
+            norm=self.abstraction.norm,
+            order=self.abstraction.order,
+            precision=precision,
+            train_count=train_count,
+            images=images,
+            trajectories=trajectories,
+            timings_ms=timings,
+            trajectories_ready=self.trajectory_mode != "background",
+        )
+        timings["on_cell"] = _ms(started)
+        self.current = view
+        self._generation += 1
+        for listener in list(self._listeners):
+            t0 = time.perf_counter()
+            listener(view)
+            timings[f"listener:{getattr(listener, '__qualname__', 'view')}"] = _ms(t0)
+        timings["total"] = _ms(started)
+        if self.trajectory_mode == "background":
+            self._thread = threading.Thread(
+                target=self._background,
+                args=(view, self._generation),
+                daemon=True,
+                name="explorer-trajectories",
+            )
+            self._thread.start()
+        return view
+
+    def _background(self, view: CellView, generation: int) -> None:
+        started = time.perf_counter()
+        try:
+            result = self.trajectories(view.position)
+        except Exception as error:  # noqa: BLE001 - a thread must not die silently
+            view.timings_ms["trajectories_error"] = 0.0
+            print(f"explorer: trajectories of cell {view.index} failed: {error}")
+            return
+        with self._lock:
+            if generation != self._generation:  # another click came: drop stale results
+                return
+            view.trajectories.update(result)
+            view.trajectories_ready = True
+            view.timings_ms["trajectories"] = _ms(started)
+            self._tell_trajectories(view)
+
+    def _tell_trajectories(self, view: CellView) -> None:
+        for listener in list(self._trajectory_listeners):
+            try:
+                listener(view)
+            except Exception as error:  # noqa: BLE001
+                print(f"explorer: a trajectory view failed: {error}")
+
+    def select_image(self, k: int) -> CellView:
+        """Make image ``k`` of the current cell the selected one (the 3D frustum's)."""
+        if self.current is None:
+            raise ExplorerError("no cell selected yet: call on_cell(i, j) first")
+        if not 0 <= k < max(1, len(self.current.images)):
+            raise ExplorerError(f"image {k} out of range 0..{len(self.current.images) - 1}")
+        with self._lock:
+            self.current.selected_image = k
+            for listener in list(self._listeners):
+                listener(self.current)
+            return self.current
+
+    def add_cnn_trajectories(self) -> CellView:
+        """Run the perception in the loop from the current cell and show it."""
+        if self.perceive is None:
+            raise ExplorerError("no perception in the loop: pass perceive= to CellExplorer")
+        if self.current is None:
+            raise ExplorerError("no cell selected yet: call on_cell(i, j) first")
+        with self._lock:
+            view = self.current
+            view.trajectories.update(self.trajectories(view.position, ["cnn"]))
+            self._tell_trajectories(view)
+            return view
+
+    def on_point(self, y: float, theta: float) -> CellView | None:
+        """The cell holding state (y, theta), as a click on the heatmap there would."""
+        position = int(self.abstraction.locate(np.array([y]), np.array([theta]))[0])
+        if position < 0:
+            return None
+        return self.on_cell(*self.abstraction.cells[position].index)
+
+    # ------------------------------------------------------------------ parts
+    def _images(self, samples: CellSamples | None) -> list[CellImage]:
+        if samples is None or samples.n == 0 or self.n_images <= 0:
+            return []
+        table = self.test_sets[samples.name]
+        order = np.argsort(np.where(np.isfinite(samples.distance), samples.distance, np.inf))
+        picks = np.unique(
+            np.round(np.linspace(0, order.size - 1, min(self.n_images, order.size))).astype(int)
+        )
+        out = []
+        for p in picks[::-1]:  # worst first: the panel explains failures
+            k = int(order[p])
+            row = int(samples.rows[k])
+            record = table.record(row)
+            key = (samples.name, row)
+            cached = self._image_cache.get(key)
+            if cached is None:
+                cached = self._render(record)
+                if len(self._image_cache) > 512:
+                    self._image_cache.clear()
+                self._image_cache[key] = cached
+            out.append(
+                CellImage(
+                    samples.name,
+                    row,
+                    record,
+                    cached[0],
+                    bool(samples.inside[k]),
+                    float(samples.distance[k]),
+                    cached[1],
+                )
+            )
+        return out
+
+    def _render(self, record: dict[str, Any]) -> tuple[np.ndarray, Any]:
+        """(annotated image, posed camera); the schematic drawing when the source fails
+        (e.g. an imported sample whose environment label the scene does not know)."""
+        try:
+            return (
+                annotated_image(self.images, self.system.name, record),
+                self.images.camera(record),
+            )
+        except Exception as error:  # noqa: BLE001 - one bad record must not break a click
+            if self._fallback_images is None:
+                from explorer.ui.images import SchematicImages
+
+                spec = getattr(self.images, "spec", None)
+                size = (int(spec.width), int(spec.height)) if spec is not None else None
+                self._fallback_images = SchematicImages(self.system.name, size)
+            self.image_errors.append(f"{record.get('env')}: {error}")
+            source = self._fallback_images
+            return annotated_image(source, self.system.name, record), source.camera(record)
+
+    def clear_image_cache(self) -> None:
+        self._image_cache.clear()
+
+    def trajectories(
+        self, position: int, modes: Sequence[str] | None = None
+    ) -> dict[str, traj.Trajectories]:
+        """Closed-loop runs from states of the cell (perfect, cnn, worst_case)."""
+        if modes is None:
+            modes = [
+                m
+                for m in traj.MODES
+                if m != "cnn" or (self.perceive is not None and self.cnn_on_click)
+            ]
+        x_start = float(self.system.initial_set.get("x", (0.0, 0.0))[0])
+        x0 = traj.initial_states(
+            self.abstraction, position, self.n_trajectories, x=x_start, seed=self.seed
+        )
+        return traj.closed_loop(
+            self.system, self.abstraction, x0, self.steps, tuple(modes), self.perceive
+        )
+
+
+def _inside_ball(
+    abstraction: Abstraction,
+    cell: CellRecord,
+    truth: np.ndarray,
+    percept: np.ndarray,
+    distance: np.ndarray,
+) -> np.ndarray:
+    """The precision test, as ``explorer.abstraction`` defines it when that is installed."""
+    try:
+        from explorer.abstraction.engine import inside_ball
+    except ImportError:
+        inside_ball = None
+    if inside_ball is not None and cell.raw.get("A") is not None:
+        return inside_ball(
+            cell.raw, abstraction.norm, truth, percept, abstraction.data.get("percept_domain")
+        )
+    r = cell.radius
+    finite = np.isfinite(percept).all(axis=1)
+    if r is None or r <= 0:
+        return np.zeros(len(percept), dtype=bool)
+    if math.isinf(r):
+        return finite
+    return finite & (distance <= r)
+
+
+def _ms(since: float) -> float:
+    return 1000.0 * (time.perf_counter() - since)

@@ -1,0 +1,206 @@
+"""The percept scatter of a cell, like the paper's Figure 7.
+
+Two panels over the percept plane z = (d, psi):
+
+* **percepts**: the cell's ground truths z* (blue), the perceived values z (orange inside
+  the safe ball, red crosses outside), the safe ball around the cell's central ground truth
+  (purple), and, dashed, the region the ball's centre A z* + b sweeps over the cell.
+* **residuals**: z - (A z* + b) for every sample with the ball of radius r at the origin.
+  A sample is inside exactly when its residual lies in this ball, so this panel is the
+  precision measure itself.
+
+``PerceptScatter`` keeps its artists and updates them on each click (no figure rebuild).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from explorer.ui.model import unit_sphere
+
+TRUTH = "#1f77b4"
+INSIDE = "#2ca02c"
+OUTSIDE = "#d62728"
+BALL = "#7b3fb5"
+LEGEND_HTML = (
+    f"<small><span style='color:{TRUTH}'>&#9679;</span> ground truth z* &nbsp; "
+    f"<span style='color:{INSIDE}'>&#9679;</span> perceived, in the ball &nbsp; "
+    f"<span style='color:{OUTSIDE}'>&#10005;</span> perceived, outside &nbsp; "
+    f"<span style='color:{BALL}'>&#9711;</span> safe ball at the cell centre &nbsp; "
+    f"<span style='color:{BALL}'>- - -</span> centres A z* + b over the cell</small>"
+)
+
+
+def ball_outline(
+    centre: np.ndarray, radius: float | None, order: float, count: int = 129
+) -> np.ndarray:
+    """Points (count, 2) on the ball's boundary (empty for no ball, large for inf)."""
+    if radius is None:
+        return np.zeros((0, 2))
+    r = radius if math.isfinite(radius) else 1e3
+    u = unit_sphere(order, count - 1)
+    pts = np.asarray(centre)[None, :] + r * u
+    return np.vstack([pts, pts[:1]])
+
+
+class PerceptScatter:
+    """Figure-7 scatter for one test set of a cell; call ``update(view)`` per click.
+
+    Args:
+        figure: a matplotlib Figure to draw into (default a new one, made inside
+            ``plt.ioff()`` with the current backend, so ipympl gives an interactive canvas).
+        test_set: which test set to show; default the explorer's current one.
+    """
+
+    def __init__(
+        self,
+        figure: Any = None,
+        *,
+        test_set: str | None = None,
+        figsize: tuple[float, float] = (8.0, 3.4),
+        dpi: float = 80,
+        legend: bool = True,
+    ) -> None:
+        if figure is None:
+            import matplotlib.pyplot as plt
+
+            with plt.ioff():
+                figure = plt.figure(figsize=figsize, dpi=dpi, layout="constrained")
+        self.figure = figure
+        self.test_set = test_set
+        self.ax_percept, self.ax_residual = figure.subplots(1, 2)
+        from matplotlib.ticker import MaxNLocator
+
+        for ax in (self.ax_percept, self.ax_residual):
+            ax.set_xlabel("d (m)")
+            ax.set_ylabel("psi (rad)")
+            ax.grid(alpha=0.25)
+            # Few ticks: text is most of the drawing time, and a click redraws it.
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.yaxis.set_major_locator(MaxNLocator(4))
+        ax = self.ax_percept
+        empty = np.zeros((0, 2))
+        self._truth = ax.scatter(*empty.T, s=10, c=TRUTH, label="ground truth z*", zorder=2)
+        self._inside = ax.scatter(*empty.T, s=12, c=INSIDE, label="perceived, in ball", zorder=3)
+        self._outside = ax.scatter(
+            *empty.T, s=16, c=OUTSIDE, marker="x", label="perceived, outside", zorder=3
+        )
+        (self._ball,) = ax.plot([], [], color=BALL, lw=2, label="safe ball (cell centre)")
+        (self._sweep,) = ax.plot(
+            [], [], color=BALL, lw=1, ls="--", alpha=0.7, label="centres A z*+b"
+        )
+        if legend:  # the live panel shows LEGEND_HTML instead: a legend costs a third of a draw
+            figure.legend(
+                handles=[self._truth, self._inside, self._outside, self._ball, self._sweep],
+                loc="outside lower center",
+                ncols=5,
+                fontsize=7,
+                frameon=False,
+            )
+        ax = self.ax_residual
+        ax.axhline(0, color="0.6", lw=0.8)
+        ax.axvline(0, color="0.6", lw=0.8)
+        self._r_inside = ax.scatter(*empty.T, s=12, c=INSIDE, zorder=3)
+        self._r_outside = ax.scatter(*empty.T, s=16, c=OUTSIDE, marker="x", zorder=3)
+        (self._r_ball,) = ax.plot([], [], color=BALL, lw=2)
+        self.ax_percept.set_title("percepts", fontsize=9)
+        self.ax_residual.set_title("z - (A z* + b)", fontsize=9)
+        self._layout_frozen = False
+
+    def update(self, view: Any, test_set: str | None = None) -> None:
+        """Show ``view``'s samples of ``test_set`` (or the first test set with samples)."""
+        if not self._layout_frozen:
+            # Lay out once, then keep the positions: the constrained layout costs as much as
+            # the drawing itself on every click.
+            self.figure.draw_without_rendering()  # (never canvas.draw(): see heatmap_widget)
+            self.figure.set_layout_engine("none")
+            self._layout_frozen = True
+        name = test_set or self.test_set
+        if name not in view.precision:
+            name = next((n for n, s in view.precision.items() if s.n), None)
+        samples = view.precision.get(name) if name else None
+        cell = view.cell
+        order = view.order
+        if samples is None or samples.n == 0:
+            truth = percept = residual = np.zeros((0, 2))
+            inside = np.zeros(0, bool)
+        else:
+            truth, percept = samples.truth, samples.percept
+            residual = percept - samples.centre
+            inside = samples.inside
+        ok = np.isfinite(percept).all(axis=1) if len(percept) else np.zeros(0, bool)
+        self._truth.set_offsets(truth)
+        self._inside.set_offsets(percept[inside & ok])
+        self._outside.set_offsets(percept[~inside & ok])
+        self._r_inside.set_offsets(residual[inside & ok])
+        self._r_outside.set_offsets(residual[~inside & ok])
+        # The ball at the cell's central ground truth and the sweep of centres.
+        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+        corners = -np.array([[ylo, tlo], [yhi, tlo], [yhi, thi], [ylo, thi], [ylo, tlo]])
+        centre_truth = -np.array([0.5 * (ylo + yhi), 0.5 * (tlo + thi)])
+        centre = cell.A @ centre_truth + cell.b
+        self._ball.set_data(*ball_outline(centre, cell.radius, order).T)
+        self._sweep.set_data(*(corners @ cell.A.T + cell.b).T)
+        self._r_ball.set_data(*ball_outline(np.zeros(2), cell.radius, order).T)
+        # Limits: everything finite that is drawn, with a margin.
+        r = cell.radius if cell.radius is not None and math.isfinite(cell.radius) else 0.0
+        pts = [
+            truth,
+            percept[ok],
+            corners @ cell.A.T + cell.b,
+            centre[None, :] + r,
+            centre[None, :] - r,
+        ]
+        _fit(self.ax_percept, np.vstack([p for p in pts if len(p)]), equal=True)
+        _fit(
+            self.ax_residual,
+            np.vstack([residual[ok], [[r, r], [-r, -r]], [[0.0, 0.0]]]),
+            symmetric=True,
+            equal=True,
+        )
+        value = samples.value if samples is not None else None
+        text = "no samples" if value is None else f"{100 * value:.0f} % inside ({samples.n})"
+        self.ax_residual.set_title(f"z - (A z* + b): {name}, {text}", fontsize=9)
+        radius = (
+            "none"
+            if cell.radius is None
+            else ("inf" if math.isinf(cell.radius) else f"{cell.radius:.3g}")
+        )
+        self.ax_percept.set_title(f"cell {tuple(view.index)}: percepts, r = {radius}", fontsize=9)
+        self.figure.canvas.draw_idle()
+
+
+def _fit(ax: Any, points: np.ndarray, symmetric: bool = False, equal: bool = False) -> None:
+    """Limits holding ``points``; ``equal``: one data unit is as long on both axes (the l2
+    ball is drawn round), by widening the shorter range for the axes' shape."""
+    points = points[np.isfinite(points).all(axis=1)]
+    if not len(points):
+        return
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    if symmetric:
+        m = np.maximum(np.abs(lo), np.abs(hi))
+        lo, hi = -m, m
+    if equal:
+        box = ax.get_position()
+        fig_w, fig_h = ax.figure.get_size_inches()
+        shape = (box.height * fig_h) / max(box.width * fig_w, 1e-9)  # height / width
+        span = np.maximum(hi - lo, 1e-6)
+        mid = 0.5 * (lo + hi)
+        if span[1] < span[0] * shape:
+            span[1] = span[0] * shape
+        else:
+            span[0] = span[1] / shape
+        lo, hi = mid - span / 2, mid + span / 2
+    pad = np.maximum(0.08 * (hi - lo), 1e-3)
+    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
+
+
+def plot_percept_scatter(view: Any, test_set: str | None = None, figure: Any = None) -> Any:
+    """A new figure with ``view``'s percept scatter (for reports and static notebooks)."""
+    scatter = PerceptScatter(figure, test_set=test_set)
+    scatter.update(view, test_set)
+    return scatter.figure

@@ -1,0 +1,529 @@
+"""The 3D view of a cell with viser: the road or field, the cell's samples as vehicle poses,
+a camera frustum showing a selected image, closed-loop trajectories and the unsafe region.
+
+World frame as ``explorer.scene``: x along the road (row), y to the left, z up, metres.
+The scene is simple geometry (ground strips, markings, crop rows as stalks), not the
+PyBullet meshes: it is for seeing where things are.
+
+    >>> viewer = Viewer3D("gem", explorer=explorer)     # serves on 127.0.0.1
+    >>> print(viewer.url)                              # the port viser actually took
+    >>> viewer.show(explorer.on_cell(3, 4))
+    >>> viewer.close()
+
+The server binds the loopback interface only. viser silently moves to the next free port
+when the requested one is busy; ``url`` and ``port`` report the one it took.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import threading
+from collections.abc import Iterator
+from typing import Any, Self
+
+import numpy as np
+
+from explorer.errors import ExplorerError
+from explorer.systems import System, get_system
+from explorer.ui.images import camera_wxyz, world_lines
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+COLOURS = {
+    "perfect": (31, 119, 180),
+    "cnn": (255, 127, 14),
+    "worst_case": (123, 63, 181),
+    "unsafe": (214, 39, 40),
+    "inside": (44, 160, 44),
+    "outside": (214, 39, 40),
+}
+LABELS = {
+    "perfect": "perfect perception",
+    "cnn": "CNN in the loop",
+    "worst_case": "abstraction worst case",
+}
+
+
+@contextlib.contextmanager
+def _quiet(enabled: bool) -> Iterator[None]:
+    """Silence viser's banner (printed with rich, which in Jupyter displays, not prints)."""
+    if not enabled:
+        yield
+        return
+    try:
+        import rich
+
+        console = rich.get_console()
+    except ImportError:  # pragma: no cover - viser depends on rich
+        console = None
+    quiet = console.quiet if console is not None else False
+    if console is not None:
+        console.quiet = True
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        if console is not None:
+            console.quiet = quiet
+
+
+def _box_mesh(length: float, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (8, 3) and faces (12, 3) of a box centred at the origin."""
+    hx, hy, hz = length / 2, width / 2, height / 2
+    v = np.array(
+        [[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+        dtype=np.float32,
+    )
+    f = np.array(
+        [
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ],
+        dtype=np.uint32,
+    )
+    return v, f
+
+
+def _cylinder_mesh(radius: float, height: float, sides: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    ring = np.column_stack([radius * np.cos(a), radius * np.sin(a)])
+    v = np.vstack(
+        [
+            np.column_stack([ring, np.zeros(sides)]),
+            np.column_stack([ring, np.full(sides, height)]),
+            [[0, 0, height]],
+        ]
+    ).astype(np.float32)
+    faces = []
+    for k in range(sides):
+        n = (k + 1) % sides
+        faces += [[k, n, sides + k], [n, sides + n, sides + k], [sides + k, sides + n, 2 * sides]]
+    return v, np.array(faces, dtype=np.uint32)
+
+
+def _yaw_wxyz(theta: np.ndarray) -> np.ndarray:
+    theta = np.asarray(theta, dtype=float)
+    return np.column_stack(
+        [np.cos(theta / 2), np.zeros_like(theta), np.zeros_like(theta), np.sin(theta / 2)]
+    ).astype(np.float32)
+
+
+def _segments(path: np.ndarray, z: float) -> np.ndarray:
+    """(T, 3) states -> (T-1, 2, 3) line segments on the ground at height z."""
+    pts = np.column_stack([path[:, 0], path[:, 1], np.full(len(path), z)])
+    return np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+
+
+class Viewer3D:
+    """A viser server showing one cell at a time.
+
+    Args:
+        system: the system (or its name).
+        explorer: a ``CellExplorer``; gives the GUI a cell picker and follows its clicks.
+        port: port to ask for (viser takes the next free one if busy).
+        host: loopback address to bind; anything else is refused.
+        env: the environment whose road or field is drawn (default the scene's base).
+    """
+
+    def __init__(
+        self,
+        system: System | str,
+        *,
+        explorer: Any = None,
+        port: int = 8080,
+        host: str = "127.0.0.1",
+        env: str | None = None,
+        verbose: bool = False,
+        follow: bool = True,
+    ) -> None:
+        import viser
+
+        if host not in LOOPBACK:
+            raise ExplorerError(f"the viewer binds the loopback interface only, not {host!r}")
+        self.system = get_system(system) if isinstance(system, str) else system
+        self.explorer = explorer
+        with _quiet(not verbose):  # viser prints a banner; callers print the URL themselves
+            self.server = viser.ViserServer(
+                host=host, port=int(port), verbose=verbose, label=f"explorer: {self.system.name}"
+            )
+        self.port = int(self.server.get_port())
+        self.host = host
+        self.env = env
+        self.view: Any = None
+        self._lock = threading.RLock()
+        self._closed = False
+        self._layers: dict[str, Any] = {}
+        self._build_scene()
+        self._build_gui()
+        self._listener = None
+        if explorer is not None and follow:
+            self._listener = explorer.subscribe(self.show)
+            explorer.subscribe_trajectories(self.show_trajectories)
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host == "localhost" else self.host
+        return f"http://{host}:{self.port}/"
+
+    # ------------------------------------------------------------------ static scene
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        s = self.system
+        x0, x1 = -10.0, max(s.x_range[1], 30.0) + 20.0
+        length, mid = x1 - x0, 0.5 * (x0 + x1)
+        unsafe_y = next((b.limit for b in s.unsafe if b.variable == "y"), None)
+        if s.name == "agbot":
+            self._ground(mid, 0.0, length, 6.0, (120, 92, 62))
+            stalk_v, stalk_f = _cylinder_mesh(0.03, 0.6)
+            xs = np.arange(x0, x1, 0.30)
+            rows = [y for y, _ in world_lines(s.name, self.env)]
+            pos = np.array([[x, y, 0.0] for y in rows for x in xs], dtype=np.float32)
+            wxyz = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(pos), 1))
+            scene.add_batched_meshes_simple(
+                "/world/stalks",
+                stalk_v,
+                stalk_f,
+                wxyz,
+                pos,
+                batched_colors=(60, 150, 50),
+                lod="off",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self._camera_home = ((-2.0, -2.2, 2.6), (4.0, 0.0, 0.0))
+            unsafe_width = 0.35
+        else:
+            lines = world_lines(s.name, self.env)
+            ys = [y for y, _ in lines]
+            lo, hi = min(ys) - 1.0, max(ys) + 1.0
+            self._ground(mid, 0.0, length, max(60.0, 3 * (hi - lo)), (86, 125, 70))
+            self._ground(mid, 0.5 * (lo + hi), length, hi - lo, (80, 80, 84), z=0.005)
+            for k, (y, kind) in enumerate(lines):
+                colour = (235, 200, 40) if kind == "centre" else (240, 240, 240)
+                if kind == "dashed":
+                    centres = np.arange(x0, x1, 6.0) + 1.5
+                    pos = np.column_stack(
+                        [centres, np.full_like(centres, y), np.full_like(centres, 0.01)]
+                    ).astype(np.float32)
+                    v, f = _box_mesh(3.0, 0.2, 0.01)
+                    wxyz = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(pos), 1))
+                    scene.add_batched_meshes_simple(
+                        f"/world/marking_{k}",
+                        v,
+                        f,
+                        wxyz,
+                        pos,
+                        batched_colors=colour,
+                        lod="off",
+                        cast_shadow=False,
+                        receive_shadow=False,
+                    )
+                else:
+                    scene.add_box(
+                        f"/world/marking_{k}",
+                        color=colour,
+                        dimensions=(length, 0.2, 0.01),
+                        position=(mid, y, 0.01),
+                        cast_shadow=False,
+                        receive_shadow=False,
+                    )
+            self._camera_home = ((-7.0, -8.0, 9.0), (12.0, 0.0, 0.0))
+            unsafe_width = 4.0
+        if unsafe_y is not None:
+            for sign, name in ((1, "left"), (-1, "right")):
+                scene.add_box(
+                    f"/unsafe/{name}",
+                    color=COLOURS["unsafe"],
+                    dimensions=(length, unsafe_width, 0.04),
+                    opacity=0.35,
+                    position=(mid, sign * (unsafe_y + unsafe_width / 2), 0.03),
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            scene.add_label(
+                "/unsafe/label", f"unsafe |y| > {unsafe_y:g} m", position=(0.0, unsafe_y + 0.1, 0.2)
+            )
+        scene.add_frame(
+            "/world/origin",
+            axes_length=0.5 * (1.0 if s.name == "gem" else 0.3),
+            axes_radius=0.02 if s.name == "gem" else 0.008,
+        )
+        position, look_at = self._camera_home
+        self.server.initial_camera.position = position
+        self.server.initial_camera.look_at = look_at
+
+    def _ground(
+        self, x: float, y: float, length: float, width: float, colour: tuple, z: float = 0.0
+    ) -> None:
+        self.server.scene.add_box(
+            f"/world/ground_{len(self._layers)}_{y:.2f}_{z:.3f}",
+            color=colour,
+            dimensions=(length, width, 0.01),
+            position=(x, y, z - 0.005),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        self._md = gui.add_markdown("Pick a cell (heatmap in the notebook, or below).")
+        self._cell_dropdown = None
+        if self.explorer is not None:
+            cells = [",".join(str(k) for k in c.index) for c in self.explorer.abstraction.cells]
+            self._cell_dropdown = gui.add_dropdown("cell (i, j)", cells, initial_value=cells[0])
+            self._prev = gui.add_button("Previous cell")
+            self._next = gui.add_button("Next cell")
+
+            @self._cell_dropdown.on_update
+            def _(_event: Any) -> None:
+                value = self._cell_dropdown.value
+                index = tuple(int(k) for k in value.split(","))
+                if self.view is None or tuple(self.view.index) != index:
+                    self.explorer.on_cell(*index)
+
+            @self._prev.on_click
+            def _(_event: Any) -> None:
+                self._step_cell(-1)
+
+            @self._next.on_click
+            def _(_event: Any) -> None:
+                self._step_cell(+1)
+
+        self._sample = gui.add_slider("image", min=0, max=1, step=1, initial_value=0, disabled=True)
+
+        @self._sample.on_update
+        def _(_event: Any) -> None:
+            if self.view is not None and self.view.images and self.explorer is not None:
+                k = int(self._sample.value)
+                if k != self.view.selected_image and k < len(self.view.images):
+                    self.explorer.select_image(k)
+
+        self._toggles = {}
+        for key, label in (
+            ("poses", "sample poses"),
+            ("perfect", LABELS["perfect"]),
+            ("cnn", LABELS["cnn"]),
+            ("worst_case", LABELS["worst_case"]),
+        ):
+            box = gui.add_checkbox(label, True)
+            self._toggles[key] = box
+
+            @box.on_update
+            def _(_event: Any, key: str = key) -> None:
+                self._apply_visibility()
+
+        if self.explorer is not None and getattr(self.explorer, "perceive", None) is not None:
+            self._cnn_button = gui.add_button(
+                f"Run {getattr(self.explorer, 'perceive_label', LABELS['cnn'])}"
+            )
+
+            @self._cnn_button.on_click
+            def _(_event: Any) -> None:
+                if self.view is not None:
+                    self.explorer.add_cnn_trajectories()
+
+        self._image = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="selected image")
+
+    def _step_cell(self, delta: int) -> None:
+        cells = self.explorer.abstraction.cells
+        position = 0 if self.view is None else (self.view.position + delta) % len(cells)
+        index = cells[position].index
+        self.explorer.on_cell(*index)
+
+    def _apply_visibility(self) -> None:
+        for key, handle in self._layers.items():
+            toggle = self._toggles.get(key.split(":")[0])
+            if toggle is not None:
+                handle.visible = bool(toggle.value)
+
+    # ------------------------------------------------------------------ per cell
+    def show(self, view: Any) -> None:
+        """Draw ``view`` (a ``CellView``): poses, frustum, trajectories, the numbers."""
+        if self._closed:
+            return
+        with self._lock, self.server.atomic():
+            self.view = view
+            self._show_poses(view)
+            self._show_frustum(view)
+            self._show_trajectories(view)
+            if self._cell_dropdown is not None:
+                value = ",".join(str(k) for k in view.index)
+                if self._cell_dropdown.value != value:
+                    self._cell_dropdown.value = value
+            n = len(view.images)
+            self._sample.disabled = n <= 1
+            self._sample.max = max(1, n - 1)
+            if int(self._sample.value) != view.selected_image:
+                self._sample.value = view.selected_image
+
+    def show_trajectories(self, view: Any) -> None:
+        """Redraw only the trajectories (and the numbers) of ``view``."""
+        if self._closed or view is not self.view:
+            return
+        with self._lock, self.server.atomic():
+            self._show_trajectories(view)
+
+    def _show_trajectories(self, view: Any) -> None:
+        scene = self.server.scene
+        gem = self.system.name == "gem"
+        for mode in ("perfect", "cnn", "worst_case"):
+            key = f"{mode}:lines"
+            t = view.trajectories.get(mode)
+            if t is None:
+                if key in self._layers:
+                    self._layers.pop(key).remove()
+                continue
+            lift = 0.35 if gem else 0.08
+            segments = np.concatenate(
+                [_segments(p, lift + 0.01 * k) for k, p in enumerate(t.states)]
+            )
+            unsafe = self.system.is_unsafe(np.concatenate([p[1:] for p in t.states]))
+            colours = np.tile(np.array(COLOURS[mode], np.uint8), (len(segments), 2, 1))
+            colours[unsafe] = COLOURS["unsafe"]
+            self._layers[key] = scene.add_line_segments(
+                f"/cell/trajectories/{mode}", segments, colours, thickness=0.12 if gem else 0.02
+            )
+        self._md.content = self._markdown(view)
+        self._apply_visibility()
+
+    def _markdown(self, view: Any) -> str:
+        labels = dict(LABELS)
+        if self.explorer is not None:
+            labels["cnn"] = getattr(self.explorer, "perceive_label", LABELS["cnn"])
+        legend = " · ".join(
+            f"{labels[m]}: {len(t.unsafe)} runs, {int(t.unsafe.sum())} unsafe"
+            for m, t in view.trajectories.items()
+        )
+        if not getattr(view, "trajectories_ready", True):
+            legend = "trajectories: computing..."
+        return view.markdown() + "\n\n" + legend
+
+    def _show_poses(self, view: Any) -> None:
+        scene = self.server.scene
+        name = self.explorer.test_set if self.explorer is not None else None
+        samples = view.precision.get(name) if name else None
+        if samples is None:
+            samples = next((s for s in view.precision.values() if s.n), None)
+        table = (
+            self.explorer.test_sets.get(samples.name)
+            if samples is not None and self.explorer is not None
+            else None
+        )
+        if "poses" in self._layers:
+            self._layers.pop("poses").remove()
+        if samples is None or table is None or samples.n == 0:
+            return
+        states = table.states(samples.rows)
+        gem = self.system.name == "gem"
+        body = (2.6, 1.3, 0.25) if gem else (0.5, 0.3, 0.06)
+        back = (self.system.constants.get("L", 1.75) / 2.0) if gem else 0.0
+        v, f = _box_mesh(*body)
+        c, s = np.cos(states[:, 2]), np.sin(states[:, 2])
+        pos = np.column_stack(
+            [
+                states[:, 0] - back * c,
+                states[:, 1] - back * s,
+                np.full(len(states), body[2] / 2 + 0.02),
+            ]
+        ).astype(np.float32)
+        colours = np.where(
+            samples.inside[:, None], np.array(COLOURS["inside"]), np.array(COLOURS["outside"])
+        ).astype(np.uint8)
+        self._layers["poses"] = scene.add_batched_meshes_simple(
+            "/cell/poses",
+            v,
+            f,
+            _yaw_wxyz(states[:, 2]),
+            pos,
+            batched_colors=colours,
+            opacity=0.85,
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+
+    def _show_frustum(self, view: Any) -> None:
+        scene = self.server.scene
+        if "frustum" in self._layers:
+            self._layers.pop("frustum").remove()
+        if not view.images:
+            self._image.image = np.zeros((8, 16, 3), np.uint8)
+            return
+        item = view.images[min(view.selected_image, len(view.images) - 1)]
+        image = item.image
+        step = max(1, image.shape[1] // 256)
+        small = np.ascontiguousarray(image[::step, ::step])
+        self._image.image = small
+        camera = item.camera
+        if camera is None:
+            return
+        spec = camera.spec
+        vfov = 2.0 * math.atan((spec.height / 2.0) / spec.fx)
+        scale = 1.2 if self.system.name == "gem" else 0.25
+        self._layers["frustum"] = scene.add_camera_frustum(
+            "/cell/camera",
+            fov=vfov,
+            aspect=spec.width / spec.height,
+            scale=scale,
+            image=small,
+            format="jpeg",
+            jpeg_quality=80,
+            wxyz=camera_wxyz(camera),
+            position=tuple(float(v) for v in camera.position),
+            color=(230, 0, 126),
+            thickness=0.03 if self.system.name == "gem" else 0.006,
+        )
+
+    # ------------------------------------------------------------------ embedding
+    def iframe(self, height: int = 520, width: str = "100%") -> Any:
+        """An ipywidgets HTML holding an iframe to the live viewer (for notebooks)."""
+        import ipywidgets as widgets
+
+        return widgets.HTML(
+            f"<iframe src='{self.url}' style='width:{width};height:{height}px;border:0' "
+            f"title='explorer 3D view'></iframe>"
+        )
+
+    def as_html(self) -> str:
+        """A self-contained static page of the current scene (viser's export)."""
+        return self.server.scene.as_html()
+
+    def set_camera(
+        self, position: tuple[float, float, float], look_at: tuple[float, float, float]
+    ) -> None:
+        for client in self.server.get_clients().values():
+            client.camera.position = position
+            client.camera.look_at = look_at
+        self.server.initial_camera.position = position
+        self.server.initial_camera.look_at = look_at
+
+    def close(self) -> None:
+        """Stop the server and stop following the explorer."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._listener is not None and self.explorer is not None:
+            self.explorer.unsubscribe(self._listener)
+            self.explorer.unsubscribe(self.show_trajectories)
+        with _quiet(True):
+            self.server.stop()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

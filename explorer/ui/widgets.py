@@ -1,0 +1,254 @@
+"""The notebook layout: heatmap, the cell's numbers, images, percept scatter, 3D view.
+
+    %matplotlib widget
+    from explorer.ui import CellExplorer, ExplorerApp
+    app = ExplorerApp(CellExplorer("abstraction.json", test_sets=...), viewer=True)
+    app                      # displays; click a heatmap cell
+
+With ipympl the two figures are live canvases (a click on the heatmap calls
+``CellExplorer.on_cell``); with any other backend they are shown as images and
+``app.click(i, j)`` (or ``explorer.on_cell``) drives the panel. All widgets update from
+the ``CellView`` the explorer publishes, so the logic stays in ``CellExplorer``.
+"""
+
+from __future__ import annotations
+
+import html
+import time
+from typing import Any
+
+import numpy as np
+
+from explorer.ui.heatmap_widget import HeatmapFigure
+from explorer.ui.scatter import LEGEND_HTML, PerceptScatter
+
+
+def _encode(image: np.ndarray, fmt: str = "jpeg") -> bytes:
+    import cv2
+
+    ext = ".jpg" if fmt == "jpeg" else ".png"
+    params = [cv2.IMWRITE_JPEG_QUALITY, 88] if fmt == "jpeg" else []
+    ok, data = cv2.imencode(ext, np.ascontiguousarray(image[..., ::-1]), params)
+    if not ok:  # pragma: no cover - OpenCV always encodes uint8 RGB
+        raise RuntimeError("image encoding failed")
+    return data.tobytes()
+
+
+def _figure_png(figure: Any) -> bytes:
+    """PNG of what the figure's Agg canvas holds (drawn first only if stale)."""
+    canvas = figure.canvas
+    if figure.stale or not hasattr(canvas, "buffer_rgba"):
+        canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    return _encode(np.ascontiguousarray(rgba[..., :3]), "png")
+
+
+def is_widget_canvas(figure: Any) -> bool:
+    """Whether the figure's canvas is a live ipympl widget."""
+    try:
+        import ipywidgets
+
+        return isinstance(figure.canvas, ipywidgets.DOMWidget)
+    except ImportError:  # pragma: no cover
+        return False
+
+
+class _FigureView:
+    """A figure as a widget: its ipympl canvas, or a PNG refreshed on ``refresh()``."""
+
+    def __init__(self, figure: Any) -> None:
+        import ipywidgets as widgets
+
+        self.figure = figure
+        self.live = is_widget_canvas(figure)
+        if self.live:
+            canvas = figure.canvas
+            canvas.header_visible = False
+            canvas.footer_visible = False
+            canvas.toolbar_visible = False
+            canvas.resizable = False
+            self.widget = canvas
+        else:
+            self.widget = widgets.Image(format="png")
+            self.refresh()
+
+    def refresh(self) -> None:
+        if self.live:
+            self.figure.canvas.draw_idle()
+        else:
+            self.widget.value = _figure_png(self.figure)
+
+
+class ExplorerApp:
+    """Heatmap + numbers + images + scatter (+ the live 3D view) for one explorer.
+
+    Args:
+        explorer: the ``CellExplorer``.
+        viewer: True to start a ``Viewer3D`` (embedded as an iframe), or a Viewer3D to use.
+        port: port asked for when starting the viewer.
+        start: cell (i, j) to show first; default the cell with the lowest precision.
+    """
+
+    def __init__(
+        self,
+        explorer: Any,
+        *,
+        viewer: Any = False,
+        port: int = 8080,
+        start: tuple[int, int] | None = None,
+        iframe_height: int = 480,
+    ) -> None:
+        import ipywidgets as widgets
+
+        self.explorer = explorer
+        self.heatmap = HeatmapFigure(explorer)
+        self.scatter = PerceptScatter(test_set=explorer.test_set, legend=False)
+        self._heatmap_view = _FigureView(self.heatmap.figure)
+        self._scatter_view = _FigureView(self.scatter.figure)
+        names = explorer.test_set_names
+        self.test_dropdown = widgets.Dropdown(
+            options=names, value=explorer.test_set, description="test set"
+        )
+        self.test_dropdown.observe(self._on_test_set, names="value")
+        self.numbers = widgets.HTML(
+            "<i>Click a heatmap cell.</i>",
+            layout=widgets.Layout(min_width="380px", max_height="360px", overflow="auto"),
+        )
+        self.numbers.add_class("explorer-numbers")
+        self.image_widgets = [
+            widgets.Image(format="jpeg", layout=widgets.Layout(width="256px", height="auto"))
+            for _ in range(explorer.n_images)
+        ]
+        self.captions = [widgets.HTML() for _ in range(explorer.n_images)]
+        self.image_select = widgets.ToggleButtons(
+            options=[(f"image {k + 1}", k) for k in range(explorer.n_images)],
+            description="3D camera",
+            style={"button_width": "70px"},
+        )
+        self.image_select.observe(self._on_image, names="value")
+        self.status = widgets.HTML()
+        self.cnn_button = None
+        controls = [self.test_dropdown, self.status]
+        if getattr(explorer, "perceive", None) is not None:
+            self.cnn_button = widgets.Button(
+                description=f"Run {explorer.perceive_label}", layout=widgets.Layout(width="auto")
+            )
+            self.cnn_button.on_click(lambda _b: self.explorer.add_cnn_trajectories())
+            controls.insert(1, self.cnn_button)
+        self.viewer = None
+        if viewer is True:
+            from explorer.ui.viewer3d import Viewer3D
+
+            self.viewer = Viewer3D(explorer.system, explorer=explorer, port=port)
+        elif viewer:
+            self.viewer = viewer
+        self.widget = widgets.VBox(
+            [
+                widgets.HBox(controls),
+                widgets.HBox([self._heatmap_view.widget, self.numbers]),
+                widgets.HBox(
+                    [widgets.VBox([im, cap]) for im, cap in zip(self.image_widgets, self.captions)]
+                ),
+                self.image_select,
+                self._scatter_view.widget,
+                widgets.HTML(LEGEND_HTML),
+            ]
+        )
+        if self.viewer is not None:
+            self.widget.children = (
+                *self.widget.children,
+                widgets.HTML(
+                    f"3D view: <a href='{self.viewer.url}' target='_blank'>{self.viewer.url}</a>"
+                ),
+                self.viewer.iframe(iframe_height),
+            )
+        self.widget.add_class("explorer-app")
+        self._listener = explorer.subscribe(self.update)
+        explorer.subscribe_trajectories(self._on_trajectories)
+        self.last_update_ms: float | None = None
+        if start is None:
+            start = self._worst_cell()
+        if start is not None:
+            explorer.on_cell(*start)
+
+    # ------------------------------------------------------------------ display
+    def _repr_mimebundle_(self, **kwargs: Any) -> Any:
+        return self.widget._repr_mimebundle_(**kwargs)
+
+    def _worst_cell(self) -> tuple[int, int] | None:
+        grid = self.explorer.precision_grid()
+        if not np.isfinite(grid).any():
+            return (0, 0)
+        i, j = np.unravel_index(np.nanargmin(grid), grid.shape)
+        return int(i), int(j)
+
+    # ------------------------------------------------------------------ events
+    def click(self, i: int, j: int) -> Any:
+        """Click the heatmap at cell (i, j)'s centre (the same path as a mouse click)."""
+        from matplotlib.backend_bases import MouseEvent
+
+        x, y = self.heatmap.pixel_of(i, j)
+        MouseEvent("button_press_event", self.heatmap.figure.canvas, x, y, button=1)._process()
+        return self.explorer.current
+
+    def _on_test_set(self, change: Any) -> None:
+        self.explorer.test_set = change["new"]
+        self.scatter.test_set = change["new"]
+        self.heatmap.redraw(change["new"])
+        self._heatmap_view.refresh()
+        if self.explorer.current is not None:
+            index = self.explorer.current.index
+            self.explorer.on_cell(*index)
+
+    def _on_image(self, change: Any) -> None:
+        view = self.explorer.current
+        k = change["new"]
+        if view is not None and k is not None and k < len(view.images) and k != view.selected_image:
+            self.explorer.select_image(k)
+
+    def update(self, view: Any) -> None:
+        """Show ``view`` in every widget (called by the explorer after each click)."""
+        started = time.perf_counter()
+        self.numbers.value = view.html_table()
+        for k, (im, cap) in enumerate(zip(self.image_widgets, self.captions)):
+            if k < len(view.images):
+                item = view.images[k]
+                im.value = _encode(item.image)
+                im.layout.visibility = "visible"
+                mark = "in ball" if item.inside else "outside"
+                colour = "#2ca02c" if item.inside else "#d62728"
+                env = html.escape(str(item.record.get("env", "")))
+                cap.value = (
+                    f"<small><span style='color:{colour}'>{mark}</span>, "
+                    f"dist {item.distance:.3g}<br>{env}</small>"
+                )
+            else:
+                im.layout.visibility = "hidden"
+                cap.value = ""
+        if self.image_select.value != view.selected_image:
+            self.image_select.value = view.selected_image
+        self.scatter.update(view)
+        self._scatter_view.refresh()
+        self._heatmap_view.refresh()
+        self.last_update_ms = 1000.0 * (time.perf_counter() - started)
+        total = view.timings_ms.get("on_cell", 0.0) + self.last_update_ms
+        self.status.value = (
+            f"<small>cell {tuple(view.index)}: {total:.0f} ms "
+            f"(images {view.timings_ms.get('images', 0):.0f} ms)</small>"
+        )
+
+    def _on_trajectories(self, view: Any) -> None:
+        if view is self.explorer.current:
+            self.numbers.value = view.html_table()
+
+    def close(self) -> None:
+        """Stop listening, close the figures and the viewer."""
+        import matplotlib.pyplot as plt
+
+        self.explorer.unsubscribe(self._listener)
+        self.explorer.unsubscribe(self._on_trajectories)
+        self.heatmap.close()
+        if self.viewer is not None:
+            self.viewer.close()
+        plt.close(self.heatmap.figure)
+        plt.close(self.scatter.figure)

@@ -1,0 +1,442 @@
+"""The explorer UI without a browser: click logic, heatmap clicks, scatter, viewer, report, CLI.
+
+Synthetic studies (``explorer.ui.synthetic``) stand in for rendered datasets, so these
+tests need neither PyBullet nor Ipopt; one test re-renders images through the real scene.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+matplotlib = pytest.importorskip("matplotlib")
+matplotlib.use("Agg")
+
+from matplotlib.backend_bases import MouseEvent
+
+from explorer.errors import ExplorerError
+from explorer.partition import uniform_grid
+from explorer.systems import get_system
+from explorer.ui.images import SchematicImages
+from explorer.ui.model import Abstraction, as_sample_table, percept_norm
+from explorer.ui.panel import CellExplorer
+from explorer.ui.synthetic import synthetic_study
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def gem_study():
+    return synthetic_study("gem", (8, 5), per_cell_train=40, per_cell_test=24, seed=3)
+
+
+@pytest.fixture()
+def explorer(gem_study):
+    doc, train, tests = gem_study
+    return CellExplorer(
+        doc, tests, train=train, images=SchematicImages("gem", (160, 80)), n_images=3, horizon_s=3.0
+    )
+
+
+def _write_csv(table, path: Path, rows: int | None = None) -> Path:
+    import csv
+
+    names = list(table.columns)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(names)
+        for r in range(len(table) if rows is None else rows):
+            writer.writerow([table.columns[c][r] for c in names])
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ----------------------------------------------------------------------------- model
+def test_locate_agrees_with_partition(gem_study):
+    doc, _, _ = gem_study
+    a = Abstraction.load(doc)
+    system = get_system("gem")
+    partition = uniform_grid(system.domain, "8x5")
+    rng = np.random.default_rng(0)
+    (ylo, yhi), (tlo, thi) = system.domain["y"], system.domain["theta"]
+    y = np.concatenate([rng.uniform(ylo - 0.2, yhi + 0.2, 400), np.linspace(ylo, yhi, 9)])
+    t = np.concatenate([rng.uniform(tlo - 0.1, thi + 0.1, 400), np.linspace(tlo, thi, 9)])
+    expected = partition.locate(y, t)
+    got = a.locate(y, t)
+    # The same cell index (positions coincide: both list cells row by row).
+    assert np.array_equal(got, expected)
+
+
+def test_sample_table_from_columns_and_csv(tmp_path, gem_study):
+    _, _, tests = gem_study
+    table = tests["two_lane"]
+    back = as_sample_table(_write_csv(table, tmp_path / "t.csv", rows=5))
+    assert len(back) == 5 and back["flag"].dtype.kind == "i"
+    assert np.allclose(back.percepts(), table.percepts()[:5])
+
+
+# ----------------------------------------------------------------------------- click logic
+def test_on_cell_shows_that_cells_data(explorer, gem_study):
+    doc, _, tests = gem_study
+    for i, j in [(0, 0), (3, 2), (7, 4)]:
+        view = explorer.on_cell(i, j)
+        entry = next(c for c in doc["cells"] if c["index"] == [i, j])
+        assert view.index == (i, j)
+        assert view.bounds["y"] == tuple(entry["bounds"]["y"])
+        assert np.allclose(view.A, entry["A"]) and np.allclose(view.b, entry["b"])
+        for name, table in tests.items():
+            s = view.precision[name]
+            # Every sample shown lies in the cell, and the count is the JSON's.
+            y, t = table["y"][s.rows], table["theta"][s.rows]
+            assert np.all((y >= entry["bounds"]["y"][0]) & (y <= entry["bounds"]["y"][1]))
+            assert np.all((t >= entry["bounds"]["theta"][0]) & (t <= entry["bounds"]["theta"][1]))
+            assert s.n == entry["precision"][name]["n"]
+            stored = entry["precision"][name]["value"]
+            assert s.value == pytest.approx(stored)
+            # Inside exactly when the residual lies in the ball.
+            if isinstance(entry["radius"], float):
+                dist = percept_norm(s.percept - (s.truth @ view.A.T + view.b), 2.0)
+                assert np.array_equal(s.inside, dist <= entry["radius"])
+        assert 1 <= len(view.images) <= 3
+        assert all(
+            im.image.shape == (80, 160, 3) and im.image.dtype == np.uint8 for im in view.images
+        )
+        assert set(view.trajectories) == {"perfect", "worst_case"}
+        labels = dict(view.summary())
+        assert labels["cell"] == f"({i}, {j})"
+        assert "precision two_lane" in labels and "CBMC" in labels
+        assert f"data-cell='{i}_{j}'" in view.html_table()
+    assert explorer.current.index == (7, 4)
+
+
+def test_listeners_and_select_image(explorer):
+    seen = []
+    explorer.subscribe(seen.append)
+    view = explorer.on_cell(2, 1)
+    assert seen == [view]
+    explorer.select_image(len(view.images) - 1)
+    assert seen[-1].selected_image == len(view.images) - 1
+    with pytest.raises(ExplorerError):
+        explorer.select_image(99)
+    with pytest.raises(ExplorerError):
+        explorer.on_cell(8, 0)
+
+
+def test_worst_case_is_worst_on_the_boundary(gem_study):
+    from explorer.ui import trajectories as T
+    from explorer.ui.model import unit_sphere
+
+    doc, _, _ = gem_study
+    a = Abstraction.load(doc)
+    system = get_system("gem")
+    position = next(
+        k
+        for k, c in enumerate(a.cells)
+        if c.radius is not None and math.isfinite(c.radius) and c.radius > 0.02
+    )
+    x0 = T.initial_states(a, position, 4)
+    out = T.closed_loop(system, a, x0, 1, ("perfect", "worst_case"), directions=32)
+    z = out["worst_case"].percepts[:, 0]
+    cell = a.cells[position]
+    centre = system.ground_truth(x0) @ cell.A.T + cell.b
+    assert np.allclose(percept_norm(z - centre, 2.0), cell.radius)
+    candidates = centre[:, None, :] + cell.radius * unit_sphere(2.0, 32)[None]
+    for k in range(len(x0)):
+        margins = system.invariant_margin(
+            a.invariant, np.repeat(x0[k : k + 1], 32, 0), candidates[k]
+        )
+        chosen = system.invariant_margin(a.invariant, x0[k], z[k])
+        assert chosen <= margins.min() + 1e-12
+    assert np.allclose(out["perfect"].percepts[:, 0], system.ground_truth(x0))
+
+
+# ----------------------------------------------------------------------------- widgets
+def test_heatmap_click_calls_on_cell(explorer):
+    from explorer.ui.heatmap_widget import HeatmapFigure
+
+    heat = HeatmapFigure(explorer)
+    for i, j in [(1, 1), (6, 3), (0, 4)]:
+        x, y = heat.pixel_of(i, j)
+        MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
+        assert explorer.current.index == (i, j)
+        assert heat.last_click == (i, j)
+        bounds = explorer.abstraction.cell(i, j).bounds
+        assert heat._highlight.get_x() == pytest.approx(bounds["y"][0])
+        assert heat._highlight.get_visible()
+    # A click outside the heatmap changes nothing.
+    MouseEvent("button_press_event", heat.figure.canvas, 2, 2, button=1)._process()
+    assert explorer.current.index == (0, 4)
+    heat.close()
+
+
+def test_app_click_updates_the_panel(explorer):
+    from explorer.ui.scatter import INSIDE
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer)
+    try:
+        before = app.numbers.value
+        view = app.click(5, 2)
+        assert view.index == (5, 2)
+        assert app.numbers.value != before and "data-cell='5_2'" in app.numbers.value
+        shown = [im for im in app.image_widgets if im.value]
+        assert len(shown) >= len(view.images) > 0
+        assert app.image_widgets[0].value[:2] == b"\xff\xd8"  # JPEG
+        # The scatter shows the cell's samples, inside and outside told apart.
+        s = view.precision[explorer.test_set]
+        assert len(app.scatter._inside.get_offsets()) == int(s.inside.sum())
+        assert len(app.scatter._outside.get_offsets()) == int((~s.inside).sum())
+        assert matplotlib.colors.to_hex(app.scatter._inside.get_facecolor()[0]) == INSIDE
+        # Switching test set redraws and re-shows the same cell for it.
+        other = next(n for n in explorer.test_set_names if n != explorer.test_set)
+        app.test_dropdown.value = other
+        assert explorer.current.index == (5, 2) and explorer.test_set == other
+        app.image_select.value = len(view.images) - 1
+        assert explorer.current.selected_image == len(view.images) - 1
+    finally:
+        app.close()
+
+
+def test_heatmap_grid_figures(gem_study):
+    from explorer.ui.heatmap_widget import heatmap_grid
+
+    doc, _, tests = gem_study
+    a = Abstraction.load(doc)
+    fig = heatmap_grid([a, a], list(tests))
+    assert len(fig.axes) == 2 * len(tests) + 1  # + the colour bar
+
+
+# ----------------------------------------------------------------------------- viewer
+def test_viewer_binds_loopback_and_reports_its_port(explorer):
+    from explorer.errors import ExplorerError
+    from explorer.ui.viewer3d import Viewer3D
+
+    with pytest.raises(ExplorerError):
+        Viewer3D("gem", host="0.0.0.0")
+    port = _free_port()
+    first = Viewer3D("gem", explorer=explorer, port=port)
+    second = Viewer3D("gem", port=port)  # busy: viser takes another port
+    try:
+        assert first.url == f"http://127.0.0.1:{first.port}/"
+        assert second.port != first.port
+        view = explorer.on_cell(4, 2)  # the viewer follows the explorer
+        assert first.view is view
+        assert {"poses", "frustum", "perfect:lines", "worst_case:lines"} <= set(first._layers)
+        assert "Cell (4, 2)" in first._md.content
+        assert first._cell_dropdown.value == "4,2"
+        first._step_cell(+1)
+        assert explorer.current.index == (4, 3)
+        html = first.as_html()
+        assert html.startswith("<!doctype html>") and "__VISER_EMBED_DATA__" in html
+        with socket.create_connection(("127.0.0.1", first.port), timeout=5):
+            pass
+    finally:
+        first.close()
+        second.close()
+
+
+def test_agbot_viewer_and_images():
+    from explorer.ui.viewer3d import Viewer3D
+
+    doc, _train, tests = synthetic_study("agbot", (5, 5), per_cell_train=30, per_cell_test=12)
+    ex = CellExplorer(
+        doc, tests, images=SchematicImages("agbot", (120, 90)), n_images=2, horizon_s=2.0
+    )
+    with Viewer3D("agbot", explorer=ex, port=_free_port()) as viewer:
+        view = ex.on_cell(0, 4)
+        assert viewer.view is view and view.images[0].image.shape == (90, 120, 3)
+
+
+# ----------------------------------------------------------------------------- report
+def test_html_report_is_self_contained(explorer, tmp_path):
+    from explorer.ui.report_html import write_report
+
+    out = write_report(explorer, tmp_path / "report.html", cells=[(2, 1)])
+    text = out.read_text()
+    assert "Cell (2, 1)" in text and "data:image/png;base64," in text
+    assert "<iframe class='scene' srcdoc=" in text and "__VISER_EMBED_DATA__" in text
+    external = set(re.findall(r"(?:src|href)=['\"](https?://[^'\"]+)", text))
+    assert not external, external
+
+
+# ----------------------------------------------------------------------------- CLI
+def test_explorer_view_prints_its_url_and_stops(tmp_path, gem_study):
+    doc, _, tests = gem_study
+    path = tmp_path / "abstraction.json"
+    path.write_text(json.dumps(doc))
+    csv = _write_csv(tests["two_lane"], tmp_path / "two_lane.csv")
+    port = _free_port()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "explorer.cli",
+            "view",
+            str(path),
+            "--test",
+            f"two_lane={csv}",
+            "--port",
+            str(port),
+            "--images",
+            "schematic",
+            "--seconds",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    urls = re.findall(r"http://127\.0\.0\.1:(\d+)/", proc.stdout)
+    assert urls and int(urls[0]) >= port, proc.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "explorer.cli", "view", str(tmp_path / "no.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+        check=False,
+    )
+    assert bad.returncode == 2 and "no abstraction file" in bad.stderr
+
+
+def test_recorded_test_sets_are_loaded(tmp_path, gem_study):
+    samples_mod = pytest.importorskip("explorer.samples")
+    from explorer.ui.cli_view import build_explorer
+
+    doc, _train, tests = gem_study
+    table = tests["all_roads"]
+    cols = {k: v for k, v in table.columns.items()}
+    samples = samples_mod.Samples.from_columns(**cols)
+    folder = tmp_path / "test_all"
+    samples_mod.write_samples(folder, samples, {"system": "gem"})
+    doc = json.loads(json.dumps(doc))
+    doc["precision"] = {
+        "all_roads": {
+            "value": None,
+            "n": len(table),
+            "split": "test",
+            "env": None,
+            "samples": {"path": str(folder)},
+        },
+        "two_lane": {
+            "value": None,
+            "n": 0,
+            "split": "test",
+            "env": "road=2lane",
+            "samples": {"path": str(folder)},
+        },
+    }
+    path = tmp_path / "abstraction.json"
+    path.write_text(json.dumps(doc))
+    ex = build_explorer(path, [], images="none")
+    assert set(ex.test_sets) == {"all_roads", "two_lane"}
+    assert len(ex.test_sets["all_roads"]) == len(table)
+    two = ex.test_sets["two_lane"]
+    assert len(two) and all(e.startswith("road=2lane") for e in two["env"])
+
+
+def test_scene_images_rerender_a_record(gem_study):
+    """The real renderer (PyBullet) re-renders a sample with the percept drawn on it."""
+    pytest.importorskip("pybullet")
+    from explorer.ui.images import SceneImages, annotated_image
+
+    try:
+        source = SceneImages("gem", (128, 64))
+    except Exception as error:  # noqa: BLE001
+        pytest.skip(f"scene module not usable here: {error}")
+    _, _, tests = gem_study
+    record = tests["two_lane"].record(0)
+    image = annotated_image(source, "gem", record)
+    again = source.render(record)
+    assert image.shape == (64, 128, 3) and again.shape == (64, 128, 3)
+    assert np.array_equal(source.render(record), again)  # exact re-render
+    assert (image != again).any(axis=2).sum() > 50  # the overlay is drawn
+
+
+def test_background_trajectories_follow_the_panel(gem_study):
+    from explorer.ui.viewer3d import Viewer3D
+
+    doc, _train, tests = gem_study
+    ex = CellExplorer(doc, tests, images=False, horizon_s=2.0, trajectory_mode="background")
+    with Viewer3D("gem", explorer=ex, port=_free_port()) as viewer:
+        seen = []
+        ex.subscribe_trajectories(seen.append)
+        view = ex.on_cell(3, 3)
+        assert viewer.view is view  # the panel and the viewer have the cell at once
+        ex.wait_trajectories(30)
+        assert view.trajectories_ready and set(view.trajectories) == {"perfect", "worst_case"}
+        assert seen == [view]
+        assert {"perfect:lines", "worst_case:lines"} <= set(viewer._layers)
+        # A second click before the first finishes drops the stale runs.
+        ex.on_cell(0, 0)
+        last = ex.on_cell(1, 1)
+        ex.wait_trajectories(30)
+        assert seen[-1] is last and ex.current is last
+
+
+def test_detected_lane_lines_are_drawn(gem_study):
+    """The lane pipeline's fitted boundaries (vehicle frame) land on the rendered markings."""
+    pytest.importorskip("pybullet")
+    from explorer.perception import LaneFit
+    from explorer.ui.images import DETECTED, DetectedLinesImages
+
+    _, _, tests = gem_study
+    record = tests["two_lane"].record(3)
+
+    class FakePipeline:  # what LanePipeline.perceive_detailed returns, for the true lane
+        def perceive_detailed(self, images):
+            y, theta = record["y"], record["theta"]
+            # boundaries y_w = +-2.1 seen from the vehicle: y_v = (y_w - y) / cos - x tan
+            lines = [(-math.tan(theta), (yw - y) / math.cos(theta)) for yw in (2.1, -2.1)]
+            fit = LaneFit(-y, -theta, 0, "ok", left=lines[0], right=lines[1])
+            return None, None, [fit], None
+
+    try:
+        source = DetectedLinesImages("gem", FakePipeline(), (256, 128))
+    except Exception as error:  # noqa: BLE001
+        pytest.skip(f"scene module not usable here: {error}")
+    image = source.render(record)
+    assert image.shape == (128, 256, 3)
+    orange = (np.abs(image.astype(int) - np.array(DETECTED)).sum(axis=2) < 90).sum()
+    assert orange > 40, orange
+
+
+def test_refined_cells_can_be_clicked(gem_study):
+    """A refined partition (cells split in four) is drawn and clicked by its full index."""
+    from explorer.ui.heatmap_widget import HeatmapFigure
+
+    doc, _, tests = gem_study
+    doc = json.loads(json.dumps(doc))
+    parent = next(c for c in doc["cells"] if c["index"] == [3, 2])
+    doc["cells"].remove(parent)
+    (ylo, yhi), (tlo, thi) = parent["bounds"]["y"], parent["bounds"]["theta"]
+    ym, tm = (ylo + yhi) / 2, (tlo + thi) / 2
+    for a, (y0, y1) in enumerate(((ylo, ym), (ym, yhi))):
+        for b, (t0, t1) in enumerate(((tlo, tm), (tm, thi))):
+            doc["cells"].append(
+                {**parent, "index": [3, 2, a, b], "bounds": {"y": [y0, y1], "theta": [t0, t1]}}
+            )
+    ex = CellExplorer(doc, tests, images=False, horizon_s=1.0)
+    heat = HeatmapFigure(ex)
+    yc, tc = (ym + yhi) / 2, (tlo + tm) / 2  # the child (1, 0)
+    x, y = heat.ax.transData.transform((yc, math.degrees(tc)))
+    MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
+    assert ex.current.index == (3, 2, 1, 0)
+    assert set(ex.precision_by_cell()) == {tuple(c["index"]) for c in doc["cells"]}
+    heat.close()
