@@ -39,7 +39,7 @@ def test_interrupted_step_resumes_in_its_partial_folder(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         run_step(tmp_path, "data", {"n": 2}, [], killed)
-    assert not list(tmp_path.glob("data-*"))  # nothing claims to be complete
+    assert not list(tmp_path.glob("data-*/step.json"))  # nothing claims to be complete
 
     seen = []
 

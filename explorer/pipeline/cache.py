@@ -1,14 +1,18 @@
 """Content-addressed, resumable pipeline steps.
 
 A step's output folder is named by a hash of everything that determines it: the step's
-name, its configuration and the hashes of the steps it reads. The folder is built under a
-``.partial`` name and renamed into place only when the step finished, so
+name, its configuration and the hashes of the steps it reads. The step writes into that
+folder, and its completion record ``step.json`` is written (atomically) only when it
+finished, so
 
-* a re-run with nothing changed finds the folder and does nothing (a cache hit);
-* a killed run leaves only the ``.partial`` folder, which the next run hands back to the
+* a re-run with nothing changed finds the record and does nothing (a cache hit);
+* a killed run leaves a folder without a record, which the next run hands back to the
   same step: steps that write per-cell files atomically (data generation, perception)
   continue where they stopped;
 * a changed configuration gets a new folder; old results are never overwritten.
+
+The folder never moves, so paths that a step records (an abstraction's samples folder, a
+heatmap's file) stay valid.
 """
 
 from __future__ import annotations
@@ -16,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -61,13 +64,12 @@ def run_step(
     interrupted earlier attempt wrote).
     """
     key = step_key(name, config, upstream)
-    final = Path(root) / f"{name}-{key}"
-    if (final / COMPLETE).is_file():
-        return StepResult(name, key, final, cached=True, seconds=0.0)
-    partial = Path(root) / f".{name}-{key}.partial"
-    partial.mkdir(parents=True, exist_ok=True)
+    folder = Path(root).resolve() / f"{name}-{key}"
+    if (folder / COMPLETE).is_file():
+        return StepResult(name, key, folder, cached=True, seconds=0.0)
+    folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    build(partial)
+    build(folder)
     seconds = time.perf_counter() - start
     record = {
         "step": name,
@@ -77,11 +79,8 @@ def run_step(
         "seconds": seconds,
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    _write_json_atomic(partial / COMPLETE, record)
-    if final.exists():  # a folder without its completion record: an aborted rename
-        shutil.rmtree(final)
-    os.replace(partial, final)
-    return StepResult(name, key, final, cached=False, seconds=seconds)
+    _write_json_atomic(folder / COMPLETE, record)
+    return StepResult(name, key, folder, cached=False, seconds=seconds)
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:

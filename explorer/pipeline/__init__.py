@@ -1,0 +1,1 @@
+"""The whole study as cached, resumable steps (``explorer run``)."""

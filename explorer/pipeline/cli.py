@@ -1,0 +1,30 @@
+"""``explorer run SYSTEM [--scale small|paper] [--scheduler tcp://HOST:PORT]``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("system", help="gem or agbot")
+    parser.add_argument("--scale", default="small",
+                        help="tiny (tests), small (minutes; default) or paper (the paper's sizes)")
+    parser.add_argument("--root", type=Path, default=Path("runs"),
+                        help="folder of the cached steps (default runs/)")
+    parser.add_argument("--jobs", type=int, default=2, help="local worker processes (2)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                        help="run per-cell work on this Dask distributed scheduler")
+    parser.add_argument("--train", action="store_true",
+                        help="train the CNN on the run's data instead of the shipped weights")
+
+
+def main(args: argparse.Namespace) -> int:
+    from explorer.pipeline.run import run_pipeline
+
+    summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
+                           scheduler=args.scheduler, train=args.train)
+    cached = sum(1 for s in summary["steps"] if s["cached"])
+    print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
+          f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")
+    return 0
