@@ -1,0 +1,45 @@
+"""Code-level verification of an abstraction with CBMC (paper Section 4.4).
+
+For every cell of ``abstraction.json`` (``explorer verify``), a C harness is generated from
+the one system definition: the state nondeterministic in the cell, the percept
+nondeterministic in the cell's ball around ``A m*(x) + b`` (an assumption, or a contract
+with ``__CPROVER_requires`` / ``__CPROVER_ensures`` as in the paper's listing), the
+controller and dynamics as ``explorer.systems`` writes them in C, and assertions
+``V(m*(next)) <= V(m*(now))`` and "next state not unsafe". CBMC checks it, cells in parallel
+with a time limit each; the result per cell is VERIFIED, FAILED (with the counterexample's
+state and percept, replayed through the mathematics: ``real`` or ``artefact``), TIMEOUT,
+ERROR or SKIPPED (no radius), written into the cell's ``cbmc`` object.
+
+CBMC has no body for atan/atan2 and only bounds sin/cos, so each is replaced by a polynomial
+plus a bounded nondeterministic error (``_encoding``: the bound is proven over an argument
+range that the harness asserts). What VERIFIED means depends on the program's arithmetic:
+
+* ``fixed`` (default, tractable): the fixed-point program: the same generated C with every
+  ``double`` replaced by ``__CPROVER_fixedbv[32][24]`` (32 bits, 24 after the point: range
+  +-128, resolution 6e-8; the authors used fixedbv[32][16]). For every fixed-point state in
+  the cell and every fixed-point percept in the ball, and every sin/cos/atan2 result within
+  the encoding's bound of the exact value (plus one fixed-point ulp), the assertions hold.
+  It says nothing about the double program's rounding.
+* ``double``: the IEEE binary64 program itself, with every sin/cos/atan2 result within the
+  bound (covering any libm within 2**-50 of the exact value). Sound for the C code as
+  written, but CBMC needs many minutes per cell.
+
+``_harness.claim(options)`` returns the exact sentence, and every run stores it.
+
+Modules: ``_encoding`` (polynomials and error bounds), ``_harness`` (the C), ``_cbmc``
+(running CBMC, the SAT back end, trace parsing), ``_replay`` (real or artefact), ``_verify``
+(cells in parallel, abstraction.json), ``_report`` (tables), ``_synthetic`` (small
+abstraction documents for tests and benchmarks), ``cli`` (``explorer verify``).
+"""
+
+from __future__ import annotations
+
+from explorer.verify._cbmc import Backend as Backend
+from explorer.verify._cbmc import backend as backend
+from explorer.verify._cbmc import backend_summary as backend_summary
+from explorer.verify._cbmc import cbmc_version as cbmc_version
+from explorer.verify._harness import Harness as Harness
+from explorer.verify._harness import HarnessOptions as HarnessOptions
+from explorer.verify._harness import build_harness as build_harness
+from explorer.verify._harness import claim as claim
+from explorer.verify._verify import verify_abstraction as verify_abstraction

@@ -1,0 +1,271 @@
+"""Running CBMC on one harness: command line, time limit, verdict and counterexample values.
+
+The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
+CBMC's built-in MiniSat for the fixed-point program (measured 2-3x faster than kissat there:
+no CNF file to write and re-read) and kissat (``--external-sat-solver``, installed by the
+set-up script) for the double program (where MiniSat timed out and kissat did not). A run gets its own process group, so a time-out kills CBMC and the SAT solver it
+started. Verdicts come from ``--json-ui``: CBMC's exit status 0 (all properties hold) or 10
+(one fails) together with the properties' statuses; anything else is ERROR.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from explorer import tools
+from explorer.errors import SETUP_COMMAND, MissingToolError
+
+Result = Literal["VERIFIED", "FAILED", "TIMEOUT", "ERROR"]
+C_DIR = Path(__file__).resolve().parent.parent / "c"
+"""Package data: ``explorer_cbmc.h``."""
+
+BASE_OPTIONS = ["--no-standard-checks", "--slice-formula", "--stop-on-fail"]
+
+
+@dataclass(frozen=True)
+class Backend:
+    """The SAT solver CBMC uses: its name, version and the CBMC options that select it."""
+
+    name: str
+    version: str
+    options: tuple[str, ...]
+
+    @property
+    def description(self) -> str:
+        return f"{self.name} {self.version}".strip()
+
+
+def _first_line(path: Path, *args: str) -> str:
+    try:
+        done = subprocess.run(
+            [str(path), *args], capture_output=True, text=True, timeout=30, check=False
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    lines = done.stdout.strip().splitlines()
+    return lines[0].strip() if done.returncode == 0 and lines else ""
+
+
+def cbmc_version() -> str:
+    """``cbmc --version`` (raises MissingToolError when CBMC is not installed)."""
+    cbmc = tools.cbmc_path()
+    version = _first_line(cbmc, "--version")
+    if not version:
+        raise MissingToolError("cbmc", fix=SETUP_COMMAND, detail=f"{cbmc} does not run")
+    return version
+
+
+def backend(name: str = "auto", arithmetic: str = "fixed") -> Backend:
+    """The SAT back end: ``kissat`` (external), ``minisat`` (built in) or ``auto`` (MiniSat
+    for the fixed-point program, kissat when installed for the double program)."""
+    if name not in ("auto", "kissat", "minisat"):
+        raise ValueError(f"unknown SAT back end {name!r}; choose auto, kissat or minisat")
+    if name == "kissat" or (name == "auto" and arithmetic == "double"):
+        try:
+            kissat = tools.kissat_path()
+            version = _first_line(kissat, "--version")
+            if version:
+                return Backend("kissat", version, ("--external-sat-solver", str(kissat)))
+            if name == "kissat":
+                raise MissingToolError("kissat", fix=SETUP_COMMAND, detail="does not run")
+        except MissingToolError:
+            if name == "kissat":
+                raise
+    return Backend("minisat", "(built in)", ())
+
+
+@dataclass
+class Outcome:
+    """What one CBMC run said."""
+
+    result: Result
+    seconds: float
+    failed_property: str | None = None
+    failed_description: str | None = None
+    values: dict[str, float] = field(default_factory=dict)  # main's nondet choices
+    message: str = ""
+    cpu_seconds: float = 0.0  # CBMC, goto tools and the SAT solver together
+
+
+def _run(
+    command: list[str], timeout: float, cwd: Path, log
+) -> tuple[int | None, str, str, float]:
+    """Run in a new process group; kill the whole group on time-out.
+
+    Returns (exit status or None when timed out, stdout, stderr, CPU seconds of the process
+    and the children it waited for, e.g. the SAT solver). Output goes through temporary
+    files, and ``os.wait4`` reaps the process to read its resource usage.
+    """
+    with tempfile.TemporaryFile("w+") as out_file, tempfile.TemporaryFile("w+") as err_file:
+        process = subprocess.Popen(
+            command, cwd=cwd, stdout=out_file, stderr=err_file, text=True,
+            start_new_session=True,
+        )
+        timed_out = threading.Event()
+
+        def kill() -> None:
+            timed_out.set()
+            try:
+                os.killpg(process.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+        timer = threading.Timer(timeout, kill)
+        timer.start()
+        try:
+            _, status, usage = os.wait4(process.pid, 0)
+        finally:
+            timer.cancel()
+        process.returncode = os.waitstatus_to_exitcode(status)
+        try:  # the SAT solver may outlive CBMC in the group after a kill
+            os.killpg(process.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        cpu = usage.ru_utime + usage.ru_stime
+        out_file.seek(0)
+        err_file.seek(0)
+        out, err = out_file.read(), err_file.read()
+    if timed_out.is_set():
+        log.write(f"$ {' '.join(command)}\n(timed out after {timeout:.0f} s)\n")
+        return None, out, err, cpu
+    log.write(f"$ {' '.join(command)}\n(exit {process.returncode}, {cpu:.1f} CPU s)\n{err}\n")
+    return process.returncode, out, err, cpu
+
+
+def run(
+    harness: Path,
+    *,
+    mode: str = "assume",
+    timeout: float = 300.0,
+    sat: Backend | None = None,
+    extra_options: list[str] | None = None,
+) -> Outcome:
+    """Check ``harness`` (a .c file); writes ``NAME.log`` and ``NAME.json`` beside it."""
+    cbmc = tools.cbmc_path()
+    sat = sat or backend()
+    harness = Path(harness).resolve()
+    workdir = harness.parent
+    stem = harness.stem
+    include = ["-I", str(C_DIR)]
+    start = time.monotonic()
+    deadline = start + timeout
+    cpu = 0.0
+    with open(workdir / f"{stem}.log", "w") as log:
+        if mode == "contract":
+            goto_cc, goto_instrument = tools.goto_cc_path(), tools.goto_instrument_path()
+            compiled, instrumented = workdir / f"{stem}.gb", workdir / f"{stem}.dfcc.gb"
+            steps = [
+                [str(goto_cc), *include, str(harness), "-o", str(compiled)],
+                [str(goto_instrument), "--dfcc", "main", "--replace-call-with-contract",
+                 "explorer_perceive", str(compiled), str(instrumented)],
+            ]
+            for step in steps:
+                code, out, err, used = _run(step, max(deadline - time.monotonic(), 1.0),
+                                            workdir, log)
+                cpu += used
+                if code is None:
+                    return Outcome("TIMEOUT", time.monotonic() - start, cpu_seconds=cpu)
+                if code != 0:
+                    text = (err or out).strip().splitlines()
+                    return Outcome("ERROR", time.monotonic() - start,
+                                   message=f"{Path(step[0]).name}: {text[-1] if text else code}")
+            target = [str(instrumented)]
+        else:
+            target = [*include, str(harness)]
+        command = [
+            str(cbmc), *target, *BASE_OPTIONS, *(extra_options or []), *sat.options,
+            "--trace", "--json-ui",
+        ]
+        code, out, err, used = _run(command, max(deadline - time.monotonic(), 1.0), workdir,
+                                    log)
+        cpu += used
+        seconds = time.monotonic() - start
+        (workdir / f"{stem}.json").write_text(out)
+    if code is None:
+        return Outcome("TIMEOUT", seconds, cpu_seconds=cpu)
+    outcome = parse(out, code, seconds, err)
+    outcome.cpu_seconds = cpu
+    return outcome
+
+
+def parse(out: str, code: int, seconds: float, err: str = "") -> Outcome:
+    """Verdict and counterexample from CBMC's ``--json-ui`` output and exit status."""
+    try:
+        messages = json.loads(out)
+    except json.JSONDecodeError:
+        tail = (err or out).strip().splitlines()
+        last = tail[-1] if tail else "no output"
+        return Outcome("ERROR", seconds, message=f"exit {code}: {last}")
+    errors = [m["messageText"] for m in messages
+              if isinstance(m, dict) and m.get("messageType") == "ERROR"]
+    results = [p for m in messages if isinstance(m, dict) and "result" in m for p in m["result"]]
+    # with --stop-on-fail the failed property comes as a message of its own
+    results += [m for m in messages if isinstance(m, dict) and "property" in m and "status" in m]
+    failed = [p for p in results if str(p.get("status")).lower() in ("failure", "failed")]
+    status = next((m["cProverStatus"] for m in messages
+                   if isinstance(m, dict) and "cProverStatus" in m), None)
+    if code == 0 and status == "success" and not failed:
+        return Outcome("VERIFIED", seconds)
+    if code == 10 and failed:
+        prop = failed[0]
+        return Outcome(
+            "FAILED", seconds, prop.get("property"), prop.get("description"),
+            trace_values(prop.get("trace", [])),
+        )
+    detail = "; ".join(errors) or (err.strip().splitlines() or [f"exit {code}"])[-1]
+    return Outcome("ERROR", seconds, message=f"exit {code}: {detail}")
+
+
+WITNESS_NAMES = {
+    "state_x": "x", "state_y": "y", "state_theta": "theta", "percept_d": "d", "percept_psi": "psi",
+}
+"""Variables of the harness's ``main`` that hold the nondeterministic choices."""
+
+
+def _double(value: dict) -> float | None:
+    bits = value.get("binary")
+    if isinstance(bits, str) and len(bits) == 64 and set(bits) <= {"0", "1"}:
+        return struct.unpack(">d", int(bits, 2).to_bytes(8, "big"))[0]
+    try:
+        return float(value.get("data"))
+    except (TypeError, ValueError):
+        return None
+
+
+def trace_values(trace: list[dict]) -> dict[str, float]:
+    """The first assignment in ``main`` of each witness variable, as x, y, theta, d, psi."""
+    values: dict[str, float] = {}
+    for step in trace:
+        if step.get("stepType") != "assignment" or step.get("hidden"):
+            continue
+        location = step.get("sourceLocation") or {}
+        if location.get("function") != "main":
+            continue
+        name = WITNESS_NAMES.get(step.get("lhs"))
+        if name is not None and name not in values:
+            number = _double(step.get("value") or {})
+            if number is not None:
+                values[name] = number
+    return values
+
+
+def backend_summary() -> str:
+    """One line for ``explorer doctor``: the SAT back end ``explorer verify`` uses by default."""
+    from explorer.verify._harness import HarnessOptions
+
+    fixed = HarnessOptions()
+    double = HarnessOptions(arithmetic="double")
+    return (
+        f"verify: {fixed.name} with SAT {backend('auto', 'fixed').description} (default); "
+        f"{double.name} with SAT {backend('auto', 'double').description}"
+    )

@@ -1,0 +1,516 @@
+"""CBMC harness for one cell: state in the cell, percept in the cell's ball, one closed-loop step.
+
+The harness is C generated from the ONE system definition (``System.c_source``, with sin, cos
+and atan2 replaced by the sound encodings of ``_encoding``) plus a ``main`` that
+
+1. picks a nondeterministic state: x in the system's x range, (y, theta) in the cell (closed);
+2. computes the ground truth m*(x) and the centre c = A m*(x) + b of the cell's ball;
+3. picks a nondeterministic percept z in the ball ||z - c|| <= r (first boxed to the ball's
+   bounding box over the whole cell, so the squares cannot overflow), either by
+   ``__CPROVER_assume`` (mode ``assume``) or as the contract of ``explorer_perceive`` with
+   ``__CPROVER_requires`` / ``__CPROVER_ensures`` as in the paper's listing (mode
+   ``contract``; ``goto-instrument --replace-call-with-contract`` turns it into the same
+   assumption);
+4. runs ``PREFIX_step`` (controller, then dynamics) and asserts
+   ``V(m*(next)) <= V(m*(state))`` and that the next state is not unsafe.
+
+Arithmetic (``HarnessOptions.arithmetic``):
+
+* ``"double"``: the generated C exactly as ``c_source`` writes it (IEEE binary64). The ball is
+  inflated by a relative and absolute 2**-40, far more than the rounding of the centre and
+  of the norm (a few 1e-16), so every double percept whose exact distance to the exact
+  centre is at most r is admitted.
+* ``"fixed"``: the same C with every ``double`` replaced by CBMC's fixed-point type
+  ``__CPROVER_fixedbv[32][24]`` (``explorer_real``; the authors used [32][16]) and every literal
+  cast to it: a fixed-point implementation of the same controller and dynamics. Cell bounds
+  are rounded outward to the grid 2**-24, the squares of the ball are computed exactly in a
+  wider fixed-point type and its bound is rounded up, so every fixed-point state in the cell
+  and every fixed-point percept in the ball is covered.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from explorer.errors import ExplorerError
+from explorer.systems import STATE_NAMES, System
+from explorer.systems import expr as E
+from explorer.systems import interval
+from explorer.verify import _encoding
+
+Mode = Literal["assume", "contract"]
+Norm = Literal["l2", "l1", "linf"]
+Arithmetic = Literal["fixed", "double"]
+
+BALL_SLACK = 2.0**-40
+RANGE_SLACK = {"double": 1e-9, "fixed": 2.0**-10}
+"""Widening (relative and absolute) of the interval ranges of the transcendental arguments:
+tiny for double (rounding only), about 1e-3 for fixed point (its rounding accumulates)."""
+FIXED_WIDTH = 32
+ENCODING_NAMES = {"sin": "explorer_sin", "cos": "explorer_cos", "atan": "explorer_atan2"}
+DEFAULTS = {
+    # arithmetic: (polynomial precision, tolerance, max degree)
+    "fixed": ("fixed", 1e-5, 4),
+    "double": ("double", 1e-8, _encoding.MAX_DEGREE),
+}
+
+
+@dataclass(frozen=True)
+class HarnessOptions:
+    """How a harness encodes the cell.
+
+    Attributes:
+        arithmetic: the program's arithmetic, "fixed" (fixedbv[32][24], default: tractable)
+            or "double" (the IEEE program itself; minutes per cell).
+        precision: type in which the polynomials are evaluated for the double program
+            ("double" or "float"); fixed point always uses fixed point.
+        tolerance: target bound on each encoding's error (the lowest degree that meets it).
+        max_degree: highest polynomial degree tried.
+        degree: force this degree (whatever the bound).
+        mode: the abstraction as an assumption in ``main`` or as a contract.
+        fixed_width, fraction_bits: W and F of fixedbv[W][F].
+    """
+
+    arithmetic: Arithmetic = "fixed"
+    precision: _encoding.Precision | None = None
+    tolerance: float | None = None
+    max_degree: int | None = None
+    degree: int | None = None
+    mode: Mode = "assume"
+    fixed_width: int = FIXED_WIDTH
+    fraction_bits: int = _encoding.FIXED_FRACTION
+
+    def resolved(self) -> tuple[_encoding.Precision, float, int]:
+        if self.arithmetic not in DEFAULTS:
+            raise ExplorerError(f"unknown arithmetic {self.arithmetic!r}; choose fixed or double")
+        precision, tolerance, max_degree = DEFAULTS[self.arithmetic]
+        if self.arithmetic == "double" and self.precision is not None:
+            if self.precision not in ("double", "float"):
+                raise ExplorerError("the double program's polynomials are float or double")
+            precision = self.precision
+        return (
+            precision,
+            self.tolerance if self.tolerance is not None else tolerance,
+            self.max_degree if self.max_degree is not None else max_degree,
+        )
+
+    @property
+    def name(self) -> str:
+        precision, _, _ = self.resolved()
+        if self.arithmetic == "fixed":
+            return f"fixed{self.fixed_width}.{self.fraction_bits}+poly"
+        return f"double+poly-{precision}"
+
+
+@dataclass
+class Harness:
+    source: str
+    radius: float  # the radius checked (r; for r = inf the percept domain box is checked)
+    percept_box: dict[str, tuple[float, float]]
+    encodings: dict[str, _encoding.Approximation]
+    options: HarnessOptions
+    properties: dict[str, str] = field(default_factory=dict)  # description -> kind
+
+    def encoding_summary(self) -> dict:
+        precision, tolerance, max_degree = self.options.resolved()
+        return {
+            "name": self.options.name,
+            "arithmetic": self.options.arithmetic,
+            "mode": self.options.mode,
+            "polynomial_precision": precision,
+            "tolerance": tolerance,
+            "max_degree": max_degree,
+            "claim": claim(self.options),
+            "functions": {
+                name: {"range": [a.lo, a.hi], "degree": a.degree, "error": a.error}
+                for name, a in self.encodings.items()
+            },
+        }
+
+
+def claim(options: HarnessOptions) -> str:
+    """What a VERIFIED result means under these options, in one paragraph."""
+    if options.arithmetic == "fixed":
+        q = 2.0**-options.fraction_bits
+        return (
+            f"For every fixed-point state (x, y, theta) with (y, theta) in the cell and every "
+            f"fixed-point percept in the cell's ball (or in the percept domain for radius inf), "
+            f"the generated C program with every double replaced by __CPROVER_fixedbv"
+            f"[{options.fixed_width}][{options.fraction_bits}] (a fixed-point implementation "
+            f"of the same controller and dynamics, resolution {q:.3g}), and with each call of sin, "
+            f"cos and atan2 returning any fixed-point value within the encoding's error bound "
+            f"of a polynomial (a bound that covers the exact value plus one fixed-point ulp), "
+            f"satisfies V(m*(next)) <= V(m*(now)) and |next| within the safe set, and every "
+            f"argument stays in the range where the bound is proven. It is a statement about "
+            f"that fixed-point program, not about the double program."
+        )
+    return (
+        "For every double state (x, y, theta) with (y, theta) in the cell and every double "
+        "percept in the cell's ball (or in the percept domain for radius inf), the generated "
+        "C program in IEEE binary64 (round to nearest, as CBMC models it), with each call of "
+        "sin, cos and atan2 returning any double within the encoding's error bound of a "
+        "polynomial (a bound that covers every libm within 2**-50 of the exact value), "
+        "satisfies V(m*(next)) <= V(m*(now)) and the next state is safe, and every argument "
+        "stays in the range where the bound is proven."
+    )
+
+
+def _centre_expressions(system: System, A: np.ndarray, b: np.ndarray) -> list[E.Expr]:
+    gt = [system.ground_truth_exprs["d"], system.ground_truth_exprs["psi"]]
+    return [A[k, 0] * gt[0] + A[k, 1] * gt[1] + b[k] for k in range(2)]
+
+
+def _widen(lo: float, hi: float, slack: float) -> tuple[float, float]:
+    return lo - slack * (1.0 + abs(lo)), hi + slack * (1.0 + abs(hi))
+
+
+def _enclose(expression: E.Expr, boxes: dict) -> tuple[float, float]:
+    lo, hi = interval.enclose(expression, boxes)
+    return float(np.min(lo)), float(np.max(hi))
+
+
+def transcendental_ranges(
+    system: System, invariant: str, boxes: dict
+) -> tuple[dict[str, tuple[float, float]], float | None]:
+    """Hull of the arguments of sin, cos and atan (a / b of atan2) over all call sites.
+
+    Returns the ranges and the common constant divisor of atan2 (None if not constant).
+    """
+    roots = list(system.next_state_expressions().values())
+    roots += list(system.invariant_expressions(invariant))
+    roots.append(system.control)
+    sites: dict[str, list[E.Expr]] = {"sin": [], "cos": [], "atan": []}
+    divisors: set[float | None] = set()
+    seen: set[int] = set()
+    for root in roots:
+        for node in E.walk(root):
+            if id(node) in seen:
+                continue
+            seen.add(id(node))
+            if isinstance(node, E.Sin):
+                sites["sin"].append(node.a)
+            elif isinstance(node, E.Cos):
+                sites["cos"].append(node.a)
+            elif isinstance(node, E.Atan2):
+                sites["atan"].append(E.Div(node.a, node.b))
+                if isinstance(node.b, E.Const):
+                    divisors.add(node.b.value)
+                else:
+                    divisors.add(None)
+                    b_lo, _ = _enclose(node.b, boxes)
+                    if not b_lo > 0:
+                        raise ExplorerError(
+                            "atan2(a, b) needs b > 0 over the cell for the atan encoding"
+                        )
+    ranges = {}
+    for name, args in sites.items():
+        if not args:
+            continue
+        bounds = [_enclose(a, boxes) for a in args]
+        lo, hi = min(b[0] for b in bounds), max(b[1] for b in bounds)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ExplorerError(f"unbounded argument range for {name} over the cell")
+        ranges[name] = (lo, hi)
+    divisor = None
+    if len(divisors) == 1:
+        (only,) = divisors
+        divisor = only
+    return ranges, divisor
+
+
+_LITERAL = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+
+
+def to_fixed_point(source: str) -> str:
+    """The system's generated C with ``double`` -> ``explorer_real`` and literals cast to it."""
+    code = re.sub(r"\bdouble\b", "explorer_real", source)
+    code = code.replace("#include <math.h>", "/* (math.h not used: fixed point) */")
+    return _LITERAL.sub(lambda m: f"((explorer_real){m.group(1)})", code)
+
+
+class _Literals:
+    """C literals in the harness's arithmetic, rounded in a chosen direction for fixed point."""
+
+    def __init__(self, options: HarnessOptions) -> None:
+        self.fixed = options.arithmetic == "fixed"
+        self.bits = options.fraction_bits
+
+    def __call__(self, value: float, direction: str = "nearest") -> str:
+        value = float(value)
+        if self.fixed:
+            value = float(_encoding.grid(value, self.bits, direction))
+            return f"((explorer_real){value.hex()})"
+        return value.hex()
+
+    @property
+    def ulp(self) -> float:
+        return 2.0**-self.bits if self.fixed else 0.0
+
+
+def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals) -> str:
+    """C condition ||(e0, e1)|| <= radius, over-approximating the exact ball.
+
+    double: the bound is inflated by 2**-40 (relative and absolute), for the rounding of the
+    centre and of the norm. fixed point: the ball is around the centre the fixed-point program
+    computes; e0 and e1 are exact differences, their squares are exact in ``explorer_wide``
+    (2F fraction bits) and the bound is r**2 rounded up to that grid (radius 0: the centre).
+    """
+    if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
+        r = float(radius)
+    else:
+        r = radius * (1 + BALL_SLACK) + BALL_SLACK
+    if norm == "l2":
+        r2 = float(np.nextafter(r * r * (1 + 2.0**-45), np.inf)) if r > 0 else 0.0
+        if lit.fixed:
+            # exact: a difference of grid values squared lies on the grid 2**-2F
+            w0, w1 = f"((explorer_wide)({e0}))", f"((explorer_wide)({e1}))"
+            bound = float(_encoding.grid(r2, 2 * lit.bits, "up"))
+            return (f"{w0} * {w0} + {w1} * {w1} <= ((explorer_wide){bound.hex()}) "
+                    f"/* r = {radius!r} */")
+        return f"({e0}) * ({e0}) + ({e1}) * ({e1}) <= {r2.hex()} /* r = {radius!r} */"
+    fabs = "explorer_fabs" if lit.fixed else "fabs"
+    if norm == "linf":
+        bound = lit(r, "up")
+        return f"{fabs}({e0}) <= {bound} && {fabs}({e1}) <= {bound} /* r = {radius!r} */"
+    if norm == "l1":
+        r1 = float(np.nextafter(r * (1 + 2.0**-45), np.inf))
+        return f"{fabs}({e0}) + {fabs}({e1}) <= {lit(r1, 'up')} /* r = {radius!r} */"
+    raise ExplorerError(f"unknown norm {norm!r}; choose l2, l1 or linf")
+
+
+def build_harness(
+    system: System,
+    *,
+    invariant: str,
+    norm: Norm,
+    bounds: dict[str, Sequence[float]],
+    A: Sequence[Sequence[float]],
+    b: Sequence[float],
+    radius: float,
+    percept_domain: dict[str, Sequence[float]] | None = None,
+    options: HarnessOptions = HarnessOptions(),
+    title: str = "",
+) -> Harness:
+    """C source of the one-step check of one cell (see the module docstring).
+
+    ``radius`` may be ``math.inf``: then the percept is anywhere in ``percept_domain``.
+    """
+    system.check_invariant(invariant)
+    precision, tolerance, max_degree = options.resolved()
+    lit = _Literals(options)
+    fixed = lit.fixed
+    A = np.asarray(A, dtype=float).reshape(2, 2)
+    b = np.asarray(b, dtype=float).reshape(2)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+        raise ExplorerError("A and b must be finite")
+    y_lo, y_hi = (float(v) for v in bounds["y"])
+    t_lo, t_hi = (float(v) for v in bounds["theta"])
+    if fixed:  # every fixed-point state of the cell, and no fewer
+        y_lo, t_lo = (float(_encoding.grid(v, options.fraction_bits, "down")) for v in (y_lo, t_lo))
+        y_hi, t_hi = (float(_encoding.grid(v, options.fraction_bits, "up")) for v in (y_hi, t_hi))
+    radius = float(radius)
+    everywhere = math.isinf(radius)
+    if everywhere and percept_domain is None:
+        raise ExplorerError("radius inf needs the abstraction's percept_domain")
+    if not (radius >= 0) or math.isnan(radius):
+        raise ExplorerError(f"radius must be >= 0, got {radius}")
+
+    x_lo, x_hi = (float(v) for v in system.x_range)
+    state_box = {"x": (x_lo, x_hi), "y": (y_lo, y_hi), "theta": (t_lo, t_hi)}
+    boxes = {k: (np.array(lo), np.array(hi)) for k, (lo, hi) in state_box.items()}
+    centre_exprs = _centre_expressions(system, A, b)
+    percept_box: dict[str, tuple[float, float]] = {}
+    if everywhere:
+        for name in ("d", "psi"):
+            lo, hi = (float(v) for v in percept_domain[name])
+            percept_box[name] = (lo, hi)
+    else:
+        reach = radius * (1 + BALL_SLACK) + BALL_SLACK + 4 * lit.ulp
+        for name, expression in zip(("d", "psi"), centre_exprs):
+            lo, hi = _widen(*_enclose(expression, boxes), RANGE_SLACK[options.arithmetic])
+            percept_box[name] = (lo - reach * (1 + 1e-9), hi + reach * (1 + 1e-9))
+    boxes.update({k: (np.array(lo), np.array(hi)) for k, (lo, hi) in percept_box.items()})
+    if fixed:
+        limit = 2.0 ** (options.fixed_width - options.fraction_bits - 1) / 2
+        spans = [*state_box.values(), *percept_box.values()]
+        if max(max(abs(lo), abs(hi)) for lo, hi in spans) > limit:
+            raise ExplorerError(
+                f"fixedbv[{options.fixed_width}][{options.fraction_bits}] holds values up to "
+                f"{2 * limit:g} (checked: half of that): the state or percept range is too "
+                "large for it (use fewer fraction bits or --arithmetic double)"
+            )
+
+    ranges, divisor = transcendental_ranges(system, invariant, boxes)
+    encodings: dict[str, _encoding.Approximation] = {}
+    for name, (lo, hi) in ranges.items():
+        lo, hi = _widen(lo, hi, RANGE_SLACK[options.arithmetic])
+        if fixed:
+            lo = float(_encoding.grid(lo, options.fraction_bits, "down"))
+            hi = float(_encoding.grid(hi, options.fraction_bits, "up"))
+        quotient = 0.0
+        if name == "atan":
+            t_max = max(abs(lo), abs(hi))
+            if fixed:
+                q = 2.0**-options.fraction_bits
+                a_max = t_max * (abs(divisor) if divisor is not None else 1.0)
+                quotient = (a_max / 2 + 1) * q if divisor is not None else 2 * q
+            else:
+                u = 2.0**-53
+                quotient = ((2.0 + u) * u if divisor is not None else u) * t_max
+        encodings[name] = _encoding.approximate(
+            name, lo, hi, precision=precision, tolerance=tolerance,
+            quotient_error=quotient, degree=options.degree, max_degree=max_degree,
+            fraction_bits=options.fraction_bits,
+        )
+
+    prefix = system.name
+    math_names = {
+        "sin": ENCODING_NAMES["sin"], "cos": ENCODING_NAMES["cos"],
+        "atan2": ENCODING_NAMES["atan"],
+    }
+    if fixed:
+        math_names.update(fabs="explorer_fabs", sqrt="explorer_sqrt")
+    system_c = system.c_source(prefix=prefix, math=math_names)
+    if fixed:
+        system_c = to_fixed_point(system_c)
+    shown_radius = "inf" if everywhere else repr(radius)
+    parts = [
+        f"/* CBMC harness generated by explorer.verify{': ' + title if title else ''}.",
+        f" * system {system.name}, invariant {invariant}, norm {norm}, radius {shown_radius}",
+        f" * cell y in [{y_lo!r}, {y_hi!r}], theta in [{t_lo!r}, {t_hi!r}]",
+        f" * encoding {options.name}, mode {options.mode} */",
+    ]
+    if fixed:
+        parts += [
+            f"#define EXPLORER_FIXED_WIDTH {options.fixed_width}",
+            f"#define EXPLORER_FIXED_FRACTION {options.fraction_bits}",
+        ]
+    else:
+        parts.append("#include <math.h>")
+    parts += ['#include "explorer_cbmc.h"', ""]
+    if fixed:  # c_source writes every tracking error, V3 too
+        parts.append(
+            "/* sqrt (V3 only): computed in double, where CBMC's sqrt is exact, then rounded\n"
+            " * back to fixed point. */\n"
+            "#include <math.h>\n"
+            "static explorer_real explorer_sqrt(explorer_real v) {\n"
+            "    return (explorer_real)sqrt((double)v);\n"
+            "}\n"
+        )
+    parts.append("/* --- sound encodings of the transcendental functions --- */")
+    for name, approx in encodings.items():
+        parts.append(
+            _encoding.c_function(
+                ENCODING_NAMES[name], approx, divisor=divisor if name == "atan" else None
+            )
+        )
+    parts.append("/* --- the system (explorer.systems c_source"
+                 + (", in fixed point" if fixed else "") + ") --- */")
+    parts.append(system_c)
+
+    real = "explorer_real" if fixed else "double"
+    centre_c = [
+        f"{lit(A[k, 0])} * truth[0] + {lit(A[k, 1])} * truth[1] + {lit(b[k])}" for k in range(2)
+    ]
+    box = percept_box
+    box_c = (
+        f"d >= {lit(box['d'][0], 'down')} && d <= {lit(box['d'][1], 'up')} && "
+        f"psi >= {lit(box['psi'][0], 'down')} && psi <= {lit(box['psi'][1], 'up')}"
+    )
+    if everywhere:
+        ball_c = "1 /* radius inf: every percept of the percept domain */"
+    else:
+        ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit)
+    cell_c = (
+        f"y >= {lit(y_lo)} && y <= {lit(y_hi)} && "
+        f"theta >= {lit(t_lo)} && theta <= {lit(t_hi)}"
+    )
+    parts.append("/* --- the abstraction of this cell --- */")
+    parts.append(f"typedef struct {{ {real} d; {real} psi; }} explorer_percept_t;")
+    signature = (
+        f"explorer_percept_t explorer_perceive({real} y, {real} theta,\n"
+        f"                                     {real} centre_d, {real} centre_psi)"
+    )
+    if options.mode == "contract":
+        parts.append(
+            "/* The perception abstraction as a contract (the paper's listing): for a state in\n"
+            " * the cell, the percept lies in the ball around A m*(x) + b. The body is never\n"
+            " * analysed: goto-instrument --replace-call-with-contract replaces each call. */\n"
+            f"{signature}\n"
+            f"__CPROVER_requires({cell_c})\n"
+            f"__CPROVER_ensures({_ensures(box_c, ball_c)})\n"
+            "{\n"
+            "    explorer_percept_t z = {centre_d, centre_psi};\n"
+            "    return z;\n"
+            "}\n"
+        )
+    else:
+        parts.append(
+            "/* The perception abstraction as an assumption: any percept in the ball. */\n"
+            f"static {signature} {{\n"
+            f"    __CPROVER_assert({cell_c}, \"abstraction: state in the cell\");\n"
+            "    explorer_percept_t z;\n"
+            f"    {real} d = nondet_explorer_real();\n"
+            f"    {real} psi = nondet_explorer_real();\n"
+            f"    __CPROVER_assume({box_c});\n"
+            f"    __CPROVER_assume({ball_c});\n"
+            "    z.d = d;\n"
+            "    z.psi = psi;\n"
+            "    return z;\n"
+            "}\n"
+        )
+
+    now_v = f"{prefix}_{invariant}(truth[0], truth[1])"
+    next_v = f"{prefix}_{invariant}(next_truth[0], next_truth[1])"
+    invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
+    properties = {invariant_text: "invariant"}
+    asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
+    fabs = "explorer_fabs" if fixed else "fabs"
+    for bound in system.unsafe:
+        k = STATE_NAMES.index(bound.variable)
+        text = f"safety: |{bound.variable}(next)| <= {bound.limit!r}"
+        properties[text] = "safety"
+        asserts.append(
+            f'    __CPROVER_assert({fabs}(next[{k}]) <= {lit(bound.limit)}, "{text}");'
+        )
+    parts.append(
+        "int main(void) {\n"
+        "    /* the state: nondeterministic in the cell (x is not partitioned) */\n"
+        f"    {real} state_x = explorer_between({lit(x_lo)}, {lit(x_hi)});\n"
+        f"    {real} state_y = explorer_between({lit(y_lo)}, {lit(y_hi)});\n"
+        f"    {real} state_theta = explorer_between({lit(t_lo)}, {lit(t_hi)});\n"
+        f"    {real} state[3] = {{state_x, state_y, state_theta}};\n"
+        f"    {real} truth[2];\n"
+        f"    {prefix}_ground_truth(state, truth);\n"
+        f"    {real} centre_d = {centre_c[0]};\n"
+        f"    {real} centre_psi = {centre_c[1]};\n"
+        "    /* the percept: any value the abstraction allows */\n"
+        "    explorer_percept_t z =\n"
+        "        explorer_perceive(state_y, state_theta, centre_d, centre_psi);\n"
+        f"    {real} percept_d = z.d;\n"
+        f"    {real} percept_psi = z.psi;\n"
+        f"    {real} percept[2] = {{percept_d, percept_psi}};\n"
+        f"    {real} next[3];\n"
+        f"    {prefix}_step(state, percept, next);\n"
+        f"    {real} next_truth[2];\n"
+        f"    {prefix}_ground_truth(next, next_truth);\n"
+        + "\n".join(asserts)
+        + "\n    return 0;\n}\n"
+    )
+    return Harness(
+        "\n".join(parts), radius, percept_box, encodings, options, properties
+    )
+
+
+def _ensures(box_c: str, ball_c: str) -> str:
+    rv = "__CPROVER_return_value"
+    text = f"({box_c}) && ({ball_c})"
+    for name in ("psi", "d"):
+        text = re.sub(rf"(?<![\w.]){name}(?!\w)", f"{rv}.{name}", text)
+    return text

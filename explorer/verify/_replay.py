@@ -1,0 +1,185 @@
+"""Replaying a CBMC counterexample through the mathematics, to tell real failures from artefacts.
+
+A counterexample is a state x and a percept z that CBMC found. It is replayed twice:
+
+* exactly: the system's expressions evaluated with mpmath at 60 significant digits (the
+  mathematics, up to that precision). If the failed property fails there too, the
+  counterexample is **real**: the radius was wrong, whatever the C code does.
+* in double: the system's numpy functions (IEEE double, numpy's libm). If the mathematics
+  holds but this fails, the failure is an artefact of floating point (``cause``
+  ``"floating-point"``); if both hold, it is an artefact of the encoding's
+  over-approximation of sin/cos/atan2 (``cause`` ``"encoding"``; for the fixed-point program
+  ``"fixed-point-or-encoding"``: its rounding or the over-approximation).
+
+A real safety failure whose state is unsafe in one step even with the centre percept has
+``cause`` ``"dynamics"``: the cell, not the radius, is at fault (the radius certificate is
+about the invariant only).
+
+A percept outside the exact ball (only possible within the ball's rounding slack) is an
+artefact too (``cause`` ``"ball"``), whatever the mathematics says there.
+
+A failed argument-range assertion of an encoding, or a failure of any property that is not
+the invariant or the safety assertion, is an artefact of the encoding (``cause``
+``"encoding-range"`` or ``"harness"``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import mpmath
+import numpy as np
+
+from explorer.systems import System
+from explorer.systems import expr as E
+
+DIGITS = 60
+
+
+def _mp_handlers() -> dict:
+    def saturate(node, arg, inside, above, below):
+        if arg >= node.limit:
+            return above
+        if arg <= -node.limit:
+            return below
+        return inside
+
+    return {
+        E.Const: lambda node: mpmath.mpf(node.value),
+        E.Add: lambda node, a, b: a + b,
+        E.Sub: lambda node, a, b: a - b,
+        E.Mul: lambda node, a, b: a * b,
+        E.Div: lambda node, a, b: a / b,
+        E.Neg: lambda node, a: -a,
+        E.Square: lambda node, a: a * a,
+        E.Sqrt: lambda node, a: mpmath.sqrt(a),
+        E.Abs: lambda node, a: abs(a),
+        E.Sin: lambda node, a: mpmath.sin(a),
+        E.Cos: lambda node, a: mpmath.cos(a),
+        E.Atan2: lambda node, a, b: mpmath.atan2(a, b),
+        E.Saturate: saturate,
+    }
+
+
+def evaluate_exact(expression: E.Expr, env: dict[str, float]) -> mpmath.mpf:
+    """The expression at the given (double) variable values, in 60-digit arithmetic."""
+    handlers = _mp_handlers()
+    with mpmath.workdps(DIGITS):
+        values = {k: mpmath.mpf(v) for k, v in env.items()}
+        handlers[E.Var] = lambda node: values[node.name]
+        return +E.fold(expression, handlers)
+
+
+def exact_step(system: System, invariant: str, state, percept) -> dict[str, Any]:
+    """Exact next state, V(now), V(next) and safety of one (state, percept) pair."""
+    env = {"x": state[0], "y": state[1], "theta": state[2], "d": percept[0], "psi": percept[1]}
+    next_state = {k: evaluate_exact(e, env) for k, e in system.next_state_expressions().items()}
+    now_e, next_e = system.invariant_expressions(invariant)
+    v_now, v_next = evaluate_exact(now_e, env), evaluate_exact(next_e, env)
+    unsafe = any(abs(next_state[b.variable]) > b.limit for b in system.unsafe)
+    return {
+        "next_state": [float(next_state[k]) for k in ("x", "y", "theta")],
+        "v_now": v_now,
+        "v_next": v_next,
+        "margin": float(v_now - v_next),
+        "unsafe": bool(unsafe),
+    }
+
+
+def percept_distance(norm: str, centre, percept) -> float:
+    """||percept - centre|| in the abstraction's norm (exact to double rounding)."""
+    e = [mpmath.mpf(percept[k]) - mpmath.mpf(centre[k]) for k in range(2)]
+    with mpmath.workdps(DIGITS):
+        if norm == "l2":
+            return float(mpmath.sqrt(e[0] ** 2 + e[1] ** 2))
+        if norm == "l1":
+            return float(abs(e[0]) + abs(e[1]))
+        return float(max(abs(e[0]), abs(e[1])))
+
+
+def classify(
+    system: System,
+    *,
+    invariant: str,
+    norm: str,
+    A,
+    b,
+    radius: float,
+    kind: str,
+    values: dict[str, float],
+    arithmetic: str = "double",
+) -> dict[str, Any]:
+    """The counterexample record for abstraction.json (state, percept, replay, cause...).
+
+    ``kind`` is the failed property's kind: "invariant", "safety", "encoding-range" or
+    "harness".
+    """
+    missing = [k for k in ("y", "theta", "d", "psi") if k not in values]
+    state = [values.get("x", 0.0), values.get("y", math.nan), values.get("theta", math.nan)]
+    percept = [values.get("d", math.nan), values.get("psi", math.nan)]
+    record: dict[str, Any] = {"state": state, "percept": percept, "property": kind}
+    if missing:
+        record.update(replay="artefact", cause="no-values",
+                      detail=f"the trace gave no value for {', '.join(missing)}")
+        return record
+    A = np.asarray(A, dtype=float).reshape(2, 2)
+    b = np.asarray(b, dtype=float).reshape(2)
+    truth = system.ground_truth(np.asarray(state))
+    centre = A @ truth + b
+    distance = percept_distance(norm, centre, percept)
+    exact = exact_step(system, invariant, state, percept)
+    x, z = np.asarray(state), np.asarray(percept)
+    double_margin = float(system.invariant_margin(invariant, x, z))
+    double_unsafe = bool(system.is_unsafe(system.step(np.asarray(state), np.asarray(percept))))
+    record.update(
+        distance=distance,
+        radius=radius if math.isfinite(radius) else "inf",
+        next_state=exact["next_state"],
+        margin=exact["margin"],
+        margin_double=double_margin,
+        unsafe=exact["unsafe"],
+    )
+    if kind == "invariant":
+        math_fails, double_fails = exact["margin"] < 0, double_margin < 0
+    elif kind == "safety":
+        math_fails, double_fails = exact["unsafe"], double_unsafe
+    else:
+        record.update(replay="artefact", cause=kind,
+                      detail="an encoding or harness assertion failed, not the system's")
+        return record
+    outside = math.isfinite(radius) and distance > radius * (1 + 1e-9) + 1e-12
+    if outside:
+        record.update(replay="artefact", cause="ball",
+                      detail=f"the percept lies outside the ball (distance {distance:.6g} > "
+                             f"radius {radius:.6g}): the ball's rounding slack")
+        return record
+    if math_fails and kind == "safety":
+        at_centre = exact_step(system, invariant, state, list(centre))
+        record["unsafe_at_centre"] = at_centre["unsafe"]
+        if at_centre["unsafe"]:
+            record.update(replay="real", cause="dynamics",
+                          detail="the next state is unsafe in exact arithmetic even with the "
+                                 "centre percept: this state leaves the safe set in one step "
+                                 "whatever the perception (the cell, not the radius, is at fault)")
+            return record
+    if math_fails:
+        record.update(replay="real", cause="mathematics",
+                      detail=f"the {kind} property fails in exact arithmetic at this state and "
+                             f"percept (distance {distance:.6g} from the centre, "
+                             f"radius {radius:.6g}): the radius is not safe")
+        if not math.isfinite(radius):
+            record["detail"] = f"the {kind} property fails in exact arithmetic at this state "\
+                               "and percept of the percept domain: the radius inf is not safe"
+    elif double_fails:
+        record.update(replay="artefact", cause="floating-point",
+                      detail=f"the {kind} property holds exactly but fails in IEEE double")
+    elif arithmetic == "fixed":
+        record.update(replay="artefact", cause="fixed-point-or-encoding",
+                      detail=f"the {kind} property holds exactly and in double: the fixed-point "
+                             "rounding or the sin/cos/atan2 over-approximation breaks it")
+    else:
+        record.update(replay="artefact", cause="encoding",
+                      detail=f"the {kind} property holds exactly and in double: CBMC used a "
+                             "value the sin/cos/atan2 over-approximation allows")
+    return record

@@ -1,0 +1,80 @@
+"""``explorer verify abstraction.json``: check each cell of an abstraction with CBMC.
+
+Exit status: 0 when every cell checked is VERIFIED (or SKIPPED for want of a radius), 1 when
+one is FAILED, TIMEOUT or ERROR (the results are in the JSON either way), 2 for a usage or
+set-up error (e.g. CBMC missing).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("abstraction", help="abstraction.json (results are written into it)")
+    parser.add_argument("--cells", nargs="+", metavar="I,J",
+                        help="cells to check, e.g. --cells 3,4 5,6 (default: all)")
+    parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
+                        help="CBMC time limit per cell in seconds (default 300)")
+    parser.add_argument("--jobs", type=int, default=2, metavar="N",
+                        help="cells checked at once (default 2)")
+    parser.add_argument("--arithmetic", choices=("fixed", "double"), default="fixed",
+                        help="the program's arithmetic: fixed = __CPROVER_fixedbv[32][24] "
+                             "(tractable; the authors used fixed point; default), "
+                             "double = the IEEE program itself (minutes per cell)")
+    parser.add_argument("--mode", choices=("assume", "contract"), default="assume",
+                        help="the abstraction as an assumption, or as a contract "
+                             "(__CPROVER_requires/ensures, goto-instrument "
+                             "--replace-call-with-contract)")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help="target error bound of each sin/cos/atan2 encoding")
+    parser.add_argument("--max-degree", type=int, default=None,
+                        help="highest polynomial degree of the encodings")
+    parser.add_argument("--sat", choices=("auto", "kissat", "minisat"), default="auto",
+                        help="SAT back end (auto: MiniSat for fixed point, kissat when "
+                             "installed for double)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="folder for the generated C files (default: ABSTRACTION.cbmc/)")
+    parser.add_argument("--report", default=None, metavar="FILE",
+                        help="also write the table as Markdown to FILE")
+    parser.add_argument("--force", action="store_true",
+                        help="re-run cells whose stored result matches the harness")
+
+
+def main(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from explorer.verify._harness import HarnessOptions
+    from explorer.verify._report import markdown_table, summary_lines, text_table
+    from explorer.verify._verify import load, select_cells, verify_abstraction
+
+    options = HarnessOptions(
+        arithmetic=args.arithmetic, mode=args.mode, tolerance=args.tolerance,
+        max_degree=args.max_degree,
+    )
+
+    def progress(record):
+        cell = record["cell"]
+        cex = record.get("counterexample") or {}
+        extra = f" ({cex.get('replay')}: {cex.get('cause')})" if cex else ""
+        print(f"cell {','.join(str(k) for k in cell['index'])}: {record['result']} "
+              f"in {record['seconds']:.1f} s{extra}", flush=True)
+
+    summary = verify_abstraction(
+        args.abstraction, cells=args.cells, timeout=args.timeout, jobs=args.jobs,
+        options=options, sat=args.sat, folder=args.out, force=args.force, progress=progress,
+    )
+    doc = load(Path(args.abstraction))
+    chosen = select_cells(doc, args.cells)
+    print(text_table(doc, chosen))
+    for line in summary_lines(summary):
+        print(line)
+    print(f"VERIFIED means: {summary['claim']}")
+    print(f"C files in {summary['folder']}")
+    if args.report:
+        Path(args.report).write_text(
+            "\n".join([*summary_lines(summary), "", markdown_table(doc, chosen), "",
+                       f"VERIFIED means: {summary['claim']}", ""])
+        )
+    counts = summary["counts"]
+    return 0 if set(counts) <= {"VERIFIED", "SKIPPED"} else 1

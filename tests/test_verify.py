@@ -1,0 +1,242 @@
+"""explorer.verify without CBMC: encodings' error bounds, harness text, trace parsing, replay,
+the missing-tool error."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from explorer import tools
+from explorer.errors import SETUP_COMMAND, MissingToolError
+from explorer.partition import uniform_grid
+from explorer.systems import get_system
+from explorer.verify import _cbmc, _encoding, _replay
+from explorer.verify._harness import HarnessOptions, build_harness, to_fixed_point
+from explorer.verify._synthetic import PERCEPT_DOMAIN
+
+NUMPY = {"sin": np.sin, "cos": np.cos, "atan": np.arctan}
+BITS = _encoding.FIXED_FRACTION
+
+
+def _fixed_horner(approx: _encoding.Approximation, x: np.ndarray, bits: int) -> np.ndarray:
+    """The fixed-point evaluation with the worst rounding per product (one ulp off)."""
+    q = 2.0**-bits
+    h = x - approx.centre
+    out = np.full_like(x, approx.coefficients[-1])
+    for c in reversed(approx.coefficients[:-1]):
+        product = out * h
+        # CBMC may round either way: take the grid neighbour farther from the exact product
+        down, up = np.floor(product / q) * q, np.ceil(product / q) * q
+        out = np.where(np.abs(down - product) > np.abs(up - product), down, up) + c
+    return out
+
+
+@pytest.mark.parametrize("function", ["sin", "cos", "atan"])
+@pytest.mark.parametrize("precision", ["double", "float", "fixed"])
+def test_encoding_bound_holds_densely(function, precision):
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        centre, width = rng.uniform(-0.8, 0.8), rng.uniform(0.01, 0.9)
+        lo, hi = centre - width / 2, centre + width / 2
+        if precision == "fixed":
+            lo = float(_encoding.grid(lo, BITS, "down"))
+            hi = float(_encoding.grid(hi, BITS, "up"))
+        approx = _encoding.approximate(function, lo, hi, precision=precision, tolerance=1e-4,
+                                       max_degree=4)
+        x = np.linspace(lo, hi, 20001)
+        if precision == "fixed":
+            x = np.unique(_encoding.grid(x, BITS))
+            x = x[(x >= lo) & (x <= hi)]
+            value = _fixed_horner(approx, x, BITS)
+        elif precision == "float":
+            h = (x - approx.centre).astype(np.float32)
+            value = np.full_like(h, np.float32(approx.coefficients[-1]))
+            for c in reversed(approx.coefficients[:-1]):
+                value = (value * h + np.float32(c)).astype(np.float32)
+            value = value.astype(float)
+        else:
+            value = approx.evaluate(x)
+        error = np.max(np.abs(NUMPY[function](x) - value))
+        assert error <= approx.error, (function, precision, lo, hi, error, approx.error)
+        # and the bound is not absurdly loose (within the safety factor and rounding terms)
+        assert approx.error <= 4 * max(approx.fit, 1e-15) + 4 * approx.evaluation + 1e-4
+
+
+def test_encoding_lowest_degree_meets_tolerance():
+    tight = _encoding.approximate("sin", -0.3, 0.5, precision="double", tolerance=1e-9)
+    loose = _encoding.approximate("sin", -0.3, 0.5, precision="double", tolerance=1e-4)
+    assert tight.error <= 1e-9 and loose.error <= 1e-4
+    assert loose.degree < tight.degree
+
+
+def _cell(system_name, spec, index):
+    system = get_system(system_name)
+    return system, uniform_grid(system.domain, spec).cell(index)
+
+
+@pytest.mark.parametrize("arithmetic", ["fixed", "double"])
+@pytest.mark.parametrize("system_name,spec,index", [("gem", "8x10", (5, 0)),
+                                                    ("agbot", "10x10", (2, 2))])
+def test_harness_ranges_cover_the_arguments(system_name, spec, index, arithmetic):
+    """Every sin/cos/atan argument met by sampled states and percepts lies in its range."""
+    system, cell = _cell(system_name, spec, index)
+    radius = 0.05
+    harness = build_harness(system, invariant="V1", norm="l2", bounds=cell.bounds,
+                            A=np.eye(2), b=np.zeros(2), radius=radius,
+                            options=HarnessOptions(arithmetic=arithmetic))
+    rng = np.random.default_rng(0)
+    n = 20000
+    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+    y, theta = rng.uniform(ylo, yhi, n), rng.uniform(tlo, thi, n)
+    angle, rad = rng.uniform(0, 2 * np.pi, n), radius * np.sqrt(rng.uniform(0, 1, n))
+    d, psi = -y + rad * np.cos(angle), -theta + rad * np.sin(angle)
+    u = system.control_values(np.stack([d, psi], axis=1))
+    c = system.constants
+    states = np.stack([np.zeros(n), y, theta], axis=1)
+    nxt = system.step(states, np.stack([d, psi], axis=1))
+    atan_args = [c["K"] * d / c["v"], c["K"] * -y / c["v"], c["K"] * -nxt[:, 1] / c["v"]]
+    if system_name == "gem":
+        sin_args, cos_args = [theta + u, u], [theta + u]
+    else:
+        sin_args, cos_args = [theta], [theta]
+    for name, args in (("sin", sin_args), ("cos", cos_args), ("atan", atan_args)):
+        approx = harness.encodings[name]
+        for values in args:
+            assert approx.lo <= values.min() and values.max() <= approx.hi, name
+    assert f"{system.name}_controller" in harness.source
+    assert "__CPROVER_assume" in harness.source
+    assert "invariant: V1(next) <= V1(now)" in harness.properties
+
+
+def test_harness_contract_mode_has_requires_and_ensures():
+    system, cell = _cell("gem", "8x10", (5, 0))
+    harness = build_harness(system, invariant="V1", norm="l2", bounds=cell.bounds,
+                            A=np.eye(2), b=np.zeros(2), radius=0.05,
+                            options=HarnessOptions(mode="contract"))
+    assert "__CPROVER_requires(" in harness.source
+    assert "__CPROVER_ensures(" in harness.source
+    assert "__CPROVER_return_value.d" in harness.source
+
+
+def test_harness_radius_inf_uses_the_percept_domain():
+    system, cell = _cell("agbot", "10x10", (2, 2))
+    harness = build_harness(system, invariant="V1", norm="l2", bounds=cell.bounds,
+                            A=np.eye(2), b=np.zeros(2), radius=math.inf,
+                            percept_domain=PERCEPT_DOMAIN)
+    assert harness.percept_box["d"] == tuple(PERCEPT_DOMAIN["d"])
+    assert "radius inf" in harness.source
+
+
+def test_fixed_point_rewrite_casts_literals_only():
+    code = to_fixed_point("double f(double d) {\n    const double t0 = (0.45 * state[1]);\n"
+                          "    return t0 * 1e-05;\n}\n")
+    assert "double" not in code
+    assert "((explorer_real)0.45)" in code and "((explorer_real)1e-05)" in code
+    assert "state[1]" in code
+
+
+def _trace_step(name, value, function="main"):
+    return {"stepType": "assignment", "hidden": False, "lhs": name,
+            "sourceLocation": {"function": function}, "value": {"data": str(value)}}
+
+
+def test_parse_failed_run_takes_main_witnesses():
+    trace = [_trace_step("state_y", 0.5), _trace_step("state_theta", -0.25),
+             _trace_step("d", 9.0, "explorer_perceive"), _trace_step("percept_d", -0.6),
+             _trace_step("percept_psi", 0.2), _trace_step("percept_d", 7.0)]
+    messages = [{"program": "CBMC 6.6.0"},
+                {"property": "main.assertion.1", "description": "invariant: V1(next) <= V1(now)",
+                 "status": "failed", "trace": trace},
+                {"cProverStatus": "failure"}]
+    outcome = _cbmc.parse(json.dumps(messages), 10, 1.5)
+    assert outcome.result == "FAILED"
+    assert outcome.values == {"y": 0.5, "theta": -0.25, "d": -0.6, "psi": 0.2}
+    ok = _cbmc.parse(json.dumps([{"result": [{"property": "p", "status": "SUCCESS"}]},
+                                 {"cProverStatus": "success"}]), 0, 1.0)
+    assert ok.result == "VERIFIED"
+    assert _cbmc.parse("not json", 6, 1.0).result == "ERROR"
+
+
+def test_double_from_binary_is_exact():
+    value = -0.1
+    bits = format(np.float64(value).view(np.uint64), "064b")
+    assert _cbmc._double({"binary": bits, "data": "-0.1000"}) == value
+
+
+def test_replay_tells_real_from_artefact():
+    system = get_system("gem")
+    state = [0.0, 0.5998, -0.20996]
+    truth = system.ground_truth(np.array(state))
+    bad = truth + np.array([-0.011, -0.069])  # about 0.07 from the centre: breaks V1
+    assert system.invariant_margin("V1", np.array(state), bad) < 0
+    common = dict(invariant="V1", norm="l2", A=np.eye(2), b=np.zeros(2), kind="invariant")
+    real = _replay.classify(system, radius=0.08, values=dict(zip(("x", "y", "theta"), state),
+                            d=bad[0], psi=bad[1]), **common)
+    assert real["replay"] == "real" and real["margin"] < 0
+    good = truth + np.array([0.001, 0.001])
+    artefact = _replay.classify(system, radius=0.08, values=dict(
+        zip(("x", "y", "theta"), state), d=good[0], psi=good[1]), **common)
+    assert artefact["replay"] == "artefact" and artefact["cause"] == "encoding"
+
+
+def _abstraction(tmp_path, radius):
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)], radii={(2, 2): radius})
+    path = tmp_path / "abstraction.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_missing_cbmc_names_the_set_up_command(tmp_path, monkeypatch, capsys):
+    def missing(name):
+        raise MissingToolError(name, fix=SETUP_COMMAND, detail="not installed (test)")
+
+    monkeypatch.setattr(tools, "find_tool", missing)
+    path = _abstraction(tmp_path, 0.1)
+    from explorer.verify._verify import verify_abstraction
+
+    with pytest.raises(MissingToolError, match="sudo bash scripts/setup.sh"):
+        verify_abstraction(path)
+    from explorer.cli import main
+
+    assert main(["verify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "cbmc is not available" in err and "sudo bash scripts/setup.sh" in err
+
+
+def test_null_radius_is_skipped_without_running_cbmc(tmp_path, monkeypatch):
+    monkeypatch.setattr(_cbmc, "cbmc_version", lambda: "6.6.0 (test)")
+    monkeypatch.setattr(_cbmc, "backend",
+                        lambda name="auto", arithmetic="fixed": _cbmc.Backend("minisat", "", ()))
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("CBMC must not run for a null radius")
+
+    monkeypatch.setattr(_cbmc, "run", no_run)
+    path = _abstraction(tmp_path, None)
+    from explorer.verify._verify import verify_abstraction
+
+    summary = verify_abstraction(path)
+    doc = json.loads(path.read_text())
+    assert doc["cells"][0]["cbmc"]["result"] == "SKIPPED"
+    assert summary["counts"] == {"SKIPPED": 1}
+    assert doc["cbmc"]["claim"].startswith("For every fixed-point state")
+
+
+def test_replay_record_is_json_for_radius_inf():
+    system = get_system("agbot")
+    record = _replay.classify(system, invariant="V1", norm="l2", A=np.eye(2), b=np.zeros(2),
+                              radius=math.inf, kind="invariant",
+                              values={"x": 0.0, "y": 0.1, "theta": 0.2, "d": -0.1, "psi": -0.2})
+    assert json.loads(json.dumps(record, allow_nan=False))["radius"] == "inf"
+
+
+def test_backend_summary_names_both_programs():
+    from explorer.verify import backend_summary
+
+    line = backend_summary()
+    assert "fixed32.24+poly" in line and "minisat" in line and "double+poly-double" in line
