@@ -1,0 +1,88 @@
+"""``explorer train SYSTEM``: train the perception CNN of a system on rendered data.
+
+Writes ``SYSTEM.pt`` (state_dict), ``SYSTEM.json`` (description, held-out errors) and
+``SYSTEM_report.json`` (the full report) into ``--out``, and the report's pictures
+(``perception_SYSTEM_loss.png``, ``_examples.png``, ``_scatter.png``) into ``--report``.
+
+    explorer train gem                          # configs/perception/gem.json
+    explorer train agbot --out explorer/weights --report docs    # the shipped weights
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("system", choices=["gem", "agbot"], help="the case study")
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="training configuration JSON (default: configs/perception/"
+        "SYSTEM.json, else the built-in defaults)",
+    )
+    parser.add_argument(
+        "--data",
+        default=None,
+        help="training dataset folder from `explorer data` (default: render "
+        "one from the configuration's 'data' section)",
+    )
+    parser.add_argument(
+        "--test", default=None, help="held-out dataset folder (default: render one from 'test')"
+    )
+    parser.add_argument(
+        "--out",
+        default="runs/perception",
+        help="folder for SYSTEM.pt and SYSTEM.json (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--report", default=None, help="folder for the report's pictures (default: --out)"
+    )
+    parser.add_argument(
+        "--work",
+        default=None,
+        help="folder for rendered datasets (default: runs/perception-data; "
+        "a dataset of the same configuration there is reused)",
+    )
+    parser.add_argument("--epochs", type=int, default=None, help="override train.epochs")
+    parser.add_argument("--seed", type=int, default=None, help="override the training seed")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def main(args: argparse.Namespace) -> int:
+    from explorer.perception._threads import passive_openmp
+
+    passive_openmp()
+    from explorer.perception import train as T
+
+    overrides: dict = {}
+    if args.epochs is not None:
+        overrides.setdefault("train", {})["epochs"] = int(args.epochs)
+    if args.seed is not None:
+        overrides["seed"] = int(args.seed)
+    if args.threads is not None:
+        overrides["threads"] = int(args.threads)
+    config = T.load_config(args.system, args.config, overrides)
+    command = (
+        "explorer train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        if len(sys.argv) > 1 and sys.argv[1] == "train"
+        else None
+    )
+    meta = T.train(
+        config,
+        args.out,
+        data_dir=args.data,
+        test_dir=args.test,
+        report_dir=args.report,
+        work_dir=args.work,
+        progress=not args.quiet,
+        command=command,
+    )
+    print(
+        f"wrote {args.out}/{args.system}.pt ({meta['parameters']} parameters, "
+        f"{meta['timings']['total_s']:.0f} s)"
+    )
+    return 0

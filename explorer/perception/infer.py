@@ -1,0 +1,411 @@
+"""Perception pipelines: camera images -> percepts z = (d, psi) and flags.
+
+    >>> from explorer.perception import load_pipeline
+    >>> pipe = load_pipeline("gem")               # the shipped weights
+    >>> z, flags = pipe.perceive(images)          # images: (N, H, W, 3) uint8, the camera's size
+    >>> z.shape, flags.shape                      # (N, 2) float64 [d, psi], (N,) int32
+
+* ``gem``: ``LanePipeline``, the LaneNet-style segmentation CNN (``lanenet.LaneNet``) on
+  the image resized to the network input, then the lane geometry (``lane_geometry``):
+  ground projection with the scene's camera model, grouping, degree-1 line fits of the ego
+  lane's boundaries -> (d, psi). A sample whose ego lane is not found is flagged
+  (``flag = 1``) and its percept is NaN.
+* ``agbot``: ``CropPipeline``, a ResNet-18-style CNN (``resnet.ResNet18``) regressing the
+  normalised (d, psi) directly (CropFollow regresses heading and lateral position). It never
+  flags, except ``flag = 2`` for a non-finite output.
+
+A pipeline is built from a weights file (a ``state_dict``, loaded with
+``torch.load(..., weights_only=True)``) and its JSON description (model shape, input size,
+normalisation, geometry options, how it was trained). ``load_pipeline`` finds the shipped
+pair in ``explorer/weights/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from explorer.errors import ExplorerError
+from explorer.perception import lane_geometry as geo
+
+WEIGHTS_SCHEMA = "explorer.weights/1"
+FLAG_OK = 0
+FLAG_NO_LANE = 1
+FLAG_ERROR = 2
+
+
+def weights_dir() -> Path:
+    """The folder of the shipped weights (``explorer/weights``)."""
+    return Path(__file__).resolve().parents[1] / "weights"
+
+
+def _threads(threads: int | None) -> None:
+    import torch
+
+    if threads:
+        torch.set_num_threads(int(threads))
+
+
+def check_images(images: Any, height: int, width: int) -> np.ndarray:
+    """``images`` as a ``(N, height, width, 3)`` uint8 array, or a clear ``ExplorerError``.
+
+    A single image ``(height, width, 3)`` becomes a batch of one.
+    """
+    if not isinstance(images, np.ndarray):
+        if (
+            isinstance(images, (list, tuple))
+            and images
+            and all(isinstance(im, np.ndarray) for im in images)
+        ):
+            shapes = {im.shape for im in images}
+            if len(shapes) != 1:
+                raise ExplorerError(f"images of different sizes in one batch: {sorted(shapes)}")
+            images = np.stack(images)
+        else:
+            raise ExplorerError(
+                f"images must be a numpy uint8 array (N, {height}, {width}, 3), "
+                f"not {type(images).__name__}"
+            )
+    if images.dtype != np.uint8:
+        raise ExplorerError(
+            f"images must be uint8 RGB (0..255), not {images.dtype}; convert floats in [0, 1] "
+            "with (255 * images).round().astype(np.uint8)"
+        )
+    if images.ndim == 3:
+        images = images[None]
+    if images.ndim != 4 or images.shape[-1] != 3:
+        raise ExplorerError(
+            f"images must have shape (N, {height}, {width}, 3) (RGB), not {images.shape}"
+        )
+    if images.shape[1:3] != (height, width):
+        raise ExplorerError(
+            f"images are {images.shape[2]}x{images.shape[1]} (width x height) but this "
+            f"pipeline expects the scene camera's {width}x{height}"
+        )
+    return images
+
+
+def resize_batch(images: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-resample a ``(N, H, W, 3)`` uint8 batch to ``(N, height, width, 3)``."""
+    import cv2
+
+    if images.shape[1:3] == (height, width):
+        return images
+    out = np.empty((images.shape[0], height, width, 3), dtype=np.uint8)
+    for k, im in enumerate(images):
+        out[k] = cv2.resize(im, (width, height), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def to_tensor(images: np.ndarray):
+    """``(N, h, w, 3)`` uint8 -> ``(N, 3, h, w)`` float32 tensor in [-0.5, 0.5]."""
+    import torch
+
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
+    return x.float().div_(255.0).sub_(0.5).contiguous()
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# ---------------------------------------------------------------------- pipelines
+class _Pipeline:
+    system: str = ""
+
+    def __init__(
+        self, model: Any, meta: dict[str, Any], *, camera_spec: Any = None, threads: int | None = 2
+    ) -> None:
+        self.model = model.eval()
+        self.meta = meta
+        inp = meta["input"]
+        self.input_width, self.input_height = int(inp["width"]), int(inp["height"])
+        self.top = int(inp.get("top", 0))  # first camera row of the region of interest
+        cam = meta.get("camera") or {}
+        if camera_spec is None:
+            from explorer.scene import load_spec
+
+            camera_spec = load_spec(self.system).camera
+        self.camera_spec = camera_spec
+        if cam and (int(cam["width"]), int(cam["height"])) != (
+            camera_spec.width,
+            camera_spec.height,
+        ):
+            raise ExplorerError(
+                f"{self.system} weights were trained for {cam['width']}x{cam['height']} camera "
+                f"images, the scene's camera is {camera_spec.width}x{camera_spec.height}"
+            )
+        self.image_width, self.image_height = camera_spec.width, camera_spec.height
+        self.threads = threads
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        """The image shape ``perceive`` takes: ``(H, W, 3)`` of the scene's camera."""
+        return (self.image_height, self.image_width, 3)
+
+    def prepare(self, images: Any) -> np.ndarray:
+        """Checked network inputs ``(N, h, w, 3)`` uint8: rows ``top`` and below, resized."""
+        images = check_images(images, self.image_height, self.image_width)
+        return resize_batch(images[:, self.top :], self.input_width, self.input_height)
+
+    def _forward(self, small: np.ndarray, batch_size: int) -> np.ndarray:
+        import torch
+
+        _threads(self.threads)
+        outs = []
+        with torch.inference_mode():
+            for k in range(0, len(small), batch_size):
+                outs.append(self.model(to_tensor(small[k : k + batch_size])).numpy())
+        if not outs:
+            return np.zeros((0,), dtype=np.float32)
+        return np.concatenate(outs)
+
+    def perceive(self, images: Any, batch_size: int = 32) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+class LanePipeline(_Pipeline):
+    """LaneNet-style segmentation + lane geometry (GEM e2)."""
+
+    system = "gem"
+
+    def __init__(self, model: Any, meta: dict[str, Any], **kw: Any) -> None:
+        super().__init__(model, meta, **kw)
+        self.geometry = geo.GeometryConfig.from_json(meta.get("geometry"))
+        self.projector = geo.GroundProjector.for_spec(self.camera_spec)
+
+    def segment(self, images: Any, batch_size: int = 32) -> np.ndarray:
+        """Marking probabilities ``(N, h, w)`` float32 at the network's input size."""
+        logits = self._forward(self.prepare(images), batch_size)
+        if logits.size == 0:
+            return np.zeros((0, self.input_height, self.input_width), dtype=np.float32)
+        return (1.0 / (1.0 + np.exp(-logits[:, 0]))).astype(np.float32)
+
+    def fit(self, probabilities: np.ndarray) -> list[geo.LaneFit]:
+        """The ego-lane fit of each probability map of ``segment``."""
+        return [geo.fit_mask(p, self.projector, self.geometry, top=self.top) for p in probabilities]
+
+    def perceive_detailed(
+        self, images: Any, batch_size: int = 32
+    ) -> tuple[np.ndarray, np.ndarray, list[geo.LaneFit], np.ndarray]:
+        """``(z, flags, fits, probabilities)``: ``perceive`` plus the lines and masks."""
+        prob = self.segment(images, batch_size)
+        fits = self.fit(prob)
+        z = np.array([[f.d, f.psi] for f in fits], dtype=np.float64).reshape(-1, 2)
+        flags = np.array([f.flag for f in fits], dtype=np.int32)
+        return z, flags, fits, prob
+
+    def perceive(self, images: Any, batch_size: int = 32) -> tuple[np.ndarray, np.ndarray]:
+        """Percepts ``(N, 2)`` [d, psi] (NaN where flagged) and flags ``(N,)`` int32."""
+        z, flags, _, _ = self.perceive_detailed(images, batch_size)
+        return z, flags
+
+
+class CropPipeline(_Pipeline):
+    """ResNet-18-style regression of (d, psi) (AgBot, CropFollow)."""
+
+    system = "agbot"
+
+    def __init__(self, model: Any, meta: dict[str, Any], **kw: Any) -> None:
+        super().__init__(model, meta, **kw)
+        targets = meta["targets"]
+        self.mean = np.asarray(targets["mean"], dtype=np.float64)
+        self.scale = np.asarray(targets["scale"], dtype=np.float64)
+
+    def perceive(self, images: Any, batch_size: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """Percepts ``(N, 2)`` [d, psi] and flags ``(N,)`` (2 where the output is not finite)."""
+        out = self._forward(self.prepare(images), batch_size)
+        if out.size == 0:
+            return np.zeros((0, 2)), np.zeros(0, dtype=np.int32)
+        z = out.astype(np.float64) * self.scale + self.mean
+        bad = ~np.isfinite(z).all(axis=1)
+        z[bad] = np.nan
+        return z, np.where(bad, FLAG_ERROR, FLAG_OK).astype(np.int32)
+
+
+_PIPELINES = {"gem": LanePipeline, "agbot": CropPipeline}
+
+
+def build_model(model_meta: dict[str, Any]):
+    """The (untrained) network described by a weights JSON's ``model`` entry."""
+    kind = model_meta.get("kind")
+    if kind == "lanenet":
+        from explorer.perception.lanenet import LaneNet
+
+        return LaneNet(
+            widths=tuple(model_meta["widths"]),
+            dilations=tuple(model_meta.get("dilations", (2, 4, 8))),
+            head=int(model_meta.get("head", 0)) or None,
+        )
+    if kind == "resnet18":
+        from explorer.perception.resnet import ResNet18
+
+        return ResNet18(
+            widths=tuple(model_meta["widths"]),
+            outputs=int(model_meta.get("outputs", 2)),
+            blocks=tuple(model_meta.get("blocks", (2, 2, 2, 2))),
+        )
+    raise ExplorerError(f"unknown model kind {kind!r} in the weights description")
+
+
+def weights_paths(system: str, weights: str | Path | None = None) -> tuple[Path, Path]:
+    """``(state_dict file, JSON file)`` for ``system``: shipped, a folder, or a ``.pt`` file."""
+    if weights is None:
+        base = weights_dir() / system
+    else:
+        p = Path(weights)
+        base = p / system if p.is_dir() else p.with_suffix("")
+    pt, js = base.with_suffix(".pt"), base.with_suffix(".json")
+    for path in (pt, js):
+        if not path.is_file():
+            where = "the shipped weights" if weights is None else str(weights)
+            raise ExplorerError(
+                f"no {path.name} for {system} in {where} ({path}); train it with "
+                f"`explorer train {system}`"
+            )
+    return pt, js
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    try:
+        meta = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as error:
+        raise ExplorerError(f"weights description {path} is unreadable: {error}") from None
+    if meta.get("schema") != WEIGHTS_SCHEMA:
+        raise ExplorerError(f'{path}: expected "schema": "{WEIGHTS_SCHEMA}"')
+    return meta
+
+
+def load_pipeline(
+    system: str, weights: str | Path | None = None, *, threads: int | None = 2, verify: bool = True
+) -> LanePipeline | CropPipeline:
+    """The perception pipeline of ``system`` ("gem" or "agbot").
+
+    Args:
+        weights: ``None`` for the shipped weights, a folder holding ``SYSTEM.pt`` and
+            ``SYSTEM.json``, or the path of a ``.pt`` file (its ``.json`` beside it).
+        threads: torch threads for inference (``None``: leave torch's setting).
+        verify: check the state_dict's sha256 against its JSON.
+    """
+    import torch
+
+    system = str(system).strip().lower()
+    if system not in _PIPELINES:
+        raise ExplorerError(f"no perception pipeline for {system!r}; known: gem, agbot")
+    pt, js = weights_paths(system, weights)
+    meta = read_meta(js)
+    if meta.get("system") != system:
+        raise ExplorerError(f"{js} describes weights of {meta.get('system')!r}, not {system!r}")
+    if verify and meta.get("sha256") and meta["sha256"] != file_sha256(pt):
+        raise ExplorerError(f"{pt} does not match the sha256 in {js} (corrupt or replaced)")
+    model = build_model(meta["model"])
+    try:
+        state = torch.load(pt, map_location="cpu", weights_only=True)
+        model.load_state_dict(state)
+    except (RuntimeError, OSError, ValueError) as error:
+        raise ExplorerError(f"cannot load {pt} into the described model: {error}") from None
+    return _PIPELINES[system](model, meta, threads=threads)
+
+
+def error_stats(
+    z: npt.ArrayLike, z_true: npt.ArrayLike, flags: npt.ArrayLike, envs: npt.ArrayLike
+) -> dict[str, dict[str, float]]:
+    """Mean and standard deviation of the d and psi errors (z - z*, unflagged samples) and
+    the flagged rate, per environment value and over all (``"all"``)."""
+    z, z_true = np.asarray(z, float).reshape(-1, 2), np.asarray(z_true, float).reshape(-1, 2)
+    flags, envs = np.asarray(flags).reshape(-1), np.asarray(envs).astype(str).reshape(-1)
+    out: dict[str, dict[str, float]] = {}
+    for label in sorted(set(envs.tolist())) + ["all"]:
+        m = np.ones(len(envs), bool) if label == "all" else envs == label
+        ok = m & (flags == 0) & np.isfinite(z).all(axis=1)
+        err = z[ok] - z_true[ok]
+        row: dict[str, float] = {
+            "n": int(m.sum()),
+            "flagged_rate": float((m & (flags != 0)).sum() / max(int(m.sum()), 1)),
+        }
+        for col, name in enumerate(("d", "psi")):
+            e = err[:, col]
+            empty = len(e) == 0
+            row[f"{name}_mean"] = math.nan if empty else float(e.mean())
+            row[f"{name}_std"] = math.nan if empty else float(e.std())
+            row[f"{name}_mae"] = math.nan if empty else float(np.abs(e).mean())
+        out[label] = row
+    return out
+
+
+def perceive_dataset(
+    system: str,
+    data: str | Path,
+    out: str | Path,
+    *,
+    weights: str | Path | None = None,
+    batch_size: int = 32,
+    chunk: int = 512,
+    threads: int | None = 2,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """``explorer perceive``: the samples table of ``data`` with z and flags filled in.
+
+    Images come from the folder when it stores them, else each sample is re-rendered from
+    its record (state, environment, seed), ``chunk`` samples at a time. Writes ``out`` with
+    ``explorer.samples.write_samples``; returns its manifest.
+    """
+    from tqdm.auto import tqdm
+
+    from explorer.perception import _data
+    from explorer.samples import read_samples, write_samples
+
+    data, out = Path(data), Path(out)
+    samples, manifest = read_samples(data)
+    if manifest.get("system") not in (None, system):
+        raise ExplorerError(f"{data} holds {manifest.get('system')} samples, not {system}")
+    pipe = load_pipeline(system, weights, threads=threads)
+    n = len(samples)
+    z = np.full((n, 2), np.nan)
+    flags = np.zeros(n, dtype=np.int32)
+    bar = tqdm(total=n, desc=f"perceive {system}", unit="img", disable=not progress)
+    if manifest.get("images"):
+        # stored images: cell by cell (one cell's images in memory at a time)
+        from explorer.data import load_cell_images
+
+        for key in dict.fromkeys(samples.cell.tolist()):
+            idx = np.nonzero(samples.cell == key)[0]
+            images = load_cell_images(data, key)
+            if len(images) != len(idx):
+                raise ExplorerError(
+                    f"{data}: cell {key} stores {len(images)} images for {len(idx)} samples"
+                )
+            z[idx], flags[idx] = pipe.perceive(images, batch_size=batch_size)
+            bar.update(len(idx))
+    else:
+        # re-render from the records, in environment order (one world at a time)
+        order = np.argsort(samples.env, kind="stable")
+        for k in range(0, n, max(1, int(chunk))):
+            idx = order[k : k + max(1, int(chunk))]
+            images = _data.render_images(system, samples.take(idx), manifest, progress=False)
+            z[idx], flags[idx] = pipe.perceive(images, batch_size=batch_size)
+            bar.update(len(idx))
+    bar.close()
+    result = samples.with_percepts(z[:, 0], z[:, 1], flags)
+    new_manifest = dict(manifest)
+    for key in ("schema", "status", "content_hash", "counts", "columns"):
+        new_manifest.pop(key, None)
+    new_manifest["perception"] = {
+        "system": system,
+        "source": str(data),
+        "source_hash": manifest.get("content_hash"),
+        "weights_sha256": pipe.meta.get("sha256"),
+        "model": pipe.meta.get("model"),
+        "input": pipe.meta.get("input"),
+        "flags": {"0": "ok", "1": "no lane or row found", "2": "perception error"},
+    }
+    if out.resolve() != data.resolve():
+        new_manifest["images"] = None  # the output folder holds the table only
+        new_manifest["images_from"] = str(data)
+    return write_samples(out, result, new_manifest)

@@ -1,0 +1,89 @@
+"""``explorer run`` end to end at the tiny scale: outputs, cache hits, resume, Dask = local."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from explorer.errors import ExplorerError
+
+EXPLORER = [sys.executable, "-m", "explorer.cli"]
+
+
+def run_cli(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:
+    return subprocess.run([*EXPLORER, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One tiny GEM run, interrupted during its first step and then resumed."""
+    root = tmp_path_factory.mktemp("runs")
+    argv = [*EXPLORER, "run", "gem", "--scale", "tiny", "--root", str(root)]
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               start_new_session=True)
+    data_root = root / "gem-tiny" / "steps"
+    deadline = time.monotonic() + 600
+    # Kill it once the training data holds some finished cells, but not all.
+    while time.monotonic() < deadline:
+        done = list(data_root.glob("data-*/data/cells/*")) if data_root.exists() else []
+        if len(done) >= 4 or process.poll() is not None:
+            break
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    first_steps = sorted(p.name for p in data_root.glob("*/step.json"))
+    resumed = run_cli("run", "gem", "--scale", "tiny", "--root", str(root))
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    again = run_cli("run", "gem", "--scale", "tiny", "--root", str(root))
+    assert again.returncode == 0, again.stderr[-3000:]
+    return root / "gem-tiny", first_steps, resumed, again
+
+
+def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
+    root, _, resumed, _ = tiny_run
+    summary = json.loads((root / "run.json").read_text())
+    (entry,) = summary["abstractions"]
+    document = json.loads(Path(entry["abstraction"]).read_text())
+    assert document["schema"] == "explorer.abstraction/1"
+    assert document["partition"]["name"] == "8x5" and len(document["cells"]) == 40
+    assert set(document["precision"]) == {"all_roads", "two_lane"}
+    assert any(isinstance(c["radius"], float) and c["radius"] > 0 for c in document["cells"])
+    assert len(entry["heatmaps"]) == 2 and all(Path(p).stat().st_size > 10_000
+                                               for p in entry["heatmaps"])
+    report = (root / "report.html").read_text()
+    assert "data:image/png;base64," in report and "8x5" in report
+
+
+def test_resume_keeps_finished_cells(tiny_run):
+    _, first_steps, resumed, _ = tiny_run
+    assert first_steps == []  # killed inside the first step
+    # The data generator reports how many cells it found finished already.
+    reused = [line for line in resumed.stdout.splitlines() if "reused" in line][0]
+    assert "reused 0)" not in reused, reused
+
+
+def test_rerun_is_all_cache_hits(tiny_run):
+    root, _, _, again = tiny_run
+    summary = json.loads((root / "run.json").read_text())
+    assert summary["steps"] and all(step["cached"] for step in summary["steps"])
+    assert summary["wall_seconds"] < 60
+
+
+def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
+    from explorer.pipeline.run import run_pipeline
+
+    with pytest.raises(ExplorerError, match="unknown scale 'huge'"):
+        run_pipeline("gem", "huge", root=tmp_path)
+    start = time.monotonic()
+    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
+                     "--scheduler", "tcp://127.0.0.1:9", timeout=120)
+    assert result.returncode == 2
+    assert "127.0.0.1:9" in result.stderr and "Traceback" not in result.stderr
+    assert time.monotonic() - start < 60
