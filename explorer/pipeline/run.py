@@ -66,7 +66,7 @@ SCALES: dict[str, dict[str, Scale]] = {
         "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=0,
                       notes="for tests: a few minutes on 2 cores"),
         "small": Scale("8x10", ("8x5", "8x10"), ("V1", "V2", "V3"), 12, 10, GEM_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=120.0),
+                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
         "paper": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 300, 300,
                        GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
     },
@@ -74,7 +74,7 @@ SCALES: dict[str, dict[str, Scale]] = {
         "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=0,
                       notes="for tests: a few minutes on 2 cores"),
         "small": Scale("10x10", ("5x5", "10x10"), ("V1", "V2", "V3"), 12, 10, AGBOT_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=120.0),
+                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
         "paper": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 300, 300,
                        AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
     },
@@ -92,13 +92,17 @@ def get_scale(system: str, scale: str) -> Scale:
         ) from None
 
 
-def command(argv: list[str]) -> None:
-    """Run one ``explorer`` sub-command in this process; its errors propagate."""
+def command(argv: list[str], accept: tuple[int, ...] = (0,)) -> None:
+    """Run one ``explorer`` sub-command in this process; its errors propagate.
+
+    ``accept``: exit statuses that are results, not failures (``explorer verify`` exits 1
+    when a cell FAILED or timed out, which the report shows).
+    """
     from explorer.cli import build_parser
 
     args = build_parser().parse_args(argv)
     status = int(__import__(args._module, fromlist=["main"]).main(args) or 0)
-    if status != 0:
+    if status not in accept:
         raise ExplorerError(f"`explorer {' '.join(argv)}` exited with status {status}")
 
 
@@ -270,7 +274,7 @@ def _verify(document: Path, cells: int | None, timeout: float, jobs: int) -> Non
         if not chosen:
             return
         argv += ["--cells", *chosen]
-    command(argv)
+    command(argv, accept=(0, 1))
 
 
 def _report_step(system: str, scale: str, abstractions: list[dict[str, Any]], log: RunLog,
