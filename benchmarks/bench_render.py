@@ -2,7 +2,6 @@
 
     .venv/bin/python benchmarks/bench_render.py                 # gem, 2x4 cells x 30 images
     .venv/bin/python benchmarks/bench_render.py --system agbot --per-cell 40
-    .venv/bin/python benchmarks/bench_render.py --split test    # no images stored
 
 Both sides render exactly the same images (same states, environment values, lighting and
 resolution): the bare side replays the generator's sample records through
@@ -111,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--system", default="gem")
     parser.add_argument("--partition", default="2x4")
     parser.add_argument("--per-cell", type=int, default=30)
-    parser.add_argument("--split", default="train", help="train stores images (the costly case)")
+    parser.add_argument("--split", default="train", choices=["train"],
+                        help="train: images stored (test sets render only their thumbnails; "
+                             "the perception step renders them, see bench_perception.py)")
     parser.add_argument("--env", default=None, help="environment filter, e.g. road=2lane")
     parser.add_argument("--jobs", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--repeat", type=int, default=2)

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "abstract": ("explorer.abstraction.cli_abstract", "compute an abstraction"),
     "precision": ("explorer.abstraction.cli_precision", "precision per cell and heatmap"),
     "verify": ("explorer.verify.cli", "check an abstraction's cells with CBMC"),
+    "loop": ("explorer.closedloop.cli", "closed-loop Monte Carlo: real CNN and abstraction"),
     "run": ("explorer.pipeline.cli", "the whole pipeline"),
     "view": ("explorer.ui.cli_view", "start the 3D viewer on 127.0.0.1"),
 }

@@ -25,7 +25,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import as_completed as futures_as_completed
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, Self, TypeVar
 
 from explorer.errors import ExplorerError
 
@@ -48,7 +48,7 @@ class Executor(Protocol):
 
     def close(self) -> None: ...
 
-    def __enter__(self) -> Executor: ...
+    def __enter__(self) -> Self: ...
 
     def __exit__(self, *exc: object) -> None: ...
 
@@ -108,7 +108,7 @@ class LocalExecutor:
             self._pool.shutdown(wait=True, cancel_futures=cancel)
             self._pool = None
 
-    def __enter__(self) -> LocalExecutor:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -156,7 +156,8 @@ class DaskExecutor:
         futures = self.client.map(fn, list(items), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for future in as_completed(futures):
+            # this executor's client: it is not the default one (set_as_default=False)
+            for future in as_completed(futures, loop=self.client.loop):
                 yield index[future.key], future.result()
         finally:
             self.client.cancel(futures)
@@ -166,7 +167,7 @@ class DaskExecutor:
             self.client.close()
             self.client = None
 
-    def __enter__(self) -> DaskExecutor:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -46,7 +46,7 @@ class Cell:
     def centre(self) -> np.ndarray:
         return 0.5 * (self.lo() + self.hi())
 
-    def split(self) -> list["Cell"]:
+    def split(self) -> list[Cell]:
         """The four children from halving both axes (boundaries shared with the parent)."""
         (ylo, yhi), (tlo, thi) = self.bounds["y"], self.bounds["theta"]
         ymid, tmid = 0.5 * (ylo + yhi), 0.5 * (tlo + thi)
@@ -84,12 +84,24 @@ class Partition:
         """Position in ``cells`` of the cell holding each (y, theta); -1 outside the domain.
 
         A point on a shared face goes to the cell with the larger index (half-open boxes),
-        except on the domain's upper edges, which belong to the last cell.
+        except on the domain's upper edges, which belong to the last cell. A uniform grid
+        is looked up by bisection on its edges (the closed loop asks every step).
         """
         y = np.asarray(y, dtype=float)
         theta = np.asarray(theta, dtype=float)
         out = np.full(y.shape, -1, dtype=np.int64)
-        (ylo, yhi), (tlo, thi) = self.domain["y"], self.domain["theta"]
+        grid = self._uniform_lookup()
+        if grid is not None:
+            y_edges, t_edges, positions = grid
+            iy = np.searchsorted(y_edges, y, side="right") - 1
+            it = np.searchsorted(t_edges, theta, side="right") - 1
+            iy = np.where(y == y_edges[-1], len(y_edges) - 2, iy)
+            it = np.where(theta == t_edges[-1], len(t_edges) - 2, it)
+            ok = (iy >= 0) & (iy < len(y_edges) - 1) & (it >= 0) & (it < len(t_edges) - 1)
+            ok &= np.isfinite(y) & np.isfinite(theta)
+            out[ok] = positions[iy[ok], it[ok]]
+            return out
+        (_ylo, yhi), (_tlo, thi) = self.domain["y"], self.domain["theta"]
         for position, cell in enumerate(self.cells):
             (c_ylo, c_yhi), (c_tlo, c_thi) = cell.bounds["y"], cell.bounds["theta"]
             in_y = (y >= c_ylo) & ((y < c_yhi) | ((c_yhi == yhi) & (y <= yhi)))
@@ -97,7 +109,29 @@ class Partition:
             out[in_y & in_t & (out < 0)] = position
         return out
 
-    def refine(self, indices: list[tuple[int, ...]]) -> "Partition":
+    def _uniform_lookup(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(y edges, theta edges, positions[i, j]) when the cells form the uniform grid."""
+        cached = self.__dict__.get("_lookup", False)
+        if cached is not False:
+            return cached
+        lookup = None
+        ny, nt = self.shape
+        if len(self.cells) == ny * nt and all(len(c.index) == 2 for c in self.cells):
+            y_edges = np.full(ny + 1, np.nan)
+            t_edges = np.full(nt + 1, np.nan)
+            positions = np.full((ny, nt), -1, dtype=np.int64)
+            for k, cell in enumerate(self.cells):
+                i, j = cell.index
+                if 0 <= i < ny and 0 <= j < nt:
+                    positions[i, j] = k
+                    y_edges[i], y_edges[i + 1] = cell.bounds["y"]
+                    t_edges[j], t_edges[j + 1] = cell.bounds["theta"]
+            if (positions >= 0).all() and np.isfinite(y_edges).all() and np.isfinite(t_edges).all():
+                lookup = (y_edges, t_edges, positions)
+        object.__setattr__(self, "_lookup", lookup)  # frozen dataclass: a private cache
+        return lookup
+
+    def refine(self, indices: list[tuple[int, ...]]) -> Partition:
         """Split the named cells in four; other cells stay as they are."""
         targets = {tuple(i) for i in indices}
         known = {c.index for c in self.cells}

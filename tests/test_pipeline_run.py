@@ -59,6 +59,9 @@ def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
                                                for p in entry["heatmaps"])
     report = (root / "report.html").read_text()
     assert "data:image/png;base64," in report and "8x5" in report
+    loop = json.loads((Path(entry["closed_loop"]) / "summary.json").read_text())
+    assert set(loop["modes"]) == {"real", "random", "adversarial", "perfect"}
+    assert "Closed loop" in report
 
 
 def test_resume_keeps_finished_cells(tiny_run):
@@ -87,3 +90,44 @@ def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
     assert result.returncode == 2
     assert "127.0.0.1:9" in result.stderr and "Traceback" not in result.stderr
     assert time.monotonic() - start < 60
+
+
+def _results(root: Path) -> dict:
+    """What a run computed, without timings and paths: percepts of every sample table,
+    and each abstraction's cells (fit, radius, certificate status) and precision."""
+    from explorer.samples import read_samples
+
+    summary = json.loads((root / "run.json").read_text())
+    out: dict = {"samples": {}, "abstractions": []}
+    for folder in sorted((root / "steps").glob("perceive-*/samples")):
+        samples, manifest = read_samples(folder)
+        key = f"{manifest['split']}:{manifest.get('env')}"
+        out["samples"][key] = {c: getattr(samples, c).tolist()
+                               for c in ("cell", "y", "theta", "env", "seed", "d", "psi", "flag")}
+    for entry in summary["abstractions"]:
+        document = json.loads(Path(entry["abstraction"]).read_text())
+        cells = [{k: cell.get(k) for k in ("index", "A", "b", "radius", "n_train", "precision")}
+                 for cell in document["cells"]]
+        precision = {name: {k: v for k, v in entry.items() if k not in ("samples", "heatmap")}
+                     for name, entry in document["precision"].items()}  # paths differ
+        out["abstractions"].append({"partition": entry["partition"],
+                                    "invariant": entry["invariant"],
+                                    "precision": precision, "cells": cells})
+    return out
+
+
+def test_dask_cluster_gives_the_local_results(tiny_run, tmp_path):
+    """The same tiny run on a local Dask cluster of 2 worker processes (one thread each)."""
+    distributed = pytest.importorskip("distributed")
+    from explorer.pipeline.run import run_pipeline
+
+    local_root = tiny_run[0]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        summary = run_pipeline("gem", "tiny", root=tmp_path, jobs=2,
+                               scheduler=cluster.scheduler_address)
+    assert not any(step["cached"] for step in summary["steps"])
+    dask_results, local_results = _results(tmp_path / "gem-tiny"), _results(local_root)
+    assert dask_results["samples"] and dask_results["abstractions"]
+    # as JSON text: NaN percepts (flagged samples) compare equal there
+    assert json.dumps(dask_results, sort_keys=True) == json.dumps(local_results, sort_keys=True)

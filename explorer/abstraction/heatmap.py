@@ -52,6 +52,14 @@ def draw_heatmap(ax: Any, document: dict[str, Any], name: str, *, annotate: bool
             dark = value is not None and _has_ball(cell) and value > 0.6
             ax.text(0.5 * (ylo + yhi), 0.5 * (tlo + thi), text, ha="center", va="center",
                     fontsize=6, color="white" if dark else "#333333")
+    return finish_axes(ax, document, normaliser, colours)
+
+
+def finish_axes(ax: Any, document: dict[str, Any], normaliser: Any, colours: Any) -> Any:
+    """Limits and labels of a per-cell map over the partition's domain (y in m, theta in
+    degrees); returns the ScalarMappable for its colour bar."""
+    import matplotlib as mpl
+
     (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
         document["partition"]["domain"]["theta"]
     ax.set_xlim(ylo, yhi)

@@ -239,6 +239,12 @@ def render_cell(job: Mapping[str, Any]) -> dict[str, Any]:
     for k in range(n):
         seed = sample_seed(config.seed, config.split, cell.index, k)
         x, y, theta, env = draw_sample(seed, cell, system.x_range, space)
+        for name, value in zip(("x", "y", "theta", "env", "seed"), (x, y, theta, env, seed)):
+            rows[name].append(value)
+        if not config.images and k >= config.thumbnails:
+            # nothing of this image is kept: labels come from the state, and the perception
+            # step renders it from the record (rendering is the cost; do it once)
+            continue
         if env not in built:  # first use in this process builds the world: time it
             t, c = time.perf_counter(), time.process_time()
             scene.world(env)
@@ -255,8 +261,6 @@ def render_cell(job: Mapping[str, Any]) -> dict[str, Any]:
                     image, (w // THUMB_SCALE, h // THUMB_SCALE), interpolation=cv2.INTER_AREA
                 )
             )
-        for name, value in zip(("x", "y", "theta", "env", "seed"), (x, y, theta, env, seed)):
-            rows[name].append(value)
     states = np.stack([rows["x"], rows["y"], rows["theta"]], axis=1)
     truth = system.ground_truth(states)
     table = Samples.from_columns(

@@ -22,10 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--chunk",
         type=int,
-        default=512,
-        help="images rendered and perceived at a time (memory bound)",
+        default=128,
+        help="images rendered and perceived in one job (memory bound)",
     )
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--threads", type=int, default=2,
+                        help="torch threads for stored images (re-rendering workers use one)")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="worker processes that re-render and perceive (default: all cores)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                        help="re-render and perceive on a Dask distributed cluster")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -33,6 +38,7 @@ def main(args: argparse.Namespace) -> int:
     from explorer.perception._threads import passive_openmp
 
     passive_openmp()
+    from explorer.executor import default_jobs
     from explorer.perception.infer import perceive_dataset
 
     manifest = perceive_dataset(
@@ -43,6 +49,8 @@ def main(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         chunk=args.chunk,
         threads=args.threads,
+        jobs=args.jobs or default_jobs(),
+        scheduler=args.scheduler,
         progress=not args.quiet,
     )
     counts = manifest["counts"]

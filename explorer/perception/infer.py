@@ -313,6 +313,33 @@ def load_pipeline(
     return _PIPELINES[system](model, meta, threads=threads)
 
 
+_WORKER_PIPELINES: dict[tuple[str, str | None], Any] = {}
+
+
+def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Render a chunk of samples from their records and perceive them (runs in a worker).
+
+    ``job``: ``system``, ``weights`` (None: shipped), ``image_size``, ``batch_size``,
+    ``states`` (n, 3), ``env`` (n,), ``seed`` (n,). Returns ``(z (n, 2), flags (n,))``.
+    The pipeline is loaded once per worker process, with one torch thread (the workers
+    share the cores; one thread also keeps the percepts independent of the worker count).
+    """
+    from explorer.scene import load_scene
+
+    key = (job["system"], job["weights"])
+    if key not in _WORKER_PIPELINES:
+        _WORKER_PIPELINES[key] = load_pipeline(job["system"], job["weights"], threads=1)
+    pipe = _WORKER_PIPELINES[key]
+    size = job["image_size"]
+    scene = load_scene(job["system"], tuple(size) if size else None)
+    spec = scene.camera_spec()
+    states, envs, seeds = job["states"], job["env"], job["seed"]
+    images = np.empty((len(states), spec.height, spec.width, 3), dtype=np.uint8)
+    for k in range(len(states)):
+        images[k] = scene.render(tuple(states[k]), str(envs[k]), int(seeds[k]))
+    return pipe.perceive(images, batch_size=job["batch_size"])
+
+
 def error_stats(
     z: npt.ArrayLike, z_true: npt.ArrayLike, flags: npt.ArrayLike, envs: npt.ArrayLike
 ) -> dict[str, dict[str, float]]:
@@ -346,26 +373,29 @@ def perceive_dataset(
     *,
     weights: str | Path | None = None,
     batch_size: int = 32,
-    chunk: int = 512,
+    chunk: int = 128,
     threads: int | None = 2,
+    jobs: int = 1,
+    scheduler: Any = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """``explorer perceive``: the samples table of ``data`` with z and flags filled in.
 
     Images come from the folder when it stores them, else each sample is re-rendered from
-    its record (state, environment, seed), ``chunk`` samples at a time. Writes ``out`` with
-    ``explorer.samples.write_samples``; returns its manifest.
+    its record (state, environment, seed) and perceived in the same worker, ``chunk``
+    samples a job, over ``explorer.executor.get_executor(jobs, scheduler)``: rendering is
+    the cost, so it is spread over the workers (each runs torch on one thread). Writes
+    ``out`` with ``explorer.samples.write_samples``; returns its manifest.
     """
     from tqdm.auto import tqdm
 
-    from explorer.perception import _data
     from explorer.samples import read_samples, write_samples
 
     data, out = Path(data), Path(out)
     samples, manifest = read_samples(data)
     if manifest.get("system") not in (None, system):
         raise ExplorerError(f"{data} holds {manifest.get('system')} samples, not {system}")
-    pipe = load_pipeline(system, weights, threads=threads)
+    pipe = load_pipeline(system, weights, threads=threads)  # checks the weights up front
     n = len(samples)
     z = np.full((n, 2), np.nan)
     flags = np.zeros(n, dtype=np.int32)
@@ -384,13 +414,26 @@ def perceive_dataset(
             z[idx], flags[idx] = pipe.perceive(images, batch_size=batch_size)
             bar.update(len(idx))
     else:
-        # re-render from the records, in environment order (one world at a time)
+        # re-render from the records, in environment order (few worlds per worker). The
+        # chunks and their batches do not depend on the number of workers, so neither do
+        # the percepts.
+        from explorer.executor import get_executor
+
         order = np.argsort(samples.env, kind="stable")
-        for k in range(0, n, max(1, int(chunk))):
-            idx = order[k : k + max(1, int(chunk))]
-            images = _data.render_images(system, samples.take(idx), manifest, progress=False)
-            z[idx], flags[idx] = pipe.perceive(images, batch_size=batch_size)
-            bar.update(len(idx))
+        size = max(1, int(chunk))
+        parts = [order[k : k + size] for k in range(0, n, size)]
+        states = samples.states()
+        work = [
+            {"system": system, "weights": None if weights is None else str(weights),
+             "image_size": manifest.get("image_size"), "batch_size": int(batch_size),
+             "states": states[idx], "env": samples.env[idx].astype(str),
+             "seed": samples.seed[idx].astype(np.int64)}
+            for idx in parts
+        ]
+        with get_executor(jobs, scheduler) as executor:
+            for k, (zk, fk) in executor.as_completed(render_and_perceive, work):
+                z[parts[k]], flags[parts[k]] = zk, fk
+                bar.update(len(parts[k]))
     bar.close()
     result = samples.with_percepts(z[:, 0], z[:, 1], flags)
     new_manifest = dict(manifest)

@@ -1,4 +1,4 @@
-"""``explorer run SYSTEM [--scale small|paper] [--scheduler tcp://HOST:PORT]``."""
+"""``explorer run SYSTEM [--scale tiny|small|medium|paper] [--scheduler tcp://HOST:PORT]``."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("system", help="gem or agbot")
     parser.add_argument("--scale", default="small",
-                        help="tiny (tests), small (minutes; default) or paper (the paper's sizes)")
+                        help="tiny (tests), small (minutes; default), medium (the paper's "
+                             "partitions, fewer samples) or paper (the paper's sizes)")
+    parser.add_argument("--train-per-cell", type=int, default=None, metavar="N",
+                        help="training samples per cell of the finest partition "
+                             "(default: the scale's)")
+    parser.add_argument("--test-per-cell", type=int, default=None, metavar="N",
+                        help="samples per cell of the finest partition in each test set")
     parser.add_argument("--root", type=Path, default=Path("runs"),
                         help="folder of the cached steps (default runs/)")
     parser.add_argument("--jobs", type=int, default=2, help="local worker processes (2)")
@@ -20,10 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from explorer.errors import ExplorerError
     from explorer.pipeline.run import run_pipeline
 
+    overrides = {}
+    for name in ("train_per_cell", "test_per_cell"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 1:
+                raise ExplorerError(f"--{name.replace('_', '-')} must be at least 1, not {value}")
+            overrides[name] = value
     summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
-                           scheduler=args.scheduler, train=args.train)
+                           scheduler=args.scheduler, train=args.train, overrides=overrides)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")

@@ -11,7 +11,7 @@ import os
 import statistics
 import tempfile
 from collections.abc import Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -91,12 +91,12 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
         f"<title>explorer: {html.escape(title)} ({scale})</title><style>{_STYLE}</style>",
         "</head><body>",
         f"<h1>{html.escape(title)}</h1>",
-        f"<p class='note'>explorer run {html.escape(system)} --scale {html.escape(scale)}, "
-        f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M UTC}. Precision: the share of test "
-        "percepts inside their cell's certified safe ball (white: no safe ball).</p>",
-        "<h2>Abstractions</h2><table><tr><th>partition</th><th>invariant</th><th>cells</th>"
+        (f"<p class='note'>explorer run {html.escape(system)} --scale {html.escape(scale)}, "
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M UTC}. Precision: the share of test "
+        "percepts inside their cell's certified safe ball (white: no safe ball).</p>"),
+        ("<h2>Abstractions</h2><table><tr><th>partition</th><th>invariant</th><th>cells</th>"
         "<th>r &gt; 0</th><th>r = 0</th><th>inf</th><th>none</th><th>median r</th>"
-        "<th>median r&#770;</th><th>precision</th><th>CBMC</th></tr>",
+        "<th>median r&#770;</th><th>precision</th><th>CBMC</th></tr>"),
     ]
     for document in documents:
         s = summarise(document)
@@ -121,6 +121,9 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
         parts.append(f"<h2>Precision heatmaps, {invariant}</h2><img src='{_png(fig)}' "
                      "style='max-width:100%'>")
         plt.close(fig)
+    for entry in abstractions:
+        if entry.get("closed_loop"):
+            parts.extend(closed_loop_section(Path(entry["closed_loop"])))
     parts.append("</body></html>")
     out.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp = tempfile.mkstemp(dir=out.parent, suffix=".html.tmp")
@@ -129,6 +132,66 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
     os.chmod(tmp, 0o644)
     os.replace(tmp, out)
     return out
+
+
+def _file_png(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def _rate(entry: dict[str, Any] | None) -> str:
+    if not entry or entry.get("rate") is None:
+        return "–"
+    lo, hi = entry["ci95"]
+    return (f"{100 * entry['rate']:.1f} % <span class='note'>[{100 * lo:.1f}, "
+            f"{100 * hi:.1f}]</span>")
+
+
+def closed_loop_section(folder: Path) -> list[str]:
+    """The closed-loop results of ``explorer loop`` (``folder``): a table per mode and
+    environment, the unsafe real runs by reason, the safety heatmaps and trajectories."""
+    summary = json.loads((folder / "summary.json").read_text())
+    a, settings = summary["abstraction"], summary["settings"]
+    parts = [
+        f"<h2>Closed loop, {a['partition']} {a['invariant']}</h2>",
+        (f"<p class='note'>{settings['steps']} steps from {settings['samples']} states per cell "
+        f"(abstract modes) and {settings['real_samples']} per cell and environment in "
+        f"{len(settings['real_cell_keys']) or 'no'} cells (real loop: render + CNN; "
+        f"environments {html.escape(', '.join(settings['environments']) or '–')}). Safe: "
+        "never in the unsafe set; covered: every step in a cell with a certified radius; "
+        "V kept: V did not grow at a covered step. Brackets: Wilson 95 % intervals. "
+        f"{html.escape(summary['conventions']['flagged_percepts'])}.</p>"),
+        ("<table><tr><th>mode</th><th>env</th><th>runs</th><th>safe</th><th>in partition</th>"
+        "<th>covered</th><th>safe | covered</th><th>V kept</th><th>percepts in balls</th>"
+        "<th>flagged steps</th></tr>"),
+    ]
+    for mode in settings["modes"]:  # the order asked for (the JSON's keys are sorted)
+        entry = summary["modes"][mode]
+        rows = [("all", entry["overall"], entry["steps"]["flagged"])]
+        rows += [(env, e, e.get("flagged", 0)) for env, e in entry.get("environments", {}).items()
+                 if len(entry.get("environments", {})) > 1]
+        for env, r, flagged in rows:
+            parts.append(
+                f"<tr><td class='l'>{mode}</td><td class='l'>{html.escape(env)}</td>"
+                f"<td>{r['n']}</td><td>{_rate(r['safe'])}</td><td>{_rate(r['in_partition'])}</td>"
+                f"<td>{r['covered']}</td><td>{_rate(r['safe_covered'])}</td>"
+                f"<td>{_rate(r['v_kept'])}</td><td>{_rate(r.get('in_balls'))}</td>"
+                f"<td>{flagged if mode == 'real' else '–'}</td></tr>"
+            )
+    parts.append("</table>")
+    failures = summary.get("real_failures") or []
+    if "real" in summary["modes"]:
+        reasons: dict[str, int] = {}
+        for f in failures:
+            reasons[f["reason"]] = reasons.get(f["reason"], 0) + 1
+        text = ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in sorted(reasons.items()))
+        parts.append(f"<p>Real runs that reached the unsafe set: {len(failures)}"
+                     + (f" ({html.escape(text)})" if text else "") + ".</p>")
+    images = [folder / name for name in summary["files"]["heatmaps"].values()]
+    images.append(folder / summary["files"]["plot"])
+    for image in images:
+        if image.is_file():
+            parts.append(f"<img src='{_file_png(image)}' style='max-width:49%'>")
+    return parts
 
 
 def _fmt(value: float | None) -> str:

@@ -6,6 +6,7 @@ by content hash (``explorer.pipeline.cache``):
     data (train, and one per test set)  ->  perceive (the CNN fills z)
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
         ->  evaluate (precision for every test set, heatmaps, CBMC on the chosen cells)
+        ->  closed loop (V1 abstraction of the data partition: real CNN loop, abstract loops)
         ->  report (one self-contained HTML page)
 
 A re-run with nothing changed is all cache hits; a killed run resumes inside the folder of
@@ -21,12 +22,12 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from explorer.errors import ExplorerError
-from explorer.pipeline.cache import StepResult, run_step
+from explorer.pipeline.cache import COMPLETE, StepResult, run_step
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,11 @@ class Scale:
     image_size: str | None = None  # the data generator's --image-size (None: the camera's)
     seed: int = 0
     notes: str = ""
+    # closed-loop step (``explorer loop``) on the V1 abstraction of ``data_partition``
+    loop_seconds: float = 3.0  # horizon of each trajectory
+    loop_starts: int = 20  # initial states per cell, abstract modes
+    loop_real_cells: int | None = 12  # cells the real (render + CNN) loop starts from
+    loop_env: tuple[str, ...] | None = None  # real-loop --env filters; (): all; None: the first
 
 
 GEM_TESTS = (
@@ -64,17 +70,27 @@ AGBOT_TESTS = (TestSet("all_fields", (), "all five fields"),)
 SCALES: dict[str, dict[str, Scale]] = {
     "gem": {
         "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=0,
-                      notes="for tests: a few minutes on 2 cores"),
+                      notes="for tests: a few minutes on 2 cores",
+                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
         "small": Scale("8x10", ("8x5", "8x10"), ("V1", "V2", "V3"), 12, 10, GEM_TESTS,
                        starts=2, cbmc_cells=2, cbmc_timeout=240.0),
+        "medium": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 25, 25,
+                        GEM_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
+                        notes="the paper's partitions with a twelfth of its samples",
+                        loop_real_cells=16, loop_env=()),
         "paper": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 300, 300,
                        GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
     },
     "agbot": {
         "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=0,
-                      notes="for tests: a few minutes on 2 cores"),
+                      notes="for tests: a few minutes on 2 cores",
+                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
         "small": Scale("10x10", ("5x5", "10x10"), ("V1", "V2", "V3"), 12, 10, AGBOT_TESTS,
                        starts=2, cbmc_cells=2, cbmc_timeout=240.0),
+        "medium": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 15, 15,
+                        AGBOT_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
+                        notes="the paper's partitions with a twentieth of its samples",
+                        loop_real_cells=16, loop_env=()),
         "paper": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 300, 300,
                        AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
     },
@@ -113,8 +129,11 @@ class RunLog:
     steps: list[dict[str, Any]] = field(default_factory=list)
 
     def add(self, result: StepResult, label: str) -> StepResult:
+        # what building the step took, also when this call found it cached
+        built = json.loads(result.path(COMPLETE).read_text()).get("seconds", result.seconds)
         self.steps.append({"step": label, "folder": str(result.folder),
-                           "cached": result.cached, "seconds": round(result.seconds, 2)})
+                           "cached": result.cached, "seconds": round(result.seconds, 2),
+                           "built_seconds": round(float(built), 2)})
         state = "cached" if result.cached else f"{result.seconds:7.1f} s"
         print(f"[run] {label:<40} {state}  {result.folder.name}", file=sys.stderr, flush=True)
         return result
@@ -133,7 +152,7 @@ def run_pipeline(
     """Run (or resume) the whole study; returns the run summary (also ``run.json``)."""
     settings = get_scale(system, scale)
     if overrides:
-        settings = Scale(**{**asdict(settings), **overrides})
+        settings = replace(settings, **overrides)
     if jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     if scheduler is not None:
@@ -168,7 +187,7 @@ def run_pipeline(
 
         def build(folder: Path) -> None:
             argv = ["perceive", system, "--data", str(data.path("data")),
-                    "--out", str(folder / "samples"), "--quiet"]
+                    "--out", str(folder / "samples"), "--quiet"] + parallel
             if weights:
                 argv += ["--weights", str(weights.path("weights"))]
             command(argv)
@@ -203,10 +222,14 @@ def run_pipeline(
             )
             evaluated = _evaluate_step(abstract, test_samples, settings, invariant, jobs,
                                        log, steps_root)
-            abstractions.append({"partition": partition, "invariant": invariant,
-                                 "abstraction": str(evaluated.path("abstraction.json")),
-                                 "heatmaps": sorted(str(p) for p in
-                                                    evaluated.folder.glob("heatmap_*.png"))})
+            entry = {"partition": partition, "invariant": invariant,
+                     "abstraction": str(evaluated.path("abstraction.json")),
+                     "heatmaps": sorted(str(p) for p in evaluated.folder.glob("heatmap_*.png"))}
+            # closed loop for one abstraction: the data partition's, first invariant (V1)
+            if partition == settings.data_partition and invariant == settings.invariants[0]:
+                loop = _closed_loop_step(system, evaluated, settings, parallel, log, steps_root)
+                entry["closed_loop"] = str(loop.path("loop"))
+            abstractions.append(entry)
 
     report = _report_step(system, scale, abstractions, log, steps_root, root)
     summary = {
@@ -260,6 +283,33 @@ def _evaluate_step(abstract: StepResult, test_samples: dict[str, StepResult], se
                    f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
 
 
+def _closed_loop_step(system: str, evaluated: StepResult, settings: Scale,
+                      parallel: list[str], log: RunLog, steps_root: Path) -> StepResult:
+    """``explorer loop``: the real loop (render + CNN) and the abstract loops (random and
+    adversarial percepts in the balls, perfect perception) from the cells of one abstraction."""
+    from explorer.scene import load_spec
+    from explorer.systems import get_system
+
+    steps = max(1, round(settings.loop_seconds / get_system(system).constants["dT"]))
+    env = (list(settings.loop_env) if settings.loop_env is not None
+           else [load_spec(system).space.labels()[0]])
+    config = {"modes": "real,random,adversarial,perfect", "steps": steps,
+              "samples": settings.loop_starts, "real_cells": settings.loop_real_cells,
+              "env": env, "seed": settings.seed}
+
+    def build(folder: Path) -> None:
+        argv = ["loop", str(evaluated.path("abstraction.json")), "--out", str(folder / "loop"),
+                "--modes", config["modes"], "--steps", str(steps),
+                "--samples", str(settings.loop_starts), "--seed", str(settings.seed), "--quiet"]
+        if settings.loop_real_cells is not None:
+            argv += ["--real-cells", str(settings.loop_real_cells)]
+        argv += [a for e in env for a in ("--env", e)]
+        command(argv + parallel)
+
+    return log.add(run_step(steps_root, "closed-loop", config, [evaluated], build),
+                   f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
+
+
 def _verify(document: Path, cells: int | None, timeout: float, jobs: int) -> None:
     """CBMC on all cells (None) or on the ``cells`` cells with the largest certified radius."""
     argv = ["verify", str(document), "--timeout", str(timeout), "--jobs", str(jobs)]
@@ -282,7 +332,8 @@ def _report_step(system: str, scale: str, abstractions: list[dict[str, Any]], lo
     from explorer.pipeline.report import write_run_report
 
     config = {"system": system, "scale": scale,
-              "abstractions": [a["abstraction"] for a in abstractions]}
+              "abstractions": [a["abstraction"] for a in abstractions],
+              "closed_loops": [a["closed_loop"] for a in abstractions if "closed_loop" in a]}
 
     def build(folder: Path) -> None:
         write_run_report(system, scale, abstractions, folder / "report.html")

@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -46,113 +45,16 @@ class ImageSource(Protocol):
 
 
 # --------------------------------------------------------------------------- cameras
-@dataclass(frozen=True)
-class _FallbackSpec:
-    width: int
-    height: int
-    hfov_deg: float
-    mount_height: float
-    forward: float = 0.0
-    lateral: float = 0.0
-    pitch_deg: float = 0.0
-    near: float = 0.05
-    far: float = 200.0
-
-    @property
-    def fx(self) -> float:
-        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
-
-    @property
-    def vfov_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
-
-
-# REFERENCE.md section 2: the GEM's front camera (90 deg, 1.30 m ahead, 1.78 m up) and the
-# CropFollow camera (60 deg, about 0.25 m up); sizes as the perception's input.
-_FALLBACK = {
-    "gem": {
-        "width": 512,
-        "height": 256,
-        "hfov_deg": 90.0,
-        "mount_height": 1.78,
-        "forward": 1.30,
-        "pitch_deg": 0.0,
-    },
-    "agbot": {
-        "width": 320,
-        "height": 240,
-        "hfov_deg": 60.0,
-        "mount_height": 0.25,
-        "forward": 0.2,
-        "pitch_deg": 15.0,
-    },
-}
-
-
 def camera_spec(system: str) -> Any:
-    """The system's camera specification: the scene's, else REFERENCE.md's numbers."""
-    try:
-        from explorer.scene import load_spec
+    """The system's camera specification (``scenes/SYSTEM.json``)."""
+    from explorer.scene import load_spec
 
-        return load_spec(system).camera
-    except Exception:  # noqa: BLE001 - scene module absent or incomplete: use the fallback
-        values = _FALLBACK.get(system, _FALLBACK["gem"])
-    try:
-        from explorer.scene._camera import CameraSpec
-
-        return CameraSpec(**values)
-    except Exception:  # noqa: BLE001
-        return _FallbackSpec(**values)
-
-
-class PosedCamera:
-    """A pinhole camera at a vehicle state: ``p_cam = R p_world + t`` (OpenCV frame)."""
-
-    def __init__(self, spec: Any, state: npt.ArrayLike) -> None:
-        x, y, theta = (float(v) for v in np.asarray(state, dtype=float).reshape(3))
-        c, s = math.cos(theta), math.sin(theta)
-        self.spec = spec
-        self.position = np.array(
-            [
-                x + spec.forward * c - getattr(spec, "lateral", 0.0) * s,
-                y + spec.forward * s + getattr(spec, "lateral", 0.0) * c,
-                spec.mount_height,
-            ]
-        )
-        pitch = math.radians(spec.pitch_deg)
-        forward = np.array([math.cos(pitch) * c, math.cos(pitch) * s, -math.sin(pitch)])
-        right = np.array([s, -c, 0.0])
-        down = np.cross(forward, right)
-        self.R = np.stack([right, down, forward])
-        self.t = -self.R @ self.position
-        f = spec.fx
-        self.K = np.array([[f, 0, spec.width / 2.0], [0, f, spec.height / 2.0], [0, 0, 1.0]])
-
-    @property
-    def width(self) -> int:
-        return int(self.spec.width)
-
-    @property
-    def height(self) -> int:
-        return int(self.spec.height)
-
-    def project(self, points_world: npt.ArrayLike) -> np.ndarray:
-        pc = np.asarray(points_world, dtype=float).reshape(-1, 3) @ self.R.T + self.t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uvw = pc @ self.K.T
-            uv = uvw[:, :2] / uvw[:, 2:3]
-        uv[pc[:, 2] <= 1e-6] = np.nan
-        return uv
+    return load_spec(system).camera
 
 
 def posed_camera(spec: Any, state: npt.ArrayLike) -> Any:
-    """The scene's ``Camera`` when the spec provides ``at``, else ``PosedCamera``."""
-    if hasattr(spec, "at"):
-        try:
-            return spec.at(state)
-        except Exception:  # noqa: BLE001 - a spec without the scene's Camera: ours
-            return PosedCamera(spec, state)
-    return PosedCamera(spec, state)
+    """The scene's ``Camera`` (``explorer.scene``) of a vehicle in ``state``."""
+    return spec.at(state)
 
 
 def camera_wxyz(camera: Any) -> np.ndarray:
@@ -367,13 +269,7 @@ class SchematicImages:
     def __init__(self, system: str, size: tuple[int, int] | None = None) -> None:
         self.system = system
         spec = camera_spec(system)
-        if size is not None:
-            spec = (
-                spec.resized(*size)
-                if hasattr(spec, "resized")
-                else _FallbackSpec(**{**spec.__dict__, "width": size[0], "height": size[1]})
-            )
-        self.spec = spec
+        self.spec = spec.resized(*size) if size is not None else spec
 
     def camera(self, record: Mapping[str, Any]) -> Any:
         return posed_camera(self.spec, _state(record))

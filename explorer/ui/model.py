@@ -25,21 +25,11 @@ import numpy as np
 import numpy.typing as npt
 
 from explorer.errors import ExplorerError
+from explorer.partition import Cell, Partition
+from explorer.samples import COLUMNS
 
 SCHEMA = "explorer.abstraction/1"
-SAMPLE_COLUMNS = (
-    "split",
-    "cell",
-    "x",
-    "y",
-    "theta",
-    "env",
-    "d_true",
-    "psi_true",
-    "d",
-    "psi",
-    "seed",
-)
+SAMPLE_COLUMNS = tuple(c for c in COLUMNS if c != "flag")  # what a user's table may hold
 _NUMERIC = ("x", "y", "theta", "d_true", "psi_true", "d", "psi")
 _KNOWN_CELL_KEYS = {
     "index",
@@ -93,6 +83,14 @@ def unit_sphere(order: float, count: int = 64) -> np.ndarray:
     angle = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
     directions = np.column_stack([np.cos(angle), np.sin(angle)])
     return directions / percept_norm(directions, order)[:, None]
+
+
+def _matrix(value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """A cell's ``A`` or ``b``; NaN where the cell has none (too few samples to fit), so
+    nothing downstream mistakes it for a fitted centre."""
+    if value is None:
+        return np.full(shape, np.nan)
+    return np.asarray(value, dtype=float).reshape(shape)
 
 
 def _radius(value: Any) -> float | None:
@@ -217,8 +215,8 @@ class Abstraction:
                 CellRecord(
                     index=tuple(int(k) for k in entry["index"]),
                     bounds={a: (float(v[0]), float(v[1])) for a, v in entry["bounds"].items()},
-                    A=np.asarray(entry.get("A", np.eye(2)), dtype=float).reshape(2, 2),
-                    b=np.asarray(entry.get("b", np.zeros(2)), dtype=float).reshape(2),
+                    A=_matrix(entry.get("A"), (2, 2)),
+                    b=_matrix(entry.get("b"), (2,)),
                     radius=_radius(entry.get("radius")),
                     radius_estimate=_radius(entry.get("radius_estimate")),
                     n_train=entry.get("n_train"),
@@ -265,55 +263,24 @@ class Abstraction:
         raise ExplorerError(f"no cell {list(index)}")
 
     def locate(self, y: npt.ArrayLike, theta: npt.ArrayLike) -> np.ndarray:
-        """Position in ``cells`` of the cell holding each (y, theta); -1 outside.
+        """Position in ``cells`` of the cell holding each (y, theta); -1 outside the partition
+        (``explorer.partition.Partition.locate``: half-open boxes)."""
+        return self.partition().locate(y, theta)
 
-        Half-open boxes like ``explorer.partition.Partition.locate``: a point on a shared face
-        goes to the cell with the larger index; the domain's upper edges belong to the last.
-        """
-        y = np.asarray(y, dtype=float)
-        theta = np.asarray(theta, dtype=float)
-        grid = self._uniform_lookup()
-        if grid is not None:
-            y_edges, t_edges, positions = grid
-            iy = np.searchsorted(y_edges, y, side="right") - 1
-            it = np.searchsorted(t_edges, theta, side="right") - 1
-            iy = np.where(y == y_edges[-1], len(y_edges) - 2, iy)
-            it = np.where(theta == t_edges[-1], len(t_edges) - 2, it)
-            ok = (iy >= 0) & (iy < len(y_edges) - 1) & (it >= 0) & (it < len(t_edges) - 1)
-            ok &= np.isfinite(y) & np.isfinite(theta)
-            out = np.full(y.shape, -1, dtype=np.int64)
-            out[ok] = positions[iy[ok], it[ok]]
-            return out
-        out = np.full(y.shape, -1, dtype=np.int64)
-        (_ylo, yhi), (_tlo, thi) = self.domain["y"], self.domain["theta"]
-        for position, cell in enumerate(self.cells):
-            (c_ylo, c_yhi), (c_tlo, c_thi) = cell.bounds["y"], cell.bounds["theta"]
-            in_y = (y >= c_ylo) & ((y < c_yhi) | ((c_yhi == yhi) & (y <= yhi)))
-            in_t = (theta >= c_tlo) & ((theta < c_thi) | ((c_thi == thi) & (theta <= thi)))
-            out[in_y & in_t & (out < 0)] = position
-        return out
-
-    def _uniform_lookup(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(y edges, theta edges, positions[i, j]) when the cells form the uniform grid."""
-        cached = self.__dict__.get("_lookup", False)
-        if cached is not False:
-            return cached
-        lookup = None
-        ny, nt = self.shape
-        if len(self.cells) == ny * nt and all(len(c.index) == 2 for c in self.cells):
-            y_edges = np.full(ny + 1, np.nan)
-            t_edges = np.full(nt + 1, np.nan)
-            positions = np.full((ny, nt), -1, dtype=np.int64)
-            for k, cell in enumerate(self.cells):
-                i, j = cell.index
-                if 0 <= i < ny and 0 <= j < nt:
-                    positions[i, j] = k
-                    y_edges[i], y_edges[i + 1] = cell.bounds["y"]
-                    t_edges[j], t_edges[j + 1] = cell.bounds["theta"]
-            if (positions >= 0).all() and np.isfinite(y_edges).all() and np.isfinite(t_edges).all():
-                lookup = (y_edges, t_edges, positions)
-        object.__setattr__(self, "_lookup", lookup)  # frozen dataclass: a private cache
-        return lookup
+    def partition(self) -> Partition:
+        """The cells as an ``explorer.partition.Partition`` (built once)."""
+        cached = self.__dict__.get("_partition")
+        if cached is None:
+            cells = tuple(
+                Cell(tuple(int(k) for k in c.index),
+                     {a: (float(c.bounds[a][0]), float(c.bounds[a][1])) for a in ("y", "theta")})
+                for c in self.cells
+            )
+            domain = {a: (float(self.domain[a][0]), float(self.domain[a][1]))
+                      for a in ("y", "theta")}
+            cached = Partition(domain, cells, self.shape)
+            self.__dict__["_partition"] = cached
+        return cached
 
     def edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Grid edges along y and theta of the uniform grid the partition starts from."""

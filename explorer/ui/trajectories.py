@@ -2,42 +2,42 @@
 
 * ``perfect``: z = m*(x), the controller's design case.
 * ``cnn``: the real perception in the loop (a ``perceive(states) -> percepts`` callable,
-  e.g. render + CNN), or any stand-in the caller passes.
-* ``worst_case``: the abstraction's adversary. At each step the state's cell gives the ball
-  ``{z : ||z - (A m*(x) + b)|| <= r}``; the percept is the point on the ball's boundary that
-  makes the next tracking error largest. Outside the partition the abstraction says
-  nothing, and perfect perception is used (reported per step in ``outside``).
+  e.g. render + CNN), or any stand-in the caller passes. A failed percept (NaN) is replaced
+  by the trajectory's last good one, (0, 0) before the first (as ``explorer.closedloop.real``
+  does), and marked in ``flagged``.
+* ``worst_case``: the abstraction's adversary, ``explorer.closedloop``'s ``adversarial``
+  mode: the point on the current cell's ball boundary that shrinks the invariant margin
+  most. Outside the partition the abstraction says nothing and perfect perception is used;
+  in cells without a certified radius the ball's centre (both marked per step in
+  ``status``). In cells with radius inf a ball of ``inf_radius`` stands in for "anywhere",
+  so that the pictures stay readable.
 
 A certified radius means the worst case keeps V non-increasing while the state stays in
-the partition: a quick visual check of the certificate.
+certified cells: a quick visual check of the certificate.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
+from explorer.closedloop.abstract import abstract_loop
+from explorer.closedloop.balls import Balls
+from explorer.closedloop.trajectories import Trajectories
 from explorer.systems import System
-from explorer.ui.model import Abstraction, unit_sphere
+from explorer.ui.model import Abstraction
 
 Perceive = Callable[[np.ndarray], np.ndarray]
 MODES = ("perfect", "cnn", "worst_case")
+WORST_NOTE = ("worst percept on each ball's boundary; the ball's centre where no radius is "
+              "certified; perfect perception outside the partition")
 
-
-@dataclass
-class Trajectories:
-    """Trajectories of one kind: ``states`` (N, T+1, 3), ``unsafe`` (N,) ever unsafe."""
-
-    mode: str
-    states: np.ndarray
-    unsafe: np.ndarray
-    outside: np.ndarray | None = None  # (N, T) step taken outside the partition
-    note: str = ""
-    percepts: np.ndarray | None = field(default=None, repr=False)  # (N, T, 2)
+__all__ = ["MODES", "Trajectories", "closed_loop", "default_steps", "initial_states", "run",
+           "worst_case"]
 
 
 def initial_states(
@@ -61,6 +61,13 @@ def initial_states(
     return np.array([[x, y, t] for y, t in points[:count]])
 
 
+def _hold(seen: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(percepts with failures replaced by ``held``, failed rows); updates ``held``."""
+    ok = np.isfinite(seen).all(axis=1)
+    held[ok] = seen[ok]
+    return held.copy(), ~ok
+
+
 def run(
     system: System,
     x0: npt.ArrayLike,
@@ -71,17 +78,30 @@ def run(
 ) -> Trajectories:
     """Closed loop from ``x0`` (N, 3) with ``perceive`` (default m*)."""
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
-    states = np.empty((x0.shape[0], steps + 1, 3))
-    percepts = np.empty((x0.shape[0], steps, 2))
+    n = x0.shape[0]
+    states = np.empty((n, steps + 1, 3))
+    percepts = np.empty((n, steps, 2))
+    flagged = np.zeros((n, steps), bool)
+    held = np.zeros((n, 2))
     states[:, 0] = x0
     perceive = perceive or system.ground_truth
     for t in range(steps):
-        z = np.asarray(perceive(states[:, t]), dtype=float).reshape(-1, 2)
-        z = np.where(np.isfinite(z), z, system.ground_truth(states[:, t]))  # failed: m*
-        percepts[:, t] = z
-        states[:, t + 1] = system.step(states[:, t], z)
+        seen = np.asarray(perceive(states[:, t]), dtype=float).reshape(-1, 2)
+        percepts[:, t], flagged[:, t] = _hold(seen, held)
+        states[:, t + 1] = system.step(states[:, t], percepts[:, t])
     unsafe = system.is_unsafe(states.reshape(-1, 3)).reshape(states.shape[:2]).any(axis=1)
-    return Trajectories(mode, states, unsafe, percepts=percepts)
+    return Trajectories(mode, states, unsafe, percepts=percepts, flagged=flagged)
+
+
+def _balls(abstraction: Abstraction, inf_radius: float | None) -> Balls:
+    """The abstraction's balls; radius-inf cells get ``inf_radius`` (default: the largest
+    finite radius, or 1)."""
+    finite = [
+        c.radius for c in abstraction.cells
+        if c.radius is not None and math.isfinite(c.radius) and c.radius > 0
+    ]
+    cap = inf_radius if inf_radius is not None else (max(finite) if finite else 1.0)
+    return Balls.from_abstraction(abstraction, inf_radius=cap)
 
 
 def worst_case(
@@ -100,42 +120,9 @@ def worst_case(
         inf_radius: radius used where the certified radius is infinite (any percept is
             safe there); default the largest finite radius of the abstraction, or 1.
     """
-    invariant = abstraction.invariant
-    finite = [
-        c.radius for c in abstraction.cells if c.radius is not None and math.isfinite(c.radius)
-    ]
-    cap = inf_radius if inf_radius is not None else (max(finite) if finite else 1.0)
-    A = np.stack([c.A for c in abstraction.cells])
-    b = np.stack([c.b for c in abstraction.cells])
-    r = np.array([0.0 if c.radius is None else min(c.radius, cap) for c in abstraction.cells])
-    u = unit_sphere(abstraction.order, directions)
-
-    x0 = np.atleast_2d(np.asarray(x0, dtype=float))
-    n = x0.shape[0]
-    states = np.empty((n, steps + 1, 3))
-    percepts = np.empty((n, steps, 2))
-    outside = np.zeros((n, steps), dtype=bool)
-    states[:, 0] = x0
-    for t in range(steps):
-        x = states[:, t]
-        truth = system.ground_truth(x)
-        where = abstraction.locate(x[:, 1], x[:, 2])
-        inside = where >= 0
-        z = truth.copy()
-        if inside.any():
-            k = where[inside]
-            centre = np.einsum("nij,nj->ni", A[k], truth[inside]) + b[k]
-            candidates = centre[:, None, :] + r[k][:, None, None] * u[None, :, :]
-            xs = np.repeat(x[inside], directions, axis=0)
-            margin = system.invariant_margin(invariant, xs, candidates.reshape(-1, 2))
-            worst = np.argmin(margin.reshape(-1, directions), axis=1)
-            z[inside] = candidates[np.arange(len(k)), worst]
-        outside[:, t] = ~inside
-        percepts[:, t] = z
-        states[:, t + 1] = system.step(x, z)
-    unsafe = system.is_unsafe(states.reshape(-1, 3)).reshape(states.shape[:2]).any(axis=1)
-    note = "worst percept on each ball's boundary; perfect perception outside the partition"
-    return Trajectories("worst_case", states, unsafe, outside=outside, note=note, percepts=percepts)
+    balls = _balls(abstraction, inf_radius)
+    out = abstract_loop(system, balls, x0, steps, "adversarial", directions=directions)
+    return dataclasses.replace(out, mode="worst_case", note=WORST_NOTE)
 
 
 def closed_loop(
@@ -160,60 +147,41 @@ def closed_loop(
     if not modes:
         return {}
     m = len(modes)
-    finite = [
-        c.radius for c in abstraction.cells if c.radius is not None and math.isfinite(c.radius)
-    ]
-    cap = inf_radius if inf_radius is not None else (max(finite) if finite else 1.0)
-    A = np.stack([c.A for c in abstraction.cells])
-    b = np.stack([c.b for c in abstraction.cells])
-    r = np.array([0.0 if c.radius is None else min(c.radius, cap) for c in abstraction.cells])
-    u = unit_sphere(abstraction.order, directions)
+    balls = _balls(abstraction, inf_radius)
     states = np.empty((m * n, steps + 1, 3))
     percepts = np.empty((m * n, steps, 2))
-    outside = np.zeros((m * n, steps), dtype=bool)
+    status = np.zeros((m * n, steps), np.int8)
+    flagged = np.zeros((m * n, steps), bool)
+    held = np.zeros((n, 2))
     states[:, 0] = np.tile(x0, (m, 1))
     rows = {mode: slice(k * n, (k + 1) * n) for k, mode in enumerate(modes)}
     for t in range(steps):
         x = states[:, t]
         z = system.ground_truth(x)
+        status[:, t] = balls.status(balls.locate(x))
         if "cnn" in rows:
             sl = rows["cnn"]
             seen = np.asarray(perceive(x[sl]), dtype=float).reshape(-1, 2)
-            z[sl] = np.where(np.isfinite(seen), seen, z[sl])
+            z[sl], flagged[sl, t] = _hold(seen, held)
         if "worst_case" in rows:
             sl = rows["worst_case"]
-            xw, truth = x[sl], z[sl]
-            where = abstraction.locate(xw[:, 1], xw[:, 2])
-            inside = where >= 0
-            outside[sl, t] = ~inside
-            if inside.any():
-                k = where[inside]
-                centre = np.einsum("nij,nj->ni", A[k], truth[inside]) + b[k]
-                candidates = centre[:, None, :] + r[k][:, None, None] * u[None, :, :]
-                xs = np.repeat(xw[inside], directions, axis=0)
-                margin = system.invariant_margin(
-                    abstraction.invariant, xs, candidates.reshape(-1, 2)
-                )
-                worst = np.argmin(margin.reshape(-1, directions), axis=1)
-                zw = truth.copy()
-                zw[inside] = candidates[np.arange(len(k)), worst]
-                z[sl] = zw
+            z[sl], _ = balls.choose("adversarial", system, abstraction.invariant, x[sl],
+                                    directions=directions)
         percepts[:, t] = z
         states[:, t + 1] = system.step(x, z)
     unsafe = system.is_unsafe(states.reshape(-1, 3)).reshape(states.shape[:2]).any(axis=1)
-    out = {}
-    for mode, sl in rows.items():
-        out[mode] = Trajectories(
+    return {
+        mode: Trajectories(
             mode,
             states[sl],
             unsafe[sl],
-            outside=outside[sl] if mode == "worst_case" else None,
-            note=("worst percept on each ball's boundary; perfect perception outside the partition")
-            if mode == "worst_case"
-            else "",
             percepts=percepts[sl],
+            status=status[sl],
+            flagged=flagged[sl],
+            note=WORST_NOTE if mode == "worst_case" else "",
         )
-    return out
+        for mode, sl in rows.items()
+    }
 
 
 def default_steps(system: System, seconds: float = 8.0) -> int:
