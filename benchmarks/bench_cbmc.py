@@ -2,9 +2,11 @@
 
 Builds an abstraction document with the identity centre map and the abstraction engine's
 certified radii (``explorer.verify._synthetic``), or reads one, runs ``explorer verify`` on
-it and prints the median, maximum and total CBMC time per cell and the wall time.
+it and prints the median, maximum and total CBMC time per cell and the wall time; writes
+``benchmarks/out/bench-cbmc-SYSTEM-PARTITION.json`` (summary and per-cell results).
 
-    .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 --jobs 2
+    nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 --jobs 2
+    nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system agbot --partition 10x10 --jobs 2
     .venv/bin/python benchmarks/bench_cbmc.py --abstraction out/abstraction.json
     .venv/bin/python benchmarks/bench_cbmc.py --system agbot --partition 10x10 --cells 2,2 3,7
 """
@@ -35,6 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-degree", type=int, default=None)
     parser.add_argument("--mode", default="assume", choices=("assume", "contract"))
     parser.add_argument("--sat", default="auto", choices=("auto", "kissat", "minisat"))
+    parser.add_argument("--split", type=int, default=None,
+                        help="2x2 splitting levels after a TIMEOUT (default: explorer verify's)")
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the cells an earlier run of the same benchmark decided")
     parser.add_argument("--out", default="benchmarks/out", help="folder for JSON, C, report")
     args = parser.parse_args(argv)
 
@@ -45,8 +52,11 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    resumed = out / f"abstraction-{args.system}-{args.partition}-{args.invariant}.json"
     if args.abstraction:
         path = Path(args.abstraction)
+    elif args.resume and resumed.is_file():
+        path = resumed
     else:
         start = time.perf_counter()
         doc = synthetic_abstraction(args.system, args.partition, invariant=args.invariant,
@@ -62,17 +72,38 @@ def main(argv: list[str] | None = None) -> int:
         cell = record["cell"]
         cex = record.get("counterexample") or {}
         print(f"cell {cell['key']}: {record['result']} {record['seconds']:.1f} s"
-              + (f" ({cex.get('replay')}, {cex.get('cause')})" if cex else ""), flush=True)
+              + (f" {record.get('property')} ({cex.get('replay')}, {cex.get('cause')})"
+                 if cex else "")
+              + (f" [{len(record['subboxes'])} sub-boxes]" if record.get("subboxes") else ""),
+              flush=True)
 
+    split = {} if args.split is None else {"split": args.split}
     summary = verify_abstraction(path, cells=args.cells, timeout=args.timeout, jobs=args.jobs,
-                                 options=options, sat=args.sat, force=True, progress=progress)
+                                 options=options, sat=args.sat, force=not args.resume,
+                                 progress=progress,
+                                 scheduler=args.scheduler, **split)
     doc = json.loads(path.read_text())
     report = path.with_suffix(".md")
     lines = summary_lines(summary)
     report.write_text("\n".join([*lines, "", markdown_table(doc), ""]))
+    # the numbers in one JSON file: the summary and each cell's result and seconds
+    result = {
+        "command": " ".join(["benchmarks/bench_cbmc.py", *(argv or sys.argv[1:])]),
+        "system": doc["system"], "partition": doc["partition"]["name"],
+        "invariant": doc["invariant"], "summary": summary,
+        "cells": [{"key": c.get("key"), "radius": c.get("radius"),
+                   **{k: (c.get("cbmc") or {}).get(k) for k in (
+                       "result", "property", "seconds", "cpu_seconds")},
+                   "replay": ((c.get("cbmc") or {}).get("counterexample") or {}).get("replay"),
+                   "cause": ((c.get("cbmc") or {}).get("counterexample") or {}).get("cause"),
+                   "subboxes": len((c.get("cbmc") or {}).get("subboxes") or [])}
+                  for c in doc["cells"]],
+    }
+    summary_path = out / f"bench-cbmc-{doc['system']}-{doc['partition']['name']}.json"
+    summary_path.write_text(json.dumps(result, indent=1) + "\n")
     for line in lines:
         print(line)
-    print(f"report: {report}")
+    print(f"report: {report}; numbers: {summary_path}")
     return 0
 
 

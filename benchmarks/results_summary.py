@@ -70,7 +70,7 @@ def summarise_run(folder: Path, figures: Path | None) -> str:
     lines += ["", "| partition | V | certified / cells | "
               + " | ".join(f"precision {t}" for t in tests)
               + " | cells > 90 % | zero-set cells: mean precision | other cells | CBMC |",
-              "|---" * (6 + len(tests)) + "|"]
+              "|---" * (7 + len(tests)) + "|"]
     for document in documents:
         s = summarise(document)
         first = tests[0] if tests else None

@@ -243,7 +243,16 @@ def check_cbmc() -> Component:
         problems.append(f"false property: exit {fails.returncode} {fails.verdict!r}")
     if problems:
         return Component("CBMC", "FAILED", version, "; ".join(problems), SETUP_COMMAND)
-    return Component("CBMC", "OK", version, f"{sat_text}; proves and refutes ({cbmc})")
+    # what `explorer verify` uses by default (its SAT back end differs from this check's)
+    from explorer.verify import backend_summary
+
+    try:
+        verify_text = backend_summary()
+    except MissingToolError as error:  # pragma: no cover - cbmc ran just above
+        verify_text = f"verify: {error}"
+    return Component(
+        "CBMC", "OK", version, f"{sat_text}; proves and refutes ({cbmc}); {verify_text}"
+    )
 
 
 # --- all ------------------------------------------------------------------------------------

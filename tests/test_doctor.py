@@ -141,6 +141,17 @@ def test_cbmc_component_ok() -> None:
     assert component.version.startswith("6.")
 
 
+@pytest.mark.cbmc
+def test_cbmc_line_names_verify_backend(capsys: pytest.CaptureFixture[str]) -> None:
+    """The CBMC line says which SAT back end and encoding `explorer verify` uses."""
+    from explorer.verify import backend_summary
+
+    summary = backend_summary()
+    assert summary.startswith("verify: fixed") and "minisat" in summary
+    line = doctor.check_cbmc().line()
+    assert summary in line
+
+
 def test_doctor_exit_zero_when_all_work(capsys: pytest.CaptureFixture[str]) -> None:
     assert doctor.main(argparse.Namespace(json=False)) == 0
     out = capsys.readouterr().out

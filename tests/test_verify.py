@@ -172,7 +172,8 @@ def test_replay_tells_real_from_artefact():
     truth = system.ground_truth(np.array(state))
     bad = truth + np.array([-0.011, -0.069])  # about 0.07 from the centre: breaks V1
     assert system.invariant_margin("V1", np.array(state), bad) < 0
-    common = dict(invariant="V1", norm="l2", A=np.eye(2), b=np.zeros(2), kind="invariant")
+    common = {"invariant": "V1", "norm": "l2", "A": np.eye(2), "b": np.zeros(2),
+              "kind": "invariant"}
     real = _replay.classify(system, radius=0.08, values=dict(zip(("x", "y", "theta"), state),
                             d=bad[0], psi=bad[1]), **common)
     assert real["replay"] == "real" and real["margin"] < 0
@@ -240,3 +241,145 @@ def test_backend_summary_names_both_programs():
 
     line = backend_summary()
     assert "fixed32.24+poly" in line and "minisat" in line and "double+poly-double" in line
+
+
+def test_radius_zero_is_skipped_and_output_validates(tmp_path, monkeypatch):
+    """Radius 0 (no ball, only the exact centre) is not checked; the file fits the schema."""
+    from explorer.abstraction.io import validation_errors
+    from explorer.verify._verify import verify_abstraction
+
+    monkeypatch.setattr(_cbmc, "cbmc_version", lambda: "6.6.0 (test)")
+    monkeypatch.setattr(_cbmc, "run", lambda *a, **k: pytest.fail("CBMC ran for radius 0"))
+    path = _abstraction(tmp_path, 0.0)
+    summary = verify_abstraction(path)
+    doc = json.loads(path.read_text())
+    record = doc["cells"][0]["cbmc"]
+    assert record["result"] == "SKIPPED" and "radius 0" in record["reason"]
+    assert summary["counts"] == {"SKIPPED": 1}
+    assert validation_errors(doc) == []
+
+
+def test_schema_rejects_a_bad_cbmc_record():
+    from explorer.abstraction.io import validation_errors
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)], radii={(2, 2): 0.1})
+    doc["cells"][0]["cbmc"] = {"result": "PROVED", "seconds": 1.0, "counterexample": None}
+    assert any(e.startswith("cells/0/cbmc/result") for e in validation_errors(doc))
+    doc["cells"][0]["cbmc"] = {"result": "FAILED", "seconds": 1.0, "property": "invariant",
+                               "counterexample": {"state": [0, 0, 0], "percept": [0, 0]}}
+    # a counterexample without its replay verdict does not fit
+    assert any(e.startswith("cells/0/cbmc/counterexample") for e in validation_errors(doc))
+
+
+def test_split_bounds_cover_the_cell():
+    from explorer.verify._verify import split_bounds
+
+    subs = split_bounds({"y": [0.0, 1.0], "theta": [-0.5, 0.5]})
+    assert len(subs) == 4
+    assert {tuple(s["y"]) for s in subs} == {(0.0, 0.5), (0.5, 1.0)}
+    assert {tuple(s["theta"]) for s in subs} == {(-0.5, 0.0), (0.0, 0.5)}
+
+
+def _fake_runs(monkeypatch, verdicts):
+    """check_box replaced: the whole cell times out, sub-box k gets verdicts[k]."""
+    from explorer.verify import _verify
+
+    monkeypatch.setattr(_cbmc, "cbmc_version", lambda: "6.6.0 (test)")
+    seen = []
+
+    def fake(task):
+        seen.append(task.name)
+        sub = task.name.rpartition("_s")[2] if "_s" in task.name else None
+        result = "TIMEOUT" if sub is None else verdicts[int(sub)]
+        record = {"result": result, "seconds": 1.0,
+                  "cpu_seconds": None if result == "TIMEOUT" else 0.5,
+                  "property": None, "counterexample": None}
+        if result == "FAILED":
+            record.update(property="unsafe", failed_property="unsafe: ...", counterexample={
+                "state": [0.0, 0.1, 0.2], "percept": [0.0, 0.0], "property": "unsafe",
+                "replay": "real", "cause": "mathematics"})
+        return {"record": record, "log": "", "output": ""}
+
+    monkeypatch.setattr(_verify, "check_box", fake)
+    return seen
+
+
+@pytest.mark.parametrize("verdicts,expected", [
+    (["VERIFIED"] * 4, "VERIFIED"),
+    (["VERIFIED", "FAILED", "VERIFIED", "TIMEOUT"], "FAILED"),
+    (["VERIFIED", "TIMEOUT", "VERIFIED", "VERIFIED"], "TIMEOUT"),
+])
+def test_a_timed_out_cell_is_decided_by_its_sub_boxes(tmp_path, monkeypatch, verdicts, expected):
+    from explorer.abstraction.io import validation_errors
+    from explorer.verify._verify import verify_abstraction
+
+    seen = _fake_runs(monkeypatch, verdicts)
+    path = _abstraction(tmp_path, 0.1)
+    summary = verify_abstraction(path, jobs=1, split=1)
+    assert seen == ["cell_2_2", "cell_2_2_s0", "cell_2_2_s1", "cell_2_2_s2", "cell_2_2_s3"]
+    doc = json.loads(path.read_text())
+    record = doc["cells"][0]["cbmc"]
+    assert record["result"] == expected
+    assert [s["box"] for s in record["subboxes"]] == ["0", "1", "2", "3"]
+    assert record["seconds"] == 5.0
+    if expected == "FAILED":
+        assert record["property"] == "unsafe" and summary["failed_property"] == {"unsafe": 1}
+        assert record["counterexample"]["replay"] == "real"
+    assert (tmp_path / "abstraction.cbmc" / "cell_2_2_s3.c").is_file()
+    assert validation_errors(doc) == []
+
+
+def test_no_split_leaves_the_time_out(tmp_path, monkeypatch):
+    from explorer.verify._verify import verify_abstraction
+
+    seen = _fake_runs(monkeypatch, ["VERIFIED"] * 4)
+    summary = verify_abstraction(_abstraction(tmp_path, 0.1), jobs=1, split=0)
+    assert seen == ["cell_2_2"] and summary["counts"] == {"TIMEOUT": 1}
+
+
+def test_cells_go_through_the_executor_with_picklable_tasks(tmp_path, monkeypatch):
+    """explorer verify --scheduler hands the runs to explorer.executor.get_executor; the work
+    function is importable by name and its tasks pickle (for process pools and Dask)."""
+    import pickle
+
+    from explorer import executor as executor_module
+    from explorer.cli import main
+    from explorer.verify import _verify
+
+    seen = _fake_runs(monkeypatch, ["VERIFIED"] * 4)
+    asked = []
+
+    class Inline:
+        jobs = 3
+
+        def as_completed(self, fn, items):
+            for index, item in enumerate(items):
+                assert pickle.loads(pickle.dumps(item)) == item
+                assert fn is _verify.check_box  # (the fake stands in for it here)
+                yield index, fn(item)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            pass
+
+    def get_executor(jobs, scheduler=None):
+        asked.append((jobs, scheduler))
+        return Inline()
+
+    monkeypatch.setattr(executor_module, "get_executor", get_executor)
+    path = _abstraction(tmp_path, 0.1)
+    assert main(["verify", str(path), "--jobs", "2", "--scheduler", "tcp://127.0.0.1:8786"]) == 0
+    assert asked == [(2, "tcp://127.0.0.1:8786")]
+    assert seen[0] == "cell_2_2" and len(seen) == 5
+    assert json.loads(path.read_text())["cbmc"]["jobs"] == 3
+
+
+def test_check_box_is_module_level():
+    from explorer.verify._verify import BoxTask, check_box
+
+    assert check_box.__module__ == "explorer.verify._verify"
+    assert check_box.__qualname__ == "check_box"
+    assert BoxTask.__module__ == "explorer.verify._verify"

@@ -3,6 +3,7 @@
 * a certified radius verifies (GEM: a sub-box of a cell; AgBot: a whole 10x10 cell);
 * the same cells with the radius inflated 3x FAIL, and the counterexample replays as real;
 * a harness with a planted bug in the controller's C (wrong saturation sign) FAILS;
+* AgBot's corner cell FAILS on the unsafe-set assertion, replayed as real (the dynamics);
 * the contract form of the abstraction (goto-instrument --replace-call-with-contract) verifies.
 
 Radii are the abstraction engine's certificate for the box checked, times 0.7 (any radius
@@ -15,6 +16,7 @@ import json
 
 import pytest
 
+from explorer.abstraction.io import validation_errors
 from explorer.errors import MissingToolError
 
 pytestmark = pytest.mark.cbmc
@@ -85,7 +87,30 @@ def test_certified_radius_verifies_and_inflated_fails_real(tmp_path, case):
     assert record["result"] == "FAILED", record
     cex = record["counterexample"]
     assert cex["replay"] == "real", cex
+    assert record["property"] == cex["property"] == "invariant", record
+    assert cex["properties"]["invariant"]["exact"] is False
     assert cex["distance"] <= json.loads(big.read_text())["cells"][0]["radius"] * (1 + 1e-6)
+    for path in (safe, big):  # what explorer verify wrote fits the schema
+        assert validation_errors(json.loads(path.read_text())) == []
+
+
+def test_edge_cell_fails_on_the_unsafe_set_for_real(tmp_path):
+    """AgBot's corner cell (y at the row edge, heading outward): the radius is right for the
+    invariant, but the next state leaves the safe set whatever the percept."""
+    from explorer.cli import main
+
+    doc = _document("agbot", "10x10", (0, 0), (0.0, 0.25, 0.0, 0.25), 1.0)
+    path = _write(tmp_path, doc)
+    assert main(["verify", str(path), "--timeout", "240"]) == 1
+    doc = json.loads(path.read_text())
+    record = doc["cells"][0]["cbmc"]
+    assert record["result"] == "FAILED", record
+    assert record["property"] == "unsafe", record
+    cex = record["counterexample"]
+    assert (cex["replay"], cex["cause"]) == ("real", "dynamics"), cex
+    assert cex["properties"]["unsafe"]["exact"] is False
+    assert doc["cbmc"]["failed_property"] == {"unsafe": 1}
+    assert validation_errors(doc) == []
 
 
 def test_planted_controller_bug_fails(tmp_path):
@@ -118,3 +143,18 @@ def test_contract_mode_verifies(tmp_path):
     assert summary["counts"] == {"VERIFIED": 1}, summary
     record = json.loads(path.read_text())["cells"][0]["cbmc"]
     assert record["encoding"]["mode"] == "contract"
+
+
+def test_cells_run_on_a_dask_cluster(tmp_path):
+    """--scheduler: the CBMC runs go to Dask workers (one local worker process here)."""
+    distributed = pytest.importorskip("distributed")
+    from explorer.cli import main
+
+    path = _write(tmp_path, _document(*AGBOT, 1.0))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=":0") as cluster:
+        assert main(["verify", str(path), "--scheduler", cluster.scheduler_address]) == 0
+    doc = json.loads(path.read_text())
+    assert doc["cells"][0]["cbmc"]["result"] == "VERIFIED"
+    assert doc["cbmc"]["jobs"] == 1
+    assert (path.parent / doc["cells"][0]["cbmc"]["log"]).is_file()

@@ -220,7 +220,7 @@ def run_pipeline(
                 run_step(steps_root, "abstract", config, [train_samples], build_abstraction),
                 f"abstract {partition} {invariant}",
             )
-            evaluated = _evaluate_step(abstract, test_samples, settings, invariant, jobs,
+            evaluated = _evaluate_step(abstract, test_samples, settings, invariant, parallel,
                                        log, steps_root)
             entry = {"partition": partition, "invariant": invariant,
                      "abstraction": str(evaluated.path("abstraction.json")),
@@ -262,7 +262,8 @@ def _weights_step(system: str, data: StepResult | None, log: RunLog,
 
 
 def _evaluate_step(abstract: StepResult, test_samples: dict[str, StepResult], settings: Scale,
-                   invariant: str, jobs: int, log: RunLog, steps_root: Path) -> StepResult:
+                   invariant: str, parallel: list[str], log: RunLog,
+                   steps_root: Path) -> StepResult:
     """Precision for every test set (heatmaps), then CBMC on the chosen cells."""
     cbmc_cells = settings.cbmc_cells if invariant == "V1" else 0
     config = {"tests": sorted(test_samples), "cbmc_cells": cbmc_cells,
@@ -276,7 +277,7 @@ def _evaluate_step(abstract: StepResult, test_samples: dict[str, StepResult], se
                      "--split", "test", "--name", name,
                      "--out", str(folder / f"heatmap_{name}.png")])
         if cbmc_cells != 0:
-            _verify(document, cbmc_cells, settings.cbmc_timeout, jobs)
+            _verify(document, cbmc_cells, settings.cbmc_timeout, parallel)
 
     upstream = [abstract, *test_samples.values()]
     return log.add(run_step(steps_root, "evaluate", config, upstream, build),
@@ -310,9 +311,10 @@ def _closed_loop_step(system: str, evaluated: StepResult, settings: Scale,
                    f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
 
 
-def _verify(document: Path, cells: int | None, timeout: float, jobs: int) -> None:
-    """CBMC on all cells (None) or on the ``cells`` cells with the largest certified radius."""
-    argv = ["verify", str(document), "--timeout", str(timeout), "--jobs", str(jobs)]
+def _verify(document: Path, cells: int | None, timeout: float, parallel: list[str]) -> None:
+    """CBMC on all cells (None) or on the ``cells`` cells with the largest certified radius
+    (``parallel``: ``--jobs N`` and, given one, ``--scheduler ADDRESS``)."""
+    argv = ["verify", str(document), "--timeout", str(timeout), *parallel]
     if cells is not None:
         data = json.loads(document.read_text())
         ranked = sorted(

@@ -44,10 +44,13 @@ def build() -> System:
         above=c["delta_max"],
         below=-c["delta_max"],
     )
+    # Constants folded into one factor per equation (v dT, v dT / L): the same mathematics,
+    # but one product per equation and no division, which the fixed-point CBMC check pays
+    # dearly for (a divider in the SAT formula; measured about 2x on GEM cells).
     dynamics = {
-        "x": x + c["v"] * E.cos(theta + delta) * c["dT"],
-        "y": y + c["v"] * E.sin(theta + delta) * c["dT"],
-        "theta": theta + c["v"] * E.sin(delta) / c["L"] * c["dT"],
+        "x": x + E.cos(theta + delta) * (c["v"] * c["dT"]),
+        "y": y + E.sin(theta + delta) * (c["v"] * c["dT"]),
+        "theta": theta + E.sin(delta) * (c["v"] * c["dT"] / c["L"]),
     }
     return System(
         name="gem",

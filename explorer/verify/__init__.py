@@ -4,11 +4,25 @@ For every cell of ``abstraction.json`` (``explorer verify``), a C harness is gen
 the one system definition: the state nondeterministic in the cell, the percept
 nondeterministic in the cell's ball around ``A m*(x) + b`` (an assumption, or a contract
 with ``__CPROVER_requires`` / ``__CPROVER_ensures`` as in the paper's listing), the
-controller and dynamics as ``explorer.systems`` writes them in C, and assertions
-``V(m*(next)) <= V(m*(now))`` and "next state not unsafe". CBMC checks it, cells in parallel
-with a time limit each; the result per cell is VERIFIED, FAILED (with the counterexample's
-state and percept, replayed through the mathematics: ``real`` or ``artefact``), TIMEOUT,
-ERROR or SKIPPED (no radius), written into the cell's ``cbmc`` object.
+controller and dynamics as ``explorer.systems`` writes them in C, and two assertions:
+``invariant`` ``V(m*(next)) <= V(m*(now))`` and ``unsafe`` "the next state is not unsafe".
+CBMC checks it, cells in parallel through ``explorer.executor`` (local processes or a Dask
+cluster) with a time limit per run; the result per cell, in its ``cbmc`` object
+(``explorer/schemas/abstraction.schema.json``), is
+
+* VERIFIED: CBMC proved both assertions (and every encoding's argument-range assertion)
+  for the whole cell, in one run or, after a TIMEOUT, in every one of its 2 x 2 sub-boxes
+  (``--split`` levels; the sub-boxes cover the cell, so this is the same statement);
+* FAILED: one assertion fails; ``property`` says which (``invariant``, ``unsafe``, or an
+  encoding's ``encoding-range``), and the counterexample's state and percept are replayed
+  through the mathematics: ``real`` (the property fails in exact arithmetic: the radius, or
+  for ``unsafe`` possibly the cell, is wrong) or ``artefact`` (of the encoding or rounding);
+* TIMEOUT (undecided within the time limit, in some sub-box), ERROR (CBMC gave no verdict);
+* SKIPPED: no certified ball to check (radius null or 0, or no centre map); CBMC not run.
+
+The radius certificate (``explorer.abstraction``) is about the invariant only, so a cell
+whose states can leave the safe set in one step FAILS on ``unsafe`` with a real
+counterexample although its radius is right for the invariant.
 
 CBMC has no body for atan/atan2 and only bounds sin/cos, so each is replaced by a polynomial
 plus a bounded nondeterministic error (``_encoding``: the bound is proven over an argument

@@ -187,7 +187,7 @@ def approximate(
     lo, hi = float(lo), float(hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
         raise ValueError(f"bad range [{lo}, {hi}] for {function}")
-    degrees = [degree] if degree is not None else range(0, max_degree + 1)
+    degrees = [degree] if degree is not None else range(max_degree + 1)
     best = None
     fixed = precision == "fixed"
     for n in degrees:
@@ -241,7 +241,7 @@ def c_function(name: str, approx: Approximation, *, divisor: float | None = None
     """
     precision = approx.precision
     t = {"float": "float", "double": "double", "fixed": "explorer_real"}[precision]
-    lit = lambda v: c_float_literal(v, precision)  # noqa: E731
+    lit = lambda v: c_float_literal(v, precision)
     real_lit = (lambda v: c_float_literal(v, "fixed")) if precision == "fixed" else (
         lambda v: float(v).hex())
     lines = []

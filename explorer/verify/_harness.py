@@ -39,9 +39,8 @@ from typing import Literal
 import numpy as np
 
 from explorer.errors import ExplorerError
-from explorer.systems import STATE_NAMES, System
+from explorer.systems import STATE_NAMES, System, interval
 from explorer.systems import expr as E
-from explorer.systems import interval
 from explorer.verify import _encoding
 
 Mode = Literal["assume", "contract"]
@@ -90,6 +89,13 @@ class HarnessOptions:
         if self.arithmetic not in DEFAULTS:
             raise ExplorerError(f"unknown arithmetic {self.arithmetic!r}; choose fixed or double")
         precision, tolerance, max_degree = DEFAULTS[self.arithmetic]
+        if self.arithmetic == "fixed" and (
+            self.fixed_width % 8 or not 0 < self.fraction_bits < self.fixed_width
+        ):  # CBMC passes the state arrays by pointer: whole bytes only
+            raise ExplorerError(
+                f"fixedbv[{self.fixed_width}][{self.fraction_bits}]: the width must be a "
+                "multiple of 8 and the fraction bits between 0 and the width"
+            )
         if self.arithmetic == "double" and self.precision is not None:
             if self.precision not in ("double", "float"):
                 raise ExplorerError("the double program's polynomials are float or double")
@@ -474,8 +480,8 @@ def build_harness(
     fabs = "explorer_fabs" if fixed else "fabs"
     for bound in system.unsafe:
         k = STATE_NAMES.index(bound.variable)
-        text = f"safety: |{bound.variable}(next)| <= {bound.limit!r}"
-        properties[text] = "safety"
+        text = f"unsafe: next state not unsafe, |{bound.variable}(next)| <= {bound.limit!r}"
+        properties[text] = "unsafe"
         asserts.append(
             f'    __CPROVER_assert({fabs}(next[{k}]) <= {lit(bound.limit)}, "{text}");'
         )

@@ -11,7 +11,7 @@ A counterexample is a state x and a percept z that CBMC found. It is replayed tw
   over-approximation of sin/cos/atan2 (``cause`` ``"encoding"``; for the fixed-point program
   ``"fixed-point-or-encoding"``: its rounding or the over-approximation).
 
-A real safety failure whose state is unsafe in one step even with the centre percept has
+A real unsafe-set failure whose state is unsafe in one step even with the centre percept has
 ``cause`` ``"dynamics"``: the cell, not the radius, is at fault (the radius certificate is
 about the invariant only).
 
@@ -19,7 +19,7 @@ A percept outside the exact ball (only possible within the ball's rounding slack
 artefact too (``cause`` ``"ball"``), whatever the mathematics says there.
 
 A failed argument-range assertion of an encoding, or a failure of any property that is not
-the invariant or the safety assertion, is an artefact of the encoding (``cause``
+the invariant or the unsafe-set assertion, is an artefact of the encoding (``cause``
 ``"encoding-range"`` or ``"harness"``).
 """
 
@@ -112,8 +112,10 @@ def classify(
 ) -> dict[str, Any]:
     """The counterexample record for abstraction.json (state, percept, replay, cause...).
 
-    ``kind`` is the failed property's kind: "invariant", "safety", "encoding-range" or
-    "harness".
+    ``kind`` is the failed property's kind: "invariant" (V(next) <= V(now)), "unsafe" (the
+    next state is not unsafe), "encoding-range" or "harness". Both system properties are
+    replayed whatever failed (``properties``: does each hold exactly and in double), and the
+    verdict ``replay`` is about the one that failed.
     """
     missing = [k for k in ("y", "theta", "d", "psi") if k not in values]
     state = [values.get("x", 0.0), values.get("y", math.nan), values.get("theta", math.nan)]
@@ -139,10 +141,15 @@ def classify(
         margin=exact["margin"],
         margin_double=double_margin,
         unsafe=exact["unsafe"],
+        # each property at this state and percept (the replay verdict is the failed one's)
+        properties={
+            "invariant": {"exact": exact["margin"] >= 0, "double": double_margin >= 0},
+            "unsafe": {"exact": not exact["unsafe"], "double": not double_unsafe},
+        },
     )
     if kind == "invariant":
         math_fails, double_fails = exact["margin"] < 0, double_margin < 0
-    elif kind == "safety":
+    elif kind == "unsafe":
         math_fails, double_fails = exact["unsafe"], double_unsafe
     else:
         record.update(replay="artefact", cause=kind,
@@ -154,7 +161,7 @@ def classify(
                       detail=f"the percept lies outside the ball (distance {distance:.6g} > "
                              f"radius {radius:.6g}): the ball's rounding slack")
         return record
-    if math_fails and kind == "safety":
+    if math_fails and kind == "unsafe":
         at_centre = exact_step(system, invariant, state, list(centre))
         record["unsafe_at_centre"] = at_centre["unsafe"]
         if at_centre["unsafe"]:

@@ -28,7 +28,9 @@ def rows(doc: dict[str, Any], cells: list[dict[str, Any]] | None = None) -> list
             f"[{ylo:.3g}, {yhi:.3g}]",
             f"[{tlo:.3g}, {thi:.3g}]",
             _fmt(cell.get("radius")),
-            record.get("result", "-"),
+            record.get("result", "-") + (f" ({len(record['subboxes'])} sub-boxes)"
+                                         if record.get("subboxes") else ""),
+            record.get("property") or "-",
             _fmt(record.get("seconds"), 3),
             _fmt(record.get("cpu_seconds"), 3),
             f"y={state[1]:.5g} th={state[2]:.5g}" if state else "-",
@@ -38,7 +40,7 @@ def rows(doc: dict[str, Any], cells: list[dict[str, Any]] | None = None) -> list
     return out
 
 
-HEADER = ["cell", "y", "theta", "radius", "result", "seconds", "CPU s", "cex state",
+HEADER = ["cell", "y", "theta", "radius", "result", "property", "seconds", "CPU s", "cex state",
           "cex percept", "replay"]
 
 
@@ -61,15 +63,17 @@ def markdown_table(doc: dict[str, Any], cells: list[dict[str, Any]] | None = Non
 def summary_lines(summary: dict[str, Any]) -> list[str]:
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["counts"].items()))
     return [
-        f"CBMC {summary.get('cbmc', '?')}, SAT back end {summary.get('backend', '?')}, "
-        f"encoding {summary.get('encoding', '?')}",
-        f"{summary['cells']} cells: {counts}; FAILED real {summary['failed_real']}, "
-        f"artefact {summary['failed_artefact']}",
-        f"CBMC seconds per cell: median {_fmt(summary['seconds_median'], 3)}, max "
+        (f"CBMC {summary.get('cbmc', '?')}, SAT back end {summary.get('backend', '?')}, "
+        f"encoding {summary.get('encoding', '?')}"),
+        (f"{summary['cells']} cells: {counts}; FAILED real {summary['failed_real']}, "
+        f"artefact {summary['failed_artefact']}; failed property: "
+        + (", ".join(f"{k} {v}" for k, v in sorted(summary.get("failed_property", {}).items()))
+           or "-")),
+        (f"CBMC seconds per cell: median {_fmt(summary['seconds_median'], 3)}, max "
         f"{_fmt(summary['seconds_max'], 3)}, total {summary['seconds_total']:.1f}; wall "
-        f"{summary['wall_seconds']:.1f} s with {summary['jobs']} jobs",
-        f"CPU seconds per cell (CBMC + SAT solver): median "
+        f"{summary['wall_seconds']:.1f} s with {summary['jobs']} jobs"),
+        (f"CPU seconds per cell (CBMC + SAT solver): median "
         f"{_fmt(summary.get('cpu_seconds_median'), 3)}, max "
         f"{_fmt(summary.get('cpu_seconds_max'), 3)}, total "
-        f"{summary.get('cpu_seconds_total') or 0.0:.1f}",
+        f"{summary.get('cpu_seconds_total') or 0.0:.1f}"),
     ]

@@ -1,8 +1,8 @@
 """Small abstraction documents for tests and benchmarks: the identity centre map (A = I, b = 0)
 over a uniform grid, with radii from the abstraction engine's certificate (scaled).
 
-These are what ``explorer abstract`` would write for a perception that is exact on average;
-``explorer verify`` reads only the keys listed in ``explorer.verify``.
+These are what ``explorer abstract`` would write for a perception that is exact on average
+(schema-valid, with no samples behind them: ``n_train`` 0, no fit statistics).
 """
 
 from __future__ import annotations
@@ -52,11 +52,16 @@ def synthetic_abstraction(
             radius = certified_radius(system_name, invariant, norm, bounds)
             if isinstance(radius, float):
                 radius *= scale
-        out_cells.append({
+        entry = {
             "index": list(cell.index), "key": cell.key, "bounds": bounds,
             "A": [[1.0, 0.0], [0.0, 1.0]], "b": [0.0, 0.0],
             "radius": radius, "radius_estimate": None,
-        })
+            # no samples behind this centre map (the schema's required keys, empty)
+            "n_train": 0, "r2": None, "branches": {}, "certificate": None,
+        }
+        if radius is None:
+            entry["reason"] = "the certificate found no safe ball around the centre"
+        out_cells.append(entry)
     return {
         "schema": "explorer.abstraction/1",
         "system": system_name,

@@ -1,11 +1,19 @@
 """Checking every cell of an abstraction with CBMC, in parallel, and recording the results.
 
 For each selected cell of ``abstraction.json``: build the harness (``_harness``), keep it as
-``<folder>/cell_<key>.c``, run CBMC with a time limit (``_cbmc``), replay a counterexample
-(``_replay``) and write the cell's ``cbmc`` object into the JSON (atomically, after every
-cell, so an interrupted run keeps what it decided). A cell whose radius is null is SKIPPED.
-A cell whose stored result came from the same harness text and CBMC options is reused
-unless ``force``.
+``<folder>/cell_<key>.c``, run CBMC with a time limit (``_cbmc``) through the executor
+interface (``explorer.executor.get_executor``: a local process pool or a Dask cluster; the
+work function ``check_box`` is module level and its task picklable), replay a
+counterexample (``_replay``) and write the cell's ``cbmc`` object into the JSON (validated
+against the schema and written atomically after every cell, so an interrupted run keeps what
+it decided).
+
+A cell with no certified ball (radius null or 0, or no centre map) is SKIPPED: there is no
+abstraction to check. A cell that times out is split into 2 x 2 sub-boxes (``split`` levels
+deep), each checked with the same harness restricted to the sub-box and the same time limit:
+the cell is VERIFIED only when every sub-box is, FAILED as soon as one sub-box is (its
+counterexample is a state of the cell), and TIMEOUT otherwise. A cell whose stored result
+came from the same harness text, CBMC options and split settings is reused unless ``force``.
 """
 
 from __future__ import annotations
@@ -16,10 +24,9 @@ import math
 import os
 import statistics
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,34 +37,37 @@ from explorer.verify._harness import HarnessOptions, build_harness
 
 SCHEMA = "explorer.abstraction/1"
 DECIDED = ("VERIFIED", "FAILED")
+SPLIT_LEVELS = 1
+"""Default depth of the 2 x 2 splitting of a cell that timed out."""
 
 
 def load(path: Path) -> dict[str, Any]:
+    """The abstraction document, checked against the schema (clear error if it does not fit)."""
+    from explorer.abstraction.io import validation_errors
+
     try:
         doc = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ExplorerError(f"no such abstraction file: {path}") from None
     except json.JSONDecodeError as error:
         raise ExplorerError(f"{path} is not JSON: {error}") from None
-    if doc.get("schema") != SCHEMA:
-        raise ExplorerError(f"{path}: schema {doc.get('schema')!r}, expected {SCHEMA!r}")
-    for key in ("system", "invariant", "norm", "cells"):
-        if key not in doc:
-            raise ExplorerError(f"{path}: missing key {key!r}")
+    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+        schema = doc.get("schema") if isinstance(doc, dict) else None
+        raise ExplorerError(f"{path}: schema {schema!r}, expected {SCHEMA!r}")
+    errors = validation_errors(doc)
+    if errors:
+        more = f" (and {len(errors) - 5} more)" if len(errors) > 5 else ""
+        raise ExplorerError(
+            f"{path} does not match abstraction.schema.json: {'; '.join(errors[:5])}{more}"
+        )
     return doc
 
 
 def write_atomic(path: Path, doc: dict[str, Any]) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(doc, handle, indent=1, allow_nan=False)
-            handle.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Validate against the schema, then write atomically (``explorer.abstraction.io``)."""
+    from explorer.abstraction.io import write_abstraction
+
+    write_abstraction(path, doc)
 
 
 def parse_radius(value: Any) -> float | None:
@@ -95,9 +105,103 @@ def select_cells(doc: dict[str, Any], wanted: Sequence[str] | None) -> list[dict
     return chosen
 
 
-def _key(source: str, options: list[str], timeout: float) -> str:
-    text = "\n".join([source, *options, f"timeout={timeout}"])
+def _key(source: str, options: list[str], timeout: float, split: int) -> str:
+    text = "\n".join([source, *options, f"timeout={timeout}", f"split={split}"])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class BoxTask:
+    """One CBMC run: a cell, or a sub-box of one (picklable, for any executor)."""
+
+    name: str  # file stem: cell_<key>, cell_<key>_s<path>
+    source: str  # the harness C
+    properties: dict[str, str]  # assertion description -> "invariant" | "unsafe"
+    system: str
+    invariant: str
+    norm: str
+    A: list
+    b: list
+    radius: float
+    mode: str
+    arithmetic: str
+    sat: str  # back-end name, resolved again where the task runs
+    timeout: float
+
+
+def check_box(task: BoxTask) -> dict[str, Any]:
+    """Run CBMC on one harness and replay a counterexample (runs in a worker process).
+
+    Works in a temporary folder (a Dask worker may not share the caller's disk) and returns
+    the record plus the CBMC log and JSON output for the caller to keep.
+    """
+    sat = _cbmc.backend(task.sat, task.arithmetic)
+    with tempfile.TemporaryDirectory(prefix="explorer-cbmc-") as tmp:
+        c_path = Path(tmp) / f"{task.name}.c"
+        c_path.write_text(task.source)
+        outcome = _cbmc.run(c_path, mode=task.mode, timeout=task.timeout, sat=sat)
+        log = _read(c_path.with_suffix(".log"))
+        output = _read(c_path.with_suffix(".json"))
+    record: dict[str, Any] = {
+        "result": outcome.result,
+        "seconds": round(outcome.seconds, 3),
+        # after a time-out the killed solver's CPU time is unknown
+        "cpu_seconds": None if outcome.result == "TIMEOUT" else round(outcome.cpu_seconds, 3),
+        "property": None,
+        "counterexample": None,
+    }
+    if outcome.message:
+        record["message"] = outcome.message
+    if outcome.result == "FAILED":
+        text = outcome.failed_description or ""
+        kind = task.properties.get(text)
+        if kind is None:
+            kind = "encoding-range" if text.startswith("encoding") else "harness"
+        record["property"] = kind
+        record["failed_property"] = text
+        record["counterexample"] = _replay.classify(
+            get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
+            b=task.b, radius=task.radius, kind=kind, values=outcome.values,
+            arithmetic=task.arithmetic,
+        )
+    return {"record": record, "log": log, "output": output}
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:
+        return ""
+
+
+def split_bounds(bounds: dict[str, Sequence[float]]) -> list[dict[str, list[float]]]:
+    """The 2 x 2 sub-boxes of a cell (y halves x theta halves); they cover it exactly."""
+    (y0, y1), (t0, t1) = bounds["y"], bounds["theta"]
+    ym, tm = (y0 + y1) / 2, (t0 + t1) / 2
+    return [{"y": list(ys), "theta": list(ts)}
+            for ys in ((y0, ym), (ym, y1)) for ts in ((t0, tm), (tm, t1))]
+
+
+def _combine(records: list[dict[str, Any]]) -> str:
+    """A box's verdict from its sub-boxes': any FAILED, all VERIFIED, else ERROR/TIMEOUT."""
+    results = [r["result"] for r in records]
+    if "FAILED" in results:
+        return "FAILED"
+    if all(r == "VERIFIED" for r in results):
+        return "VERIFIED"
+    return "ERROR" if "ERROR" in results else "TIMEOUT"
+
+
+@dataclass
+class _Box:
+    """A box of a cell being checked: the whole cell (path "") or a sub-box."""
+
+    cell: dict[str, Any]
+    path: str  # "" for the cell, "0".."3" its sub-boxes, "03" sub-box 3 of sub-box 0, ...
+    bounds: dict[str, list[float]]
+    harness: Any = None
+    record: dict[str, Any] | None = None
+    children: list[_Box] | None = None
 
 
 def verify_abstraction(
@@ -106,25 +210,32 @@ def verify_abstraction(
     cells: Sequence[str] | None = None,
     timeout: float = 300.0,
     jobs: int = 2,
-    options: HarnessOptions = HarnessOptions(),
+    options: HarnessOptions | None = None,
     sat: str = "auto",
     folder: Path | str | None = None,
     force: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    scheduler: str | None = None,
+    split: int = SPLIT_LEVELS,
 ) -> dict[str, Any]:
     """Run CBMC on the cells; update ``path`` in place; return the run's summary.
 
     Args:
         path: abstraction.json.
         cells: cell indices like "3,4" (default: all).
-        timeout: seconds per cell (the CBMC process group is killed after it).
-        jobs: cells checked at once.
-        options: the harness encoding.
-        sat: SAT back end, "auto" (kissat if installed), "kissat" or "minisat".
+        timeout: seconds per CBMC run (the CBMC process group is killed after it).
+        jobs: CBMC runs at once (local process pool; ignored with a scheduler).
+        options: the harness encoding (default ``HarnessOptions()``).
+        sat: SAT back end, "auto", "kissat" or "minisat" (``_cbmc.backend``).
         folder: where the C files go (default: ``<path without .json>.cbmc/``).
         force: re-run cells whose stored result matches the harness.
-        progress: called with each cell's record as it finishes.
+        progress: called with each cell's record as it is decided.
+        scheduler: a Dask scheduler address ``tcp://HOST:PORT`` (default: local processes).
+        split: how many times a box that timed out is split into 2 x 2 sub-boxes (0: never).
     """
+    from explorer.executor import get_executor
+
+    options = options or HarnessOptions()
     path = Path(path).resolve()
     doc = load(path)
     version = _cbmc.cbmc_version()  # raises MissingToolError with the set-up command
@@ -138,6 +249,8 @@ def verify_abstraction(
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     if not timeout > 0:
         raise ExplorerError(f"--timeout must be positive, got {timeout}")
+    if split < 0:
+        raise ExplorerError(f"--split must be 0 or more, got {split}")
     system = get_system(doc["system"])
     invariant, norm = doc["invariant"], doc["norm"]
     percept_domain = doc.get("percept_domain")
@@ -146,79 +259,146 @@ def verify_abstraction(
     chosen = select_cells(doc, cells)
     cbmc_options = [*_cbmc.BASE_OPTIONS, backend.name, options.name, options.mode]
 
-    tasks = []
+    def harness_for(cell: dict[str, Any], bounds: dict, label: str):
+        return build_harness(
+            system, invariant=invariant, norm=norm, bounds=bounds, A=cell["A"], b=cell["b"],
+            radius=parse_radius(cell["radius"]), percept_domain=percept_domain,
+            options=options, title=f"{path.name} {label}",
+        )
+
+    def file_name(box: _Box) -> str:
+        key = cell_key(box.cell)
+        return f"cell_{key}" + (f"_s{box.path}" if box.path else "")
+
+    def task_for(box: _Box) -> BoxTask:
+        cell = box.cell
+        c_path = folder / f"{file_name(box)}.c"
+        c_path.write_text(box.harness.source)
+        return BoxTask(
+            name=file_name(box), source=box.harness.source,
+            properties=dict(box.harness.properties), system=system.name,
+            invariant=invariant, norm=norm, A=cell["A"], b=cell["b"],
+            radius=parse_radius(cell["radius"]), mode=options.mode,
+            arithmetic=options.arithmetic, sat=backend.name, timeout=timeout,
+        )
+
+    pending: list[_Box] = []
+    run_keys: dict[int, str] = {}  # id(cell) -> key, for the cells still to decide
     for cell in chosen:
         key = cell_key(cell)
         radius = parse_radius(cell.get("radius"))
-        if radius is None or cell.get("A") is None or cell.get("b") is None:
-            cell["cbmc"] = {"result": "SKIPPED", "seconds": 0.0, "counterexample": None,
-                            "reason": "no radius" if radius is None else "no centre map",
+        reason = None
+        if cell.get("A") is None or cell.get("b") is None:
+            reason = "no centre map (A, b): nothing to check"
+        elif radius is None:
+            reason = "no certified ball (radius null): nothing to check"
+        elif radius == 0:
+            reason = "no certified ball (radius 0: only the exact centre): nothing to check"
+        if reason is not None:
+            cell["cbmc"] = {"result": "SKIPPED", "seconds": 0.0, "cpu_seconds": None,
+                            "property": None, "counterexample": None, "reason": reason,
                             "encoding": None, "harness": None}
             continue
-        harness = build_harness(
-            system, invariant=invariant, norm=norm, bounds=cell["bounds"], A=cell["A"],
-            b=cell["b"], radius=radius, percept_domain=percept_domain, options=options,
-            title=f"{path.name} cell {key}",
-        )
-        c_path = folder / f"cell_{key}.c"
-        c_path.write_text(harness.source)
-        run_key = _key(harness.source, cbmc_options, timeout)
+        bounds = {a: [float(v) for v in cell["bounds"][a]] for a in ("y", "theta")}
+        box = _Box(cell, "", bounds, harness_for(cell, bounds, f"cell {key}"))
+        (folder / f"{file_name(box)}.c").write_text(box.harness.source)
+        run_key = _key(box.harness.source, cbmc_options, timeout, split)
         old = cell.get("cbmc") or {}
         if not force and old.get("key") == run_key and old.get("result") in DECIDED:
             continue
-        tasks.append((cell, harness, c_path, run_key, radius))
+        run_keys[id(cell)] = run_key
+        pending.append(box)
 
-    lock = threading.Lock()
     started = time.monotonic()
 
-    def check(task):
-        cell, harness, c_path, run_key, radius = task
-        outcome = _cbmc.run(c_path, mode=options.mode, timeout=timeout, sat=backend)
-        record: dict[str, Any] = {
-            "result": outcome.result,
-            "seconds": round(outcome.seconds, 3),
-            # after a time-out the killed solver's CPU time is unknown
-            "cpu_seconds": None if outcome.result == "TIMEOUT" else round(outcome.cpu_seconds, 3),
-            "counterexample": None,
-            "encoding": harness.encoding_summary(),
-            "harness": os.path.relpath(c_path, path.parent),
-            "key": run_key,
-            "timeout": timeout,
-        }
-        if outcome.message:
-            record["message"] = outcome.message
-        if outcome.result == "FAILED":
-            kind = harness.properties.get(outcome.failed_description or "", None)
-            if kind is None:
-                text = outcome.failed_description or ""
-                kind = "encoding-range" if text.startswith("encoding") else "harness"
-            record["failed_property"] = outcome.failed_description
-            record["counterexample"] = _replay.classify(
-                system, invariant=invariant, norm=norm, A=cell["A"], b=cell["b"],
-                radius=radius, kind=kind, values=outcome.values,
-                arithmetic=options.arithmetic,
-            )
-        return cell, record
+    def finish(root: _Box) -> None:
+        """The cell's record from its box tree; into the document, the file and progress."""
+        cell = root.cell
+        record = _tree_record(root)
+        record.update(
+            encoding={**root.harness.encoding_summary(), "backend": backend.description},
+            harness=os.path.relpath(folder / f"{file_name(root)}.c", path.parent),
+            log=os.path.relpath(folder / f"{file_name(root)}.log", path.parent),
+            key=run_keys.pop(id(cell)),
+            timeout=timeout,
+            split=split,
+        )
+        cell["cbmc"] = record
+        write_atomic(path, doc)
+        if progress is not None:
+            progress({"cell": cell, **record})
 
-    if tasks:
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(check, task) for task in tasks]
-            for future in as_completed(futures):
-                cell, record = future.result()
-                with lock:
-                    cell["cbmc"] = record
-                    write_atomic(path, doc)
-                if progress is not None:
-                    progress({"cell": cell, **record})
+    roots_by_cell = {id(box.cell): box for box in pending}
+    executor = get_executor(jobs, scheduler)
+    with executor:
+        level = 0
+        while pending:
+            tasks = [task_for(box) for box in pending]
+            # boxes of each cell still running in this round; a cell is decided (and
+            # written, and reported) as soon as its last box is in and none is split
+            running: dict[int, int] = {}
+            for box in pending:
+                running[id(box.cell)] = running.get(id(box.cell), 0) + 1
+            following: list[_Box] = []
+            for index, result in executor.as_completed(check_box, tasks):
+                box = pending[index]
+                box.record = result["record"]
+                (folder / f"{file_name(box)}.log").write_text(result["log"])
+                (folder / f"{file_name(box)}.json").write_text(result["output"])
+                if box.record["result"] == "TIMEOUT" and level < split:
+                    # split what timed out, one level deeper, for the next round
+                    box.children = [
+                        _Box(box.cell, f"{box.path}{k}", sub)
+                        for k, sub in enumerate(split_bounds(box.bounds))
+                    ]
+                    for child in box.children:
+                        child.harness = harness_for(
+                            box.cell, child.bounds,
+                            f"cell {cell_key(box.cell)} sub-box {child.path}",
+                        )
+                    following += box.children
+                running[id(box.cell)] -= 1
+                if running[id(box.cell)] == 0 and not any(
+                    child.cell is box.cell for child in following
+                ):
+                    finish(roots_by_cell[id(box.cell)])
+            pending = following
+            level += 1
     wall = time.monotonic() - started
-    summary = summarise(doc, chosen, wall=wall, jobs=jobs)
+    summary = summarise(doc, chosen, wall=wall, jobs=executor.jobs)
     summary.update(
         cbmc=version, backend=backend.description, encoding=options.name,
-        claim=build_claim(options), timeout=timeout, folder=str(folder),
+        claim=build_claim(options), timeout=timeout, split=split, folder=str(folder),
     )
     doc["cbmc"] = summary
     write_atomic(path, doc)
     return summary
+
+
+def _tree_record(box: _Box) -> dict[str, Any]:
+    """A box's record: its own run, or (after a time-out) its sub-boxes' combined."""
+    own = dict(box.record)
+    if not box.children:
+        return own
+    subs = [_tree_record(child) for child in box.children]
+    result = _combine(subs)
+    failed = next((s for s in subs if s["result"] == "FAILED"), None)
+    # CPU seconds of the sub-box runs (the timed-out run's own CPU time is unknown)
+    cpu = [s.get("cpu_seconds") for s in subs]
+    return {
+        "result": result,
+        # every CBMC run of the cell: the whole cell's that timed out, then the sub-boxes'
+        "seconds": round(own["seconds"] + sum(s["seconds"] for s in subs), 3),
+        "cpu_seconds": None if None in cpu else round(sum(cpu), 3),
+        "property": failed["property"] if failed else None,
+        "counterexample": failed["counterexample"] if failed else None,
+        **({"failed_property": failed["failed_property"]} if failed else {}),
+        "subboxes": [
+            {"box": child.path, "bounds": child.bounds,
+             **{k: v for k, v in sub.items() if k != "counterexample"}}
+            for child, sub in zip(box.children, subs)
+        ],
+    }
 
 
 def build_claim(options: HarnessOptions) -> str:
@@ -238,11 +418,17 @@ def summarise(doc: dict[str, Any], chosen: list[dict[str, Any]], *, wall: float,
     cpu = [r["cpu_seconds"] for r in records
            if r.get("result") not in (None, "SKIPPED") and r.get("cpu_seconds") is not None]
     real = sum(1 for r in records if (r.get("counterexample") or {}).get("replay") == "real")
+    by_property: dict[str, int] = {}  # which assertion failed: invariant, unsafe, ...
+    for record in records:
+        if record.get("result") == "FAILED":
+            name = record.get("property") or "unknown"
+            by_property[name] = by_property.get(name, 0) + 1
     return {
         "cells": len(chosen),
         "counts": counts,
         "failed_real": real,
         "failed_artefact": counts.get("FAILED", 0) - real,
+        "failed_property": by_property,
         "seconds_median": statistics.median(ran) if ran else None,
         "seconds_max": max(ran) if ran else None,
         "seconds_total": sum(ran),

@@ -9,15 +9,25 @@ from __future__ import annotations
 
 import argparse
 
+from explorer.verify._verify import SPLIT_LEVELS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("abstraction", help="abstraction.json (results are written into it)")
     parser.add_argument("--cells", nargs="+", metavar="I,J",
                         help="cells to check, e.g. --cells 3,4 5,6 (default: all)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
-                        help="CBMC time limit per cell in seconds (default 300)")
+                        help="CBMC time limit per run (a cell or a sub-box) in seconds "
+                             "(default 300)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N",
-                        help="cells checked at once (default 2)")
+                        help="CBMC runs at once in local processes (default 2)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                        help="run the cells on this Dask scheduler's workers instead "
+                             "(they need explorer and CBMC installed)")
+    parser.add_argument("--split", type=int, default=SPLIT_LEVELS, metavar="LEVELS",
+                        help="split a cell that times out into 2x2 sub-boxes, each with the "
+                             "same time limit, up to LEVELS times (VERIFIED only if every "
+                             f"sub-box is; 0: never; default {SPLIT_LEVELS})")
     parser.add_argument("--arithmetic", choices=("fixed", "double"), default="fixed",
                         help="the program's arithmetic: fixed = __CPROVER_fixedbv[32][24] "
                              "(tractable; the authors used fixed point; default), "
@@ -56,13 +66,17 @@ def main(args: argparse.Namespace) -> int:
     def progress(record):
         cell = record["cell"]
         cex = record.get("counterexample") or {}
-        extra = f" ({cex.get('replay')}: {cex.get('cause')})" if cex else ""
+        extra = (f" {record.get('property')} ({cex.get('replay')}: {cex.get('cause')})"
+                 if cex else "")
+        if record.get("subboxes"):
+            extra += f" [{len(record['subboxes'])} sub-boxes]"
         print(f"cell {','.join(str(k) for k in cell['index'])}: {record['result']} "
               f"in {record['seconds']:.1f} s{extra}", flush=True)
 
     summary = verify_abstraction(
         args.abstraction, cells=args.cells, timeout=args.timeout, jobs=args.jobs,
         options=options, sat=args.sat, folder=args.out, force=args.force, progress=progress,
+        scheduler=args.scheduler, split=args.split,
     )
     doc = load(Path(args.abstraction))
     chosen = select_cells(doc, args.cells)
