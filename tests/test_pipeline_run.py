@@ -131,3 +131,32 @@ def test_dask_cluster_gives_the_local_results(tiny_run, tmp_path):
     assert dask_results["samples"] and dask_results["abstractions"]
     # as JSON text: NaN percepts (flagged samples) compare equal there
     assert json.dumps(dask_results, sort_keys=True) == json.dumps(local_results, sort_keys=True)
+
+
+def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
+    """--train-per-cell / --test-per-cell / --cbmc-cells replace the scale's values."""
+    import argparse
+
+    from explorer.pipeline import cli, run
+
+    seen = {}
+
+    def fake_run_pipeline(system, scale, **kwargs):
+        seen.update(kwargs["overrides"])
+        return {"steps": [], "wall_seconds": 0.0, "report": "report.html"}
+
+    monkeypatch.setattr(run, "run_pipeline", fake_run_pipeline)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    argv = ["gem", "--scale", "paper", "--train-per-cell", "40", "--cbmc-cells", "all"]
+    assert cli.main(parser.parse_args(argv)) == 0
+    assert seen == {"train_per_cell": 40, "cbmc_cells": None}
+    seen.clear()
+    assert cli.main(parser.parse_args(["gem", "--cbmc-cells", "0"])) == 0
+    assert seen == {"cbmc_cells": 0}
+    for bad in (["--cbmc-cells", "some"], ["--cbmc-cells", "-2"], ["--test-per-cell", "0"]):
+        with pytest.raises(ExplorerError, match="--(cbmc|test)"):
+            cli.main(parser.parse_args(["gem", *bad]))
+    # the scale's value, replaced
+    settings = run.get_scale("gem", "paper")
+    assert settings.cbmc_cells is None and settings.train_per_cell == 300

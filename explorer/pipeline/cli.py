@@ -16,6 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: the scale's)")
     parser.add_argument("--test-per-cell", type=int, default=None, metavar="N",
                         help="samples per cell of the finest partition in each test set")
+    parser.add_argument("--cbmc-cells", default=None, metavar="N|all",
+                        help="cells of each V1 abstraction checked with CBMC, those with the "
+                             "largest certified radius (0: none; all: every cell; default: "
+                             "the scale's)")
     parser.add_argument("--root", type=Path, default=Path("runs"),
                         help="folder of the cached steps (default runs/)")
     parser.add_argument("--jobs", type=int, default=2, help="local worker processes (2)")
@@ -36,9 +40,26 @@ def main(args: argparse.Namespace) -> int:
             if value < 1:
                 raise ExplorerError(f"--{name.replace('_', '-')} must be at least 1, not {value}")
             overrides[name] = value
+    if args.cbmc_cells is not None:
+        overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
     summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")
     return 0
+
+
+def _cbmc_cells(text: str) -> int | None:
+    """``--cbmc-cells``: a count (0 or more) or ``all`` (None, as the scales write it)."""
+    from explorer.errors import ExplorerError
+
+    if text == "all":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise ExplorerError(f"--cbmc-cells must be a count (0 or more) or 'all', not {text!r}")
+    return value
