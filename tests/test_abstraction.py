@@ -71,6 +71,29 @@ def test_regression_without_noise_is_exact():
     assert fit.residual_std[0] < 1e-12
 
 
+def test_regression_is_least_squares_and_the_same_bits_in_any_memory_layout():
+    """A small cell's fit equals LAPACK's lstsq to rounding, and does not change by a bit when
+    the same numbers sit elsewhere in memory (other alignment, other order of the rows)."""
+    rng = np.random.default_rng(3)
+    # a narrow GEM-like cell: d* over 0.3 m, psi* over 1.5 degrees, far from 0
+    zstar = np.column_stack([rng.uniform(0.6, 0.9, 37), rng.uniform(0.20, 0.226, 37)])
+    z = zstar @ A_TRUE.T + B_TRUE + 0.02 * rng.standard_normal((37, 2))
+    fit = fit_affine(zstar, z)
+    coef, *_ = np.linalg.lstsq(np.column_stack([zstar, np.ones(37)]), z, rcond=None)
+    np.testing.assert_allclose(fit.A, coef[:2].T, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(fit.b, coef[2], rtol=1e-9, atol=1e-11)
+    for offset in (1, 3):  # the same values at another 8-byte offset of a buffer
+        buffer = np.empty(2 * 37 * 2 + offset)
+        zs = buffer[offset:offset + 74].reshape(37, 2)
+        zz = buffer[offset + 74:offset + 148].reshape(37, 2)
+        zs[:], zz[:] = zstar, z
+        again = fit_affine(zs, zz)
+        assert again.A.tobytes() == fit.A.tobytes() and again.b.tobytes() == fit.b.tobytes()
+    order = rng.permutation(37)
+    shuffled = fit_affine(zstar[order], z[order])
+    assert shuffled.A.tobytes() == fit.A.tobytes() and shuffled.r2 == fit.r2
+
+
 def test_regression_refuses_too_few_or_degenerate_samples():
     rng = np.random.default_rng(0)
     few = fit_affine(rng.uniform(size=(MIN_SAMPLES - 1, 2)), rng.uniform(size=(MIN_SAMPLES - 1, 2)))

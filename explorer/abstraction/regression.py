@@ -57,6 +57,35 @@ class Regression:
         }
 
 
+def _sum(values: np.ndarray) -> float:
+    """Correctly rounded sum (``math.fsum``): independent of the order, the SIMD path and
+    the memory alignment that numpy and BLAS reductions depend on."""
+    return math.fsum(values.tolist())
+
+
+def _centred_least_squares(zstar: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares A (2, 2) and b (2,) of z ~ A z* + b, bit-reproducible.
+
+    LAPACK's lstsq gives last-bit differences between processes (BLAS kernels pick their path
+    by memory alignment and thread count: a Dask worker and a local worker disagreed), and
+    the certified radius inherits them. Centring the data makes the intercept separate and
+    the 2 x 2 normal equations well conditioned; every sum is ``math.fsum`` and the 2 x 2
+    system is solved in closed form, so the result depends only on the data.
+    """
+    n = len(zstar)
+    mean_star = np.array([_sum(zstar[:, k]) / n for k in range(2)])
+    mean_z = np.array([_sum(z[:, k]) / n for k in range(2)])
+    x, y = zstar - mean_star, z - mean_z
+    gxx, gxy, gyy = _sum(x[:, 0] * x[:, 0]), _sum(x[:, 0] * x[:, 1]), _sum(x[:, 1] * x[:, 1])
+    det = gxx * gyy - gxy * gxy
+    A = np.empty((2, 2))
+    for k in range(2):  # output k: d, then psi
+        c0, c1 = _sum(x[:, 0] * y[:, k]), _sum(x[:, 1] * y[:, k])
+        A[k] = ((gyy * c0 - gxy * c1) / det, (gxx * c1 - gxy * c0) / det)
+    b = mean_z - (A[:, 0] * mean_star[0] + A[:, 1] * mean_star[1])
+    return A, b
+
+
 def fit_affine(
     zstar: npt.ArrayLike, z: npt.ArrayLike, *, min_samples: int = MIN_SAMPLES
 ) -> Regression:
@@ -85,12 +114,12 @@ def fit_affine(
         return Regression(n, None, None, None, None,
                           "ground truths of the cell do not span two dimensions "
                           f"(rank {rank} < 3): A and b cannot be identified")
-    coef, *_ = np.linalg.lstsq(design, z, rcond=None)
-    A = coef[:2].T.copy()
-    b = coef[2].copy()
-    residual = z - design @ coef
-    ss_res = (residual**2).sum(axis=0)
-    ss_tot = ((z - z.mean(axis=0)) ** 2).sum(axis=0)
+    A, b = _centred_least_squares(zstar, z)
+    # Residuals elementwise and sums correctly rounded: the same bits in any process.
+    residual = z - (zstar[:, 0:1] * A[:, 0] + zstar[:, 1:2] * A[:, 1] + b)
+    ss_res = [_sum(residual[:, k] ** 2) for k in range(2)]
+    z_mean = [_sum(z[:, k]) / n for k in range(2)]
+    ss_tot = [_sum((z[:, k] - z_mean[k]) ** 2) for k in range(2)]
     r2: list[float | None] = [
         (float(1.0 - ss_res[k] / ss_tot[k]) if ss_tot[k] > 0 else None) for k in range(2)
     ]
