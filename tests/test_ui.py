@@ -264,7 +264,10 @@ def test_agbot_viewer_and_images():
 def test_html_report_is_self_contained(explorer, tmp_path):
     from explorer.ui.report_html import write_report
 
-    out = write_report(explorer, tmp_path / "report.html", cells=[(2, 1)])
+    explorer.on_cell(4, 3)  # what the user is looking at
+    out = write_report(explorer, tmp_path / "report.html", cells=[(2, 1), (1, 0)])
+    # the report visits its cells but gives the user's selection back
+    assert explorer.current.index == (4, 3)
     text = out.read_text()
     assert "Cell (2, 1)" in text and "data:image/png;base64," in text
     assert "<iframe class='scene' srcdoc=" in text and "__VISER_EMBED_DATA__" in text
@@ -440,3 +443,27 @@ def test_refined_cells_can_be_clicked(gem_study):
     assert ex.current.index == (3, 2, 1, 0)
     assert set(ex.precision_by_cell()) == {tuple(c["index"]) for c in doc["cells"]}
     heat.close()
+
+
+def test_trajectory_updates_go_to_the_kernel_main_thread(monkeypatch):
+    """A background thread's widget update is handed to the kernel's IOLoop (messages from
+    two threads can reach the browser out of order); on the main thread it runs at once."""
+    import threading
+    import types
+
+    import IPython
+
+    from explorer.ui import widgets
+
+    scheduled, ran = [], []
+    loop = types.SimpleNamespace(add_callback=scheduled.append)
+    shell = types.SimpleNamespace(kernel=types.SimpleNamespace(io_loop=loop))
+    monkeypatch.setattr(IPython, "get_ipython", lambda: shell)
+    widgets._on_main_thread(lambda: ran.append("main"))
+    assert ran == ["main"] and scheduled == []
+    worker = threading.Thread(target=widgets._on_main_thread, args=(lambda: ran.append("bg"),))
+    worker.start()
+    worker.join()
+    assert ran == ["main"] and len(scheduled) == 1
+    scheduled[0]()
+    assert ran == ["main", "bg"]

@@ -171,55 +171,64 @@ def write_report(
     for caption, fig in (figures or {}).items():
         parts.append(f"<h2>{html.escape(caption)}</h2>{_figure_tag(fig, caption)}")
 
-    # Cells in detail.
-    first_view = None
-    for index in cells:
-        view = explorer.on_cell(*index)
-        explorer.wait_trajectories()
-        first_view = first_view or view
-        parts.append(f"<h2>{html.escape(view.title)}</h2>")
-        parts.append(view.html_table(title=False))
-        if view.images:
-            tags = [
-                _image_tag(
-                    im.image, f"{im.test_set} row {im.row}: {'in ball' if im.inside else 'outside'}"
-                )
-                for im in view.images
-            ]
-            parts.append("<div class='images'>" + "".join(tags) + "</div>")
-            parts.append(
-                "<p class='note'>Re-rendered from the sample records. Magenta: "
-                "lines where the percept puts them; cyan: where they are.</p>"
-            )
-        fig = plot_percept_scatter(view, explorer.test_set)
-        parts.append(_figure_tag(fig, f"percept scatter {view.index}"))
-        plt.close(fig)
-
-    if include_3d and first_view is not None:
-        own = viewer is None
-        if own:
-            from explorer.ui.viewer3d import Viewer3D
-
-            viewer = Viewer3D(explorer.system, port=_free_port())
-        try:
-            explorer.on_cell(*first_view.index)
+    # Cells in detail. Each is selected in turn to gather its view; the user's selection
+    # (the panel, the heatmap mark) is restored afterwards, so writing a report from a
+    # notebook does not move what the user is looking at.
+    selected = explorer.current.index if explorer.current is not None else None
+    try:
+        first_view = None
+        for index in cells:
+            view = explorer.on_cell(*index)
             explorer.wait_trajectories()
-            first_view = explorer.current
-            viewer.show(first_view)
-            scene_html = viewer.as_html()
-        finally:
+            first_view = first_view or view
+            parts.append(f"<h2>{html.escape(view.title)}</h2>")
+            parts.append(view.html_table(title=False))
+            if view.images:
+                tags = [
+                    _image_tag(
+                        im.image,
+                        f"{im.test_set} row {im.row}: {'in ball' if im.inside else 'outside'}",
+                    )
+                    for im in view.images
+                ]
+                parts.append("<div class='images'>" + "".join(tags) + "</div>")
+                parts.append(
+                    "<p class='note'>Re-rendered from the sample records. Magenta: "
+                    "lines where the percept puts them; cyan: where they are.</p>"
+                )
+            fig = plot_percept_scatter(view, explorer.test_set)
+            parts.append(_figure_tag(fig, f"percept scatter {view.index}"))
+            plt.close(fig)
+
+        if include_3d and first_view is not None:
+            own = viewer is None
             if own:
-                viewer.close()
-        parts.append(f"<h2>3D scene of {html.escape(first_view.title)}</h2>")
-        parts.append(
-            "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
-            "(green in the ball, red outside); lines: closed-loop runs from the cell "
-            "(blue perfect perception, orange CNN, purple the abstraction's worst "
-            "case, red where unsafe); red strips: the unsafe set.</p>"
-        )
-        parts.append(
-            f"<iframe class='scene' srcdoc=\"{html.escape(scene_html, quote=True)}\"></iframe>"
-        )
+                from explorer.ui.viewer3d import Viewer3D
+
+                viewer = Viewer3D(explorer.system, port=_free_port())
+            try:
+                explorer.on_cell(*first_view.index)
+                explorer.wait_trajectories()
+                first_view = explorer.current
+                viewer.show(first_view)
+                scene_html = viewer.as_html()
+            finally:
+                if own:
+                    viewer.close()
+            parts.append(f"<h2>3D scene of {html.escape(first_view.title)}</h2>")
+            parts.append(
+                "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
+                "(green in the ball, red outside); lines: closed-loop runs from the cell "
+                "(blue perfect perception, orange CNN, purple the abstraction's worst "
+                "case, red where unsafe); red strips: the unsafe set.</p>"
+            )
+            parts.append(
+                f"<iframe class='scene' srcdoc=\"{html.escape(scene_html, quote=True)}\"></iframe>"
+            )
+    finally:
+        if selected is not None and (explorer.current is None
+                                     or explorer.current.index != selected):
+            explorer.on_cell(*selected)
     parts.append("<h2>All cells</h2>" + cells_table(explorer))
 
     document = (

@@ -14,6 +14,7 @@ the ``CellView`` the explorer publishes, so the logic stays in ``CellExplorer``.
 from __future__ import annotations
 
 import html
+import threading
 import time
 from typing import Any
 
@@ -238,6 +239,14 @@ class ExplorerApp:
         )
 
     def _on_trajectories(self, view: Any) -> None:
+        # Called on the trajectories thread. Widget messages sent from two threads can reach
+        # the browser out of order (ipykernel sends each thread's through its own pipe): a
+        # late table of the previous cell then replaced the clicked cell's. So the update
+        # runs on the kernel's main thread, where every click's update is sent, and checks
+        # there that the view is still the current one.
+        _on_main_thread(lambda: self._show_trajectories(view))
+
+    def _show_trajectories(self, view: Any) -> None:
         if view is self.explorer.current:
             self.numbers.value = view.html_table()
 
@@ -252,3 +261,22 @@ class ExplorerApp:
             self.viewer.close()
         plt.close(self.heatmap.figure)
         plt.close(self.scatter.figure)
+
+
+def _on_main_thread(fn: Any) -> None:
+    """Run ``fn`` on the Jupyter kernel's main thread (its IOLoop, thread-safe), or at once
+    when already there or outside a kernel."""
+    if threading.current_thread() is threading.main_thread():
+        fn()
+        return
+    try:
+        from IPython import get_ipython
+
+        loop = getattr(getattr(get_ipython(), "kernel", None), "io_loop", None)
+    except ImportError:  # pragma: no cover - IPython comes with ipywidgets
+        loop = None
+    if loop is None:
+        fn()
+    else:
+        loop.add_callback(fn)
+
