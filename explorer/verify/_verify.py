@@ -19,7 +19,6 @@ came from the same harness text, CBMC options and split settings is reused unles
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import statistics
@@ -42,32 +41,19 @@ SPLIT_LEVELS = 1
 
 
 def load(path: Path) -> dict[str, Any]:
-    """The abstraction document, checked against the schema (clear error if it does not fit)."""
-    from explorer.abstraction.io import validation_errors
+    """The abstraction document, checked against the schema (clear error if it does not fit).
 
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ExplorerError(f"no such abstraction file: {path}") from None
-    except json.JSONDecodeError as error:
-        raise ExplorerError(f"{path} is not JSON: {error}") from None
+    The schema's name is checked first, so a file of another kind is named as such rather
+    than listed as a heap of schema violations.
+    """
+    from explorer.abstraction.io import read_abstraction, validate
+
+    doc = read_abstraction(path, check=False)
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         schema = doc.get("schema") if isinstance(doc, dict) else None
         raise ExplorerError(f"{path}: schema {schema!r}, expected {SCHEMA!r}")
-    errors = validation_errors(doc)
-    if errors:
-        more = f" (and {len(errors) - 5} more)" if len(errors) > 5 else ""
-        raise ExplorerError(
-            f"{path} does not match abstraction.schema.json: {'; '.join(errors[:5])}{more}"
-        )
+    validate(doc, str(path))
     return doc
-
-
-def write_atomic(path: Path, doc: dict[str, Any]) -> None:
-    """Validate against the schema, then write atomically (``explorer.abstraction.io``)."""
-    from explorer.abstraction.io import write_abstraction
-
-    write_abstraction(path, doc)
 
 
 def parse_radius(value: Any) -> float | None:
@@ -233,6 +219,7 @@ def verify_abstraction(
         scheduler: a Dask scheduler address ``tcp://HOST:PORT`` (default: local processes).
         split: how many times a box that timed out is split into 2 x 2 sub-boxes (0: never).
     """
+    from explorer.abstraction.io import write_abstraction
     from explorer.executor import get_executor
 
     options = options or HarnessOptions()
@@ -259,21 +246,24 @@ def verify_abstraction(
     chosen = select_cells(doc, cells)
     cbmc_options = [*_cbmc.BASE_OPTIONS, backend.name, options.name, options.mode]
 
-    def harness_for(cell: dict[str, Any], bounds: dict, label: str):
-        return build_harness(
-            system, invariant=invariant, norm=norm, bounds=bounds, A=cell["A"], b=cell["b"],
-            radius=parse_radius(cell["radius"]), percept_domain=percept_domain,
-            options=options, title=f"{path.name} {label}",
-        )
-
     def file_name(box: _Box) -> str:
         key = cell_key(box.cell)
         return f"cell_{key}" + (f"_s{box.path}" if box.path else "")
 
+    def new_box(cell: dict[str, Any], box_path: str, bounds: dict[str, list[float]]) -> _Box:
+        """A box with its harness, kept as ``<folder>/<file_name>.c``."""
+        label = f"cell {cell_key(cell)}" + (f" sub-box {box_path}" if box_path else "")
+        box = _Box(cell, box_path, bounds)
+        box.harness = build_harness(
+            system, invariant=invariant, norm=norm, bounds=bounds, A=cell["A"], b=cell["b"],
+            radius=parse_radius(cell["radius"]), percept_domain=percept_domain,
+            options=options, title=f"{path.name} {label}",
+        )
+        (folder / f"{file_name(box)}.c").write_text(box.harness.source)
+        return box
+
     def task_for(box: _Box) -> BoxTask:
         cell = box.cell
-        c_path = folder / f"{file_name(box)}.c"
-        c_path.write_text(box.harness.source)
         return BoxTask(
             name=file_name(box), source=box.harness.source,
             properties=dict(box.harness.properties), system=system.name,
@@ -285,7 +275,6 @@ def verify_abstraction(
     pending: list[_Box] = []
     run_keys: dict[int, str] = {}  # id(cell) -> key, for the cells still to decide
     for cell in chosen:
-        key = cell_key(cell)
         radius = parse_radius(cell.get("radius"))
         reason = None
         if cell.get("A") is None or cell.get("b") is None:
@@ -300,8 +289,7 @@ def verify_abstraction(
                             "encoding": None, "harness": None}
             continue
         bounds = {a: [float(v) for v in cell["bounds"][a]] for a in ("y", "theta")}
-        box = _Box(cell, "", bounds, harness_for(cell, bounds, f"cell {key}"))
-        (folder / f"{file_name(box)}.c").write_text(box.harness.source)
+        box = new_box(cell, "", bounds)
         run_key = _key(box.harness.source, cbmc_options, timeout, split)
         old = cell.get("cbmc") or {}
         if not force and old.get("key") == run_key and old.get("result") in DECIDED:
@@ -324,7 +312,7 @@ def verify_abstraction(
             split=split,
         )
         cell["cbmc"] = record
-        write_atomic(path, doc)
+        write_abstraction(path, doc)
         if progress is not None:
             progress({"cell": cell, **record})
 
@@ -348,14 +336,9 @@ def verify_abstraction(
                 if box.record["result"] == "TIMEOUT" and level < split:
                     # split what timed out, one level deeper, for the next round
                     box.children = [
-                        _Box(box.cell, f"{box.path}{k}", sub)
+                        new_box(box.cell, f"{box.path}{k}", sub)
                         for k, sub in enumerate(split_bounds(box.bounds))
                     ]
-                    for child in box.children:
-                        child.harness = harness_for(
-                            box.cell, child.bounds,
-                            f"cell {cell_key(box.cell)} sub-box {child.path}",
-                        )
                     following += box.children
                 running[id(box.cell)] -= 1
                 if running[id(box.cell)] == 0 and not any(
@@ -371,7 +354,7 @@ def verify_abstraction(
         claim=build_claim(options), timeout=timeout, split=split, folder=str(folder),
     )
     doc["cbmc"] = summary
-    write_atomic(path, doc)
+    write_abstraction(path, doc)
     return summary
 
 
