@@ -11,6 +11,6 @@ from explorer.errors import ExplorerError as ExplorerError
 __version__ = "0.1.0"
 
 # Pyomo finds the PyNumero library built by scripts/setup.sh inside the project.
-from explorer.tools import configure_environment as _configure_environment  # noqa: E402
+from explorer.tools import configure_environment as _configure_environment
 
 _configure_environment()

@@ -27,14 +27,15 @@ from explorer.abstraction.derivative import mean_value_enclosure, saturations_co
 from explorer.abstraction.problem import NORMS, CellProblem, box_norm_bounds, norm_of
 from explorer.abstraction.scan import brute_force_radius, ray_scan
 from explorer.partition import uniform_grid
-from explorer.systems import get_system
 from explorer.systems import expr as E
+from explorer.systems import get_system
+
 
 @pytest.fixture(scope="module")
 def ipopt():
     """Skip when Ipopt is genuinely unavailable (CI has it via scripts/setup.sh)."""
-    from explorer.errors import MissingToolError
     from explorer.abstraction.radius import require_ipopt
+    from explorer.errors import MissingToolError
 
     try:
         require_ipopt()

@@ -22,9 +22,8 @@ def test_local_map_keeps_order(jobs):
 
 
 def test_local_errors_propagate():
-    with get_executor(2) as ex:
-        with pytest.raises(TypeError):
-            list(ex.map(abs, [1, "x", 3]))
+    with get_executor(2) as ex, pytest.raises(TypeError):
+        list(ex.map(abs, [1, "x", 3]))
     with pytest.raises(ExplorerError):
         LocalExecutor(0)
 
@@ -40,7 +39,6 @@ def test_dask_executor_with_an_in_process_cluster():
     distributed = pytest.importorskip("distributed")
     with distributed.Client(
         processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None
-    ) as client:
-        with DaskExecutor(client) as ex:
-            assert list(ex.map(abs, [-3, 2, -1])) == [3, 2, 1]
-            assert sorted(ex.as_completed(abs, [-3, 2])) == [(0, 3), (1, 2)]
+    ) as client, DaskExecutor(client) as ex:
+        assert list(ex.map(abs, [-3, 2, -1])) == [3, 2, 1]
+        assert sorted(ex.as_completed(abs, [-3, 2])) == [(0, 3), (1, 2)]

@@ -23,7 +23,7 @@ def test_second_run_is_a_cache_hit(tmp_path):
 
 
 def test_changed_config_or_upstream_gets_a_new_folder(tmp_path):
-    build = lambda folder: (folder / "x").write_text("x")  # noqa: E731
+    build = lambda folder: (folder / "x").write_text("x")
     a = run_step(tmp_path, "data", {"n": 3}, [], build)
     b = run_step(tmp_path, "data", {"n": 4}, [], build)
     c = run_step(tmp_path, "abstract", {"p": "8x5"}, [a], build)

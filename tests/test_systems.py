@@ -23,7 +23,7 @@ def gem_by_hand(state, percept):
     x, y, th = state
     d, psi = percept
     raw = psi + math.atan(GEM["K"] * d / GEM["v"])
-    delta = GEM["dmax"] if raw >= GEM["dmax"] else (-GEM["dmax"] if raw <= -GEM["dmax"] else raw)
+    delta = GEM["dmax"] if raw >= GEM["dmax"] else (max(-GEM["dmax"], raw))
     return (
         x + GEM["v"] * math.cos(th + delta) * GEM["dT"],
         y + GEM["v"] * math.sin(th + delta) * GEM["dT"],

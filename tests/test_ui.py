@@ -467,3 +467,23 @@ def test_trajectory_updates_go_to_the_kernel_main_thread(monkeypatch):
     assert ran == ["main"] and len(scheduled) == 1
     scheduled[0]()
     assert ran == ["main", "bg"]
+
+
+def test_abstraction_load_names_a_bad_file(tmp_path, gem_study):
+    with pytest.raises(ExplorerError, match="no abstraction file"):
+        Abstraction.load(tmp_path / "missing.json")
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(ExplorerError, match="not readable JSON"):
+        Abstraction.load(broken)
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"schema": "someone.else/1"}))
+    with pytest.raises(ExplorerError, match="not an explorer abstraction"):
+        Abstraction.load(other)
+    # A document the study wrote reads back with the same cells.
+    doc = gem_study[0]
+    path = tmp_path / "a.json"
+    path.write_text(json.dumps(doc))
+    loaded = Abstraction.load(path)
+    assert loaded.source == str(path)
+    assert [list(c.index) for c in loaded.cells] == [c["index"] for c in doc["cells"]]

@@ -21,8 +21,8 @@ from explorer.errors import ExplorerError
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from explorer.abstraction.certify import DEFAULT_ATOL, DEFAULT_MAX_BOXES, DEFAULT_RTOL
     from explorer.abstraction.engine import DEFAULT_SEED, DEFAULT_STARTS
-    from explorer.abstraction.regression import MIN_SAMPLES
     from explorer.abstraction.refine import DEFAULT_FRACTION
+    from explorer.abstraction.regression import MIN_SAMPLES
 
     parser.add_argument("--samples", type=Path, required=True, help="samples folder")
     parser.add_argument("--system", default=None,

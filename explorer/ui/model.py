@@ -14,7 +14,6 @@ abstraction's norm.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -182,14 +181,12 @@ class Abstraction:
             return source
         origin = None
         if isinstance(source, (str, Path)):
-            path = Path(source)
-            if not path.is_file():
-                raise ExplorerError(f"no abstraction file at {path}")
-            try:
-                document = json.loads(path.read_text())
-            except json.JSONDecodeError as error:
-                raise ExplorerError(f"{path} is not valid JSON: {error}") from None
-            origin = str(path)
+            from explorer.abstraction.io import read_abstraction
+
+            # Lenient: the viewer also opens documents from older or other tools; the
+            # fields it draws are checked in _from_document.
+            document = read_abstraction(source, check=False)
+            origin = str(source)
         elif isinstance(source, Mapping):
             document = dict(source)
         else:
