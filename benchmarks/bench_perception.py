@@ -7,6 +7,12 @@ For each system: renders ``n`` images of random states and environments (timed: 
 img/s), then runs the shipped pipeline over them in batches (inference alone, img/s; for
 the GEM split into the CNN and the lane geometry), then both together, image batch by
 image batch, as ``explorer perceive`` does on a test set that stores no images.
+
+Two what-ifs, measured on the same states (neither changes what ``explorer`` computes):
+``--half-size`` also times rendering at half the camera's width and height (the network's
+input size for both systems: rendering dominates, and TinyRenderer's cost grows with the
+pixels and with the triangles), and ``--channels-last`` times the CNN alone in
+``torch.channels_last`` memory format over batch sizes 4, 8 and 32.
 """
 
 from __future__ import annotations
@@ -22,7 +28,40 @@ import numpy as np
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see explorer/perception/_threads.py
 
 
-def bench(system: str, n: int, batch_size: int, threads: int) -> dict:
+def _render_rate(scene, states, envs, order) -> float:
+    t = time.perf_counter()
+    for k in order:
+        scene.render(states[k], envs[k], int(k))
+    return len(order) / (time.perf_counter() - t)
+
+
+def _channels_last_rates(pipe, images: np.ndarray) -> dict[str, float]:
+    """CNN img/s in contiguous and channels_last format, per batch size (what-if)."""
+    import torch
+
+    from explorer.perception.infer import to_tensor
+
+    x = to_tensor(pipe.prepare(images))
+    rates = {}
+    for fmt in ("contiguous", "channels_last"):
+        memory = torch.channels_last if fmt == "channels_last" else torch.contiguous_format
+        model = pipe.model.to(memory_format=memory)
+        xs = x.contiguous(memory_format=memory)
+        for bs in (4, 8, 32):
+            with torch.inference_mode():
+                model(xs[:bs])  # warm-up
+                t = time.perf_counter()
+                for k in range(0, len(xs), bs):
+                    model(xs[k : k + bs])
+            rates[f"{fmt}_bs{bs}"] = len(xs) / (time.perf_counter() - t)
+    pipe.model.to(memory_format=torch.contiguous_format)
+    return rates
+
+
+def bench(
+    system: str, n: int, batch_size: int, threads: int, *, half_size: bool = False,
+    channels_last: bool = False,
+) -> dict:
     import torch
 
     from explorer.perception import load_pipeline
@@ -70,6 +109,15 @@ def bench(system: str, n: int, batch_size: int, threads: int) -> dict:
         pipe.fit(prob)
         geo_s = time.perf_counter() - t
         out.update(cnn_img_s=n / cnn_s, geometry_img_s=n / geo_s)
+    if half_size:
+        spec = scene.camera_spec()
+        half = load_scene(system, (spec.width // 2, spec.height // 2))
+        for env in labels:
+            half.render(states[0], env, 0)
+        out["half_size"] = [spec.width // 2, spec.height // 2]
+        out["render_half_img_s"] = _render_rate(half, states, envs, order)
+    if channels_last:
+        out["cnn_img_s_by_format"] = _channels_last_rates(pipe, images)
 
     t = time.perf_counter()
     for k in range(0, n, batch_size):
@@ -86,11 +134,16 @@ def main() -> None:
     parser.add_argument("-n", type=int, default=128, help="images per system")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--half-size", action="store_true",
+                        help="also time rendering at half the camera's width and height")
+    parser.add_argument("--channels-last", action="store_true",
+                        help="also time the CNN in channels_last format, batch 4/8/32")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
     results = []
     for system in args.system:
-        r = bench(system, args.n, args.batch_size, args.threads)
+        r = bench(system, args.n, args.batch_size, args.threads, half_size=args.half_size,
+                  channels_last=args.channels_last)
         results.append(r)
         extra = (
             f" (CNN {r['cnn_img_s']:.1f}, lane geometry {r['geometry_img_s']:.1f})"
@@ -103,6 +156,11 @@ def main() -> None:
             f"inference {r['inference_img_s']:.1f} img/s{extra}, render + inference "
             f"{r['render_and_inference_img_s']:.1f} img/s"
         )
+        if "render_half_img_s" in r:
+            w, h = r["half_size"]
+            print(f"       render at {w}x{h}: {r['render_half_img_s']:.1f} img/s")
+        for name, rate in r.get("cnn_img_s_by_format", {}).items():
+            print(f"       CNN {name}: {rate:.1f} img/s")
     meta = {
         "cpus": os.cpu_count(),
         "platform": platform.platform(),

@@ -160,3 +160,18 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
     # the scale's value, replaced
     settings = run.get_scale("gem", "paper")
     assert settings.cbmc_cells is None and settings.train_per_cell == 300
+
+
+def test_paper_scale_is_at_least_medium_everywhere():
+    """The paper scale checks no less than medium: samples, CBMC cells, closed-loop starts
+    and environments (it once ran its real loop in the first environment only)."""
+    from explorer.pipeline import run
+
+    for system in ("gem", "agbot"):
+        paper, medium = run.get_scale(system, "paper"), run.get_scale(system, "medium")
+        assert paper.partitions == medium.partitions
+        assert paper.train_per_cell >= 300 and paper.test_per_cell >= 300
+        assert paper.cbmc_cells is None  # every certified V1 cell
+        assert paper.loop_env == () and medium.loop_env == ()  # all environments
+        assert paper.loop_real_cells >= medium.loop_real_cells
+        assert paper.loop_starts >= medium.loop_starts

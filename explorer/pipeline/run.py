@@ -79,7 +79,9 @@ SCALES: dict[str, dict[str, Scale]] = {
                         notes="the paper's partitions with a twelfth of its samples",
                         loop_real_cells=16, loop_env=()),
         "paper": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 300, 300,
-                       GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
+                       GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
+                       notes="the paper's partitions and sample counts",
+                       loop_real_cells=16, loop_env=()),
     },
     "agbot": {
         "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=0,
@@ -92,7 +94,9 @@ SCALES: dict[str, dict[str, Scale]] = {
                         notes="the paper's partitions with a twentieth of its samples",
                         loop_real_cells=16, loop_env=()),
         "paper": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 300, 300,
-                       AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0),
+                       AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
+                       notes="the paper's partitions and sample counts",
+                       loop_real_cells=16, loop_env=()),
     },
 }
 
