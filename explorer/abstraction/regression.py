@@ -63,8 +63,11 @@ def _sum(values: np.ndarray) -> float:
     return math.fsum(values.tolist())
 
 
-def _centred_least_squares(zstar: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The least-squares A (2, 2) and b (2,) of z ~ A z* + b, bit-reproducible.
+def _centred_least_squares(
+    zstar: np.ndarray, z: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares A (2, 2) and b (2,) of z ~ A z* + b, and the mean of z (2,) it
+    centred with; bit-reproducible.
 
     LAPACK's lstsq gives last-bit differences between processes (BLAS kernels pick their path
     by memory alignment and thread count: a Dask worker and a local worker disagreed), and
@@ -83,7 +86,7 @@ def _centred_least_squares(zstar: np.ndarray, z: np.ndarray) -> tuple[np.ndarray
         c0, c1 = _sum(x[:, 0] * y[:, k]), _sum(x[:, 1] * y[:, k])
         A[k] = ((gyy * c0 - gxy * c1) / det, (gxx * c1 - gxy * c0) / det)
     b = mean_z - (A[:, 0] * mean_star[0] + A[:, 1] * mean_star[1])
-    return A, b
+    return A, b, mean_z
 
 
 def fit_affine(
@@ -114,11 +117,10 @@ def fit_affine(
         return Regression(n, None, None, None, None,
                           "ground truths of the cell do not span two dimensions "
                           f"(rank {rank} < 3): A and b cannot be identified")
-    A, b = _centred_least_squares(zstar, z)
+    A, b, z_mean = _centred_least_squares(zstar, z)
     # Residuals elementwise and sums correctly rounded: the same bits in any process.
     residual = z - (zstar[:, 0:1] * A[:, 0] + zstar[:, 1:2] * A[:, 1] + b)
     ss_res = [_sum(residual[:, k] ** 2) for k in range(2)]
-    z_mean = [_sum(z[:, k]) / n for k in range(2)]
     ss_tot = [_sum((z[:, k] - z_mean[k]) ** 2) for k in range(2)]
     r2: list[float | None] = [
         (float(1.0 - ss_res[k] / ss_tot[k]) if ss_tot[k] > 0 else None) for k in range(2)

@@ -207,9 +207,7 @@ def write_report(
 
                 viewer = Viewer3D(explorer.system, port=_free_port())
             try:
-                explorer.on_cell(*first_view.index)
-                explorer.wait_trajectories()
-                first_view = explorer.current
+                # first_view got its trajectories in place while the loop waited for them
                 viewer.show(first_view)
                 scene_html = viewer.as_html()
             finally:
