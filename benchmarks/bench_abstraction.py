@@ -36,7 +36,7 @@ def run_case(system_name: str, spec: str, jobs: int, starts: int, samples_dir: s
     system = get_system(system_name)
     part = uniform_grid(system.domain, spec)
     if samples_dir:
-        from explorer.abstraction.cli_abstract import training_pairs
+        from explorer.abstraction.training import training_pairs
         from explorer.samples import read_samples
 
         samples, _ = read_samples(samples_dir)

@@ -86,7 +86,7 @@ def main() -> int:
             image_size="thumbnail" if args.size == "thumbnail" else None,
         )
     if args.abstraction:
-        from explorer.ui.cli_view import build_explorer
+        from explorer.ui.app import build_explorer
 
         tests = [tuple(t.split("=", 1)) for t in args.test]
         explorer = build_explorer(args.abstraction, tests, "none")

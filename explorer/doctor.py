@@ -7,18 +7,16 @@ libraries are imported inside the checks, so a broken part shows up as one FAILE
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import importlib
 import importlib.metadata
-import json
 import math
 import os
 import subprocess
 import sys
 import tempfile
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -280,22 +278,3 @@ def check_all() -> list[Component]:
 
 def all_required_ok(components: list[Component]) -> bool:
     return all(component.ok for component in components if component.required)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
-
-
-def main(args: argparse.Namespace) -> int:
-    components = check_all()
-    ok = all_required_ok(components)
-    if getattr(args, "json", False):
-        report = [asdict(component) | {"ok": component.ok} for component in components]
-        print(json.dumps({"ok": ok, "components": report}, indent=2))
-    else:
-        for component in components:
-            print(component.line())
-        print(
-            "all required components work" if ok else f"some parts are missing: run {SETUP_COMMAND}"
-        )
-    return 0 if ok else 1

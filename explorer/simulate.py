@@ -6,7 +6,6 @@ its centre and seeded random draws) and plots y and theta over time with the uns
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from explorer.errors import ExplorerError
-from explorer.systems import STATE_NAMES, System, get_system
+from explorer.systems import STATE_NAMES, System
 
 
 def initial_states(system: System, count: int, seed: int) -> np.ndarray:
@@ -71,32 +70,3 @@ def plot_trajectories(system: System, trajectories: np.ndarray, out: Path) -> No
         plt.close(fig)
         if os.path.exists(tmp):
             os.unlink(tmp)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", help="gem or agbot")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="PNG to write (default out/SYSTEM_trajectories.png)")
-    parser.add_argument("--steps", type=int, default=None,
-                        help="control periods (default: 10 s of simulated time)")
-    parser.add_argument("--initial", type=int, default=8, help="number of initial states")
-    parser.add_argument("--seed", type=int, default=0, help="seed for the random initial states")
-
-
-def main(args: argparse.Namespace) -> int:
-    system = get_system(args.system)
-    steps = args.steps if args.steps is not None else int(round(10.0 / system.constants["dT"]))
-    if steps < 1:
-        raise ExplorerError(f"--steps must be at least 1, got {steps}")
-    x0 = initial_states(system, args.initial, args.seed)
-    trajectories = system.simulate(x0, steps)
-    out = args.out or Path("out") / f"{system.name}_trajectories.png"
-    plot_trajectories(system, trajectories, out)
-    unsafe = system.is_unsafe(trajectories.reshape(-1, 3)).reshape(trajectories.shape[:2])
-    final_y = np.abs(trajectories[:, -1, 1]).max()
-    print(
-        f"{system.name}: {len(x0)} trajectories of {steps} steps; "
-        f"{int(unsafe.any(axis=1).sum())} entered the unsafe set; "
-        f"max |y| at the end {final_y:.3f} m; wrote {out}"
-    )
-    return 0

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from explorer import doctor, tools
+from explorer.cli import doctor as doctor_cli
 from explorer.errors import SETUP_COMMAND, MissingToolError
 
 
@@ -153,7 +154,7 @@ def test_cbmc_line_names_verify_backend(capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_doctor_exit_zero_when_all_work(capsys: pytest.CaptureFixture[str]) -> None:
-    assert doctor.main(argparse.Namespace(json=False)) == 0
+    assert doctor_cli.main(argparse.Namespace(json=False)) == 0
     out = capsys.readouterr().out
     for name in (
         "Python",
@@ -176,7 +177,7 @@ def test_doctor_exit_nonzero_when_tools_missing(
     no_tools: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setattr(doctor, "check_ipopt", lambda: doctor.Component("Ipopt", "MISSING"))
-    assert doctor.main(argparse.Namespace(json=False)) == 1
+    assert doctor_cli.main(argparse.Namespace(json=False)) == 1
     out = capsys.readouterr().out
     assert "MISSING  CBMC" in out
     assert SETUP_COMMAND in out
@@ -185,7 +186,7 @@ def test_doctor_exit_nonzero_when_tools_missing(
 def test_doctor_json_report(capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
-    assert doctor.main(argparse.Namespace(json=True)) == 0
+    assert doctor_cli.main(argparse.Namespace(json=True)) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["ok"] is True
     assert {c["name"] for c in report["components"]} >= {"Ipopt", "CBMC"}

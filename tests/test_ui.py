@@ -320,7 +320,7 @@ def test_explorer_view_prints_its_url_and_stops(tmp_path, gem_study):
 
 def test_recorded_test_sets_are_loaded(tmp_path, gem_study):
     samples_mod = pytest.importorskip("explorer.samples")
-    from explorer.ui.cli_view import build_explorer
+    from explorer.ui.app import build_explorer
 
     doc, _train, tests = gem_study
     table = tests["all_roads"]

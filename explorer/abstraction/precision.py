@@ -106,3 +106,13 @@ def precision_grid(document: dict[str, Any], name: str) -> list[float | None]:
         entry = cell.get("precision", {}).get(name)
         out.append(None if entry is None else entry.get("value"))
     return out
+
+def select_rows(samples, split: str, env: str | None):
+    """Rows of a split and environment: ``name=value`` filters as ``Samples.select``; any
+    other text matches whole labels exactly (imported data may use free-form labels)."""
+    import numpy as np
+
+    if env is None or "=" in env:
+        return samples.select(split=split, env=env)
+    rows = samples.select(split=split)
+    return rows.take(np.asarray(rows.env) == env)

@@ -360,7 +360,7 @@ class Study:
         Computed once (``explorer.abstraction.compute_abstraction``), then read back.
         """
         from explorer.abstraction import add_precision, cell_precision, compute_abstraction
-        from explorer.abstraction.cli_abstract import training_pairs
+        from explorer.abstraction.training import training_pairs
         from explorer.abstraction.io import write_abstraction
         from explorer.partition import uniform_grid
         from explorer.samples import read_samples

@@ -25,22 +25,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="heatmap PNG to write")
 
 
-def select_rows(samples, split: str, env: str | None):
-    """Rows of a split and environment: ``name=value`` filters as ``Samples.select``; any
-    other text matches whole labels exactly (imported data may use free-form labels)."""
-    import numpy as np
-
-    if env is None or "=" in env:
-        return samples.select(split=split, env=env)
-    rows = samples.select(split=split)
-    return rows.take(np.asarray(rows.env) == env)
-
 
 def main(args: argparse.Namespace) -> int:
-    from explorer.abstraction.cli_abstract import resolve_system
     from explorer.abstraction.heatmap import write_heatmap
     from explorer.abstraction.io import read_abstraction, write_abstraction
-    from explorer.abstraction.precision import add_precision, cell_precision, check_name
+    from explorer.abstraction.precision import (
+        add_precision,
+        cell_precision,
+        check_name,
+        select_rows,
+    )
+    from explorer.cli._common import resolve_system
 
     name = check_name(args.name)
     document = read_abstraction(args.abstraction)

@@ -1,4 +1,4 @@
-"""``explorer import FILE.csv --system gem|agbot --out DIR``: samples from a CSV file.
+"""Samples from a CSV file (``explorer import``).
 
 The CSV has the header ``split,x,y,theta,env,d_true,psi_true,d,psi`` (any column order;
 ``split`` may be missing, and an empty split means ``train``; ``env`` is any label). Every
@@ -15,11 +15,9 @@ file's d_true, psi_true, while radii use m*(x).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import hashlib
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +29,6 @@ NUMERIC = ("x", "y", "theta", "d_true", "psi_true", "d", "psi")
 OPTIONAL = ("split",)
 SHOW_BAD = 20
 TRUTH_TOLERANCE = 1e-6
-
 
 @dataclass
 class CsvImport:
@@ -195,21 +192,3 @@ def import_csv(path: str | Path, system_name: str, out: str | Path, *,
         },
     }
     return write_samples(out, samples, manifest)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", type=Path,
-                        help="CSV with split,x,y,theta,env,d_true,psi_true,d,psi")
-    parser.add_argument("--system", required=True, help="gem or agbot")
-    parser.add_argument("--out", type=Path, required=True, help="samples folder to write")
-    parser.add_argument("--drop-bad", action="store_true",
-                        help="leave out bad rows (reported) instead of failing")
-
-
-def main(args: argparse.Namespace) -> int:
-    manifest = import_csv(args.file, args.system, args.out, drop_bad=args.drop_bad,
-                          warn=lambda text: print(text, file=sys.stderr))
-    counts = manifest["counts"]
-    print(f"explorer import: {counts['samples']} samples ({counts['splits']['train']} train, "
-          f"{counts['splits']['test']} test) -> {args.out}")
-    return 0

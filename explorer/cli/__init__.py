@@ -16,18 +16,18 @@ from explorer.errors import ExplorerError
 
 # command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "doctor": ("explorer.doctor", "check what is installed and working"),
-    "simulate": ("explorer.simulate", "closed loop with perfect perception; writes a PNG"),
-    "data": ("explorer.data.cli", "render and label a dataset"),
-    "train": ("explorer.perception.cli_train", "train a perception CNN"),
-    "perceive": ("explorer.perception.cli_perceive", "run a CNN over a dataset"),
-    "import": ("explorer.abstraction.cli_import", "import samples from a CSV file"),
-    "abstract": ("explorer.abstraction.cli_abstract", "compute an abstraction"),
-    "precision": ("explorer.abstraction.cli_precision", "precision per cell and heatmap"),
-    "verify": ("explorer.verify.cli", "check an abstraction's cells with CBMC"),
-    "loop": ("explorer.closedloop.cli", "closed-loop Monte Carlo: real CNN and abstraction"),
-    "run": ("explorer.pipeline.cli", "the whole pipeline"),
-    "view": ("explorer.ui.cli_view", "start the 3D viewer on 127.0.0.1"),
+    "doctor": ("explorer.cli.doctor", "check what is installed and working"),
+    "simulate": ("explorer.cli.simulate", "closed loop with perfect perception; writes a PNG"),
+    "data": ("explorer.cli.data", "render and label a dataset"),
+    "train": ("explorer.cli.train", "train a perception CNN"),
+    "perceive": ("explorer.cli.perceive", "run a CNN over a dataset"),
+    "import": ("explorer.cli.import_csv", "import samples from a CSV file"),
+    "abstract": ("explorer.cli.abstract", "compute an abstraction"),
+    "precision": ("explorer.cli.precision", "precision per cell and heatmap"),
+    "verify": ("explorer.cli.verify", "check an abstraction's cells with CBMC"),
+    "loop": ("explorer.cli.loop", "closed-loop Monte Carlo: real CNN and abstraction"),
+    "run": ("explorer.cli.run", "the whole pipeline"),
+    "view": ("explorer.cli.view", "start the 3D viewer on 127.0.0.1"),
 }
 
 

@@ -56,42 +56,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="abstraction.json to write")
 
 
-def resolve_system(args_system: str | None, manifest: dict[str, Any]) -> str:
-    from explorer.systems import get_system
-
-    recorded = manifest.get("system")
-    if isinstance(recorded, dict):
-        recorded = recorded.get("name")
-    if args_system is None and recorded is None:
-        raise ExplorerError("the samples' manifest names no system: pass --system gem|agbot")
-    if args_system is not None and recorded is not None and \
-            get_system(args_system).name != get_system(recorded).name:
-        raise ExplorerError(f"--system {args_system} disagrees with the samples' system "
-                            f"{recorded}")
-    return get_system(args_system or recorded).name
-
-
-def training_pairs(samples: Any) -> tuple[Any, Any, Any, dict[str, int]]:
-    """(states, z*, z, excluded counts) of the usable training rows."""
-    import numpy as np
-
-    train = samples.select(split="train")
-    z = train.percepts()
-    usable = np.all(np.isfinite(z), axis=1) & (train.flag == 0)
-    excluded = {"no_percept": int((~np.all(np.isfinite(z), axis=1)).sum()),
-                "flagged": int((train.flag != 0).sum())}
-    if not usable.any():
-        if len(train) == 0:
-            raise ExplorerError("the samples hold no training rows (split train)")
-        raise ExplorerError("no training row has a percept: run `explorer perceive` first")
-    return train.states()[usable], train.ground_truth()[usable], z[usable], excluded
-
 
 def main(args: argparse.Namespace) -> int:
     from explorer.abstraction.engine import compute_abstraction
     from explorer.abstraction.io import write_abstraction
     from explorer.abstraction.problem import check_norm
     from explorer.abstraction.refine import refine
+    from explorer.abstraction.training import training_pairs
+    from explorer.cli._common import resolve_system
     from explorer.partition import uniform_grid
     from explorer.samples import read_samples
     from explorer.systems import get_system

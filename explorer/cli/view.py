@@ -76,25 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images: str = "scene"):
-    """The CellExplorer ``explorer view`` serves (also used by tests)."""
-    from explorer.ui.images import default_images
-    from explorer.ui.model import Abstraction, recorded_samples
-    from explorer.ui.panel import CellExplorer
-
-    abstraction = Abstraction.load(abstraction_path)
-    train, recorded = recorded_samples(abstraction)
-    test_sets = {name: path for name, path in tests} if tests else recorded
-    if images == "none":
-        source = False
-    else:
-        source = default_images(abstraction.system, prefer=images)
-    return CellExplorer(
-        abstraction, test_sets, train=train, images=source, trajectory_mode="background"
-    )
-
 
 def main(args: argparse.Namespace) -> int:
+    from explorer.ui.app import build_explorer
     from explorer.ui.viewer3d import Viewer3D
 
     explorer = build_explorer(args.abstraction, args.test, args.images)
