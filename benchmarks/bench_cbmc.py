@@ -9,6 +9,16 @@ it and prints the median, maximum and total CBMC time per cell and the wall time
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system agbot --partition 10x10 --jobs 2
     .venv/bin/python benchmarks/bench_cbmc.py --abstraction out/abstraction.json
     .venv/bin/python benchmarks/bench_cbmc.py --system agbot --partition 10x10 --cells 2,2 3,7
+
+``--compare`` checks each chosen cell with today's encoding (the options given) and a
+candidate (``--new FIELD=VALUE ...``: HarnessOptions changes; ``--new-split L``: the cell as
+2^L x 2^L sub-boxes, VERIFIED only if all are) side by side: the runs of a cell go to the
+executor one after the other, so with ``--jobs 2`` they run at the same time, under the
+same load. No splitting after a time-out there. It prints one line per cell and writes
+``benchmarks/out/bench-cbmc-compare-SYSTEM-PARTITION.json``.
+
+    nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 \
+        --cells 0,0 4,6 --compare --new-split 1 --jobs 2
 """
 
 from __future__ import annotations
@@ -36,6 +46,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tolerance", type=float, default=None)
     parser.add_argument("--max-degree", type=int, default=None)
     parser.add_argument("--mode", default="assume", choices=("assume", "contract"))
+    parser.add_argument("--compare", action="store_true",
+                        help="each cell with today's encoding and the --new one, side by side")
+    parser.add_argument("--new", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="--compare: the candidate's HarnessOptions changes, e.g. "
+                             "max_degree=2 fraction_bits=20 fixed_width=24")
+    parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
+                        help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
+                             "cell (the verdict their conjunction)")
     parser.add_argument("--sat", default="auto", choices=("auto", "kissat", "minisat"))
     parser.add_argument("--split", type=int, default=None,
                         help="2x2 splitting levels after a TIMEOUT (default: explorer verify's)")
@@ -67,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     extra = {} if args.fraction_bits is None else {"fraction_bits": args.fraction_bits}
     options = HarnessOptions(arithmetic=args.arithmetic, mode=args.mode,
                              tolerance=args.tolerance, max_degree=args.max_degree, **extra)
+    if args.compare:
+        return compare(path, args, options, out)
 
     def progress(record):
         cell = record["cell"]
@@ -105,6 +125,153 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
     print(f"report: {report}; numbers: {summary_path}")
     return 0
+
+
+def _parse_changes(pairs: list[str]) -> dict:
+    """``FIELD=VALUE`` pairs of HarnessOptions fields (numbers as numbers)."""
+    import dataclasses
+
+    from explorer.verify._harness import HarnessOptions
+
+    fields = {f.name for f in dataclasses.fields(HarnessOptions)}
+    changes: dict = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if key not in fields or not value:
+            raise SystemExit(f"--new {pair!r}: expected FIELD=VALUE, FIELD in {sorted(fields)}")
+        for kind in (int, float, str):
+            try:
+                changes[key] = kind(value)
+                break
+            except ValueError:
+                continue
+    return changes
+
+
+def _sub_boxes(bounds: dict, levels: int) -> list[dict]:
+    """The cell as 2^levels x 2^levels sub-boxes (they cover it)."""
+    from explorer.verify._verify import split_bounds
+
+    boxes = [{a: [float(v) for v in bounds[a]] for a in ("y", "theta")}]
+    for _ in range(levels):
+        boxes = [sub for box in boxes for sub in split_bounds(box)]
+    return boxes
+
+
+def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
+    """Today's encoding and a candidate (``--new``, ``--new-split``) on the same cells."""
+    import dataclasses
+    import statistics
+
+    from explorer.executor import get_executor
+    from explorer.systems import get_system
+    from explorer.verify._harness import build_harness
+    from explorer.verify._verify import (
+        BoxTask,
+        cell_key,
+        check_box,
+        load,
+        parse_radius,
+        select_cells,
+    )
+
+    doc = load(path)
+    system = get_system(doc["system"])
+    candidate = dataclasses.replace(options, **_parse_changes(args.new))
+    encodings = {"today": (options, 0), "new": (candidate, args.new_split)}
+    cells = [c for c in select_cells(doc, args.cells) if parse_radius(c.get("radius"))]
+    folder = out / f"compare-{doc['system']}-{doc['partition']['name']}"
+    folder.mkdir(parents=True, exist_ok=True)
+    tasks, labels = [], []
+    for cell in cells:  # a cell's runs one after the other: they run side by side
+        radius = parse_radius(cell["radius"])
+        for label, (encoding, levels) in encodings.items():
+            for k, bounds in enumerate(_sub_boxes(cell["bounds"], levels)):
+                harness = build_harness(
+                    system, invariant=doc["invariant"], norm=doc["norm"], bounds=bounds,
+                    A=cell["A"], b=cell["b"], radius=radius,
+                    percept_domain=doc.get("percept_domain"), options=encoding,
+                )
+                name = f"cell_{cell_key(cell)}_{label}" + (f"_b{k}" if levels else "")
+                (folder / f"{name}.c").write_text(harness.source)
+                tasks.append(BoxTask(
+                    name=name, source=harness.source, properties=dict(harness.properties),
+                    system=system.name, invariant=doc["invariant"], norm=doc["norm"],
+                    A=cell["A"], b=cell["b"], radius=radius, mode=encoding.mode,
+                    arithmetic=encoding.arithmetic, sat=args.sat, timeout=args.timeout,
+                ))
+                labels.append((cell_key(cell), label))
+    print(f"{len(cells)} cells with a ball, {len(tasks)} CBMC runs, {args.jobs} at a time",
+          flush=True)
+    expected: dict[tuple[str, str], int] = {}
+    for pair in labels:
+        expected[pair] = expected.get(pair, 0) + 1
+    runs: dict[tuple[str, str], list[dict]] = {}
+    records: dict[str, dict[str, dict]] = {}
+    started = time.perf_counter()
+    with get_executor(args.jobs, args.scheduler) as executor:
+        for index, result in executor.as_completed(check_box, tasks):
+            key, label = labels[index]
+            runs.setdefault((key, label), []).append(result["record"])
+            (folder / f"{tasks[index].name}.log").write_text(result["log"])
+            if len(runs[key, label]) == expected[key, label]:
+                records.setdefault(key, {})[label] = _cell_record(runs[key, label])
+                if len(records[key]) == len(encodings):
+                    print(_compare_line(key, records[key]), flush=True)
+    wall = time.perf_counter() - started
+
+    def stats(label: str, field: str) -> dict:
+        values = [r[label][field] for r in records.values() if r[label].get(field) is not None]
+        return {"median": statistics.median(values) if values else None,
+                "max": max(values, default=None), "total": round(sum(values), 3)}
+
+    summary = {label: {"encoding": encoding.name, "split_levels": levels,
+                       "seconds": stats(label, "seconds"),
+                       "cpu_seconds": stats(label, "cpu_seconds"),
+                       "results": {k: records[k][label]["result"] for k in sorted(records)}}
+               for label, (encoding, levels) in encodings.items()}
+    for label, item in summary.items():
+        print(f"{label:>5} ({item['encoding']}, split {item['split_levels']}): "
+              f"median {item['seconds']['median']} s, max {item['seconds']['max']} s, "
+              f"CPU median {item['cpu_seconds']['median']} s, "
+              f"CPU total {item['cpu_seconds']['total']} s")
+    print(f"wall {wall:.1f} s with {args.jobs} at a time")
+    result = {
+        "command": " ".join(["benchmarks/bench_cbmc.py", *sys.argv[1:]]),
+        "system": doc["system"], "partition": doc["partition"]["name"],
+        "summary": summary, "wall_seconds": round(wall, 3), "jobs": args.jobs,
+        "cells": [{"key": k, **records[k]} for k in sorted(records)],
+    }
+    summary_path = out / f"bench-cbmc-compare-{doc['system']}-{doc['partition']['name']}.json"
+    summary_path.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"numbers: {summary_path}")
+    return 0
+
+
+def _cell_record(runs: list[dict]) -> dict:
+    """One cell's verdict from its runs (one, or its sub-boxes: their conjunction)."""
+    from explorer.verify._verify import combine_results
+
+    cpu = [r.get("cpu_seconds") for r in runs]
+    failed = next((r for r in runs if r["result"] == "FAILED"), None)
+    return {
+        "result": combine_results(runs),
+        "property": failed["property"] if failed else None,
+        "replay": ((failed or {}).get("counterexample") or {}).get("replay"),
+        "seconds": round(sum(r["seconds"] for r in runs), 3),
+        "cpu_seconds": None if None in cpu else round(sum(cpu), 3),
+        "runs": len(runs),
+    }
+
+
+def _compare_line(key: str, runs: dict[str, dict]) -> str:
+    def one(record: dict) -> str:
+        cpu = record.get("cpu_seconds")
+        return (f"{record['result']:<8} {record['seconds']:7.1f} s"
+                + (f" ({cpu:.1f} CPU s)" if cpu is not None else "")
+                + (f" {record['property']} ({record['replay']})" if record.get("property")
+                   else ""))
+    return f"cell {key:>6}: today {one(runs['today'])} | new {one(runs['new'])}"
 
 
 if __name__ == "__main__":

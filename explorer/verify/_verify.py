@@ -168,7 +168,7 @@ def split_bounds(bounds: dict[str, Sequence[float]]) -> list[dict[str, list[floa
             for ys in ((y0, ym), (ym, y1)) for ts in ((t0, tm), (tm, t1))]
 
 
-def _combine(records: list[dict[str, Any]]) -> str:
+def combine_results(records: list[dict[str, Any]]) -> str:
     """A box's verdict from its sub-boxes': any FAILED, all VERIFIED, else ERROR/TIMEOUT."""
     results = [r["result"] for r in records]
     if "FAILED" in results:
@@ -364,7 +364,7 @@ def _tree_record(box: _Box) -> dict[str, Any]:
     if not box.children:
         return own
     subs = [_tree_record(child) for child in box.children]
-    result = _combine(subs)
+    result = combine_results(subs)
     failed = next((s for s in subs if s["result"] == "FAILED"), None)
     # CPU seconds of the sub-box runs (the timed-out run's own CPU time is unknown)
     cpu = [s.get("cpu_seconds") for s in subs]

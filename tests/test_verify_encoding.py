@@ -1,0 +1,98 @@
+"""Comparing CBMC encodings on the same cells (``benchmarks/bench_cbmc.py --compare``): the
+candidate's options and sub-boxes, and a run of both encodings on one AgBot cell whose
+verdicts follow the radius (0.7x certified: VERIFIED; 3x that: FAILED, replayed as real)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_cbmc.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_cbmc", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_candidate_options_parse_as_harness_fields():
+    bench = _bench()
+    assert bench._parse_changes(["max_degree=2", "tolerance=1e-4", "mode=contract"]) == {
+        "max_degree": 2, "tolerance": 1e-4, "mode": "contract"}
+    with pytest.raises(SystemExit, match="FIELD=VALUE"):
+        bench._parse_changes(["no_such_field=3"])
+    with pytest.raises(SystemExit, match="FIELD=VALUE"):
+        bench._parse_changes(["max_degree"])
+
+
+@pytest.mark.parametrize("levels", [0, 1, 2])
+def test_sub_boxes_cover_the_cell_exactly(levels):
+    bench = _bench()
+    bounds = {"y": [-0.3, 0.3], "theta": [0.1, 0.2]}
+    boxes = bench._sub_boxes(bounds, levels)
+    assert len(boxes) == 4**levels
+    area = sum((b["y"][1] - b["y"][0]) * (b["theta"][1] - b["theta"][0]) for b in boxes)
+    assert area == pytest.approx(0.6 * 0.1)
+    for box in boxes:
+        assert bounds["y"][0] <= box["y"][0] < box["y"][1] <= bounds["y"][1]
+        assert bounds["theta"][0] <= box["theta"][0] < box["theta"][1] <= bounds["theta"][1]
+    corners = {(b["y"][0], b["theta"][0]) for b in boxes}
+    assert len(corners) == len(boxes)  # no two sub-boxes alike
+
+
+def test_cell_verdict_is_the_conjunction_of_its_runs():
+    bench = _bench()
+    verified = {"result": "VERIFIED", "seconds": 1.0, "cpu_seconds": 1.0}
+    failed = {"result": "FAILED", "seconds": 2.0, "cpu_seconds": 2.0, "property": "invariant",
+              "counterexample": {"replay": "real"}}
+    assert bench._cell_record([verified, verified])["result"] == "VERIFIED"
+    record = bench._cell_record([verified, failed])
+    assert (record["result"], record["property"], record["replay"]) == (
+        "FAILED", "invariant", "real")
+    assert record["seconds"] == 3.0 and record["runs"] == 2
+    timed_out = {"result": "TIMEOUT", "seconds": 5.0, "cpu_seconds": None}
+    record = bench._cell_record([verified, timed_out])
+    assert record["result"] == "TIMEOUT" and record["cpu_seconds"] is None
+
+
+@pytest.mark.cbmc
+@pytest.mark.parametrize("scale, expected", [(1.0, "VERIFIED"), (3.0, "FAILED")])
+def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, expected):
+    from explorer.errors import MissingToolError
+    from explorer.partition import uniform_grid
+    from explorer.systems import get_system
+    from explorer.verify import _cbmc
+    from explorer.verify._synthetic import certified_radius, synthetic_abstraction
+
+    try:
+        _cbmc.cbmc_version()
+    except MissingToolError as error:
+        pytest.skip(str(error))
+    cell = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
+    bounds = {a: [float(v) for v in cell.bounds[a]] for a in ("y", "theta")}
+    radius = certified_radius("agbot", "V1", "l2", bounds)
+    assert isinstance(radius, float) and radius > 0.01
+    doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)],
+                                radii={(2, 2): 0.7 * radius * scale})
+    path = tmp_path / "agbot.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "out"
+    code = _bench().main(["--abstraction", str(path), "--compare", "--new", "max_degree=2",
+                          "--new-split", "1", "--jobs", "1", "--timeout", "240",
+                          "--out", str(out)])
+    assert code == 0
+    result = json.loads((out / "bench-cbmc-compare-agbot-10x10.json").read_text())
+    (row,) = result["cells"]
+    assert row["key"] == doc["cells"][0]["key"]
+    assert row["today"]["result"] == expected, row
+    assert row["new"]["result"] == expected, row
+    assert row["today"]["runs"] == 1 and row["new"]["runs"] == 4
+    if expected == "FAILED":
+        assert row["today"]["property"] == "invariant" and row["today"]["replay"] == "real"
+    assert result["summary"]["new"]["split_levels"] == 1
+    assert "today" in capsys.readouterr().out
