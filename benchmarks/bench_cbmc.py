@@ -12,13 +12,13 @@ it and prints the median, maximum and total CBMC time per cell and the wall time
 
 ``--compare`` checks each chosen cell with today's encoding (the options given) and a
 candidate (``--new FIELD=VALUE ...``: HarnessOptions changes; ``--new-split L``: the cell as
-2^L x 2^L sub-boxes, VERIFIED only if all are) side by side: the runs of a cell go to the
+2^L x 2^L sub-boxes, VERIFIED only if all are; ``--new-sat``: its SAT back end) side by side: the runs of a cell go to the
 executor one after the other, so with ``--jobs 2`` they run at the same time, under the
 same load. No splitting after a time-out there. It prints one line per cell and writes
 ``benchmarks/out/bench-cbmc-compare-SYSTEM-PARTITION.json``.
 
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 \
-        --cells 0,0 4,6 --compare --new-split 1 --jobs 2
+        --cells 0,0 4,6 --compare --sat minisat --new-sat cadical --jobs 2
 """
 
 from __future__ import annotations
@@ -54,7 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
                         help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
                              "cell (the verdict their conjunction)")
-    parser.add_argument("--sat", default="auto", choices=("auto", "kissat", "minisat"))
+    parser.add_argument("--sat", default="auto", choices=("auto", "cadical", "kissat", "minisat"))
+    parser.add_argument("--new-sat", default=None, choices=("auto", "cadical", "kissat", "minisat"),
+                        help="--compare: the candidate's SAT back end (default: --sat)")
     parser.add_argument("--split", type=int, default=None,
                         help="2x2 splitting levels after a TIMEOUT (default: explorer verify's)")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT")
@@ -165,6 +167,7 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
 
     from explorer.executor import get_executor
     from explorer.systems import get_system
+    from explorer.verify import _cbmc
     from explorer.verify._harness import build_harness
     from explorer.verify._verify import (
         BoxTask,
@@ -178,14 +181,15 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
     doc = load(path)
     system = get_system(doc["system"])
     candidate = dataclasses.replace(options, **_parse_changes(args.new))
-    encodings = {"today": (options, 0), "new": (candidate, args.new_split)}
+    encodings = {"today": (options, 0, args.sat),
+                 "new": (candidate, args.new_split, args.new_sat or args.sat)}
     cells = [c for c in select_cells(doc, args.cells) if parse_radius(c.get("radius"))]
     folder = out / f"compare-{doc['system']}-{doc['partition']['name']}"
     folder.mkdir(parents=True, exist_ok=True)
     tasks, labels = [], []
     for cell in cells:  # a cell's runs one after the other: they run side by side
         radius = parse_radius(cell["radius"])
-        for label, (encoding, levels) in encodings.items():
+        for label, (encoding, levels, sat) in encodings.items():
             for k, bounds in enumerate(_sub_boxes(cell["bounds"], levels)):
                 harness = build_harness(
                     system, invariant=doc["invariant"], norm=doc["norm"], bounds=bounds,
@@ -198,7 +202,7 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
                     name=name, source=harness.source, properties=dict(harness.properties),
                     system=system.name, invariant=doc["invariant"], norm=doc["norm"],
                     A=cell["A"], b=cell["b"], radius=radius, mode=encoding.mode,
-                    arithmetic=encoding.arithmetic, sat=args.sat, timeout=args.timeout,
+                    arithmetic=encoding.arithmetic, sat=sat, timeout=args.timeout,
                 ))
                 labels.append((cell_key(cell), label))
     print(f"{len(cells)} cells with a ball, {len(tasks)} CBMC runs, {args.jobs} at a time",
@@ -226,12 +230,13 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
                 "max": max(values, default=None), "total": round(sum(values), 3)}
 
     summary = {label: {"encoding": encoding.name, "split_levels": levels,
+                       "sat": _cbmc.backend(sat, encoding.arithmetic).description,
                        "seconds": stats(label, "seconds"),
                        "cpu_seconds": stats(label, "cpu_seconds"),
                        "results": {k: records[k][label]["result"] for k in sorted(records)}}
-               for label, (encoding, levels) in encodings.items()}
+               for label, (encoding, levels, sat) in encodings.items()}
     for label, item in summary.items():
-        print(f"{label:>5} ({item['encoding']}, split {item['split_levels']}): "
+        print(f"{label:>5} ({item['encoding']}, SAT {item['sat']}, split {item['split_levels']}): "
               f"median {item['seconds']['median']} s, max {item['seconds']['max']} s, "
               f"CPU median {item['cpu_seconds']['median']} s, "
               f"CPU total {item['cpu_seconds']['total']} s")

@@ -1,4 +1,4 @@
-"""Where explorer finds its external tools: CBMC, kissat and Ipopt (through Pyomo).
+"""Where explorer finds its external tools: CBMC, kissat, CaDiCaL and Ipopt (through Pyomo).
 
 ``scripts/setup.sh`` puts them under ``<project>/.tools`` (``EXPLORER_TOOLS`` overrides the
 folder, for the set-up script and for this module alike): wrappers in ``.tools/bin`` and
@@ -57,6 +57,10 @@ def goto_instrument_path() -> Path:
 
 def kissat_path() -> Path:
     return find_tool("kissat")
+
+
+def cadical_path() -> Path:
+    return find_tool("cadical")
 
 
 def pyomo_config_dir() -> Path:

@@ -5,7 +5,7 @@
 #   bash scripts/setup.sh --check         only report; exit 1 when something is missing
 #
 # Installs: the apt packages below, a Python 3.11 venv with the pinned dependencies,
-# Pyomo's PyNumero library (so Ipopt works through Pyomo), and CBMC + kissat.
+# Pyomo's PyNumero library (so Ipopt works through Pyomo), and CBMC + kissat + CaDiCaL.
 # Every step first checks whether its result is already there and working, so a second run
 # takes seconds and changes nothing.
 #
@@ -23,10 +23,11 @@ TOOLS="$(realpath -m "${EXPLORER_TOOLS:-$PROJECT/.tools}")"
 # needs more. main() adds the release-specific ones (Python 3.11 on 12, CBMC on 13).
 APT_PACKAGES=(libamplsolver-dev cmake make g++ gcc chromium)
 APT_PACKAGES_BOOKWORM=(python3 python3-venv)  # Debian 12's python3 is 3.11
-APT_PACKAGES_TRIXIE=(cbmc kissat)             # Debian 13 has no python3.11 package to add
+APT_PACKAGES_TRIXIE=(cbmc kissat cadical)             # Debian 13 has no python3.11 package to add
 
 # Debian 13 packages that give CBMC on Debian 12 (unpacked privately, never into /).
-CBMC_DEBS=(cbmc minisat libc6 libstdc++6 libgcc-s1 kissat)
+CBMC_DEBS=(cbmc minisat libc6 libstdc++6 libgcc-s1 kissat cadical)
+SAT_TOOLS=(kissat cadical)  # external SAT solvers: kissat for double, CaDiCaL for fixed point
 CBMC_TOOLS=(cbmc goto-cc goto-instrument)
 
 ASL_INCLUDE_DIR=/usr/include/ampl-netlib-solvers
@@ -191,7 +192,7 @@ step_ipopt() {
   STEP_RESULT+="; tiny solve OK"
 }
 
-# --- CBMC + kissat ------------------------------------------------------------------------
+# --- CBMC + kissat + CaDiCaL ------------------------------------------------------------
 cbmc_works() { "$TOOLS/bin/cbmc" --version >/dev/null 2>&1; }
 
 # Mirror URIs of the machine's own Debian suite (never a hard-coded host).
@@ -263,18 +264,20 @@ install_cbmc_private() {
   mkdir -p "$TOOLS/bin"
   local tool
   for tool in "${CBMC_TOOLS[@]}"; do write_tool_wrapper "$tool"; done
-  # kissat needs only an old glibc, so it runs natively on Debian 12; wrap it if it does not.
-  ln -sfn ../cbmc/root/usr/bin/kissat "$TOOLS/bin/kissat"
-  if ! "$TOOLS/bin/kissat" --version >/dev/null 2>&1; then
-    rm -f "$TOOLS/bin/kissat"
-    write_tool_wrapper kissat
-  fi
+  # The SAT solvers may run natively on Debian 12 (old glibc); wrap each one that does not.
+  for tool in "${SAT_TOOLS[@]}"; do
+    ln -sfn "../cbmc/root/usr/bin/$tool" "$TOOLS/bin/$tool"
+    if ! "$TOOLS/bin/$tool" --version >/dev/null 2>&1; then
+      rm -f "$TOOLS/bin/$tool"
+      write_tool_wrapper "$tool"
+    fi
+  done
 }
 
 link_system_cbmc() {
   mkdir -p "$TOOLS/bin"
   local tool
-  for tool in "${CBMC_TOOLS[@]}" kissat; do
+  for tool in "${CBMC_TOOLS[@]}" "${SAT_TOOLS[@]}"; do
     ln -sfn "$(command -v "$tool")" "$TOOLS/bin/$tool"
   done
 }
@@ -299,7 +302,7 @@ cbmc_verifies() {
 step_cbmc() {
   local codename
   codename=$(os_codename)
-  if cbmc_works; then
+  if cbmc_works && [[ -x $TOOLS/bin/cadical ]]; then
     STEP_RESULT="CBMC already in $TOOLS/bin"
   elif check_only; then
     pending "install CBMC into $TOOLS/bin"

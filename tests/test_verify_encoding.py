@@ -96,3 +96,98 @@ def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, e
         assert row["today"]["property"] == "invariant" and row["today"]["replay"] == "real"
     assert result["summary"]["new"]["split_levels"] == 1
     assert "today" in capsys.readouterr().out
+
+
+def _fake_solver(tmp_path, name, version="9.9.9"):
+    path = tmp_path / name
+    path.write_text(f"#!/bin/sh\necho {version}\n")
+    path.chmod(0o755)
+    return path
+
+
+def test_auto_picks_cadical_for_fixed_point_and_kissat_for_double(tmp_path, monkeypatch):
+    from explorer.verify import _cbmc
+
+    cadical = _fake_solver(tmp_path, "cadical", "1.7.3")
+    kissat = _fake_solver(tmp_path, "kissat", "4.0.2")
+    monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: cadical)
+    monkeypatch.setitem(_cbmc.EXTERNAL, "kissat", lambda: kissat)
+    fixed = _cbmc.backend("auto", "fixed")
+    assert (fixed.name, fixed.version) == ("cadical", "1.7.3")
+    assert fixed.options == ("--external-sat-solver", str(cadical))
+    assert _cbmc.backend("auto", "double").name == "kissat"
+    assert _cbmc.backend("minisat", "fixed").options == ()
+
+
+def test_missing_cadical_falls_back_to_minisat_unless_named(tmp_path, monkeypatch):
+    from explorer.errors import MissingToolError
+    from explorer.verify import _cbmc
+
+    def missing():
+        raise MissingToolError("cadical", fix="scripts/setup.sh", detail="not here")
+
+    monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", missing)
+    assert _cbmc.backend("auto", "fixed").name == "minisat"
+    with pytest.raises(MissingToolError, match="cadical"):
+        _cbmc.backend("cadical", "fixed")
+    broken = tmp_path / "cadical"
+    broken.write_text("#!/bin/sh\nexit 3\n")
+    broken.chmod(0o755)
+    monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: broken)
+    assert _cbmc.backend("auto", "fixed").name == "minisat"
+    with pytest.raises(MissingToolError, match="does not run"):
+        _cbmc.backend("cadical", "fixed")
+    with pytest.raises(ValueError, match="unknown SAT back end"):
+        _cbmc.backend("glucose", "fixed")
+
+
+def _require_cadical():
+    from explorer.errors import MissingToolError
+    from explorer.verify import _cbmc
+
+    try:
+        _cbmc.cbmc_version()
+        return _cbmc.backend("cadical", "fixed")
+    except MissingToolError as error:
+        pytest.skip(str(error))
+
+
+@pytest.mark.cbmc
+def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
+    """Non-vacuity with CaDiCaL: a certified radius (0.7x) VERIFIES on a GEM sub-box, 3x
+    that radius FAILS on the invariant (replayed as real), and the controller with the
+    upper saturation's sign flipped (+0.61 -> -0.61) FAILS."""
+    from explorer.partition import uniform_grid
+    from explorer.systems import get_system
+    from explorer.verify import _cbmc
+    from explorer.verify._harness import build_harness
+    from explorer.verify._synthetic import certified_radius, synthetic_abstraction
+    from explorer.verify._verify import verify_abstraction
+
+    sat = _require_cadical()
+    cell = uniform_grid(get_system("gem").domain, "8x10").cell((2, 2))
+    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+    bounds = {"y": [ylo, ylo + (yhi - ylo) / 4], "theta": [tlo, (tlo + thi) / 2]}
+    radius = 0.7 * certified_radius("gem", "V1", "l2", bounds)
+    for scale, expected in ((1.0, "VERIFIED"), (3.0, "FAILED")):
+        doc = synthetic_abstraction("gem", "8x10", cells=[(2, 2)],
+                                    radii={(2, 2): radius * scale})
+        doc["cells"][0]["bounds"] = bounds
+        path = tmp_path / f"gem-{scale}.json"
+        path.write_text(json.dumps(doc))
+        verify_abstraction(path, timeout=240, sat="cadical", split=0)
+        record = json.loads(path.read_text())["cells"][0]["cbmc"]
+        assert record["result"] == expected, record
+        assert record["encoding"]["backend"].startswith("cadical")
+        if expected == "FAILED":
+            assert record["property"] == "invariant", record
+            assert record["counterexample"]["replay"] == "real", record
+    harness = build_harness(get_system("gem"), invariant="V1", norm="l2", bounds=bounds,
+                            A=[[1.0, 0.0], [0.0, 1.0]], b=[0.0, 0.0], radius=radius)
+    correct = "t3 = ((explorer_real)0.61);"
+    assert harness.source.count(correct) == 1
+    planted = tmp_path / "planted.c"
+    planted.write_text(harness.source.replace(correct, "t3 = -((explorer_real)0.61);"))
+    outcome = _cbmc.run(planted, timeout=240, sat=sat)
+    assert outcome.result == "FAILED", outcome
+    assert outcome.failed_description.startswith("invariant")

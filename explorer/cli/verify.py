@@ -40,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="target error bound of each sin/cos/atan2 encoding")
     parser.add_argument("--max-degree", type=int, default=None,
                         help="highest polynomial degree of the encodings")
-    parser.add_argument("--sat", choices=("auto", "kissat", "minisat"), default="auto",
-                        help="SAT back end (auto: MiniSat for fixed point, kissat when "
-                             "installed for double)")
+    parser.add_argument("--sat", choices=("auto", "cadical", "kissat", "minisat"),
+                        default="auto",
+                        help="SAT back end (auto: CaDiCaL for fixed point, kissat for double, "
+                             "each when installed, else the built-in MiniSat)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="folder for the generated C files (default: ABSTRACTION.cbmc/)")
     parser.add_argument("--report", default=None, metavar="FILE",

@@ -1,9 +1,10 @@
 """Running CBMC on one harness: command line, time limit, verdict and counterexample values.
 
 The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
-CBMC's built-in MiniSat for the fixed-point program (measured 2-3x faster than kissat there:
-no CNF file to write and re-read) and kissat (``--external-sat-solver``, installed by the
-set-up script) for the double program (where MiniSat timed out and kissat did not). A run gets its own process group, so a time-out kills CBMC and the SAT solver it
+CaDiCaL (``--external-sat-solver``, installed by the set-up script) for the fixed-point
+program, where it proved the GEM cells in about 0.6 of MiniSat's CPU time on the same
+harnesses (docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster than kissat
+there); and kissat for the double program (where MiniSat timed out and kissat did not). A run gets its own process group, so a time-out kills CBMC and the SAT solver it
 started. Verdicts come from ``--json-ui``: CBMC's exit status 0 (all properties hold) or 10
 (one fails) together with the properties' statuses; anything else is ERROR.
 """
@@ -65,22 +66,36 @@ def cbmc_version() -> str:
     return version
 
 
+BACKENDS = ("auto", "cadical", "kissat", "minisat")
+EXTERNAL = {"cadical": tools.cadical_path, "kissat": tools.kissat_path}
+"""External SAT solvers CBMC runs on a DIMACS file, and where to find each."""
+
+
+def _external(name: str) -> Backend | None:
+    """The external solver ``name`` if it is installed and runs, else None."""
+    try:
+        path = EXTERNAL[name]()
+    except MissingToolError:
+        return None
+    version = _first_line(path, "--version")
+    return Backend(name, version, ("--external-sat-solver", str(path))) if version else None
+
+
 def backend(name: str = "auto", arithmetic: str = "fixed") -> Backend:
-    """The SAT back end: ``kissat`` (external), ``minisat`` (built in) or ``auto`` (MiniSat
-    for the fixed-point program, kissat when installed for the double program)."""
-    if name not in ("auto", "kissat", "minisat"):
-        raise ValueError(f"unknown SAT back end {name!r}; choose auto, kissat or minisat")
-    if name == "kissat" or (name == "auto" and arithmetic == "double"):
-        try:
-            kissat = tools.kissat_path()
-            version = _first_line(kissat, "--version")
-            if version:
-                return Backend("kissat", version, ("--external-sat-solver", str(kissat)))
-            if name == "kissat":
-                raise MissingToolError("kissat", fix=SETUP_COMMAND, detail="does not run")
-        except MissingToolError:
-            if name == "kissat":
-                raise
+    """The SAT back end: ``cadical`` or ``kissat`` (external), ``minisat`` (built in) or
+    ``auto``: CaDiCaL for the fixed-point program, kissat for the double program, each when
+    installed (MiniSat otherwise). A solver named explicitly must be installed."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown SAT back end {name!r}; choose {', '.join(BACKENDS)}")
+    if name == "minisat":
+        return Backend("minisat", "(built in)", ())
+    wanted = name if name != "auto" else ("kissat" if arithmetic == "double" else "cadical")
+    found = _external(wanted)
+    if found is not None:
+        return found
+    if name != "auto":
+        EXTERNAL[name]()  # raises MissingToolError (with the set-up command) when absent
+        raise MissingToolError(name, fix=SETUP_COMMAND, detail="does not run")
     return Backend("minisat", "(built in)", ())
 
 
