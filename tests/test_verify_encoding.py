@@ -155,8 +155,8 @@ def _require_cadical():
 @pytest.mark.cbmc
 def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
     """Non-vacuity with CaDiCaL: a certified radius (0.7x) VERIFIES on a GEM sub-box, 3x
-    that radius FAILS on the invariant (replayed as real), and the controller with the
-    upper saturation's sign flipped (+0.61 -> -0.61) FAILS."""
+    that radius FAILS on the invariant (replayed as real), and a controller with a planted
+    wrong-sign saturation FAILS."""
     from explorer.partition import uniform_grid
     from explorer.systems import get_system
     from explorer.verify import _cbmc
@@ -182,12 +182,18 @@ def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
         if expected == "FAILED":
             assert record["property"] == "invariant", record
             assert record["counterexample"]["replay"] == "real", record
-    harness = build_harness(get_system("gem"), invariant="V1", norm="l2", bounds=bounds,
-                            A=[[1.0, 0.0], [0.0, 1.0]], b=[0.0, 0.0], radius=radius)
-    correct = "t3 = ((explorer_real)0.61);"
+    # GEM's controller never saturates in its domain, so the planted bug goes where the
+    # AgBot's does (the upper saturation's sign flipped: +omega_max -> -omega_max)
+    agbot = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
+    agbot_bounds = {a: [float(v) for v in agbot.bounds[a]] for a in ("y", "theta")}
+    agbot_radius = 0.7 * certified_radius("agbot", "V1", "l2", agbot_bounds)
+    harness = build_harness(get_system("agbot"), invariant="V1", norm="l2",
+                            bounds=agbot_bounds, A=[[1.0, 0.0], [0.0, 1.0]], b=[0.0, 0.0],
+                            radius=agbot_radius)
+    correct = "t3 = ((explorer_real)0.5);"
     assert harness.source.count(correct) == 1
     planted = tmp_path / "planted.c"
-    planted.write_text(harness.source.replace(correct, "t3 = -((explorer_real)0.61);"))
+    planted.write_text(harness.source.replace(correct, "t3 = -((explorer_real)0.5);"))
     outcome = _cbmc.run(planted, timeout=240, sat=sat)
     assert outcome.result == "FAILED", outcome
     assert outcome.failed_description.startswith("invariant")
