@@ -2,12 +2,13 @@
 
 The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
 CaDiCaL (``--external-sat-solver``, installed by the set-up script) for the fixed-point
-program, where it proves a GEM cell in about half of MiniSat's CPU time on the same CNF
-(AgBot's easy cells take it 1-4 s more: the CNF file; docs/results.md), else CBMC's
+program, where it proves a GEM cell in 0.5-0.8 of MiniSat's CPU time on the same CNF
+(AgBot's easy cells take it 1-5 s more: the CNF file; docs/results.md), else CBMC's
 built-in MiniSat (1.3-1.7x faster than kissat there); and kissat for the double program
-(where MiniSat timed out and kissat did not). A run gets its own process group, so a time-out kills CBMC and the SAT solver it
-started. Verdicts come from ``--json-ui``: CBMC's exit status 0 (all properties hold) or 10
-(one fails) together with the properties' statuses; anything else is ERROR.
+(where MiniSat timed out and kissat did not). A run gets its own process group, so a
+time-out kills CBMC and the SAT solver it started. Verdicts come from ``--json-ui``: CBMC's
+exit status 0 (all properties hold) or 10 (one fails) together with the properties'
+statuses; anything else is ERROR.
 """
 
 from __future__ import annotations
