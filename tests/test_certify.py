@@ -23,12 +23,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from explorer.abstraction.certify import certify_cell, check_centre, prove_everywhere_safe
-from explorer.abstraction.derivative import mean_value_enclosure, saturations_continuous
 from explorer.abstraction.problem import NORMS, CellProblem, box_norm_bounds, norm_of
 from explorer.abstraction.scan import brute_force_radius, ray_scan
 from explorer.partition import uniform_grid
 from explorer.systems import expr as E
 from explorer.systems import get_system
+from explorer.systems.derivative_backend import mean_value_enclosure, saturations_continuous
 
 
 @pytest.fixture(scope="module")

@@ -275,6 +275,129 @@ def test_interval_enclosures_contain_numpy_values(name):
                 assert np.all(value <= enclosure_hi), (v, key)
 
 
+NAMES = ("x", "y", "theta", "d", "psi")
+
+
+def _node_types():
+    """Every concrete node type of the expression language."""
+    from explorer.systems import expr as E
+
+    return {E.Const, E.Var, E.Add, E.Sub, E.Mul, E.Div, E.Atan2, E.Neg, E.Square, E.Sqrt,
+            E.Abs, E.Sin, E.Cos, E.Saturate}
+
+
+def test_every_back_end_table_covers_every_node_type():
+    from explorer.systems import derivative_backend, mpmath_backend
+    from explorer.systems import expr as E
+
+    concrete = {t for t in vars(E).values() if isinstance(t, type) and issubclass(t, E.Expr)
+                and t is not E.Expr and not t.__name__.startswith("_")}
+    assert concrete == _node_types()
+    assert set(mpmath_backend.HANDLERS) | {E.Var} == concrete
+    # Const, Var and Saturate need the walk's context (variables, boxes, clipping)
+    assert set(derivative_backend.RULES) | {E.Const, E.Var, E.Saturate} == concrete
+
+
+@pytest.mark.parametrize("name", SYSTEM_NAMES)
+def test_numpy_and_mpmath_agree(name):
+    """The exact back end (CBMC replays) against numpy and, for the next state, against the
+    paper's equations written out by hand."""
+    from explorer.systems import mpmath_backend
+
+    system = get_system(name)
+    by_hand = {"gem": gem_by_hand, "agbot": agbot_by_hand}[name]
+    states, percepts = random_pairs(system, 300, seed=6)
+    numpy_next = system.step(states, percepts)
+    expressions = system.next_state_expressions()
+    for k in range(len(states)):
+        env = dict(zip(NAMES, (*states[k], *percepts[k])))
+        exact = [float(mpmath_backend.evaluate(expressions[s], env)) for s in NAMES[:3]]
+        assert np.max(np.abs(np.array(exact) - numpy_next[k])) <= 1e-12
+        assert np.max(np.abs(np.array(exact) - by_hand(states[k], percepts[k])[0])) <= 1e-12
+        for v in system.tracking_errors:
+            margin = float(system.invariant_margin(v, states[k], percepts[k]))
+            now_e, next_e = system.invariant_expressions(v)
+            exact_margin = mpmath_backend.evaluate(now_e, env) - mpmath_backend.evaluate(
+                next_e, env)
+            assert abs(float(exact_margin) - margin) <= 1e-12, (v, k)
+
+
+def test_mpmath_back_end_is_exact_and_clear_about_missing_variables():
+    import mpmath
+
+    from explorer.systems import expr as E
+    from explorer.systems import mpmath_backend
+
+    # 1 - cos(x) at x = 1e-9 cancels in double; 60 digits keep it
+    tiny = mpmath_backend.evaluate(1.0 - E.cos(E.Var("x")), {"x": 1e-9})
+    assert abs(tiny - mpmath.mpf(1e-9) ** 2 / 2) < mpmath.mpf(10) ** -30
+    with pytest.raises(KeyError, match="'y'"):
+        mpmath_backend.evaluate(E.Var("x") + E.Var("y"), {"x": 1.0})
+
+
+@pytest.mark.parametrize("name", SYSTEM_NAMES)
+def test_derivative_enclosures_contain_the_exact_gradient(name):
+    """At points (degenerate boxes) the derivative back end's gradient enclosures of the
+    next state and of each V(next) hold the derivatives of the exact function (mpmath)."""
+    import mpmath
+
+    from explorer.systems import derivative_backend, mpmath_backend
+
+    system = get_system(name)
+    states, percepts = random_pairs(system, 30, seed=7)
+    expressions = {**system.next_state_expressions(),
+                   **{v: system.invariant_expressions(v)[1] for v in system.tracking_errors}}
+    for v, next_e in expressions.items():
+        for k in range(len(states)):
+            point = dict(zip(NAMES, (*states[k], *percepts[k])))
+            boxes = {n: (np.array([x]), np.array([x])) for n, x in point.items()}
+            (lo, hi), grad = derivative_backend.enclose_with_gradient(next_e, boxes, NAMES)
+            value = mpmath_backend.evaluate(next_e, point)
+            assert lo[0] <= value <= hi[0], (v, k)
+            for n, g in zip(NAMES, grad):
+                def along(t, e=next_e, at=point, n=n):
+                    # more digits than diff's own working precision
+                    return mpmath_backend.evaluate(e, {**at, n: t}, digits=200)
+
+                with mpmath.workdps(60):
+                    exact = mpmath.diff(along, mpmath.mpf(point[n]))
+                if g is None:
+                    assert abs(exact) < 1e-30, (v, k, n)
+                else:
+                    slack = 1e-20 * (1 + abs(float(exact)))  # mpmath.diff's step error
+                    assert g[0][0] - slack <= exact <= g[1][0] + slack, (v, k, n)
+
+
+@pytest.mark.parametrize("name", SYSTEM_NAMES)
+def test_mean_value_enclosures_contain_numpy_values(name):
+    """The mean-value form (derivative back end meet intervals) on boxes holds numpy's
+    values, and is no wider than the natural extension."""
+    from explorer.systems import derivative_backend
+    from explorer.systems.interval import enclose
+
+    system = get_system(name)
+    rng = np.random.default_rng(8)
+    centres_x, centres_z = random_pairs(system, 500, seed=9)
+    widths = rng.choice([0.0, 1e-4, 1e-2], size=(500, 5)) * rng.uniform(0, 1, (500, 5))
+    centre = np.column_stack([centres_x, centres_z])
+    lo, hi = centre - widths, centre + widths
+    lows = {n: lo[:, i] for i, n in enumerate(NAMES)}
+    highs = {n: hi[:, i] for i, n in enumerate(NAMES)}
+    for v in system.tracking_errors:
+        _, next_e = system.invariant_expressions(v)
+        if not derivative_backend.saturations_continuous(next_e):
+            continue
+        (mlo, mhi), _ = derivative_backend.mean_value_enclosure(next_e, lows, highs)
+        nlo, nhi = enclose(next_e, {n: (lows[n], highs[n]) for n in NAMES})
+        assert np.all(mlo >= nlo) and np.all(mhi <= nhi)
+        for _ in range(3):
+            t = rng.uniform(0, 1, lo.shape)
+            points = np.clip(lo + t * (hi - lo), lo, hi)
+            nxt = system.step(points[:, :3], points[:, 3:])
+            values = system.tracking_error(v, system.ground_truth(nxt))
+            assert np.all(mlo <= values) and np.all(values <= mhi), v
+
+
 def test_interval_kernels_are_sound_on_samples():
     rng = np.random.default_rng(5)
     a = np.sort(rng.uniform(-10, 10, (2, 5000)), axis=0)

@@ -9,7 +9,7 @@ in (y, theta, w_d, w_psi), vectorised over thousands of boxes per step):
 
 * ``increase(x, w) = V(next)**2 - V(now)**2`` with the percept ``z = c(x) + w`` substituted
   symbolically (``problem.CellProblem.increase_expressions``) is enclosed over each box by the
-  mean-value form met with the natural interval extension (``derivative.py``), with outward
+  mean-value form met with the natural interval extension (``systems/derivative_backend.py``), with outward
   rounding throughout.
 * A box whose enclosure is ``<= 0`` is *proven*: no percept in it is unsafe. It is dropped.
 * ``U`` is the best upper bound on r* known: the norm of a percept evaluated unsafe (Ipopt's
@@ -45,7 +45,6 @@ from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.derivative import mean_value_enclosure, saturations_continuous
 from explorer.abstraction.problem import (
     OFFSET_VARS,
     STATE_VARS,
@@ -57,6 +56,7 @@ from explorer.errors import ExplorerError
 from explorer.systems import expr as E
 from explorer.systems import interval as I
 from explorer.systems import numpy_backend
+from explorer.systems.derivative_backend import mean_value_enclosure, saturations_continuous
 
 DEFAULT_RTOL = 0.02
 """Stop when the certified bound is within 2 % of the best known unsafe distance."""

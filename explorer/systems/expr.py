@@ -244,17 +244,19 @@ def saturations(root: Expr) -> list[Saturate]:
     return [node for node in walk(root) if isinstance(node, Saturate)]
 
 
-def substitute(root: Expr, mapping: Mapping[str, Expr]) -> Expr:
-    """The expression with variables replaced; shared sub-trees stay shared."""
+def _rebuild(root: Expr, override: Callable[[Expr, Callable[[Expr], Expr]], Expr | None]) -> Expr:
+    """The tree rebuilt bottom-up; ``override(node, rebuild)`` gives a node's replacement,
+    or None to rebuild it from its (rebuilt) children. Shared sub-trees stay shared."""
     memo: dict[int, Expr] = {}
 
     def rebuild(node: Expr) -> Expr:
         key = id(node)
         if key in memo:
             return memo[key]
-        if isinstance(node, Var):
-            out = mapping.get(node.name, node)
-        elif isinstance(node, Const):
+        out = override(node, rebuild)
+        if out is not None:
+            pass
+        elif isinstance(node, (Var, Const)):
             out = node
         elif isinstance(node, Saturate):
             out = Saturate(
@@ -273,28 +275,21 @@ def substitute(root: Expr, mapping: Mapping[str, Expr]) -> Expr:
     return rebuild(root)
 
 
+def substitute(root: Expr, mapping: Mapping[str, Expr]) -> Expr:
+    """The expression with variables replaced; shared sub-trees stay shared."""
+    return _rebuild(root, lambda node, _: mapping.get(node.name, node)
+                    if isinstance(node, Var) else None)
+
+
+def replace_node(root: Expr, target: Expr, replacement: Expr) -> Expr:
+    """The expression with the node ``target`` (by identity) replaced."""
+    return _rebuild(root, lambda node, _: replacement if node is target else None)
+
+
 def choose_branches(root: Expr, choice: Mapping[int, BranchName]) -> Expr:
     """Replace every Saturate node (keyed by ``id``) by the named branch's expression."""
-    memo: dict[int, Expr] = {}
-
-    def rebuild(node: Expr) -> Expr:
-        key = id(node)
-        if key in memo:
-            return memo[key]
-        if isinstance(node, Saturate):
-            out = rebuild(node.branch(choice[key]))
-        elif isinstance(node, (Var, Const)):
-            out = node
-        elif isinstance(node, _Binary):
-            out = type(node)(rebuild(node.a), rebuild(node.b))
-        elif isinstance(node, _Unary):
-            out = type(node)(rebuild(node.a))
-        else:  # pragma: no cover
-            raise TypeError(f"unknown node {type(node).__name__}")
-        memo[key] = out
-        return out
-
-    return rebuild(root)
+    return _rebuild(root, lambda node, rebuild: rebuild(node.branch(choice[id(node)]))
+                    if isinstance(node, Saturate) else None)
 
 
 def squared(root: Expr) -> Expr:

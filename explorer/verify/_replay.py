@@ -31,52 +31,18 @@ from typing import Any
 import mpmath
 import numpy as np
 
-from explorer.systems import System
-from explorer.systems import expr as E
+from explorer.systems import System, mpmath_backend
 
-DIGITS = 60
-
-
-def _mp_handlers() -> dict:
-    def saturate(node, arg, inside, above, below):
-        if arg >= node.limit:
-            return above
-        if arg <= -node.limit:
-            return below
-        return inside
-
-    return {
-        E.Const: lambda node: mpmath.mpf(node.value),
-        E.Add: lambda node, a, b: a + b,
-        E.Sub: lambda node, a, b: a - b,
-        E.Mul: lambda node, a, b: a * b,
-        E.Div: lambda node, a, b: a / b,
-        E.Neg: lambda node, a: -a,
-        E.Square: lambda node, a: a * a,
-        E.Sqrt: lambda node, a: mpmath.sqrt(a),
-        E.Abs: lambda node, a: abs(a),
-        E.Sin: lambda node, a: mpmath.sin(a),
-        E.Cos: lambda node, a: mpmath.cos(a),
-        E.Atan2: lambda node, a, b: mpmath.atan2(a, b),
-        E.Saturate: saturate,
-    }
-
-
-def evaluate_exact(expression: E.Expr, env: dict[str, float]) -> mpmath.mpf:
-    """The expression at the given (double) variable values, in 60-digit arithmetic."""
-    handlers = _mp_handlers()
-    with mpmath.workdps(DIGITS):
-        values = {k: mpmath.mpf(v) for k, v in env.items()}
-        handlers[E.Var] = lambda node: values[node.name]
-        return +E.fold(expression, handlers)
+DIGITS = mpmath_backend.DIGITS
 
 
 def exact_step(system: System, invariant: str, state, percept) -> dict[str, Any]:
     """Exact next state, V(now), V(next) and safety of one (state, percept) pair."""
     env = {"x": state[0], "y": state[1], "theta": state[2], "d": percept[0], "psi": percept[1]}
-    next_state = {k: evaluate_exact(e, env) for k, e in system.next_state_expressions().items()}
+    exact = mpmath_backend.evaluate
+    next_state = {k: exact(e, env) for k, e in system.next_state_expressions().items()}
     now_e, next_e = system.invariant_expressions(invariant)
-    v_now, v_next = evaluate_exact(now_e, env), evaluate_exact(next_e, env)
+    v_now, v_next = exact(now_e, env), exact(next_e, env)
     unsafe = any(abs(next_state[b.variable]) > b.limit for b in system.unsafe)
     return {
         "next_state": [float(next_state[k]) for k in ("x", "y", "theta")],

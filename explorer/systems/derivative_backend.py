@@ -1,5 +1,6 @@
-"""Interval forward-mode differentiation of ``explorer.systems.expr`` trees, and the
-mean-value form built on it.
+"""Interval forward-mode differentiation of ``explorer.systems.expr`` trees (a back end
+like ``numpy_backend``, with one rule per node type in ``RULES``), and the mean-value form
+built on it.
 
 The certificate needs tight interval bounds of V(next)**2 - V(now)**2 over small boxes. The
 natural interval extension (``explorer.systems.interval.enclose``) suffers from the
@@ -32,7 +33,7 @@ Soundness notes:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -86,6 +87,92 @@ def _g_hull(parts: Sequence[tuple[list, np.ndarray]], template: Interval) -> lis
     return out
 
 
+# ---------------------------------------------------------------------- rules
+# RULES[type](node, *child duals) -> Dual, for every node type but Const, Var and Saturate
+# (those need the walk's context: the number of variables, the boxes, a re-evaluation).
+
+
+def _add(node, a: Dual, b: Dual) -> Dual:
+    return I.add(*a[0], *b[0]), _g_add(a[1], b[1])
+
+
+def _sub(node, a: Dual, b: Dual) -> Dual:
+    return I.sub(*a[0], *b[0]), _g_add(a[1], _g_neg(b[1]))
+
+
+def _mul(node, a: Dual, b: Dual) -> Dual:
+    return I.mul(*a[0], *b[0]), _g_add(_g_scale(a[1], b[0]), _g_scale(b[1], a[0]))
+
+
+def _div(node, a: Dual, b: Dual) -> Dual:
+    q = I.div(*a[0], *b[0])
+    inv_b = I.div(1.0, 1.0, *b[0])
+    # (a / b)' = a' / b - (a / b) b' / b
+    return q, _g_add(_g_scale(a[1], inv_b), _g_neg(_g_scale(_g_scale(b[1], q), inv_b)))
+
+
+def _neg(node, a: Dual) -> Dual:
+    return I.neg(*a[0]), _g_neg(a[1])
+
+
+def _square(node, a: Dual) -> Dual:
+    return I.square(*a[0]), _g_scale(a[1], I.mul(2.0, 2.0, *a[0]))
+
+
+def _sqrt(node, a: Dual) -> Dual:
+    s = I.sqrt(*a[0])
+    two_s = I.mul(2.0, 2.0, *s)
+    return s, _g_scale(a[1], I.div(1.0, 1.0, *two_s))
+
+
+def _abs(node, a: Dual) -> Dual:
+    al, ah = np.broadcast_arrays(*a[0])
+    sign_lo = np.where(al > 0, 1.0, -1.0)
+    sign_hi = np.where(ah < 0, -1.0, 1.0)
+    return I.fabs(*a[0]), _g_scale(a[1], (sign_lo, sign_hi))
+
+
+def _sin(node, a: Dual) -> Dual:
+    return I.sin(*a[0]), _g_scale(a[1], I.cos(*a[0]))
+
+
+def _cos(node, a: Dual) -> Dual:
+    return I.cos(*a[0]), _g_neg(_g_scale(a[1], I.sin(*a[0])))
+
+
+def _atan2(node, a: Dual, b: Dual) -> Dual:
+    value = I.atan2(*a[0], *b[0])
+    inv = I.div(1.0, 1.0, *I.add(*I.square(*a[0]), *I.square(*b[0])))
+    # d atan2(a, b) = (b da - a db) / (a^2 + b^2)
+    grad = _g_add(_g_scale(_g_scale(a[1], b[0]), inv), _g_neg(_g_scale(_g_scale(b[1], a[0]), inv)))
+    return value, grad
+
+
+RULES: dict[type, Callable[..., Dual]] = {
+    E.Add: _add, E.Sub: _sub, E.Mul: _mul, E.Div: _div, E.Neg: _neg, E.Square: _square,
+    E.Sqrt: _sqrt, E.Abs: _abs, E.Sin: _sin, E.Cos: _cos, E.Atan2: _atan2,
+}
+
+
+def _saturate(node: E.Saturate, evaluate: Callable[[E.Expr, dict], Dual],
+              memo: dict[int, Dual]) -> Dual:
+    """The hull of the active branches; ``inside`` is evaluated with its argument clipped to
+    [-limit, limit], the only values for which that branch is taken."""
+    arg, garg = evaluate(node.arg, memo)
+    clipped = (np.maximum(arg[0], -node.limit), np.minimum(arg[1], node.limit))
+    inside = evaluate(node.inside, {**memo, id(node.arg): (clipped, garg)})
+    above, below = evaluate(node.above, memo), evaluate(node.below, memo)
+    al, ah = arg
+    takes_above = ah >= node.limit
+    takes_below = al <= -node.limit
+    takes_inside = (al < node.limit) & (ah > -node.limit)
+    value = I.saturate(node.limit, arg, inside[0], above[0], below[0])
+    grad = _g_hull(
+        [(inside[1], takes_inside), (above[1], takes_above), (below[1], takes_below)], value,
+    )
+    return value, grad
+
+
 def enclose_with_gradient(
     root: E.Expr,
     boxes: Mapping[str, Interval | float],
@@ -129,69 +216,10 @@ def enclose_with_gradient(
             out: Dual = (I.point(node.value), [None] * n)
         elif kind is E.Var:
             out = var(node)
-        elif kind is E.Add:
-            (a, ga), (b, gb) = evaluate(node.a, memo), evaluate(node.b, memo)
-            out = (I.add(*a, *b), _g_add(ga, gb))
-        elif kind is E.Sub:
-            (a, ga), (b, gb) = evaluate(node.a, memo), evaluate(node.b, memo)
-            out = (I.sub(*a, *b), _g_add(ga, _g_neg(gb)))
-        elif kind is E.Mul:
-            (a, ga), (b, gb) = evaluate(node.a, memo), evaluate(node.b, memo)
-            out = (I.mul(*a, *b), _g_add(_g_scale(ga, b), _g_scale(gb, a)))
-        elif kind is E.Div:
-            (a, ga), (b, gb) = evaluate(node.a, memo), evaluate(node.b, memo)
-            q = I.div(*a, *b)
-            inv_b = I.div(1.0, 1.0, *b)
-            # (a / b)' = a' / b - (a / b) b' / b
-            grad = _g_add(_g_scale(ga, inv_b), _g_neg(_g_scale(_g_scale(gb, q), inv_b)))
-            out = (q, grad)
-        elif kind is E.Neg:
-            a, ga = evaluate(node.a, memo)
-            out = (I.neg(*a), _g_neg(ga))
-        elif kind is E.Square:
-            a, ga = evaluate(node.a, memo)
-            two_a = I.mul(2.0, 2.0, *a)
-            out = (I.square(*a), _g_scale(ga, two_a))
-        elif kind is E.Sqrt:
-            a, ga = evaluate(node.a, memo)
-            s = I.sqrt(*a)
-            two_s = I.mul(2.0, 2.0, *s)
-            out = (s, _g_scale(ga, I.div(1.0, 1.0, *two_s)))
-        elif kind is E.Abs:
-            a, ga = evaluate(node.a, memo)
-            al, ah = np.broadcast_arrays(*a)
-            sign_lo = np.where(al > 0, 1.0, -1.0)
-            sign_hi = np.where(ah < 0, -1.0, 1.0)
-            out = (I.fabs(*a), _g_scale(ga, (sign_lo, sign_hi)))
-        elif kind is E.Sin:
-            a, ga = evaluate(node.a, memo)
-            out = (I.sin(*a), _g_scale(ga, I.cos(*a)))
-        elif kind is E.Cos:
-            a, ga = evaluate(node.a, memo)
-            out = (I.cos(*a), _g_neg(_g_scale(ga, I.sin(*a))))
-        elif kind is E.Atan2:
-            (a, ga), (b, gb) = evaluate(node.a, memo), evaluate(node.b, memo)
-            value = I.atan2(*a, *b)
-            denom = I.add(*I.square(*a), *I.square(*b))
-            inv = I.div(1.0, 1.0, *denom)
-            # d atan2(a, b) = (b da - a db) / (a^2 + b^2)
-            grad = _g_add(_g_scale(_g_scale(ga, b), inv), _g_neg(_g_scale(_g_scale(gb, a), inv)))
-            out = (value, grad)
         elif kind is E.Saturate:
-            arg, garg = evaluate(node.arg, memo)
-            clipped = (np.maximum(arg[0], -node.limit), np.minimum(arg[1], node.limit))
-            inside = evaluate(node.inside, {**memo, id(node.arg): (clipped, garg)})
-            above, below = evaluate(node.above, memo), evaluate(node.below, memo)
-            al, ah = arg
-            takes_above = ah >= node.limit
-            takes_below = al <= -node.limit
-            takes_inside = (al < node.limit) & (ah > -node.limit)
-            value = I.saturate(node.limit, arg, inside[0], above[0], below[0])
-            grad = _g_hull(
-                [(inside[1], takes_inside), (above[1], takes_above), (below[1], takes_below)],
-                value,
-            )
-            out = (value, grad)
+            out = _saturate(node, evaluate, memo)
+        elif kind in RULES:
+            out = RULES[kind](node, *(evaluate(child, memo) for child in node.children()))
         else:
             raise TypeError(f"no interval derivative rule for {kind.__name__}")
         memo[key] = out
@@ -258,31 +286,5 @@ def saturations_continuous(root: E.Expr, fixed: Mapping[str, float] | None = Non
 
 def _evaluate_with(root: E.Expr, arg: E.Expr, value: float, env: Mapping[str, float]) -> float:
     placeholder = "__saturation_argument__"
-    swapped = _replace_node(root, arg, E.Var(placeholder))
+    swapped = E.replace_node(root, arg, E.Var(placeholder))
     return float(numpy_backend.evaluate(swapped, {**env, placeholder: value}))
-
-
-def _replace_node(root: E.Expr, target: E.Expr, replacement: E.Expr) -> E.Expr:
-    memo: dict[int, E.Expr] = {}
-
-    def rebuild(node: E.Expr) -> E.Expr:
-        if node is target:
-            return replacement
-        key = id(node)
-        if key in memo:
-            return memo[key]
-        if isinstance(node, (E.Var, E.Const)):
-            out = node
-        elif isinstance(node, E.Saturate):
-            out = E.Saturate(rebuild(node.arg), node.limit, rebuild(node.inside),
-                             rebuild(node.above), rebuild(node.below))
-        elif isinstance(node, E._Binary):
-            out = type(node)(rebuild(node.a), rebuild(node.b))
-        elif isinstance(node, E._Unary):
-            out = type(node)(rebuild(node.a))
-        else:  # pragma: no cover
-            raise TypeError(f"unknown node {type(node).__name__}")
-        memo[key] = out
-        return out
-
-    return rebuild(root)
