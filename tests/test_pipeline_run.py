@@ -13,12 +13,14 @@ from pathlib import Path
 import pytest
 
 from explorer.errors import ExplorerError
+from explorer.pipeline.scales import get_scale
 
 EXPLORER = [sys.executable, "-m", "explorer.cli"]
 
 
 def run_cli(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:
-    return subprocess.run([*EXPLORER, *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([*EXPLORER, *args], capture_output=True, text=True, timeout=timeout,
+                          check=False)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +49,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
-    root, _, resumed, _ = tiny_run
+    root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
     (entry,) = summary["abstractions"]
     document = json.loads(Path(entry["abstraction"]).read_text())
@@ -68,12 +70,12 @@ def test_resume_keeps_finished_cells(tiny_run):
     _, first_steps, resumed, _ = tiny_run
     assert first_steps == []  # killed inside the first step
     # The data generator reports how many cells it found finished already.
-    reused = [line for line in resumed.stdout.splitlines() if "reused" in line][0]
+    reused = next(line for line in resumed.stdout.splitlines() if "reused" in line)
     assert "reused 0)" not in reused, reused
 
 
 def test_rerun_is_all_cache_hits(tiny_run):
-    root, _, _, again = tiny_run
+    root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
     assert summary["steps"] and all(step["cached"] for step in summary["steps"])
     assert summary["wall_seconds"] < 60
@@ -137,7 +139,8 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
     """--train-per-cell / --test-per-cell / --cbmc-cells replace the scale's values."""
     import argparse
 
-    from explorer.pipeline import cli, run
+    from explorer.cli import run as cli
+    from explorer.pipeline import run
 
     seen = {}
 
@@ -158,17 +161,94 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
         with pytest.raises(ExplorerError, match="--(cbmc|test)"):
             cli.main(parser.parse_args(["gem", *bad]))
     # the scale's value, replaced
-    settings = run.get_scale("gem", "paper")
+    settings = get_scale("gem", "paper")
     assert settings.cbmc_cells is None and settings.train_per_cell == 300
+    assert get_scale("gem", "paper", {"train_per_cell": 40}).train_per_cell == 40
+    with pytest.raises(ExplorerError, match="unknown scale setting"):
+        get_scale("gem", "paper", {"train_per_sell": 40})
+
+
+def test_abstract_settings_keep_the_cache_keys_of_earlier_runs():
+    """The abstract step's key holds partition, invariant, norm, starts and seed, and other
+    settings only when they differ from their default: a new setting with a default keeps
+    every cached abstraction (and the keys of docs/results.md)."""
+    from explorer.pipeline.steps import AbstractSettings
+
+    base = AbstractSettings("8x5", "V1", starts=1, seed=0).resolved("gem")
+    assert base.cache_config() == {"partition": "8x5", "invariant": "V1", "norm": "l2",
+                                   "starts": 1, "seed": 0}
+    assert AbstractSettings().resolved("agbot").partition == "20x20"
+    assert AbstractSettings("8x5", max_boxes=20_000).cache_config()["max_boxes"] == 20_000
+    with pytest.raises(ExplorerError, match="norm"):
+        AbstractSettings("8x5", norm="l3").resolved("gem")
+
+
+def test_largest_radius_cells_keep_refined_indices():
+    """CBMC's cells: the largest certified radii first, indices of any length (refined
+    cells have more than two), no cell without a positive radius."""
+    from explorer.pipeline.steps import largest_radius_cells
+
+    document = {"cells": [
+        {"index": [0, 0], "radius": 0.1},
+        {"index": [1, 0, 1, 1], "radius": 0.3},
+        {"index": [2, 0], "radius": None},
+        {"index": [3, 0], "radius": 0.0},
+        {"index": [4, 0], "radius": "inf"},
+        {"index": [5, 0], "radius": 0.2},
+    ]}
+    assert largest_radius_cells(document, 2) == ["1,0,1,1", "5,0"]
+    assert largest_radius_cells(document, None) == ["1,0,1,1", "5,0", "0,0"]
+    assert largest_radius_cells(document, 0) == []
+
+
+def test_a_missing_cbmc_is_an_error_not_a_skipped_step(tmp_path, monkeypatch):
+    """No silent fallback: the CBMC step raises the set-up error (it once returned None)."""
+    from explorer.abstraction.io import write_abstraction
+    from explorer.errors import MissingToolError
+    from explorer.pipeline.steps import verify_largest
+    from explorer.verify import _cbmc
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    path = tmp_path / "abstraction.json"
+    write_abstraction(path, synthetic_abstraction("agbot", "3x3", cells=[(0, 0)],
+                                                  radii={(0, 0): 0.01}))
+
+    def missing() -> str:
+        raise MissingToolError("CBMC", fix="bash scripts/setup.sh")
+
+    monkeypatch.setattr(_cbmc, "cbmc_version", missing)
+    with pytest.raises(MissingToolError, match="CBMC"):
+        verify_largest(path, 1, timeout=10.0, jobs=1)
+
+
+@pytest.mark.timeout(1500)
+def test_notebook_study_and_explorer_run_give_the_same_steps(tmp_path):
+    """The notebooks' Study and ``explorer run`` at the same (ci) scale: every step the study
+    made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
+    it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED)."""
+    from explorer.pipeline.run import run_pipeline
+    from explorer.ui.study import Study
+
+    study = Study("agbot", "ci", root=tmp_path, jobs=2, progress=False)
+    paths = [study.abstraction_path(p, "V1") for p in study.config.partitions]
+    made = sorted(p.parent.name for p in (tmp_path / "agbot-ci" / "steps").glob("*/step.json"))
+    assert {name.split("-")[0] for name in made} == {"data", "perceive", "abstract", "evaluate"}
+    counts = study.ran(study.config.partitions[-1])["cbmc_counts"]
+    assert counts and set(counts) <= {"VERIFIED", "FAILED"}, counts
+
+    summary = run_pipeline("agbot", "ci", root=tmp_path, jobs=2)
+    steps = {Path(step["folder"]).name: step for step in summary["steps"]}
+    assert set(made) <= set(steps)
+    assert all(steps[name]["cached"] for name in made)
+    assert [entry["abstraction"] for entry in summary["abstractions"]] == [str(p) for p in paths]
+    assert not all(step["cached"] for step in summary["steps"])  # closed loop and report
 
 
 def test_paper_scale_is_at_least_medium_everywhere():
     """The paper scale checks no less than medium: samples, CBMC cells, closed-loop starts
     and environments (it once ran its real loop in the first environment only)."""
-    from explorer.pipeline import run
-
     for system in ("gem", "agbot"):
-        paper, medium = run.get_scale(system, "paper"), run.get_scale(system, "medium")
+        paper, medium = get_scale(system, "paper"), get_scale(system, "medium")
         assert paper.partitions == medium.partitions
         assert paper.train_per_cell >= 300 and paper.test_per_cell >= 300
         assert paper.cbmc_cells is None  # every certified V1 cell

@@ -11,11 +11,8 @@ regression (their count is recorded under ``samples.excluded``).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
-
-from explorer.errors import ExplorerError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,94 +53,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="abstraction.json to write")
 
 
-
 def main(args: argparse.Namespace) -> int:
-    from explorer.abstraction.engine import compute_abstraction
-    from explorer.abstraction.io import write_abstraction
-    from explorer.abstraction.problem import check_norm
-    from explorer.abstraction.refine import refine
-    from explorer.abstraction.training import training_pairs
-    from explorer.cli._common import resolve_system
-    from explorer.partition import uniform_grid
-    from explorer.samples import read_samples
-    from explorer.systems import get_system
+    from explorer.pipeline.steps import AbstractSettings, abstract
 
-    samples, manifest = read_samples(args.samples)
-    system_name = resolve_system(args.system, manifest)
-    system = get_system(system_name)
-    invariant = args.invariant or system.default_invariant
-    system.check_invariant(invariant)
-    norm = check_norm(args.norm)
-    if args.jobs < 1:
-        raise ExplorerError(f"--jobs must be at least 1, got {args.jobs}")
-    spec = args.partition or system.partitions[-1]
-    partition = uniform_grid(system.domain, spec)
-    states, zstar, z, excluded = training_pairs(samples)
-    settings = dict(invariant=invariant, norm=norm, starts=args.starts, seed=args.seed,
-                    min_samples=args.min_samples, rtol=args.rtol, atol=args.atol,
-                    max_boxes=args.max_boxes, jobs=args.jobs, scheduler=args.scheduler)
-    bar = _progress_bar(len(partition.cells))
-    try:
-        document = compute_abstraction(system_name, partition, zstar, z, states,
-                                       progress=bar.update_to, **settings)
-        if args.refine:
-            document, partition = refine(
-                document, partition, zstar, z, states, rounds=args.refine,
-                fraction=args.refine_fraction, progress=bar.write, **settings,
-            )
-    finally:
-        bar.close()
-    document["samples"] = {
-        "path": str(Path(args.samples).resolve()),
-        "hash": manifest.get("content_hash"),
-        "split": "train",
-        "n_train": int(states.shape[0]),
-        "excluded": excluded,
-    }
-    document["versions"] = _versions()
-    write_abstraction(args.out, document)
+    settings = AbstractSettings(
+        partition=args.partition, invariant=args.invariant, norm=args.norm,
+        starts=args.starts, seed=args.seed, min_samples=args.min_samples, refine=args.refine,
+        refine_fraction=args.refine_fraction, rtol=args.rtol, atol=args.atol,
+        max_boxes=args.max_boxes,
+    )
+    document = abstract(args.samples, args.out, settings, system=args.system, jobs=args.jobs,
+                        scheduler=args.scheduler)
     _summary(document, args.out)
     return 0
-
-
-class _Bar:
-    def __init__(self, total: int) -> None:
-        from tqdm import tqdm
-
-        self._bar = tqdm(total=total, desc="cells", unit="cell", file=sys.stderr,
-                         disable=None, leave=False)
-
-    def update_to(self, done: int, total: int) -> None:
-        self._bar.total = total
-        self._bar.n = done
-        self._bar.refresh()
-
-    def write(self, text: str) -> None:
-        self._bar.write(text, file=sys.stderr)
-
-    def close(self) -> None:
-        self._bar.close()
-
-
-def _progress_bar(total: int) -> _Bar:
-    return _Bar(total)
-
-
-def _versions() -> dict[str, str]:
-    import numpy
-    import pyomo.version
-
-    from explorer import __version__
-
-    out = {"explorer": __version__, "numpy": numpy.__version__,
-           "pyomo": pyomo.version.version}
-    try:
-        import cyipopt
-
-        out["ipopt"] = ".".join(str(p) for p in cyipopt.IPOPT_VERSION)
-    except ImportError:
-        pass
-    return out
 
 
 def _summary(document: dict[str, Any], out: Path) -> None:

@@ -80,6 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from explorer.data import DataConfig, generate
     from explorer.executor import default_jobs
+    from explorer.pipeline.steps import dataset_line
     from explorer.systems import get_system
 
     system = get_system(args.system)
@@ -101,11 +102,5 @@ def main(args: argparse.Namespace) -> int:
     dataset = generate(
         config, args.out, jobs=jobs, scheduler=args.scheduler, progress=not args.quiet
     )
-    counts = dataset.manifest["counts"]
-    done = (
-        "already complete"
-        if not dataset.rendered_cells
-        else (f"rendered {len(dataset.rendered_cells)} cells, reused {len(dataset.skipped_cells)}")
-    )
-    print(f"{dataset.folder}: {counts['samples']} samples in {counts['cells']} cells ({done})")
+    print(dataset_line(dataset))
     return 0

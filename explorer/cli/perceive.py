@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from explorer.perception._threads import passive_openmp
+    from explorer.perception import passive_openmp
 
     passive_openmp()
     from explorer.executor import default_jobs

@@ -9,8 +9,9 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("system", help="gem or agbot")
     parser.add_argument("--scale", default="small",
-                        help="tiny (tests), small (minutes; default), medium (the paper's "
-                             "partitions, fewer samples) or paper (the paper's sizes)")
+                        help="ci (notebook tests), tiny (tests), small (minutes; default), "
+                             "medium (the paper's partitions, fewer samples) or paper (the "
+                             "paper's sizes); the table: explorer/pipeline/scales.py")
     parser.add_argument("--train-per-cell", type=int, default=None, metavar="N",
                         help="training samples per cell of the finest partition "
                              "(default: the scale's)")

@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from explorer.perception._threads import passive_openmp
+    from explorer.perception import passive_openmp
 
     passive_openmp()
     from explorer.perception import train as T

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from explorer.perception._threads import passive_openmp as passive_openmp
 from explorer.perception.lane_geometry import GeometryConfig as GeometryConfig
 from explorer.perception.lane_geometry import GroundProjector as GroundProjector
 from explorer.perception.lane_geometry import LaneFit as LaneFit
@@ -58,5 +59,6 @@ __all__ = [
     "load_config",
     "load_pipeline",
     "marking_mask",
+    "passive_openmp",
     "perceive_dataset",
 ]

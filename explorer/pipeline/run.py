@@ -1,7 +1,8 @@
 """``explorer run``: the whole study of one system, step by step, each step cached.
 
-The steps are the package's own commands, run in order with their outputs in folders named
-by content hash (``explorer.pipeline.cache``):
+The steps (``CachedSteps``) call the typed step functions (``explorer.pipeline.steps`` and
+the stages' own entry points), each with its output in a folder named by content hash
+(``explorer.pipeline.cache``):
 
     data (train, and one per test set)  ->  perceive (the CNN fills z)
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
@@ -9,10 +10,11 @@ by content hash (``explorer.pipeline.cache``):
         ->  closed loop (V1 abstraction of the data partition: real CNN loop, abstract loops)
         ->  report (one self-contained HTML page)
 
+The notebooks' ``explorer.ui.study.Study`` calls the same ``CachedSteps`` with the same
+scale table (``explorer.pipeline.scales``), so both give the same step hashes.
+
 A re-run with nothing changed is all cache hits; a killed run resumes inside the folder of
-the step it was in. ``scale`` picks the sizes: ``small`` for minutes on a laptop, ``paper``
-for the paper's settings (all partitions, >= 300 train and 300 test samples per finest cell,
-all environments).
+the step it was in.
 """
 
 from __future__ import annotations
@@ -21,116 +23,24 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from explorer.errors import ExplorerError
+from explorer.pipeline import steps
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
+from explorer.pipeline.scales import Scale, TestSet, get_scale
 
-
-@dataclass(frozen=True)
-class TestSet:
-    name: str  # the precision's name in abstraction.json
-    env: tuple[str, ...] = ()  # --env filters of the data generator ("road=2lane")
-    title: str = ""
-
-
-@dataclass(frozen=True)
-class Scale:
-    """Sizes of one run. Data are drawn on ``data_partition`` (the finest grid), so every
-    coarser partition's cells hold at least as many samples."""
-
-    data_partition: str
-    partitions: tuple[str, ...]
-    invariants: tuple[str, ...]
-    train_per_cell: int
-    test_per_cell: int
-    test_sets: tuple[TestSet, ...]
-    starts: int = 3
-    cbmc_cells: int | None = 0  # cells checked per V1 abstraction (None: all)
-    cbmc_timeout: float = 120.0
-    image_size: str | None = None  # the data generator's --image-size (None: the camera's)
-    seed: int = 0
-    notes: str = ""
-    # closed-loop step (``explorer loop``) on the V1 abstraction of ``data_partition``
-    loop_seconds: float = 3.0  # horizon of each trajectory
-    loop_starts: int = 20  # initial states per cell, abstract modes
-    loop_real_cells: int | None = 12  # cells the real (render + CNN) loop starts from
-    loop_env: tuple[str, ...] | None = None  # real-loop --env filters; (): all; None: the first
-
-
-GEM_TESTS = (
-    TestSet("all_roads", (), "test set (i): all road types and lighting"),
-    TestSet("two_lane", ("road=2lane",), "test set (ii): two-lane road only"),
-)
-AGBOT_TESTS = (TestSet("all_fields", (), "all five fields"),)
-
-SCALES: dict[str, dict[str, Scale]] = {
-    "gem": {
-        "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=0,
-                      notes="for tests: a few minutes on 2 cores",
-                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
-        "small": Scale("8x10", ("8x5", "8x10"), ("V1", "V2", "V3"), 12, 10, GEM_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
-        "medium": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 25, 25,
-                        GEM_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
-                        notes="the paper's partitions with a twelfth of its samples",
-                        loop_real_cells=16, loop_env=()),
-        "paper": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 300, 300,
-                       GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
-                       notes="the paper's partitions and sample counts",
-                       loop_real_cells=16, loop_env=()),
-    },
-    "agbot": {
-        "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=0,
-                      notes="for tests: a few minutes on 2 cores",
-                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
-        "small": Scale("10x10", ("5x5", "10x10"), ("V1", "V2", "V3"), 12, 10, AGBOT_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
-        "medium": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 15, 15,
-                        AGBOT_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
-                        notes="the paper's partitions with a twentieth of its samples",
-                        loop_real_cells=16, loop_env=()),
-        "paper": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 300, 300,
-                       AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
-                       notes="the paper's partitions and sample counts",
-                       loop_real_cells=16, loop_env=()),
-    },
-}
-
-
-def get_scale(system: str, scale: str) -> Scale:
-    if system not in SCALES:
-        raise ExplorerError(f"unknown system {system!r}; known systems: {', '.join(SCALES)}")
-    try:
-        return SCALES[system][scale]
-    except KeyError:
-        raise ExplorerError(
-            f"unknown scale {scale!r}; choose one of {', '.join(SCALES[system])}"
-        ) from None
-
-
-def command(argv: list[str], accept: tuple[int, ...] = (0,)) -> None:
-    """Run one ``explorer`` sub-command in this process; its errors propagate.
-
-    ``accept``: exit statuses that are results, not failures (``explorer verify`` exits 1
-    when a cell FAILED or timed out, which the report shows).
-    """
-    from explorer.cli import build_parser
-
-    args = build_parser().parse_args(argv)
-    status = int(__import__(args._module, fromlist=["main"]).main(args) or 0)
-    if status not in accept:
-        raise ExplorerError(f"`explorer {' '.join(argv)}` exited with status {status}")
+LOOP_MODES = "real,random,adversarial,perfect"
 
 
 @dataclass
 class RunLog:
-    """What each step did (shown at the end and written to ``run.json``)."""
+    """What each step did (shown as it goes and written to ``run.json``)."""
 
     steps: list[dict[str, Any]] = field(default_factory=list)
+    quiet: bool = False
 
     def add(self, result: StepResult, label: str) -> StepResult:
         # what building the step took, also when this call found it cached
@@ -138,9 +48,183 @@ class RunLog:
         self.steps.append({"step": label, "folder": str(result.folder),
                            "cached": result.cached, "seconds": round(result.seconds, 2),
                            "built_seconds": round(float(built), 2)})
-        state = "cached" if result.cached else f"{result.seconds:7.1f} s"
-        print(f"[run] {label:<40} {state}  {result.folder.name}", file=sys.stderr, flush=True)
+        if not self.quiet:
+            state = "cached" if result.cached else f"{result.seconds:7.1f} s"
+            print(f"[run] {label:<40} {state}  {result.folder.name}", file=sys.stderr,
+                  flush=True)
         return result
+
+
+@dataclass
+class CachedSteps:
+    """The study's steps for one system and scale, cached under ``root``.
+
+    Args:
+        system: the case study.
+        settings: its scale's entry (``explorer.pipeline.scales.get_scale``).
+        root: the steps folder (``<runs>/<system>-<scale>/steps``).
+        jobs, scheduler: how per-cell work runs (local processes or a Dask scheduler);
+            never part of a step's hash (results are the same either way).
+        progress: progress bars of the long steps.
+    """
+
+    system: str
+    settings: Scale
+    root: Path
+    jobs: int = 2
+    scheduler: str | None = None
+    progress: bool = False
+    log: RunLog = field(default_factory=RunLog)
+
+    def __post_init__(self) -> None:
+        if self.jobs < 1:
+            raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
+        self.root = Path(self.root)
+
+    # ------------------------------------------------------------------ data
+    def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
+             images: bool = False) -> StepResult:
+        """Render and label one set (``explorer.data.generate``)."""
+        from explorer.data import DataConfig, generate
+
+        s = self.settings
+        config = {"system": self.system, "partition": s.data_partition, "split": split,
+                  "per_cell": per_cell, "seed": s.seed, "env": list(env),
+                  "image_size": s.image_size, "images": images}
+        data_config = DataConfig(
+            system=self.system, partition=s.data_partition, per_cell=per_cell, split=split,
+            seed=s.seed, env=",".join(env) if env else None,
+            image_size=_image_size(s.image_size), images=images,
+        )
+
+        def build(folder: Path) -> None:
+            dataset = generate(data_config, folder / "data", jobs=self.jobs,
+                               scheduler=self.scheduler, progress=self.progress)
+            print(steps.dataset_line(dataset), flush=True)
+
+        label = f"data {split}" + (f" ({', '.join(env)})" if env else "")
+        return self.log.add(run_step(self.root, "data", config, [], build), label)
+
+    def train_data(self, *, images: bool = False) -> StepResult:
+        return self.data("train", self.settings.train_per_cell, images=images)
+
+    def test_data(self, test: TestSet) -> StepResult:
+        return self.data("test", self.settings.test_per_cell, test.env)
+
+    # ------------------------------------------------------------------ perception
+    def train(self, data: StepResult) -> StepResult:
+        """Train the CNN on ``data`` (instead of the shipped weights)."""
+        from explorer.perception import passive_openmp
+
+        def build(folder: Path) -> None:
+            passive_openmp()  # before torch is imported
+            from explorer.perception.train import load_config, train
+
+            train(load_config(self.system), folder / "weights", data_dir=data.path("data"),
+                  progress=self.progress)
+
+        return self.log.add(run_step(self.root, "train", {"system": self.system}, [data],
+                                     build), "train")
+
+    def perceive(self, data: StepResult, label: str,
+                 weights: StepResult | None = None) -> StepResult:
+        """The CNN over one set: ``weights`` a ``train`` step's, None the shipped weights."""
+        from explorer.perception import passive_openmp
+
+        config = {"system": self.system, "weights": weights.key if weights else "shipped"}
+
+        def build(folder: Path) -> None:
+            passive_openmp()
+            from explorer.perception import perceive_dataset
+
+            perceive_dataset(self.system, data.path("data"), folder / "samples",
+                             weights=weights.path("weights") if weights else None,
+                             jobs=self.jobs, scheduler=self.scheduler,
+                             progress=self.progress)
+
+        upstream = [data] + ([weights] if weights else [])
+        return self.log.add(run_step(self.root, "perceive", config, upstream, build),
+                            f"perceive {label}")
+
+    # ------------------------------------------------------------------ abstraction
+    def abstract_settings(self, partition: str, invariant: str) -> steps.AbstractSettings:
+        s = self.settings
+        return steps.AbstractSettings(partition=partition, invariant=invariant,
+                                      starts=s.starts, seed=s.seed, max_boxes=s.max_boxes)
+
+    def abstract(self, samples: StepResult, settings: steps.AbstractSettings) -> StepResult:
+        """One abstraction of the training samples (``steps.abstract``)."""
+        settings = settings.resolved(self.system)
+
+        def build(folder: Path) -> None:
+            steps.abstract(samples.path("samples"), folder / "abstraction.json", settings,
+                           system=self.system, jobs=self.jobs, scheduler=self.scheduler,
+                           progress=self.progress)
+
+        return self.log.add(
+            run_step(self.root, "abstract", settings.cache_config(), [samples], build),
+            f"abstract {settings.partition} {settings.invariant}",
+        )
+
+    def evaluate(self, abstract: StepResult, invariant: str,
+                 test_samples: dict[str, StepResult]) -> StepResult:
+        """Precision for every test set (heatmaps), then CBMC on the scale's cells (of V1
+        abstractions only)."""
+        s = self.settings
+        cbmc_cells = s.cbmc_cells if invariant == "V1" else 0
+        config = {"tests": sorted(test_samples), "cbmc_cells": cbmc_cells,
+                  "cbmc_timeout": s.cbmc_timeout}
+
+        def build(folder: Path) -> None:
+            document = folder / "abstraction.json"
+            shutil.copyfile(abstract.path("abstraction.json"), document)
+            for name, samples in test_samples.items():
+                steps.precision(document, samples.path("samples"), name,
+                                folder / f"heatmap_{name}.png", split="test")
+            if cbmc_cells != 0:
+                steps.verify_largest(document, cbmc_cells, timeout=s.cbmc_timeout,
+                                     jobs=self.jobs, scheduler=self.scheduler)
+
+        upstream = [abstract, *test_samples.values()]
+        return self.log.add(run_step(self.root, "evaluate", config, upstream, build),
+                            f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
+
+    # ------------------------------------------------------------------ closed loop, report
+    def closed_loop(self, evaluated: StepResult) -> StepResult:
+        """``explorer loop``: the real loop (render + CNN) and the abstract loops (random and
+        adversarial percepts in the balls, perfect perception) from one abstraction's cells."""
+        from explorer.closedloop.runner import LoopConfig, run_loops
+        from explorer.scene import load_spec
+        from explorer.systems import get_system
+
+        s = self.settings
+        n_steps = max(1, round(s.loop_seconds / get_system(self.system).constants["dT"]))
+        env = (list(s.loop_env) if s.loop_env is not None
+               else [load_spec(self.system).space.labels()[0]])
+        config = {"modes": LOOP_MODES, "steps": n_steps, "samples": s.loop_starts,
+                  "real_cells": s.loop_real_cells, "env": env, "seed": s.seed}
+        loop = LoopConfig(modes=LOOP_MODES, samples=s.loop_starts, real_cells=s.loop_real_cells,
+                          steps=n_steps, env=tuple(env), seed=s.seed)
+
+        def build(folder: Path) -> None:
+            run_loops(evaluated.path("abstraction.json"), loop, folder / "loop", jobs=self.jobs,
+                      scheduler=self.scheduler, progress=self.progress)
+
+        return self.log.add(run_step(self.root, "closed-loop", config, [evaluated], build),
+                            f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
+
+    def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
+        from explorer.pipeline.report import write_run_report
+
+        config = {"system": self.system, "scale": scale,
+                  "abstractions": [a["abstraction"] for a in abstractions],
+                  "closed_loops": [a["closed_loop"] for a in abstractions
+                                   if "closed_loop" in a]}
+
+        def build(folder: Path) -> None:
+            write_run_report(self.system, scale, abstractions, folder / "report.html")
+
+        return self.log.add(run_step(self.root, "report", config, [], build), "report")
 
 
 def run_pipeline(
@@ -154,9 +238,7 @@ def run_pipeline(
     overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``)."""
-    settings = get_scale(system, scale)
-    if overrides:
-        settings = replace(settings, **overrides)
+    settings = get_scale(system, scale, overrides)
     if jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     if scheduler is not None:
@@ -164,86 +246,39 @@ def run_pipeline(
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
     root = Path(root) / f"{system}-{scale}"
-    steps_root = root / "steps"
-    log = RunLog()
+    run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler)
     start = time.perf_counter()
-    parallel = ["--jobs", str(jobs)] + (["--scheduler", scheduler] if scheduler else [])
 
-    def data_step(split: str, per_cell: int, env: tuple[str, ...]) -> StepResult:
-        config = {"system": system, "partition": settings.data_partition, "split": split,
-                  "per_cell": per_cell, "seed": settings.seed, "env": list(env),
-                  "image_size": settings.image_size, "images": split == "train" and train}
-        argv = ["data", system, "--partition", settings.data_partition, "--per-cell",
-                str(per_cell), "--split", split, "--seed", str(settings.seed), "--quiet"]
-        argv += [a for e in env for a in ("--env", e)]
-        argv += ["--image-size", settings.image_size] if settings.image_size else []
-        argv += ["--images"] if config["images"] else ["--no-images"]
-
-        def build(folder: Path) -> None:
-            command(argv + ["--out", str(folder / "data")] + parallel)
-
-        label = f"data {split}" + (f" ({', '.join(env)})" if env else "")
-        return log.add(run_step(steps_root, "data", config, [], build), label)
-
-    def perceive_step(data: StepResult, label: str) -> StepResult:
-        weights = _weights_step(system, data if train else None, log, steps_root)
-        config = {"system": system, "weights": weights.key if weights else "shipped"}
-
-        def build(folder: Path) -> None:
-            argv = ["perceive", system, "--data", str(data.path("data")),
-                    "--out", str(folder / "samples"), "--quiet"] + parallel
-            if weights:
-                argv += ["--weights", str(weights.path("weights"))]
-            command(argv)
-
-        upstream = [data] + ([weights] if weights else [])
-        return log.add(run_step(steps_root, "perceive", config, upstream, build),
-                       f"perceive {label}")
-
-    train_data = data_step("train", settings.train_per_cell, ())
-    train_samples = perceive_step(train_data, "train")
-    test_samples = {
-        test.name: perceive_step(data_step("test", settings.test_per_cell, test.env),
-                                 f"test {test.name}")
-        for test in settings.test_sets
-    }
+    train_data = run.train_data(images=train)
+    weights = run.train(train_data) if train else None
+    train_samples = run.perceive(train_data, "train", weights)
+    test_samples = {test.name: run.perceive(run.test_data(test), f"test {test.name}", weights)
+                    for test in settings.test_sets}
 
     abstractions: list[dict[str, Any]] = []
     for partition in settings.partitions:
         for invariant in settings.invariants:
-            config = {"partition": partition, "invariant": invariant, "norm": "l2",
-                      "starts": settings.starts, "seed": settings.seed}
-
-            def build_abstraction(folder: Path, partition=partition, invariant=invariant):
-                command(["abstract", "--samples", str(train_samples.path("samples")),
-                         "--partition", partition, "--invariant", invariant,
-                         "--starts", str(settings.starts), "--seed", str(settings.seed),
-                         "--out", str(folder / "abstraction.json")] + parallel)
-
-            abstract = log.add(
-                run_step(steps_root, "abstract", config, [train_samples], build_abstraction),
-                f"abstract {partition} {invariant}",
-            )
-            evaluated = _evaluate_step(abstract, test_samples, settings, invariant, parallel,
-                                       log, steps_root)
+            abstract = run.abstract(train_samples, run.abstract_settings(partition, invariant))
+            evaluated = run.evaluate(abstract, invariant, test_samples)
             entry = {"partition": partition, "invariant": invariant,
                      "abstraction": str(evaluated.path("abstraction.json")),
                      "heatmaps": sorted(str(p) for p in evaluated.folder.glob("heatmap_*.png"))}
             # closed loop for one abstraction: the data partition's, first invariant (V1)
             if partition == settings.data_partition and invariant == settings.invariants[0]:
-                loop = _closed_loop_step(system, evaluated, settings, parallel, log, steps_root)
-                entry["closed_loop"] = str(loop.path("loop"))
+                entry["closed_loop"] = str(run.closed_loop(evaluated).path("loop"))
             abstractions.append(entry)
 
-    report = _report_step(system, scale, abstractions, log, steps_root, root)
+    report = run.report(scale, abstractions)
+    final = root / "report.html"
+    shutil.copyfile(report.path("report.html"), final)
     summary = {
         "system": system,
         "scale": scale,
         "settings": asdict(settings),
         "wall_seconds": round(time.perf_counter() - start, 2),
-        "steps": log.steps,
+        "steps": run.log.steps,
         "abstractions": abstractions,
-        "report": str(report),
+        "report": str(final),
     }
     root.mkdir(parents=True, exist_ok=True)
     tmp = root / "run.json.tmp"
@@ -252,102 +287,9 @@ def run_pipeline(
     return summary
 
 
-def _weights_step(system: str, data: StepResult | None, log: RunLog,
-                  steps_root: Path) -> StepResult | None:
-    """``--train``: train the CNN on the run's training data instead of the shipped weights."""
-    if data is None:
+def _image_size(text: str | None) -> tuple[int, int] | None:
+    """A scale's image size "WxH" as (width, height)."""
+    if text is None:
         return None
-
-    def build(folder: Path) -> None:
-        command(["train", system, "--data", str(data.path("data")),
-                 "--out", str(folder / "weights")])
-
-    return log.add(run_step(steps_root, "train", {"system": system}, [data], build), "train")
-
-
-def _evaluate_step(abstract: StepResult, test_samples: dict[str, StepResult], settings: Scale,
-                   invariant: str, parallel: list[str], log: RunLog,
-                   steps_root: Path) -> StepResult:
-    """Precision for every test set (heatmaps), then CBMC on the chosen cells."""
-    cbmc_cells = settings.cbmc_cells if invariant == "V1" else 0
-    config = {"tests": sorted(test_samples), "cbmc_cells": cbmc_cells,
-              "cbmc_timeout": settings.cbmc_timeout}
-
-    def build(folder: Path) -> None:
-        document = folder / "abstraction.json"
-        shutil.copyfile(abstract.path("abstraction.json"), document)
-        for name, samples in test_samples.items():
-            command(["precision", str(document), "--samples", str(samples.path("samples")),
-                     "--split", "test", "--name", name,
-                     "--out", str(folder / f"heatmap_{name}.png")])
-        if cbmc_cells != 0:
-            _verify(document, cbmc_cells, settings.cbmc_timeout, parallel)
-
-    upstream = [abstract, *test_samples.values()]
-    return log.add(run_step(steps_root, "evaluate", config, upstream, build),
-                   f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
-
-
-def _closed_loop_step(system: str, evaluated: StepResult, settings: Scale,
-                      parallel: list[str], log: RunLog, steps_root: Path) -> StepResult:
-    """``explorer loop``: the real loop (render + CNN) and the abstract loops (random and
-    adversarial percepts in the balls, perfect perception) from the cells of one abstraction."""
-    from explorer.scene import load_spec
-    from explorer.systems import get_system
-
-    steps = max(1, round(settings.loop_seconds / get_system(system).constants["dT"]))
-    env = (list(settings.loop_env) if settings.loop_env is not None
-           else [load_spec(system).space.labels()[0]])
-    config = {"modes": "real,random,adversarial,perfect", "steps": steps,
-              "samples": settings.loop_starts, "real_cells": settings.loop_real_cells,
-              "env": env, "seed": settings.seed}
-
-    def build(folder: Path) -> None:
-        argv = ["loop", str(evaluated.path("abstraction.json")), "--out", str(folder / "loop"),
-                "--modes", config["modes"], "--steps", str(steps),
-                "--samples", str(settings.loop_starts), "--seed", str(settings.seed), "--quiet"]
-        if settings.loop_real_cells is not None:
-            argv += ["--real-cells", str(settings.loop_real_cells)]
-        argv += [a for e in env for a in ("--env", e)]
-        command(argv + parallel)
-
-    return log.add(run_step(steps_root, "closed-loop", config, [evaluated], build),
-                   f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
-
-
-def _verify(document: Path, cells: int | None, timeout: float, parallel: list[str]) -> None:
-    """CBMC on all cells (None) or on the ``cells`` cells with the largest certified radius
-    (``parallel``: ``--jobs N`` and, given one, ``--scheduler ADDRESS``)."""
-    argv = ["verify", str(document), "--timeout", str(timeout), *parallel]
-    if cells is not None:
-        data = json.loads(document.read_text())
-        ranked = sorted(
-            (c for c in data["cells"] if isinstance(c.get("radius"), (int, float))
-             and c["radius"] > 0),
-            key=lambda c: -c["radius"],
-        )
-        chosen = [",".join(str(k) for k in c["index"]) for c in ranked[:cells]]
-        if not chosen:
-            return
-        argv += ["--cells", *chosen]
-    command(argv, accept=(0, 1))
-
-
-def _report_step(system: str, scale: str, abstractions: list[dict[str, Any]], log: RunLog,
-                 steps_root: Path, root: Path) -> Path:
-    from explorer.pipeline.report import write_run_report
-
-    config = {"system": system, "scale": scale,
-              "abstractions": [a["abstraction"] for a in abstractions],
-              "closed_loops": [a["closed_loop"] for a in abstractions if "closed_loop" in a]}
-
-    def build(folder: Path) -> None:
-        write_run_report(system, scale, abstractions, folder / "report.html")
-
-    result = log.add(run_step(steps_root, "report", config, [], build), "report")
-    final = root / "report.html"
-    shutil.copyfile(result.path("report.html"), final)
-    return final
-
-
-ProgressFn = Callable[[str], None]
+    width, _, height = text.lower().partition("x")
+    return int(width), int(height)

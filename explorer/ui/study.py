@@ -1,150 +1,44 @@
-"""A case study end to end for the notebooks: scenes, data, CNN, abstraction, precision.
+"""A case study end to end for the notebooks: a thin facade over ``explorer.pipeline``.
 
-The notebooks stay thin: they pick a scale and call these steps, each of which calls the
-project's stages (``explorer.data``, ``explorer.perception``, ``explorer.abstraction``,
-``explorer.verify``) and keeps its output under one folder, so a second run of a notebook
-reuses what the first made.
+The notebooks pick a scale and call these methods; each calls the cached steps of
+``explorer run`` (``explorer.pipeline.run.CachedSteps``) with the same scale table
+(``explorer.pipeline.scales``), so a notebook and ``explorer run SYSTEM --scale S --root R``
+share their steps (the same hashes, the same folders under ``R/SYSTEM-S/steps``), and a
+second run of a notebook reuses what the first made.
 
     >>> study = Study("gem", scale=notebook_scale())      # EXPLORER_NOTEBOOK_SCALE
     >>> study.make_data()          # train + the test sets, rendered and labelled
-    >>> study.perceive()           # the CNN over every set (or a stand-in, said so)
-    >>> doc = study.abstraction("8x10", "V1")          # regression, radius, certificate,
-    >>> explorer = study.explorer("8x10", "V1")        #   precision per test set
+    >>> study.perceive()           # the CNN over every set
+    >>> doc = study.abstraction("8x10", "V1")    # regression, Ipopt radius, certificate,
+    >>> explorer = study.explorer("8x10", "V1")  #   precision per test set, CBMC (V1)
 
-Scales (``SCALES``): ``ci`` (seconds; coarse partitions, a few samples per cell, for the
-notebook tests), ``small`` (the default: the paper's partitions with fewer samples; minutes)
-and ``paper`` (the paper's partitions and at least 300 training images per cell).
-
-Where a stage is not available on this machine the step says so and uses a stand-in:
-without CNN weights the percepts come from ``explorer.ui.synthetic.synthetic_perception``
-(``perception_kind == "stand-in"``); without Ipopt the radius estimate is left out
-(``use_ipopt=False``); without CBMC the CBMC column stays "not run".
+Nothing falls back silently: a CNN that does not load, a missing Ipopt or a missing CBMC is
+an ``ExplorerError`` naming the fix (``explorer doctor`` checks all three).
 """
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from explorer.errors import ExplorerError
+from explorer.pipeline.cache import StepResult
+from explorer.pipeline.run import CachedSteps, RunLog
+from explorer.pipeline.scales import SCALE_NAMES, Scale, get_scale
 
 SCALE_VARIABLE = "EXPLORER_NOTEBOOK_SCALE"
-
-
-@dataclass(frozen=True)
-class StudyConfig:
-    """What one study computes (everything that decides its outputs)."""
-
-    system: str
-    scale: str
-    partitions: tuple[str, ...]  # abstractions are computed for each
-    data_partition: str  # samples are drawn per cell of this (the finest) grid
-    invariants: tuple[str, ...]
-    per_cell_train: int
-    per_cell_test: int
-    test_sets: Mapping[str, str | None]  # name -> environment filter (None: all)
-    norm: str = "l2"
-    starts: int = 2
-    seed: int = 0
-    max_boxes: int = 400_000
-    jobs: int = 1
-
-    def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["test_sets"] = dict(self.test_sets)
-        return out
-
-
-SCALES: dict[str, dict[str, StudyConfig]] = {
-    "gem": {
-        "ci": StudyConfig(
-            "gem",
-            "ci",
-            ("2x2", "4x2"),
-            "4x2",
-            ("V1",),
-            12,
-            5,
-            {"all_roads": None, "two_lane": "road=2lane"},
-            starts=1,
-            max_boxes=20_000,
-        ),
-        "small": StudyConfig(
-            "gem",
-            "small",
-            ("8x5", "8x10", "8x20"),
-            "8x20",
-            ("V1", "V2", "V3"),
-            12,
-            6,
-            {"all_roads": None, "two_lane": "road=2lane"},
-            jobs=2,
-        ),
-        "paper": StudyConfig(
-            "gem",
-            "paper",
-            ("8x5", "8x10", "8x20"),
-            "8x20",
-            ("V1", "V2", "V3"),
-            300,
-            100,
-            {"all_roads": None, "two_lane": "road=2lane"},
-            starts=4,
-            jobs=2,
-        ),
-    },
-    "agbot": {
-        "ci": StudyConfig(
-            "agbot",
-            "ci",
-            ("2x2", "3x3"),
-            "3x3",
-            ("V1",),
-            12,
-            5,
-            {"all_fields": None},
-            starts=1,
-            max_boxes=20_000,
-        ),
-        "small": StudyConfig(
-            "agbot",
-            "small",
-            ("5x5", "10x10", "20x20"),
-            "20x20",
-            ("V1",),
-            12,
-            6,
-            {"all_fields": None},
-            jobs=2,
-        ),
-        "paper": StudyConfig(
-            "agbot",
-            "paper",
-            ("5x5", "10x10", "20x20"),
-            "20x20",
-            ("V1",),
-            300,
-            100,
-            {"all_fields": None},
-            starts=4,
-            jobs=2,
-        ),
-    },
-}
 
 
 def notebook_scale(default: str = "small") -> str:
     """The scale a notebook runs at: ``$EXPLORER_NOTEBOOK_SCALE`` or ``default``."""
     scale = os.environ.get(SCALE_VARIABLE, default).strip().lower() or default
-    if scale not in ("ci", "small", "paper"):
-        raise ExplorerError(f"{SCALE_VARIABLE}={scale!r}: choose ci, small or paper")
+    if scale not in SCALE_NAMES:
+        raise ExplorerError(f"{SCALE_VARIABLE}={scale!r}: choose one of {', '.join(SCALE_NAMES)}")
     return scale
 
 
@@ -156,345 +50,149 @@ def default_root() -> Path:
     return Path(__file__).resolve().parents[2] / "out" / "studies"
 
 
-def _available(module: str) -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:
-        return False
-
-
-def ipopt_available() -> bool:
-    """Whether Ipopt works through Pyomo here (PyNumero's ASL library present)."""
-    try:
-        from pyomo.contrib.pynumero.asl import AmplInterface
-
-        if not AmplInterface.available():
-            return False
-        from explorer.abstraction.radius import require_ipopt
-
-        require_ipopt()
-        return True
-    except Exception:  # noqa: BLE001 - any failure means "not here"
-        return False
-
-
 @dataclass
 class Study:
-    """One system's study at one scale, its files under ``folder``.
+    """One system's study at one scale, its steps under ``folder / "steps"``.
 
     Args:
         system: ``"gem"`` or ``"agbot"``.
-        scale: ``"ci"``, ``"small"`` or ``"paper"`` (default ``notebook_scale()``).
-        root: parent folder of the study folders (default ``default_root()``).
-        config: overrides the scale's configuration.
+        scale: a scale of ``explorer.pipeline.scales`` (default ``notebook_scale()``).
+        root: parent folder of the study folders (default ``default_root()``); the layout
+            is ``explorer run --root``'s.
+        overrides: scale fields to replace (``train_per_cell=40``...), as ``explorer run``'s
+            ``--train-per-cell`` and ``--cbmc-cells`` do.
+        jobs: local worker processes (never part of a step's hash).
         progress: show progress bars.
     """
 
     system: str
     scale: str | None = None
     root: Path | None = None
-    config: StudyConfig | None = None
+    overrides: Mapping[str, Any] | None = None
+    jobs: int = 2
     progress: bool = True
-    perception_kind: str | None = field(default=None, init=False)
-    notes: list[str] = field(default_factory=list, init=False)
+    config: Scale = field(init=False)
+    _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.scale = self.scale or notebook_scale()
-        if self.config is None:
-            try:
-                self.config = SCALES[self.system][self.scale]
-            except KeyError:
-                raise ExplorerError(f"no {self.scale!r} study for {self.system!r}") from None
+        self.config = get_scale(self.system, self.scale, dict(self.overrides or {}))
         self.root = Path(self.root) if self.root else default_root()
-        self.folder = self.root / f"{self.system}-{self.config.scale}"
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self._use_ipopt: bool | None = None
+        self.folder = self.root / f"{self.system}-{self.scale}"
+        self.steps = CachedSteps(self.system, self.config, self.folder / "steps",
+                                 jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True))
 
-    # ------------------------------------------------------------------ paths
+    # ------------------------------------------------------------------ what it holds
+    @property
+    def test_names(self) -> list[str]:
+        return [t.name for t in self.config.test_sets]
+
     @property
     def sets(self) -> list[str]:
-        return ["train", *self.config.test_sets]
-
-    def data_dir(self, name: str) -> Path:
-        return self.folder / "data" / name
-
-    def samples_dir(self, name: str) -> Path:
-        return self.folder / "samples" / name
-
-    def abstraction_path(self, partition: str, invariant: str) -> Path:
-        return self.folder / "abstractions" / f"{partition}_{invariant}_{self.config.norm}.json"
+        return ["train", *self.test_names]
 
     def describe(self) -> str:
         c = self.config
-        tests = ", ".join(f"{n} ({e or 'all environments'})" for n, e in c.test_sets.items())
+        tests = ", ".join(f"{t.name} ({', '.join(t.env) or 'all environments'})"
+                          for t in c.test_sets)
         return (
-            f"{self.system} at scale {c.scale}: partitions {', '.join(c.partitions)}; "
-            f"samples drawn per cell of {c.data_partition} ({c.per_cell_train} train, "
-            f"{c.per_cell_test} per test set); test sets {tests}; "
-            f"invariants {', '.join(c.invariants)}; folder {self.folder}"
+            f"{self.system} at scale {self.scale}: partitions {', '.join(c.partitions)}; "
+            f"samples drawn per cell of {c.data_partition} ({c.train_per_cell} train, "
+            f"{c.test_per_cell} per test set); test sets {tests}; "
+            f"invariants {', '.join(c.invariants)}; CBMC on {_cbmc_cells(c.cbmc_cells)} of "
+            f"each V1 abstraction; folder {self.folder}"
         )
 
-    # ------------------------------------------------------------------ scenes
-    def scene_images(self, state: Sequence[float] | None = None) -> dict[str, np.ndarray]:
-        """One camera image per environment value (the scene's worlds)."""
-        from explorer.scene import load_scene
+    # ------------------------------------------------------------------ steps (cached)
+    def _step(self, label: str, make) -> StepResult:
+        if label not in self._results:
+            self._results[label] = make()
+        return self._results[label]
 
-        scene = load_scene(self.system)
-        state = state if state is not None else (5.0, 0.3, 0.05)
-        return {env: scene.render(state, env, 0) for env in scene.space.labels()}
+    def _data(self, name: str) -> StepResult:
+        if name == "train":
+            return self._step("data train", self.steps.train_data)
+        test = self.config.test_set(name)
+        return self._step(f"data {name}", lambda: self.steps.test_data(test))
 
-    # ------------------------------------------------------------------ data
-    def make_data(self, jobs: int | None = None) -> dict[str, Path]:
+    def _samples(self, name: str) -> StepResult:
+        label = "train" if name == "train" else f"test {name}"
+        return self._step(f"perceive {name}",
+                          lambda: self.steps.perceive(self._data(name), label))
+
+    def _evaluated(self, partition: str, invariant: str) -> StepResult:
+        def make() -> StepResult:
+            settings = self.steps.abstract_settings(partition, invariant)
+            abstract = self.steps.abstract(self._samples("train"), settings)
+            tests = {name: self._samples(name) for name in self.test_names}
+            return self.steps.evaluate(abstract, invariant, tests)
+
+        return self._step(f"evaluate {partition} {invariant}", make)
+
+    def make_data(self) -> dict[str, Path]:
         """Render and label the training set and every test set (resumes, cached)."""
-        from explorer.data import DataConfig, generate
+        return {name: self._data(name).path("data") for name in self.sets}
 
-        c = self.config
-        out = {}
-        for k, name in enumerate(self.sets):
-            split = "train" if name == "train" else "test"
-            env = None if name == "train" else c.test_sets[name]
-            per_cell = c.per_cell_train if name == "train" else c.per_cell_test
-            config = DataConfig(
-                self.system,
-                c.data_partition,
-                per_cell=per_cell,
-                split=split,
-                seed=c.seed + 101 * k,
-                env=env,
-                images=False,
-                thumbnails=0,
-            )
-            folder = self.data_dir(name)
-            try:
-                dataset = generate(config, folder, jobs=jobs or c.jobs, progress=self.progress)
-            except ExplorerError as error:
-                if "another dataset configuration" not in str(error):
-                    raise
-                # The study folder is a cache: a dataset made by another configuration (or
-                # another version of the renderer) is made again.
-                self._note(
-                    f"remaking {name}: the data in {folder} came from another "
-                    "configuration or software version"
-                )
-                shutil.rmtree(folder)
-                dataset = generate(config, folder, jobs=jobs or c.jobs, progress=self.progress)
-            out[name] = dataset.folder
-        return out
+    def perceive(self) -> dict[str, Path]:
+        """The CNN (shipped weights) over every set: samples folders with z filled in."""
+        return {name: self._samples(name).path("samples") for name in self.sets}
 
-    # ------------------------------------------------------------------ perception
-    def perception_available(self) -> bool:
-        """Whether the project's CNN (with weights) loads here."""
-        if not _available("torch"):
-            return False
-        try:
-            from explorer.perception import load_pipeline
+    def samples_dir(self, name: str) -> Path:
+        return self._samples(name).path("samples")
 
-            load_pipeline(self.system)
-            return True
-        except Exception:  # noqa: BLE001 - missing weights, torch problems
-            return False
-
-    def perceive(self, *, force_stand_in: bool = False) -> dict[str, Path]:
-        """Percepts for every set: the CNN (``explorer perceive``), else the stand-in."""
-        from explorer.samples import read_samples, write_samples
-
-        use_cnn = not force_stand_in and self.perception_available()
-        self.perception_kind = "cnn" if use_cnn else "stand-in"
-        if not use_cnn:
-            self._note(
-                "no CNN weights load here: percepts come from the synthetic stand-in "
-                "(explorer.ui.synthetic.synthetic_perception), not from a CNN"
-            )
-        from explorer.samples import read_manifest
-
-        out = {}
-        for name in self.sets:
-            target = self.samples_dir(name)
-            marker = target / "perception.json"
-            data = self.data_dir(name)
-            if not (data / "manifest.json").is_file():
-                raise ExplorerError(f"no data for {name}: run make_data() first")
-            stamp = {"kind": self.perception_kind, "data": read_manifest(data).get("content_hash")}
-            if (
-                marker.is_file()
-                and json.loads(marker.read_text()) == stamp
-                and (target / "manifest.json").is_file()
-            ):
-                out[name] = target
-                continue
-            if use_cnn:
-                from explorer.perception import perceive_dataset
-
-                perceive_dataset(self.system, data, target, progress=self.progress)
-            else:
-                from explorer.ui.synthetic import synthetic_perception
-
-                samples, manifest = read_samples(data)
-                rng = np.random.default_rng(self.config.seed + len(name))
-                z = synthetic_perception(self.system, samples.states(), samples.env, rng)
-                write_samples(
-                    target,
-                    samples.with_percepts(z[:, 0], z[:, 1]),
-                    {**manifest, "perception": "stand-in"},
-                )
-            marker.write_text(json.dumps(stamp))
-            out[name] = target
-        return out
-
-    # ------------------------------------------------------------------ abstraction
-    def use_ipopt(self) -> bool:
-        if self._use_ipopt is None:
-            self._use_ipopt = ipopt_available()
-            if not self._use_ipopt:
-                self._note(
-                    "Ipopt is not available here: radius estimates are left out "
-                    "(the certified radius still comes from the interval certificate)"
-                )
-        return self._use_ipopt
+    def abstraction_path(self, partition: str, invariant: str | None = None) -> Path:
+        """``abstraction.json`` of one partition and invariant, with precision per test set
+        and (V1) CBMC results; computed on first use."""
+        return self._evaluated(partition, self._invariant(invariant)).path("abstraction.json")
 
     def abstraction(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
-        """``abstraction.json`` of one partition and invariant, with precision per test set.
+        from explorer.abstraction.io import read_abstraction
 
-        Computed once (``explorer.abstraction.compute_abstraction``), then read back.
-        """
-        from explorer.abstraction import add_precision, cell_precision, compute_abstraction
-        from explorer.abstraction.training import training_pairs
-        from explorer.abstraction.io import write_abstraction
-        from explorer.partition import uniform_grid
-        from explorer.samples import read_samples
-        from explorer.systems import get_system
-
-        c = self.config
-        invariant = invariant or get_system(self.system).default_invariant
-        path = self.abstraction_path(partition, invariant)
-        from explorer.samples import read_manifest
-
-        hashes = {
-            name: read_manifest(self.samples_dir(name)).get("content_hash")
-            for name in self.sets
-            if (self.samples_dir(name) / "manifest.json").is_file()
-        }
-        settings = json.loads(
-            json.dumps(
-                {  # as it reads back from the file
-                    "study": c.to_json(),
-                    "perception": self.perception_kind,
-                    "ipopt": self.use_ipopt(),
-                    "samples": hashes,
-                }
-            )
-        )
-        if path.is_file():
-            doc = json.loads(path.read_text())
-            if doc.get("study_settings") == settings:
-                return doc
-        train_dir = self.samples_dir("train")
-        if not (train_dir / "manifest.json").is_file():
-            raise ExplorerError("no perceived samples: run make_data() and perceive() first")
-        samples, manifest = read_samples(train_dir)
-        states, zstar, z, excluded = training_pairs(samples)
-        grid = uniform_grid(get_system(self.system).domain, partition)
-        doc = compute_abstraction(
-            self.system,
-            grid,
-            zstar,
-            z,
-            states,
-            invariant=invariant,
-            norm=c.norm,
-            starts=c.starts,
-            seed=c.seed,
-            max_boxes=c.max_boxes,
-            jobs=c.jobs,
-            use_ipopt=self.use_ipopt(),
-        )
-        doc["samples"] = {
-            "path": str(train_dir.resolve()),
-            "split": "train",
-            "hash": manifest.get("content_hash"),
-            "n_train": len(states),
-            "excluded": excluded,
-        }
-        for name, env in c.test_sets.items():
-            test, test_manifest = read_samples(self.samples_dir(name))
-            table = test.select(split="test")
-            per_cell = cell_precision(
-                doc, table.states(), table.ground_truth(), table.percepts(), table.flag
-            )
-            add_precision(
-                doc,
-                name,
-                per_cell,
-                {
-                    "split": "test",
-                    "env": env,
-                    "samples": {
-                        "path": str(self.samples_dir(name).resolve()),
-                        "hash": test_manifest.get("content_hash"),
-                    },
-                },
-            )
-        doc["study_settings"] = settings
-        doc["perception"] = self.perception_kind
-        write_abstraction(path, doc)
-        return doc
+        return read_abstraction(self.abstraction_path(partition, invariant))
 
     def abstractions(self, invariant: str | None = None) -> dict[str, dict[str, Any]]:
         """Every partition's abstraction for one invariant."""
         return {p: self.abstraction(p, invariant) for p in self.config.partitions}
 
-    # ------------------------------------------------------------------ CBMC
-    def verify(
-        self,
-        partition: str,
-        invariant: str | None = None,
-        cells: Sequence[Sequence[int]] | None = None,
-        *,
-        count: int = 1,
-        timeout_s: float | None = None,
-    ) -> dict[str, Any] | None:
-        """CBMC on some cells (``explorer.verify``); results go into ``abstraction.json``.
+    def _invariant(self, invariant: str | None) -> str:
+        from explorer.systems import get_system
 
-        Args:
-            cells: grid indices; default the ``count`` cells with the largest finite radius.
-            timeout_s: per cell; default by scale (ci 10 s, small 120 s, paper 600 s).
-        Returns the run's summary, or None when CBMC is not available here.
-        """
-        from explorer.errors import MissingToolError
+        return invariant or get_system(self.system).default_invariant
 
-        try:
-            from explorer.verify import verify_abstraction
-        except ImportError:
-            self._note(
-                "explorer.verify is not available: CBMC results stay as abstraction.json holds them"
-            )
-            return None
+    # ------------------------------------------------------------------ results
+    def summary(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
+        """Headline numbers of one abstraction, rounded (for checked notebook cells):
+        certified cells, precision per test set, CBMC counts."""
         doc = self.abstraction(partition, invariant)
-        if cells is None:
-            finite = [
-                c
-                for c in doc["cells"]
-                if isinstance(c.get("radius"), (int, float)) and c["radius"] > 0
-            ]
-            finite.sort(key=lambda c: -c["radius"])
-            cells = [c["index"] for c in finite[:count]]
-        if not cells:
-            self._note("no cell has a finite safe radius: nothing for CBMC to check")
-            return None
-        timeout = timeout_s or {"ci": 10.0, "small": 120.0}.get(self.config.scale, 600.0)
-        path = self.abstraction_path(partition, doc["invariant"])
-        try:
-            return verify_abstraction(
-                path,
-                cells=[f"{c[0]},{c[1]}" for c in cells],
-                timeout=timeout,
-                jobs=max(1, self.config.jobs),
-            )
-        except MissingToolError as error:
-            self._note(f"CBMC is not available here: {error}")
-            return None
+        radii = [c.get("radius") for c in doc["cells"]]
+        out: dict[str, Any] = {
+            "partition": partition,
+            "invariant": doc["invariant"],
+            "cells": len(radii),
+            "certified": sum(1 for r in radii if r == "inf" or
+                             (isinstance(r, (int, float)) and r > 0)),
+        }
+        for name, entry in (doc.get("precision") or {}).items():
+            value = entry.get("value")
+            out[f"precision_{name}"] = None if value is None else round(value, 2)
+        out["cbmc"] = dict(sorted(((doc.get("cbmc") or {}).get("counts") or {}).items()))
+        return out
+
+    def ran(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
+        """What really ran for one abstraction (the notebooks assert on it): the CNN's
+        weights, how many cells Ipopt gave an estimate, CBMC's version and counts."""
+        from explorer.samples import read_manifest
+
+        manifest = read_manifest(self.samples_dir("train"))
+        doc = self.abstraction(partition, invariant)
+        cbmc = doc.get("cbmc") or {}
+        return {
+            "cnn_weights": (manifest.get("perception") or {}).get("weights_sha256"),
+            "ipopt_estimates": sum(1 for c in doc["cells"]
+                                   if c.get("radius_estimate") is not None),
+            "cbmc_version": cbmc.get("cbmc"),
+            "cbmc_counts": dict(cbmc.get("counts") or {}),
+        }
 
     def cbmc_table(self, partition: str, invariant: str | None = None) -> list[dict[str, Any]]:
         """Per checked cell: index, radius, CBMC result, seconds, counterexample kind."""
@@ -505,35 +203,42 @@ class Study:
             if not record:
                 continue
             example = record.get("counterexample") or {}
-            rows.append(
-                {
-                    "cell": tuple(cell["index"]),
-                    "radius": cell.get("radius"),
-                    "result": record.get("result"),
-                    "seconds": record.get("seconds"),
-                    "counterexample": example.get("replay") if example else None,
-                }
-            )
+            rows.append({
+                "cell": tuple(cell["index"]),
+                "radius": cell.get("radius"),
+                "result": record.get("result"),
+                "property": record.get("property"),
+                "seconds": record.get("seconds"),
+                "counterexample": example.get("replay") if example else None,
+            })
         return rows
 
-    # ------------------------------------------------------------------ exploring
+    # ------------------------------------------------------------------ scenes, exploring
+    def scene_images(self, state: Sequence[float] | None = None) -> dict[str, np.ndarray]:
+        """One camera image per environment value (the scene's worlds)."""
+        from explorer.scene import load_scene
+
+        scene = load_scene(self.system)
+        state = state if state is not None else (5.0, 0.3, 0.05)
+        return {env: scene.render(state, env, 0) for env in scene.space.labels()}
+
     def explorer(self, partition: str, invariant: str | None = None, **kwargs: Any):
         """A ``CellExplorer`` on this study's abstraction with its test sets."""
+        from explorer.perception import LanePipeline, load_pipeline
         from explorer.ui.panel import CellExplorer
 
         doc = self.abstraction(partition, invariant)
-        tests = {name: self.samples_dir(name) for name in self.config.test_sets}
+        tests = {name: self.samples_dir(name) for name in self.test_names}
         kwargs.setdefault("train", self.samples_dir("train"))
         if "perceive" not in kwargs:
             kwargs["perceive"], kwargs["perceive_label"] = self.perceive_in_loop()
-        if "images" not in kwargs and self.perception_kind == "cnn" and self.system == "gem":
+        pipe = load_pipeline(self.system)
+        if "images" not in kwargs and isinstance(pipe, LanePipeline):
             # The lane pipeline's own detections drawn on each image (one CNN pass each).
-            from explorer.perception import load_pipeline
             from explorer.ui.images import DetectedLinesImages, thumbnail_size
 
-            kwargs["images"] = DetectedLinesImages(
-                self.system, load_pipeline(self.system), thumbnail_size(self.system)
-            )
+            kwargs["images"] = DetectedLinesImages(self.system, pipe,
+                                                   thumbnail_size(self.system))
         kwargs.setdefault("trajectory_mode", "background")  # the panel first, runs after
         return CellExplorer(doc, tests, **kwargs)
 
@@ -548,7 +253,7 @@ class Study:
         from explorer.ui.model import Abstraction
 
         invariants = list(invariants or self.config.invariants[:1])
-        test_sets = list(test_sets or self.config.test_sets)
+        test_sets = list(test_sets or self.test_names)
         docs = [
             Abstraction.load(self.abstraction(p, inv))
             for inv in invariants
@@ -565,61 +270,28 @@ class Study:
                 figsize=(3.6 * cols + 0.6, 2.9 * len(invariants)), layout="constrained"
             )
         sub = fig.subfigures(len(invariants), 1, squeeze=False)
-        for r, inv in enumerate(invariants):
+        for r in range(len(invariants)):
             heatmap_grid(docs[r * cols : (r + 1) * cols], test_sets[:1], figure=sub[r, 0])
         if title:
             fig.suptitle(title, fontsize=10)
         return fig
 
-    def summary(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
-        """Headline numbers of one abstraction (for checked notebook cells)."""
-        doc = self.abstraction(partition, invariant)
-        cells = doc["cells"]
-        with_ball = sum(1 for c in cells if c.get("radius") not in (None, 0, 0.0))
-        out = {
-            "partition": partition,
-            "invariant": doc["invariant"],
-            "cells": len(cells),
-            "cells_with_safe_ball": with_ball,
-        }
-        for name, entry in (doc.get("precision") or {}).items():
-            out[f"precision_{name}"] = entry.get("value")
-            out[f"test_pairs_{name}"] = entry.get("n")
-        return out
-
     def perceive_in_loop(self, env: str | None = None):
-        """(``states -> percepts``, label) for closed-loop runs: render + the CNN, or the
-        stand-in perception when no CNN loads here."""
+        """(``states -> percepts``, label) for closed-loop runs: render + the CNN."""
+        from explorer.perception import load_pipeline
         from explorer.scene import load_scene
 
         scene = load_scene(self.system)
         env = env or scene.space.labels()[0]
-        if self.perception_kind == "cnn":
-            from explorer.perception import load_pipeline
+        pipe = load_pipeline(self.system)
 
-            pipe = load_pipeline(self.system)
+        def perceive(states: np.ndarray) -> np.ndarray:
+            images = np.stack([scene.render(s, env, 0) for s in states])
+            z, _ = pipe.perceive(images)
+            return z
 
-            def perceive(states: np.ndarray) -> np.ndarray:
-                images = np.stack([scene.render(s, env, 0) for s in states])
-                z, _ = pipe.perceive(images)
-                return z
+        return perceive, f"CNN in the loop ({env})"
 
-            return perceive, f"CNN in the loop ({env})"
-        from explorer.ui.synthetic import synthetic_perception
 
-        rng = np.random.default_rng(self.config.seed)
-
-        def stand_in(states: np.ndarray) -> np.ndarray:
-            return synthetic_perception(self.system, states, [env] * len(states), rng)
-
-        return stand_in, f"stand-in perception in the loop ({env})"
-
-    def _note(self, text: str) -> None:
-        if text not in self.notes:
-            self.notes.append(text)
-            print(f"note: {text}")
-
-    def with_config(self, **changes: Any) -> Study:
-        return Study(
-            self.system, self.scale, self.root, replace(self.config, **changes), self.progress
-        )
+def _cbmc_cells(count: int | None) -> str:
+    return "every certified cell" if count is None else f"{count} cell(s)"

@@ -1,0 +1,241 @@
+"""The study's steps as typed Python functions (no argv, no parser).
+
+The command modules in ``explorer.cli`` parse their arguments and call these; the cached
+pipeline (``explorer.pipeline.run``), behind ``explorer run`` and the notebooks' ``Study``,
+calls the same ones. Steps that already have a typed home are called there directly
+(``explorer.data.generate``, ``explorer.perception.infer.perceive_dataset``,
+``explorer.verify.verify_abstraction``, ``explorer.closedloop.runner.run_loops``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from explorer.abstraction.certify import DEFAULT_ATOL, DEFAULT_MAX_BOXES, DEFAULT_RTOL
+from explorer.abstraction.engine import DEFAULT_SEED, DEFAULT_STARTS
+from explorer.abstraction.refine import DEFAULT_FRACTION
+from explorer.abstraction.regression import MIN_SAMPLES
+from explorer.errors import ExplorerError
+
+# Fields of AbstractSettings that every abstract step's cache key holds; the others enter
+# the key only when they differ from their default, so a new setting with a default keeps
+# the keys of the runs made before it.
+_KEYED_ALWAYS = ("partition", "invariant", "norm", "starts", "seed")
+
+
+@dataclass(frozen=True)
+class AbstractSettings:
+    """Everything that decides an abstraction besides its samples and system.
+
+    ``partition`` / ``invariant`` None: the system's finest partition / default invariant
+    (``resolved``).
+    """
+
+    partition: str | None = None
+    invariant: str | None = None
+    norm: str = "l2"
+    starts: int = DEFAULT_STARTS
+    seed: int = DEFAULT_SEED
+    min_samples: int = MIN_SAMPLES
+    refine: int = 0  # adaptive refinement rounds
+    refine_fraction: float = DEFAULT_FRACTION
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
+    max_boxes: int = DEFAULT_MAX_BOXES
+
+    def resolved(self, system_name: str) -> AbstractSettings:
+        """A copy with the defaults filled in and every value checked."""
+        from explorer.abstraction.problem import check_norm
+        from explorer.systems import get_system
+
+        system = get_system(system_name)
+        invariant = self.invariant or system.default_invariant
+        system.check_invariant(invariant)
+        return replace(self, partition=self.partition or system.partitions[-1],
+                       invariant=invariant, norm=check_norm(self.norm))
+
+    def cache_config(self) -> dict[str, Any]:
+        """The abstract step's configuration for its cache key (see ``_KEYED_ALWAYS``)."""
+        default = AbstractSettings()
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name in _KEYED_ALWAYS or getattr(self, f.name) != getattr(default, f.name)}
+
+
+def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *,
+             system: str | None = None, jobs: int = 2, scheduler: str | None = None,
+             progress: bool = True) -> dict[str, Any]:
+    """``explorer abstract``: regression, Ipopt radius and certificate per cell of the
+    samples' training pairs; writes ``out`` (validated, atomic) and returns the document.
+
+    ``system``: checked against the samples' manifest (default: the manifest's system).
+    """
+    from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.io import write_abstraction
+    from explorer.abstraction.refine import refine
+    from explorer.abstraction.training import training_pairs
+    from explorer.partition import uniform_grid
+    from explorer.samples import read_samples
+    from explorer.systems import get_system
+
+    samples_table, manifest = read_samples(samples)
+    system_name = resolve_system(system, manifest)
+    settings = settings.resolved(system_name)
+    if jobs < 1:
+        raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
+    partition = uniform_grid(get_system(system_name).domain, settings.partition)
+    states, zstar, z, excluded = training_pairs(samples_table)
+    engine = {"invariant": settings.invariant, "norm": settings.norm,
+              "starts": settings.starts, "seed": settings.seed,
+              "min_samples": settings.min_samples, "rtol": settings.rtol, "atol": settings.atol,
+              "max_boxes": settings.max_boxes, "jobs": jobs, "scheduler": scheduler}
+    bar = _Bar(len(partition.cells), progress)
+    try:
+        document = compute_abstraction(system_name, partition, zstar, z, states,
+                                       progress=bar.update_to, **engine)
+        if settings.refine:
+            document, partition = refine(
+                document, partition, zstar, z, states, rounds=settings.refine,
+                fraction=settings.refine_fraction, progress=bar.write, **engine,
+            )
+    finally:
+        bar.close()
+    document["samples"] = {
+        "path": str(Path(samples).resolve()),
+        "hash": manifest.get("content_hash"),
+        "split": "train",
+        "n_train": int(states.shape[0]),
+        "excluded": excluded,
+    }
+    document["versions"] = _versions()
+    write_abstraction(out, document)
+    return document
+
+
+def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: str | Path,
+              *, split: str = "test", env: str | None = None) -> dict[str, Any]:
+    """``explorer precision``: per cell, the share of the samples' pairs (of ``split`` and
+    ``env``) inside the cell's certified ball; written into ``abstraction`` (atomically,
+    validated) with the heatmap PNG. Returns the summary ``precision[name]``."""
+    from explorer.abstraction.heatmap import write_heatmap
+    from explorer.abstraction.io import read_abstraction, write_abstraction
+    from explorer.abstraction.precision import (
+        add_precision,
+        cell_precision,
+        check_name,
+        select_rows,
+    )
+    from explorer.samples import read_samples
+
+    name = check_name(name)
+    document = read_abstraction(abstraction)
+    samples_table, manifest = read_samples(samples)
+    if manifest.get("system") is not None:
+        resolve_system(document["system"], manifest)
+    table = select_rows(samples_table, split, env)
+    if len(table) == 0:
+        what = f"split {split}" + (f" and env {env}" if env else "")
+        raise ExplorerError(f"the samples hold no rows of {what}")
+    per_cell = cell_precision(document, table.states(), table.ground_truth(), table.percepts(),
+                              table.flag)
+    summary = add_precision(document, name, per_cell, {
+        "split": split,
+        "env": env,
+        "samples": {"path": str(Path(samples).resolve()), "hash": manifest.get("content_hash")},
+        "heatmap": str(Path(heatmap).resolve()),
+    })
+    write_heatmap(document, name, heatmap)
+    write_abstraction(abstraction, document)
+    return summary
+
+
+def largest_radius_cells(document: dict[str, Any], count: int | None) -> list[str]:
+    """Indices ("3,4", or longer for refined cells) of the ``count`` cells with the largest
+    finite certified radius (None: every cell with a positive one), largest first."""
+    ranked = sorted(
+        (c for c in document["cells"]
+         if isinstance(c.get("radius"), (int, float)) and c["radius"] > 0),
+        key=lambda c: -c["radius"],
+    )
+    chosen = ranked if count is None else ranked[:count]
+    return [",".join(str(k) for k in c["index"]) for c in chosen]
+
+
+def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float,
+                   jobs: int = 2, scheduler: str | None = None) -> dict[str, Any] | None:
+    """CBMC on the ``count`` cells with the largest certified radius (None: all of them);
+    the results go into ``abstraction``. Returns the run's summary, None when no cell has a
+    certified ball. A missing CBMC is an error (``MissingToolError``)."""
+    from explorer.verify import verify_abstraction
+
+    cells = largest_radius_cells(json.loads(Path(abstraction).read_text()), count)
+    if not cells:
+        return None
+    return verify_abstraction(abstraction, cells=cells, timeout=timeout, jobs=jobs,
+                              scheduler=scheduler)
+
+
+def resolve_system(requested: str | None, manifest: dict[str, Any]) -> str:
+    """The system of a samples folder: ``requested`` (checked against the manifest) or
+    the manifest's own."""
+    from explorer.systems import get_system
+
+    recorded = manifest.get("system")
+    if isinstance(recorded, dict):
+        recorded = recorded.get("name")
+    if requested is None and recorded is None:
+        raise ExplorerError("the samples' manifest names no system: pass --system gem|agbot")
+    if requested is not None and recorded is not None and \
+            get_system(requested).name != get_system(recorded).name:
+        raise ExplorerError(f"--system {requested} disagrees with the samples' system "
+                            f"{recorded}")
+    return get_system(requested or recorded).name
+
+
+def dataset_line(dataset: Any) -> str:
+    """What ``explorer.data.generate`` did, in one line (``explorer data`` prints it)."""
+    counts = dataset.manifest["counts"]
+    done = ("already complete" if not dataset.rendered_cells else
+            f"rendered {len(dataset.rendered_cells)} cells, reused {len(dataset.skipped_cells)}")
+    return f"{dataset.folder}: {counts['samples']} samples in {counts['cells']} cells ({done})"
+
+
+class _Bar:
+    """The per-cell progress bar of ``abstract`` (tqdm on stderr; off when not wanted)."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc="cells", unit="cell", file=sys.stderr,
+                         disable=None if enabled else True, leave=False)
+
+    def update_to(self, done: int, total: int) -> None:
+        self._bar.total = total
+        self._bar.n = done
+        self._bar.refresh()
+
+    def write(self, text: str) -> None:
+        self._bar.write(text, file=sys.stderr)
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import pyomo.version
+
+    from explorer import __version__
+
+    out = {"explorer": __version__, "numpy": numpy.__version__,
+           "pyomo": pyomo.version.version}
+    try:
+        import cyipopt
+
+        out["ipopt"] = ".".join(str(p) for p in cyipopt.IPOPT_VERSION)
+    except ImportError:
+        pass
+    return out
