@@ -241,7 +241,7 @@ class Samples:
                 matches when its label agrees on every named parameter.
             cell: a cell key or several.
         """
-        from explorer.scene._environment import env_matches, parse_selection
+        from explorer.scene import env_matches, parse_selection
 
         mask = np.ones(len(self), dtype=bool)
         if split is not None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from explorer.verify._verify import SPLIT_LEVELS
+from explorer.verify import SPLIT_LEVELS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,9 +54,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from explorer.verify._harness import HarnessOptions
-    from explorer.verify._report import markdown_table, summary_lines, text_table
-    from explorer.verify._verify import load, select_cells, verify_abstraction
+    from explorer.verify import (
+        HarnessOptions,
+        load,
+        markdown_table,
+        select_cells,
+        summary_lines,
+        text_table,
+        verify_abstraction,
+    )
 
     options = HarnessOptions(
         arithmetic=args.arithmetic, mode=args.mode, tolerance=args.tolerance,

@@ -37,7 +37,7 @@ _PIPELINES: dict[tuple[str, str | None], Any] = {}  # per process: the loaded CN
 def _pipeline(system: str, weights: str | None) -> Any:
     key = (system, weights)
     if key not in _PIPELINES:
-        from explorer.perception._threads import passive_openmp
+        from explorer.perception import passive_openmp
 
         passive_openmp()  # before torch loads (workers are fresh processes)
         from explorer.perception import load_pipeline

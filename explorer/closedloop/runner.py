@@ -75,7 +75,7 @@ class LoopConfig:
         _whole("seed", self.seed, 0)
         if int(self.seed) >= 2**63:
             raise ExplorerError(f"--seed must be below 2^63, not {self.seed}")
-        from explorer.scene._environment import parse_selection
+        from explorer.scene import parse_selection
 
         parse_selection(list(self.env))  # syntax; names are checked against the scene later
         return LoopConfig(modes, int(self.samples), int(self.real_samples),

@@ -55,7 +55,7 @@ from explorer.samples import (
     write_npz,
     write_samples,
 )
-from explorer.scene._environment import parse_selection
+from explorer.scene import parse_selection
 
 FORMAT = "explorer.dataset/1"
 SPLIT_CODES = {"train": 0, "test": 1}
@@ -128,7 +128,7 @@ class DataConfig:
 
     def checked(self) -> DataConfig:
         """A normalised copy; raises ``ExplorerError`` for any bad value."""
-        from explorer.scene._spec import load_spec
+        from explorer.scene import load_spec
         from explorer.systems import get_system
 
         system = get_system(self.system)
@@ -212,7 +212,7 @@ def render_cell(job: Mapping[str, Any]) -> dict[str, Any]:
     """
     import cv2
 
-    from explorer.scene._scene import load_scene
+    from explorer.scene import load_scene
     from explorer.systems import get_system
 
     config = DataConfig(
@@ -366,7 +366,7 @@ def _versions() -> dict[str, str]:
 
 def plan(config: DataConfig) -> tuple[DataConfig, Partition, dict[str, Any]]:
     """Check a configuration; return it normalised, its partition and its manifest."""
-    from explorer.scene._spec import load_spec
+    from explorer.scene import load_spec
     from explorer.systems import get_system
 
     config = config.checked()
@@ -582,7 +582,7 @@ def rerender(folder: str | Path, row: int | Mapping[str, Any]) -> np.ndarray:
         folder: the dataset folder (its manifest gives system and image size).
         row: a row index into its samples table, or a record (``Samples.row``).
     """
-    from explorer.scene._scene import render_sample
+    from explorer.scene import render_sample
 
     manifest = read_manifest(folder)
     if isinstance(row, Mapping):

@@ -20,7 +20,7 @@ from explorer.perception.lane_geometry import MarkingLine, marking_mask
 
 def road_markings(world: Mapping[str, Any]) -> list[MarkingLine]:
     """The painted lines of a road world configuration (``SceneSpec.world_config(env)``)."""
-    from explorer.scene._road import lane_boundaries, marking_kinds
+    from explorer.scene import lane_boundaries, marking_kinds
 
     mark = world["marking"]
     extent = (float(world["length"][0]), float(world["length"][1]))

@@ -25,6 +25,8 @@ from explorer.scene._environment import env_matches as env_matches
 from explorer.scene._environment import format_env as format_env
 from explorer.scene._environment import parse_env as parse_env
 from explorer.scene._environment import parse_selection as parse_selection
+from explorer.scene._road import lane_boundaries as lane_boundaries
+from explorer.scene._road import marking_kinds as marking_kinds
 from explorer.scene._scene import Scene as Scene
 from explorer.scene._scene import close_worlds as close_worlds
 from explorer.scene._scene import load_scene as load_scene
