@@ -221,6 +221,26 @@ def test_a_missing_cbmc_is_an_error_not_a_skipped_step(tmp_path, monkeypatch):
         verify_largest(path, 1, timeout=10.0, jobs=1)
 
 
+def test_a_cnn_that_does_not_load_is_an_error_not_a_stand_in(tmp_path, monkeypatch):
+    """No silent fallback: the study's perception step raises the CNN's error (it once
+    switched to a synthetic stand-in), and records no finished step."""
+    from explorer.perception import infer
+    from explorer.ui.study import Study
+
+    study = Study("agbot", "ci", root=tmp_path, jobs=1, progress=False,
+                  overrides={"data_partition": "1x1", "partitions": ("1x1",),
+                             "train_per_cell": 1, "test_per_cell": 1})
+    study.make_data()
+
+    def broken(system, weights=None, **kwargs):
+        raise ExplorerError(f"weights of {system} do not load here")
+
+    monkeypatch.setattr(infer, "load_pipeline", broken)
+    with pytest.raises(ExplorerError, match="weights of agbot do not load"):
+        study.perceive()
+    assert not list((tmp_path / "agbot-ci" / "steps").glob("perceive-*/step.json"))
+
+
 @pytest.mark.timeout(1500)
 def test_notebook_study_and_explorer_run_give_the_same_steps(tmp_path):
     """The notebooks' Study and ``explorer run`` at the same (ci) scale: every step the study
