@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from explorer.abstraction.engine import compute_abstraction, radius_from_json
+from explorer.abstraction.engine import compute_abstraction
+from explorer.abstraction.model import parse_radius
 from explorer.abstraction.synthetic import synthetic_samples
 from explorer.partition import uniform_grid
 from explorer.systems import get_system
@@ -58,10 +59,10 @@ def run_case(system_name: str, spec: str, jobs: int, starts: int, samples_dir: s
     radius_cpu = [c["radius_cpu_seconds"] for c in cells if "radius_cpu_seconds" in c]
     cert_cpu = [c["certificate_cpu_seconds"] for c in cells if "certificate_cpu_seconds" in c]
     scan_t = [c["scan_seconds"] for c in cells if "scan_seconds" in c]
-    radii = [radius_from_json(c["radius"]) for c in cells]
+    radii = [parse_radius(c["radius"]) for c in cells]
     ratios = []
     for c in cells:
-        r, e = radius_from_json(c["radius"]), radius_from_json(c.get("radius_estimate"))
+        r, e = parse_radius(c["radius"]), parse_radius(c.get("radius_estimate"))
         if r is not None and e is not None and np.isfinite(r) and np.isfinite(e) and e > 1e-3:
             ratios.append(r / e)
     statuses: dict[str, int] = {}

@@ -55,10 +55,12 @@ def _pct(value: float | None) -> str:
 
 
 def summarise_run(folder: Path, figures: Path | None) -> str:
-    from explorer.pipeline.report import heatmap_grid, summarise
+    from explorer.abstraction.model import Abstraction, read_abstraction
+    from explorer.pipeline.report import summarise
+    from explorer.report.precision_maps import precision_grid_figure
 
     run = json.loads((folder / "run.json").read_text())
-    documents = [json.loads(Path(a["abstraction"]).read_text()) for a in run["abstractions"]]
+    documents = [read_abstraction(a["abstraction"]) for a in run["abstractions"]]
     lines = [f"### {run['system']} --scale {run['scale']}", "",
              f"Settings: {json.dumps({k: run['settings'][k] for k in ('data_partition', 'train_per_cell', 'test_per_cell')})}",
              "", "| step | seconds |", "|---|---|"]
@@ -93,7 +95,7 @@ def summarise_run(folder: Path, figures: Path | None) -> str:
         figures.mkdir(parents=True, exist_ok=True)
         for invariant in sorted({d["invariant"] for d in documents}):
             chosen = [d for d in documents if d["invariant"] == invariant]
-            fig = heatmap_grid(chosen, tests)
+            fig = precision_grid_figure([Abstraction.load(d) for d in chosen], tests)
             path = figures / f"heatmap_{run['system']}_{invariant}.png"
             fig.savefig(path, dpi=90)
             plt.close(fig)

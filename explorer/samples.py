@@ -367,6 +367,20 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def read_json_object(path: str | os.PathLike,
+                     error: type[ExplorerError] = ExplorerError) -> dict[str, Any]:
+    """The JSON object in ``path``; ``error`` with a one-line message when it is unreadable,
+    not JSON, or not an object."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as cause:
+        raise error(f"{path} is unreadable or corrupt: {cause}") from None
+    if not isinstance(document, dict):
+        raise error(f"{path} does not hold a JSON object")
+    return document
+
+
 def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """All arrays of an ``.npz`` (``allow_pickle=False``) as a dict."""
     with np.load(path, allow_pickle=False) as data:
@@ -416,13 +430,7 @@ def read_manifest(folder: str | os.PathLike) -> dict[str, Any]:
     path = folder / MANIFEST_FILE
     if not path.is_file():
         raise SamplesError(f"{folder} is not a dataset folder: it has no {MANIFEST_FILE}")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise SamplesError(f"{path} is unreadable or corrupt: {error}") from None
-    if not isinstance(manifest, dict):
-        raise SamplesError(f"{path} does not hold a JSON object")
-    return manifest
+    return read_json_object(path, SamplesError)
 
 
 def read_samples(folder: str | os.PathLike, *, verify: bool = True) -> tuple[Samples, dict]:

@@ -7,8 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from explorer.abstraction.engine import compute_abstraction, inside_ball, radius_from_json
-from explorer.abstraction.io import read_abstraction, validation_errors, write_abstraction
+from explorer.abstraction.engine import compute_abstraction
+from explorer.abstraction.model import (
+    CellRecord,
+    parse_radius,
+    read_abstraction,
+    validation_errors,
+    write_abstraction,
+)
 from explorer.abstraction.problem import CellProblem
 from explorer.abstraction.refine import refine
 from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
@@ -120,7 +126,7 @@ def test_abstraction_document_is_valid_and_sound(agbot_doc, tmp_path):
         assert set(cell["bounds"]) == {"y", "theta"}
         np.testing.assert_allclose(cell["A"], A_TRUE, atol=0.05)
         np.testing.assert_allclose(cell["b"], B_TRUE, atol=0.01)
-        r, est = radius_from_json(cell["radius"]), radius_from_json(cell["radius_estimate"])
+        r, est = parse_radius(cell["radius"]), parse_radius(cell["radius_estimate"])
         assert set(cell["branches"]) == set(get_system("agbot").branches)
         if r is None:
             assert cell["reason"]
@@ -141,7 +147,7 @@ def _random_search(doc, seed: int) -> int:
     rng = np.random.default_rng(seed)
     checked = 0
     for cell in doc["cells"]:
-        r = radius_from_json(cell["radius"])
+        r = parse_radius(cell["radius"])
         if r is None or r <= 0 or math.isinf(r):
             continue
         problem = CellProblem(system, doc["invariant"], doc["norm"], cell["bounds"],
@@ -258,8 +264,14 @@ def test_adaptive_refinement_keeps_a_partition(agbot_train, ipopt):
 
 def test_inside_ball_conventions():
     cell = {"A": [[1, 0], [0, 1]], "b": [0, 0], "radius": 0.1}
+    bounds = {"y": [0.0, 0.1], "theta": [0.0, 0.1]}
     zstar = np.zeros((3, 2))
     z = np.array([[0.05, 0.0], [0.1, 0.0], [0.2, 0.0]])
+
+    def inside_ball(entry, norm, zstar, z):
+        return CellRecord.from_json({"index": [0, 0], "bounds": bounds, **entry}).contains(
+            zstar, z, norm)
+
     assert inside_ball(cell, "l2", zstar, z).tolist() == [True, True, False]
     assert not inside_ball({**cell, "radius": None}, "l2", zstar, z).any()
     assert inside_ball({**cell, "radius": "inf"}, "l2", zstar, z).all()

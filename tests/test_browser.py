@@ -206,8 +206,9 @@ def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, 
     import matplotlib
 
     matplotlib.use("Agg")
+    from explorer.abstraction.model import Abstraction
     from explorer.ui.heatmap_widget import HeatmapFigure
-    from explorer.ui.model import Abstraction, recorded_samples
+    from explorer.ui.model import recorded_samples
     from explorer.ui.panel import CellExplorer
 
     a = Abstraction.load(abstraction)

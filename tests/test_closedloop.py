@@ -15,13 +15,13 @@ import math
 import numpy as np
 import pytest
 
+from explorer.abstraction.model import norm_of
 from explorer.closedloop.abstract import abstract_loop
 from explorer.closedloop.balls import CERTIFIED, NO_RADIUS, OUTSIDE, Balls
 from explorer.closedloop.starts import cell_starts, starts
 from explorer.closedloop.stats import rate, wilson
 from explorer.closedloop.summary import TOL, measures
 from explorer.systems import get_system
-from explorer.ui.model import percept_norm
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_adversarial_keeps_v_in_certified_cells(gem_doc):
     # the adversary's percepts lie on the ball's boundary (the balls sit well inside Z)
     x = t.states[:, 0]
     centre = balls.centres(system.ground_truth(x), cells)
-    assert np.allclose(percept_norm(t.percepts[:, 0] - centre, 2.0), balls.radius[cells])
+    assert np.allclose(norm_of(t.percepts[:, 0] - centre, "l2"), balls.radius[cells])
     # ... and it is the worst of its candidates: no other boundary point of the first step
     # shrinks the margin more than the chosen one (up to the discretisation)
     margin_chosen = system.invariant_margin("V1", x, t.percepts[:, 0])
@@ -100,7 +100,7 @@ def test_random_percepts_stay_inside_the_ball(gem_doc):
     where = balls.locate(x)
     truth = system.ground_truth(x)
     inside = status == CERTIFIED
-    dist = percept_norm(z[inside] - balls.centres(truth[inside], where[inside]), 2.0)
+    dist = norm_of(z[inside] - balls.centres(truth[inside], where[inside]), "l2")
     r = balls.radius[where[inside]]
     assert inside.sum() > 100 and (dist <= r * (1 + 1e-12)).all()
     assert t.in_ball.reshape(-1)[inside].all()
@@ -150,7 +150,13 @@ def test_same_seed_same_bytes_and_the_viewer_format(gem_file, tmp_path):
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     cell = summary["modes"]["perfect"]["cells"][0]
     assert cell["n"] == 2 and cell["safe"]["n"] == 2
-    for name in ("heatmap_random.png", "heatmap_adversarial.png", "trajectories.png"):
+    from explorer.report.loop_figures import write_loop_figures
+
+    written = write_loop_figures(tmp_path / "a", gem_file)  # what `explorer loop` draws
+    names = ("heatmap_random.png", "heatmap_adversarial.png", "heatmap_perfect.png",
+             "trajectories.png")
+    assert sorted(p.name for p in written) == sorted(names)
+    for name in names:
         assert (tmp_path / "a" / name).stat().st_size > 10_000
 
 

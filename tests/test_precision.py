@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from explorer.abstraction.heatmap import write_heatmap
-from explorer.abstraction.io import read_abstraction, validation_errors
+from explorer.abstraction.model import read_abstraction, validation_errors
 from explorer.abstraction.precision import add_precision, cell_precision, check_name
 from explorer.abstraction.synthetic import synthetic_samples
 from explorer.cli import main as cli_main
 from explorer.errors import ExplorerError
+from explorer.report.precision_maps import write_heatmap
 
 
 @pytest.fixture(scope="module")

@@ -22,11 +22,12 @@ matplotlib.use("Agg")
 
 from matplotlib.backend_bases import MouseEvent
 
+from explorer.abstraction.model import Abstraction, norm_of
 from explorer.errors import ExplorerError
 from explorer.partition import uniform_grid
 from explorer.systems import get_system
 from explorer.ui.images import SchematicImages
-from explorer.ui.model import Abstraction, as_sample_table, percept_norm
+from explorer.ui.model import as_sample_table
 from explorer.ui.panel import CellExplorer
 from explorer.ui.synthetic import synthetic_study
 
@@ -108,7 +109,7 @@ def test_on_cell_shows_that_cells_data(explorer, gem_study):
             assert s.value == pytest.approx(stored)
             # Inside exactly when the residual lies in the ball.
             if isinstance(entry["radius"], float):
-                dist = percept_norm(s.percept - (s.truth @ view.A.T + view.b), 2.0)
+                dist = norm_of(s.percept - (s.truth @ view.A.T + view.b), "l2")
                 assert np.array_equal(s.inside, dist <= entry["radius"])
         assert 1 <= len(view.images) <= 3
         assert all(
@@ -136,8 +137,8 @@ def test_listeners_and_select_image(explorer):
 
 
 def test_worst_case_is_worst_on_the_boundary(gem_study):
+    from explorer.abstraction.problem import unit_directions
     from explorer.ui import trajectories as T
-    from explorer.ui.model import unit_sphere
 
     doc, _, _ = gem_study
     a = Abstraction.load(doc)
@@ -152,8 +153,8 @@ def test_worst_case_is_worst_on_the_boundary(gem_study):
     z = out["worst_case"].percepts[:, 0]
     cell = a.cells[position]
     centre = system.ground_truth(x0) @ cell.A.T + cell.b
-    assert np.allclose(percept_norm(z - centre, 2.0), cell.radius)
-    candidates = centre[:, None, :] + cell.radius * unit_sphere(2.0, 32)[None]
+    assert np.allclose(norm_of(z - centre, "l2"), cell.radius)
+    candidates = centre[:, None, :] + cell.radius * unit_directions(32, "l2")[None]
     for k in range(len(x0)):
         margins = system.invariant_margin(
             a.invariant, np.repeat(x0[k : k + 1], 32, 0), candidates[k]
@@ -474,7 +475,7 @@ def test_abstraction_load_names_a_bad_file(tmp_path, gem_study):
         Abstraction.load(tmp_path / "missing.json")
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    with pytest.raises(ExplorerError, match="not readable JSON"):
+    with pytest.raises(ExplorerError, match="unreadable or corrupt"):
         Abstraction.load(broken)
     other = tmp_path / "other.json"
     other.write_text(json.dumps({"schema": "someone.else/1"}))

@@ -245,7 +245,7 @@ def test_backend_summary_names_both_programs():
 
 def test_radius_zero_is_skipped_and_output_validates(tmp_path, monkeypatch):
     """Radius 0 (no ball, only the exact centre) is not checked; the file fits the schema."""
-    from explorer.abstraction.io import validation_errors
+    from explorer.abstraction.model import validation_errors
     from explorer.verify._verify import verify_abstraction
 
     monkeypatch.setattr(_cbmc, "cbmc_version", lambda: "6.6.0 (test)")
@@ -260,7 +260,7 @@ def test_radius_zero_is_skipped_and_output_validates(tmp_path, monkeypatch):
 
 
 def test_schema_rejects_a_bad_cbmc_record():
-    from explorer.abstraction.io import validation_errors
+    from explorer.abstraction.model import validation_errors
     from explorer.verify._synthetic import synthetic_abstraction
 
     doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)], radii={(2, 2): 0.1})
@@ -311,7 +311,7 @@ def _fake_runs(monkeypatch, verdicts):
     (["VERIFIED", "TIMEOUT", "VERIFIED", "VERIFIED"], "TIMEOUT"),
 ])
 def test_a_timed_out_cell_is_decided_by_its_sub_boxes(tmp_path, monkeypatch, verdicts, expected):
-    from explorer.abstraction.io import validation_errors
+    from explorer.abstraction.model import validation_errors
     from explorer.verify._verify import verify_abstraction
 
     seen = _fake_runs(monkeypatch, verdicts)

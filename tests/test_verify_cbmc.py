@@ -16,7 +16,7 @@ import json
 
 import pytest
 
-from explorer.abstraction.io import validation_errors
+from explorer.abstraction.model import validation_errors
 from explorer.errors import MissingToolError
 
 pytestmark = pytest.mark.cbmc

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction import certify as C
-from explorer.abstraction.problem import PERCEPT_DOMAIN, CellProblem, check_norm, norm_of
+from explorer.abstraction.model import SCHEMA, CellRecord, radius_to_json
+from explorer.abstraction.problem import PERCEPT_DOMAIN, CellProblem, check_norm
 from explorer.abstraction.radius import MARGIN, estimate_radius
 from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
 from explorer.abstraction.scan import ray_scan
@@ -32,32 +33,8 @@ from explorer.errors import ExplorerError
 from explorer.partition import Cell, Partition
 from explorer.systems import get_system
 
-SCHEMA = "explorer.abstraction/1"
 DEFAULT_STARTS = 3
 DEFAULT_SEED = 0
-
-
-def radius_to_json(value: float | str | None) -> float | str | None:
-    """A radius as stored: a finite float, the string "inf", or None."""
-    if value is None:
-        return None
-    if isinstance(value, str):
-        if value != "inf":
-            raise ValueError(f"bad radius {value!r}")
-        return "inf"
-    value = float(value)
-    if math.isnan(value):
-        return None
-    return "inf" if math.isinf(value) else value
-
-
-def radius_from_json(value: float | str | None) -> float | None:
-    """The stored radius as a float (inf for "inf"); None stays None."""
-    if value is None:
-        return None
-    if value == "inf":
-        return math.inf
-    return float(value)
 
 
 def solve_cell(task: dict[str, Any]) -> dict[str, Any]:
@@ -272,7 +249,8 @@ def compute_abstraction(
         if entry.get("A") is None or not mask.any():
             entry["train_coverage"] = None
             continue
-        entry["train_coverage"] = float(np.mean(inside_ball(entry, norm, zstar[mask], z[mask])))
+        inside = CellRecord.from_json(entry).contains(zstar[mask], z[mask], norm)
+        entry["train_coverage"] = float(np.mean(inside))
     radius_times = [e.get("radius_seconds", 0.0) for e in cells_json if e["key"] in results]
     cert_times = [e["certificate"]["seconds"] for e in cells_json
                   if e["key"] in results and e.get("certificate")]
@@ -304,25 +282,3 @@ def compute_abstraction(
         "cells": cells_json,
         "precision": {},
     }
-
-
-def cell_centre(cell: dict[str, Any], zstar: np.ndarray) -> np.ndarray:
-    """A_i z* + b_i for ground truths (n, 2)."""
-    A, b = np.asarray(cell["A"], float), np.asarray(cell["b"], float)
-    return np.asarray(zstar, float) @ A.T + b
-
-
-def inside_ball(cell: dict[str, Any], norm: str, zstar: np.ndarray, z: np.ndarray,
-                percept_domain: dict[str, Sequence[float]] | None = None) -> np.ndarray:
-    """Whether each percept z lies in the cell's safe ball around A z* + b (False: no ball)."""
-    z = np.asarray(z, float).reshape(-1, 2)
-    radius = radius_from_json(cell.get("radius"))
-    if radius is None or cell.get("A") is None or radius <= 0:
-        return np.zeros(z.shape[0], bool)
-    finite = np.all(np.isfinite(z), axis=1)
-    if math.isinf(radius):
-        dom = percept_domain or PERCEPT_DOMAIN
-        (dlo, dhi), (plo, phi) = dom["d"], dom["psi"]
-        return finite & (z[:, 0] >= dlo) & (z[:, 0] <= dhi) & (z[:, 1] >= plo) & (z[:, 1] <= phi)
-    dist = norm_of(z - cell_centre(cell, zstar), check_norm(norm))
-    return finite & (dist <= radius)

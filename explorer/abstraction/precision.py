@@ -16,9 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.engine import inside_ball
+from explorer.abstraction.model import Abstraction
 from explorer.errors import ExplorerError
-from explorer.partition import Cell, Partition
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
@@ -30,18 +29,6 @@ def check_name(name: str) -> str:
             "(starting with a letter or digit)"
         )
     return str(name)
-
-
-def partition_of(document: dict[str, Any]) -> Partition:
-    """The partition of an abstraction document, rebuilt from its cells."""
-    part = document["partition"]
-    domain = {a: (float(v[0]), float(v[1])) for a, v in part["domain"].items()}
-    cells = tuple(
-        Cell(tuple(int(k) for k in c["index"]),
-             {a: (float(c["bounds"][a][0]), float(c["bounds"][a][1])) for a in ("y", "theta")})
-        for c in document["cells"]
-    )
-    return Partition(domain, cells, tuple(int(s) for s in part["shape"]))
 
 
 def cell_precision(
@@ -64,17 +51,17 @@ def cell_precision(
         raise ExplorerError(
             "test samples without percepts (d, psi are NaN): run `explorer perceive` first"
         )
-    where = partition_of(document).locate(states[:, 1], states[:, 2])
+    abstraction = Abstraction.load(document)
+    where = abstraction.locate(states[:, 1], states[:, 2])
+    inside = abstraction.ball_contains(where, zstar, z) & ok
     out = []
-    for k, cell in enumerate(document["cells"]):
+    for k in range(len(abstraction.cells)):
         mask = where == k
         n = int(mask.sum())
         if n == 0:
             out.append({"value": None, "n": 0, "inside": 0})
             continue
-        inside = inside_ball(cell, document["norm"], zstar[mask], z[mask],
-                             document.get("percept_domain")) & ok[mask]
-        hits = int(inside.sum())
+        hits = int(inside[mask].sum())
         out.append({"value": hits / n, "n": n, "inside": hits})
     return out
 

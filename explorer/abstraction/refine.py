@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.engine import compute_abstraction, radius_from_json
+from explorer.abstraction.engine import compute_abstraction
+from explorer.abstraction.model import parse_radius
 from explorer.errors import ExplorerError
 from explorer.partition import Partition
 
@@ -46,7 +47,7 @@ def choose_cells(
             continue
         coverage = entry.get("train_coverage")
         coverage = 0.0 if coverage is None else float(coverage)
-        radius = radius_from_json(entry.get("radius"))
+        radius = parse_radius(entry.get("radius"))
         radius = -1.0 if radius is None else (1e300 if math.isinf(radius) else radius)
         area = (cell.bounds["y"][1] - cell.bounds["y"][0]) * \
             (cell.bounds["theta"][1] - cell.bounds["theta"][0])

@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from explorer.abstraction.engine import compute_abstraction
-    from explorer.abstraction.io import write_abstraction
+    from explorer.abstraction.model import write_abstraction
     from explorer.abstraction.problem import check_norm
     from explorer.abstraction.refine import refine
     from explorer.abstraction.training import training_pairs
@@ -147,14 +147,14 @@ def _versions() -> dict[str, str]:
 
 
 def _summary(document: dict[str, Any], out: Path) -> None:
-    cells = document["cells"]
-    radii = [c["radius"] for c in cells]
-    finite = [r for r in radii if isinstance(r, (int, float))]
+    from explorer.abstraction.model import Abstraction
+
+    counts = Abstraction.load(document).radius_counts()
     print(
         f"explorer abstract: {document['system']} {document['partition']['name']}"
-        f" ({len(cells)} cells), {document['invariant']}, {document['norm']}: "
-        f"{sum(1 for r in finite if r > 0)} cells with a certified ball, "
-        f"{sum(1 for r in radii if r == 'inf')} inf, "
-        f"{sum(1 for r in radii if r is None)} without one; "
+        f" ({len(document['cells'])} cells), {document['invariant']}, {document['norm']}: "
+        f"{counts['positive']} cells with a certified ball, "
+        f"{counts['inf']} inf, "
+        f"{counts['null']} without one; "
         f"{document['timing']['wall_seconds']:.1f} s -> {out}"
     )

@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from explorer.closedloop.runner import LoopConfig, run_loops
+    from explorer.report.loop_figures import write_loop_figures
 
     if args.jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, not {args.jobs}")
@@ -57,6 +58,7 @@ def main(args: argparse.Namespace) -> int:
     )
     summary = run_loops(args.abstraction, config, args.out, jobs=args.jobs,
                         scheduler=args.scheduler, progress=not args.quiet)
+    write_loop_figures(args.out, args.abstraction)
     for mode, entry in summary["modes"].items():
         overall = entry["overall"]
         safe = overall["safe"]

@@ -27,8 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from explorer.abstraction.heatmap import write_heatmap
-    from explorer.abstraction.io import read_abstraction, write_abstraction
+    from explorer.abstraction.model import read_abstraction, write_abstraction
     from explorer.abstraction.precision import (
         add_precision,
         cell_precision,
@@ -36,6 +35,7 @@ def main(args: argparse.Namespace) -> int:
         select_rows,
     )
     from explorer.cli._common import resolve_system
+    from explorer.report.precision_maps import write_heatmap
 
     name = check_name(args.name)
     document = read_abstraction(args.abstraction)

@@ -54,9 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from explorer.abstraction.model import read_abstraction
     from explorer.verify._harness import HarnessOptions
     from explorer.verify._report import markdown_table, summary_lines, text_table
-    from explorer.verify._verify import load, select_cells, verify_abstraction
+    from explorer.verify._verify import select_cells, verify_abstraction
 
     options = HarnessOptions(
         arithmetic=args.arithmetic, mode=args.mode, tolerance=args.tolerance,
@@ -78,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
         options=options, sat=args.sat, folder=args.out, force=args.force, progress=progress,
         scheduler=args.scheduler, split=args.split,
     )
-    doc = load(Path(args.abstraction))
+    doc = read_abstraction(Path(args.abstraction))
     chosen = select_cells(doc, args.cells)
     print(text_table(doc, chosen))
     for line in summary_lines(summary):

@@ -11,8 +11,9 @@ Parts (one job each):
     ``stats``         Wilson intervals
     ``summary``       per-trajectory measures, rates per cell and environment
     ``trajectories``  the ``Trajectories`` record and ``trajectories.npz``
-    ``figures``       safety heatmaps and (y, θ) trajectory plots
     ``runner``        ``run_loops``: all of it into a folder; ``cli``: ``explorer loop``
+
+Its pictures (safety heatmaps, trajectory plots) are ``explorer.report.loop_figures``.
 
 Importing this package imports neither torch nor pybullet; the real loop does.
 """

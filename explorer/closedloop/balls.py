@@ -28,9 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.model import Abstraction, NormName, in_balls, norm_of
+from explorer.abstraction.problem import unit_directions
 from explorer.errors import ExplorerError
 from explorer.systems import System
-from explorer.ui.model import Abstraction, percept_norm, unit_sphere
 
 CERTIFIED, EVERYWHERE, NO_RADIUS, OUTSIDE = 0, 1, 2, 3
 STATUS_NAMES = ("certified", "everywhere", "no_radius", "outside")
@@ -45,22 +46,17 @@ STATUS_TEXT = {
 ABSTRACT_MODES = ("perfect", "random", "adversarial")
 
 
-def default_percept_domain() -> dict[str, tuple[float, float]]:
-    from explorer.abstraction.problem import PERCEPT_DOMAIN
-
-    return {k: (float(v[0]), float(v[1])) for k, v in PERCEPT_DOMAIN.items()}
-
-
 @dataclass(frozen=True)
 class Balls:
-    """Per-cell arrays of an abstraction: ``A`` (K, 2, 2), ``b`` (K, 2), ``radius`` (K,)
-    (NaN: no certified radius, inf: everywhere), the norm's ``order`` and the box Z."""
+    """Per-cell arrays of an abstraction (``Abstraction.arrays``): ``A`` (K, 2, 2), ``b``
+    (K, 2), ``radius`` (K,) (NaN: no certified radius, inf: everywhere), the ``norm`` and the
+    box Z (``z_lo``, ``z_hi``)."""
 
     abstraction: Abstraction
     A: np.ndarray
     b: np.ndarray
     radius: np.ndarray
-    order: float
+    norm: NormName
     z_lo: np.ndarray  # (2,) lower corner of Z
     z_hi: np.ndarray
     inf_radius: float | None = None
@@ -68,7 +64,7 @@ class Balls:
     @classmethod
     def from_abstraction(
         cls,
-        source: Abstraction | Mapping[str, Any] | str,
+        source: Abstraction | Mapping[str, Any] | str | os.PathLike,
         *,
         inf_radius: float | None = None,
     ) -> Balls:
@@ -77,34 +73,15 @@ class Balls:
         Args:
             inf_radius: radius used in cells whose radius is inf; None: the whole of Z.
         """
-        if isinstance(source, (str, os.PathLike)):
-            from explorer.abstraction.io import read_abstraction
-
-            source = read_abstraction(source, check=False)
-        if isinstance(source, Mapping):
-            source = _mark_missing_fits(source)
         abstraction = Abstraction.load(source)
-        if not abstraction.cells:
-            raise ExplorerError("the abstraction has no cells")
         if inf_radius is not None and not (inf_radius > 0 and math.isfinite(inf_radius)):
             raise ExplorerError(f"inf_radius must be a positive number, not {inf_radius}")
-        radius = np.array(
-            [np.nan if c.radius is None or c.radius <= 0 else c.radius for c in abstraction.cells]
-        )
-        domain = abstraction.data.get("percept_domain") or default_percept_domain()
-        try:
-            z_lo = np.array([float(domain["d"][0]), float(domain["psi"][0])])
-            z_hi = np.array([float(domain["d"][1]), float(domain["psi"][1])])
-        except (KeyError, TypeError, ValueError, IndexError):
-            raise ExplorerError(f"bad percept_domain in the abstraction: {domain!r}") from None
+        A, b, radius = abstraction.arrays()
+        domain = abstraction.percept_domain
         return cls(
-            abstraction,
-            np.stack([c.A for c in abstraction.cells]),
-            np.stack([c.b for c in abstraction.cells]),
-            radius,
-            abstraction.order,
-            z_lo,
-            z_hi,
+            abstraction, A, b, radius, abstraction.norm,
+            np.array([domain["d"][0], domain["psi"][0]]),
+            np.array([domain["d"][1], domain["psi"][1]]),
             inf_radius,
         )
 
@@ -129,7 +106,7 @@ class Balls:
 
     def centres(self, truth: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """A_i m*(x) + b_i for each row (positions must be >= 0)."""
-        return np.einsum("nij,nj->ni", self.A[positions], truth) + self.b[positions]
+        return self.abstraction.centres(positions, truth)
 
     def clip(self, z: np.ndarray) -> np.ndarray:
         """Into Z, where radii are claimed. Clipping each coordinate towards a centre inside Z
@@ -137,25 +114,22 @@ class Balls:
         return np.clip(z, self.z_lo, self.z_hi)
 
     def contains(self, system: System, states: np.ndarray, percepts: np.ndarray) -> np.ndarray:
-        """Whether each percept lies in its state's safe ball (False without a ball)."""
-        positions = self.locate(states)
-        status = self.status(positions)
-        out = np.zeros(len(states), dtype=bool)
-        finite = np.isfinite(percepts).all(axis=1)
-        in_z = finite & (percepts >= self.z_lo).all(axis=1) & (percepts <= self.z_hi).all(axis=1)
-        everywhere = status == EVERYWHERE
+        """Whether each percept lies in its state's safe ball (False without a ball): the
+        abstraction's ball test (``Abstraction.contains``), with ``inf_radius`` for the
+        cells whose radius is inf when it is set."""
+        # the adversary's points lie on the boundary: allow its rounding
+        rtol = 1e-9
         if self.inf_radius is None:
-            out[everywhere] = in_z[everywhere]
-        rows = np.flatnonzero(
-            (status == CERTIFIED) | (everywhere & (self.inf_radius is not None))
-        )
+            return self.abstraction.contains(states, percepts, system=system, rtol=rtol)
+        positions = self.locate(states)
+        out = np.zeros(len(states), dtype=bool)
+        rows = np.flatnonzero(positions >= 0)
         if rows.size:
             k = positions[rows]
-            truth = system.ground_truth(states[rows])
-            r = np.where(np.isinf(self.radius[k]), self.inf_radius or 0.0, self.radius[k])
-            dist = percept_norm(percepts[rows] - self.centres(truth, k), self.order)
-            # the adversary's points lie on the boundary: allow its rounding
-            out[rows] = in_z[rows] & (dist <= r * (1.0 + 1e-9))
+            r = np.where(np.isinf(self.radius[k]), self.inf_radius, self.radius[k])
+            centres = self.centres(system.ground_truth(states[rows]), k)
+            out[rows] = in_balls(centres, percepts[rows], r, self.norm,
+                                 self.abstraction.percept_domain, rtol=rtol)
         return out
 
     # ------------------------------------------------------------------ choices
@@ -194,7 +168,7 @@ class Balls:
                 raise ExplorerError("random percepts need a random generator (a seed)")
             # Both draws for every row, whatever its status: the stream never depends on
             # which cells the states happen to be in.
-            unit = uniform_in_unit_ball(rng, len(states), self.order)
+            unit = uniform_in_unit_ball(rng, len(states), self.norm)
             cube = rng.uniform(self.z_lo, self.z_hi, size=(len(states), 2))
             if ball.any():
                 k = positions[ball]
@@ -205,7 +179,7 @@ class Balls:
         # adversarial
         rows = np.flatnonzero(ball | box)
         if rows.size:
-            u = unit_sphere(self.order, directions)
+            u = unit_directions(directions, self.norm)
             candidates = np.empty((rows.size, directions, 2))
             b_rows = ball[rows]
             if b_rows.any():
@@ -215,7 +189,7 @@ class Balls:
                 candidates[b_rows] = self.clip(centre[:, None] + r[:, None, None] * u[None])
             if (~b_rows).any():  # the boundary of the box Z
                 mid, half = 0.5 * (self.z_lo + self.z_hi), 0.5 * (self.z_hi - self.z_lo)
-                square = unit_sphere(math.inf, directions)
+                square = unit_directions(directions, "linf")
                 candidates[~b_rows] = (mid + half * square)[None]
             xs = np.repeat(states[rows], directions, axis=0)
             margin = system.invariant_margin(invariant, xs, candidates.reshape(-1, 2))
@@ -224,32 +198,20 @@ class Balls:
         return z, status
 
 
-def uniform_in_unit_ball(rng: np.random.Generator, n: int, order: float) -> np.ndarray:
-    """``n`` points (n, 2) uniform in the unit ball of the p-norm ``order``."""
-    if order == 2:
+def uniform_in_unit_ball(rng: np.random.Generator, n: int, norm: NormName) -> np.ndarray:
+    """``n`` points (n, 2) uniform in the unit ball of ``norm``."""
+    if norm == "l2":
         angle = rng.uniform(0.0, 2.0 * np.pi, n)
         rho = np.sqrt(rng.uniform(0.0, 1.0, n))
         return rho[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
-    if order == math.inf:
+    if norm == "linf":
         return rng.uniform(-1.0, 1.0, (n, 2))
     # Other norms: rejection from the square (acceptance >= 1/2 for p >= 1).
     out = np.empty((n, 2))
     missing = np.arange(n)
     while missing.size:
         draw = rng.uniform(-1.0, 1.0, (missing.size, 2))
-        ok = percept_norm(draw, order) <= 1.0
+        ok = norm_of(draw, norm) <= 1.0
         out[missing[ok]] = draw[ok]
         missing = missing[~ok]
     return out
-
-
-def _mark_missing_fits(document: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy whose cells without a regression (``A``/``b`` null: too few samples) hold NaN,
-    so they stay recognisable instead of becoming an identity fit."""
-    nan2, nan22 = [math.nan] * 2, [[math.nan] * 2] * 2
-    cells = []
-    for cell in document.get("cells") or []:
-        if isinstance(cell, Mapping) and (cell.get("A") is None or cell.get("b") is None):
-            cell = {**cell, "A": nan22, "b": nan2, "radius": None}
-        cells.append(cell)
-    return {**document, "cells": cells}

@@ -6,13 +6,14 @@ Outputs (``out``):
                           with Wilson 95 % intervals; the real loop's unsafe trajectories and
                           what the abstraction said about them (deterministic bytes)
     trajectories.npz      every trajectory (``explorer.closedloop.trajectories``)
-    heatmap_<mode>.png    safety rate per start cell
-    trajectories.png      trajectories in (y, θ) per mode
     timing.json           wall and CPU seconds, real-loop steps per second (not
                           deterministic, so kept out of summary.json)
 
 Everything is seeded by ``seed``: the same abstraction, configuration and seed give the same
 ``summary.json`` and ``trajectories.npz`` bytes, whatever ``jobs`` or scheduler ran them.
+The pictures ``summary.json`` names (``heatmap_<mode>.png``, ``trajectories.png``) are drawn
+by the report layer from these files (``explorer.report.loop_figures.write_loop_figures``;
+``explorer loop`` does it).
 """
 
 from __future__ import annotations
@@ -106,7 +107,7 @@ def parse_modes(modes: str | Sequence[str]) -> tuple[str, ...]:
 def _load(abstraction: str | Path | dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(document, provenance) of a path or a parsed document."""
     if isinstance(abstraction, (str, Path)):
-        from explorer.abstraction.io import read_abstraction
+        from explorer.abstraction.model import read_abstraction
 
         path = Path(abstraction)
         document = read_abstraction(path)
@@ -137,11 +138,11 @@ def run_loops(
     """Run the configured modes, write the outputs into ``out``; returns the summary."""
     from tqdm.auto import tqdm
 
-    from explorer.closedloop import figures
+    from explorer.abstraction.model import radius_to_json
     from explorer.closedloop.abstract import abstract_loop
     from explorer.closedloop.real import real_loop
     from explorer.closedloop.starts import spread, starts
-    from explorer.closedloop.summary import json_radius, mode_summary, real_failures
+    from explorer.closedloop.summary import mode_summary, real_failures
     from explorer.closedloop.trajectories import write_trajectories
     from explorer.executor import get_executor
     from explorer.samples import write_json
@@ -204,7 +205,7 @@ def run_loops(
             "interval": "Wilson score, 95 %",
         },
         "cells": [{"index": list(c.index), "key": c.key,
-                   "radius": json_radius(float(balls.radius[k]))}
+                   "radius": radius_to_json(float(balls.radius[k]))}
                   for k, c in enumerate(a.cells)],
         "modes": {
             mode: mode_summary(t, balls, real_positions if mode == "real" else positions, envs)
@@ -221,9 +222,6 @@ def run_loops(
     write_trajectories(out / "trajectories.npz", list(ordered.values()), system=system,
                        invariant=a.invariant, envs=envs, cell_keys=[c.key for c in a.cells])
     write_json(out / "summary.json", summary)
-    for mode in ordered:
-        figures.write_safety_heatmap(document, summary, mode, out / f"heatmap_{mode}.png")
-    figures.write_trajectories_plot(system, document, ordered, out / "trajectories.png")
     write_json(out / "timing.json", timing)
     summary["timing"] = timing  # for the caller; not in summary.json
     return summary

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from explorer.ui.model import Abstraction
+from explorer.abstraction.model import Abstraction
 
 
 def cell_starts(

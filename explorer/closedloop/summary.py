@@ -14,7 +14,6 @@ Per trajectory:
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -146,9 +145,3 @@ def real_failures(
             },
         })
     return out
-
-
-def json_radius(value: float) -> float | str | None:
-    if math.isnan(value):
-        return None
-    return "inf" if math.isinf(value) else float(value)

@@ -25,7 +25,7 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Abstraction": "explorer.ui.model",
+    "Abstraction": "explorer.abstraction.model",
     "SampleTable": "explorer.ui.model",
     "as_sample_table": "explorer.ui.model",
     "CellExplorer": "explorer.ui.panel",

@@ -7,8 +7,9 @@ from pathlib import Path
 
 def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images: str = "scene"):
     """The CellExplorer ``explorer view`` serves (also used by tests)."""
+    from explorer.abstraction.model import Abstraction
     from explorer.ui.images import default_images
-    from explorer.ui.model import Abstraction, recorded_samples
+    from explorer.ui.model import recorded_samples
     from explorer.ui.panel import CellExplorer
 
     abstraction = Abstraction.load(abstraction_path)

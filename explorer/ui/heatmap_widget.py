@@ -1,8 +1,9 @@
 """Precision heatmaps; in JupyterLab (``%matplotlib widget``) a click inspects a cell.
 
-The heatmap is drawn over the partition's axes: y (m) across, theta (deg) up, one square
-per cell, darker green for higher precision (the paper's Figures 8-10), grey where a cell
-has no test samples, and a hatch where the cell has no safe ball (radius null).
+The heatmap is the report layer's precision map (``explorer.report.precision_maps``, one
+painter and one look for every per-cell map): y (m) across, theta (deg) up, one rectangle
+per cell, darker green for higher precision (the paper's Figures 8-10), grey dots where a
+cell has no test samples, and a hatch where the cell has no safe ball.
 
 ``HeatmapFigure`` connects matplotlib's ``button_press_event`` to
 ``CellExplorer.on_cell``; the same handler runs in tests from a synthetic
@@ -17,15 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from explorer.ui.model import Abstraction
-
-CMAP = "Greens"
-
-
-def _cmap() -> Any:
-    import matplotlib
-
-    return matplotlib.colormaps[CMAP].with_extremes(bad="#d0d0d0")
+from explorer.abstraction.model import Abstraction
+from explorer.report.precision_maps import draw_precision, precision_grid_figure
 
 
 def plot_heatmap(
@@ -39,85 +33,21 @@ def plot_heatmap(
     label: str = "precision",
     cell_values: dict[tuple[int, ...], float] | None = None,
 ) -> Any:
-    """Draw one heatmap of ``values`` (grid shape) into ``ax``; returns the mesh.
+    """Draw one heatmap of ``values`` (grid shape) into ``ax``; returns the ScalarMappable.
 
-    Cells of a refined partition (indices longer than two) are drawn as their own
-    rectangles over the grid, coloured from ``cell_values`` (index -> value).
+    Cells of a refined partition (indices longer than two) take their number from
+    ``cell_values`` (index -> value).
     """
-    y_edges, t_edges = abstraction.edges()
-    mesh = ax.pcolormesh(
-        y_edges,
-        np.degrees(t_edges),
-        np.ma.masked_invalid(values.T),
-        cmap=_cmap(),
-        vmin=0.0,
-        vmax=1.0,
-        edgecolors="white",
-        linewidth=0.5,
-    )
-    # Refined cells: their own rectangles on top of the (NaN) parent square.
-    cmap = _cmap()
+    numbers: dict[tuple[int, ...], float | None] = dict(cell_values or {})
     for cell in abstraction.cells:
-        if len(cell.index) > 2:
-            (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-            v = (cell_values or {}).get(cell.index, np.nan)
-            face = cmap(float(v)) if np.isfinite(v) else "#d0d0d0"
-            ax.add_patch(
-                _rect(
-                    ylo,
-                    math.degrees(tlo),
-                    yhi - ylo,
-                    math.degrees(thi - tlo),
-                    facecolor=face,
-                    edgecolor="white",
-                    lw=0.4,
-                )
-            )
-    # Cells without a safe ball: hatched.
-    for cell in abstraction.cells:
-        if len(cell.index) == 2 and cell.radius is None:
-            (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-            ax.add_patch(
-                _rect(
-                    ylo,
-                    math.degrees(tlo),
-                    yhi - ylo,
-                    math.degrees(thi - tlo),
-                    hatch="///",
-                    fill=False,
-                    edgecolor="#b0b0b0",
-                    lw=0,
-                )
-            )
-    ny, nt = abstraction.shape
-    if annotate is None:
-        annotate = ny * nt <= 200
-    if annotate:
-        yc = 0.5 * (y_edges[:-1] + y_edges[1:])
-        tc = np.degrees(0.5 * (t_edges[:-1] + t_edges[1:]))
-        size = 7 if ny * nt <= 60 else 5
-        for i in range(ny):
-            for j in range(nt):
-                v = values[i, j]
-                if np.isfinite(v):
-                    ax.text(
-                        yc[i],
-                        tc[j],
-                        f"{100 * v:.0f}",
-                        ha="center",
-                        va="center",
-                        fontsize=size,
-                        color="white" if v > 0.6 else "black",
-                    )
-    ax.set_xlabel("y (m)")
-    ax.set_ylabel("theta (deg)")
-    ax.set_xlim(y_edges[0], y_edges[-1])
-    ax.set_ylim(math.degrees(t_edges[0]), math.degrees(t_edges[-1]))
+        if len(cell.index) == 2:
+            numbers[cell.index] = float(values[cell.index])
+    mappable = draw_precision(ax, abstraction, None, values=numbers, annotate=annotate)
     if title:
         ax.set_title(title, fontsize=9)
     if colorbar:
-        ax.figure.colorbar(mesh, ax=ax, label=label, fraction=0.05, pad=0.02)
-    return mesh
+        ax.figure.colorbar(mappable, ax=ax, label=label, fraction=0.05, pad=0.02)
+    return mappable
 
 
 def _render_rgba(figure: Any) -> np.ndarray:
@@ -299,7 +229,8 @@ def heatmap_grid(
     figure: Any = None,
     title: str | None = None,
 ) -> Any:
-    """Figures 8-10: one row per test set, one column per abstraction (partition).
+    """Figures 8-10 (``explorer.report.precision_maps.precision_grid_figure``) on a pyplot
+    figure made inside ``plt.ioff()``, so a notebook shows it once.
 
     ``values[(column, test_set)]`` overrides the precision grids stored in the
     abstractions (e.g. computed from samples with ``CellExplorer.precision_grid``).
@@ -309,23 +240,6 @@ def heatmap_grid(
     rows, cols = len(test_sets), len(abstractions)
     if figure is None:
         with plt.ioff():
-            figure = plt.figure(figsize=(3.6 * cols + 0.6, 2.9 * rows), layout="constrained")
-    axes = np.atleast_2d(figure.subplots(rows, cols, squeeze=False))
-    mesh = None
-    for c, a in enumerate(abstractions):
-        for r, name in enumerate(test_sets):
-            grid = (values or {}).get((c, name))
-            if grid is None:
-                grid = a.grid("precision", name)
-            mesh = plot_heatmap(
-                axes[r, c],
-                a,
-                grid,
-                colorbar=False,
-                title=f"{a.partition_name} {a.invariant}, {name}",
-            )
-    if mesh is not None:
-        figure.colorbar(mesh, ax=axes, label="precision", fraction=0.03, pad=0.02)
-    if title:
-        figure.suptitle(title, fontsize=10)
-    return figure
+            figure = plt.figure(figsize=(3.9 * cols + 0.6, 3.3 * rows), layout="constrained")
+    return precision_grid_figure(abstractions, test_sets, values=values, figure=figure,
+                                 title=title)

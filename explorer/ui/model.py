@@ -1,343 +1,29 @@
-"""Plain data the explorer reads: an abstraction (``abstraction.json``) and sample tables.
+"""Sample tables the explorer reads, and the samples an abstraction records.
 
-Nothing here draws. ``Abstraction`` wraps the JSON document (schema
-``explorer.abstraction/1``) with typed per-cell records and the lookups the UI needs
-(cell of a state, grids of numbers for heatmaps). ``SampleTable`` is a column table of
-samples (``split, cell, x, y, theta, env, d_true, psi_true, d, psi, seed`` and optionally
-``flag``), built from whatever the samples module returns, a dict of columns, a numpy
-structured array or a CSV file.
+Nothing here draws. The abstraction itself is ``explorer.abstraction.model.Abstraction``.
+``SampleTable`` is a column table of samples (``split, cell, x, y, theta, env, d_true,
+psi_true, d, psi, seed`` and optionally ``flag``), built from whatever the samples module
+returns, a dict of columns, a numpy structured array or a CSV file.
 
-Conventions: states (x, y, theta) in metres and radians, percepts z = (d, psi); a cell's
-safe ball around the ground truth z* is ``{z : ||z - (A z* + b)|| <= r}`` in the
-abstraction's norm.
+Conventions: states (x, y, theta) in metres and radians, percepts z = (d, psi).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from explorer.abstraction.model import Abstraction
 from explorer.errors import ExplorerError
-from explorer.partition import Cell, Partition
 from explorer.samples import COLUMNS
 
-SCHEMA = "explorer.abstraction/1"
 SAMPLE_COLUMNS = tuple(c for c in COLUMNS if c != "flag")  # what a user's table may hold
 _NUMERIC = ("x", "y", "theta", "d_true", "psi_true", "d", "psi")
-_KNOWN_CELL_KEYS = {
-    "index",
-    "bounds",
-    "A",
-    "b",
-    "n_train",
-    "r2",
-    "radius",
-    "radius_estimate",
-    "branches",
-    "certificate",
-    "precision",
-    "cbmc",
-}
-
-
-# --------------------------------------------------------------------------- norms
-def norm_order(norm: str | float | None) -> float:
-    """The order p of a norm name: ``"l2"``/``"L2"``/``2`` -> 2, ``"linf"``/``"inf"`` -> inf."""
-    if norm is None:
-        return 2.0
-    if isinstance(norm, (int, float)):
-        return float(norm)
-    text = str(norm).strip().lower().replace("_", "")
-    for prefix in ("l", "norm"):
-        if text.startswith(prefix) and text != "l":
-            text = text[len(prefix) :]
-    if text in ("inf", "infinity", "max", "∞"):
-        return math.inf
-    try:
-        return float(text)
-    except ValueError:
-        raise ExplorerError(f"unknown norm {norm!r}; expected l1, l2 or linf") from None
-
-
-def percept_norm(residuals: npt.ArrayLike, order: float) -> np.ndarray:
-    """||r|| of each row of ``residuals`` (N, 2) in the p-norm ``order``."""
-    r = np.abs(np.asarray(residuals, dtype=float))
-    if order == math.inf:
-        return r.max(axis=-1)
-    if order == 1:
-        return r.sum(axis=-1)
-    if order == 2:
-        return np.hypot(r[..., 0], r[..., 1])
-    return (r**order).sum(axis=-1) ** (1.0 / order)
-
-
-def unit_sphere(order: float, count: int = 64) -> np.ndarray:
-    """``count`` points (count, 2) on the unit sphere of the p-norm, in angular order."""
-    angle = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
-    directions = np.column_stack([np.cos(angle), np.sin(angle)])
-    return directions / percept_norm(directions, order)[:, None]
-
-
-def _matrix(value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """A cell's ``A`` or ``b``; NaN where the cell has none (too few samples to fit), so
-    nothing downstream mistakes it for a fitted centre."""
-    if value is None:
-        return np.full(shape, np.nan)
-    return np.asarray(value, dtype=float).reshape(shape)
-
-
-def _radius(value: Any) -> float | None:
-    """JSON radius -> float (``"inf"`` -> inf); null or missing -> None."""
-    if value is None:
-        return None
-    if isinstance(value, str):
-        if value.strip().lower() in ("inf", "+inf", "infinity"):
-            return math.inf
-        try:
-            return float(value)
-        except ValueError:
-            raise ExplorerError(f"bad radius {value!r} in abstraction") from None
-    return float(value)
-
-
-# --------------------------------------------------------------------------- abstraction
-@dataclass(frozen=True)
-class CellRecord:
-    """One cell of an abstraction, as the JSON stores it (with numbers as numpy arrays).
-
-    Attributes:
-        index: ``(i, j)`` (i along y, j along theta; refined cells have longer indices).
-        bounds: ``{"y": (lo, hi), "theta": (lo, hi)}``.
-        A: (2, 2) regression matrix; the ball's centre is ``A @ z* + b``.
-        b: (2,) regression offset.
-        radius: certified radius (inf: every percept is safe; None: no safe ball).
-        radius_estimate: the solver's radius (not rigorous), if any.
-        raw: the cell's JSON entry, for keys the UI does not know.
-    """
-
-    index: tuple[int, ...]
-    bounds: dict[str, tuple[float, float]]
-    A: np.ndarray
-    b: np.ndarray
-    radius: float | None
-    radius_estimate: float | None
-    n_train: int | None
-    r2: Any
-    branches: Any
-    certificate: Any
-    precision: dict[str, dict[str, Any]]
-    cbmc: dict[str, Any] | None
-    raw: dict[str, Any] = field(repr=False)
-
-    @property
-    def key(self) -> str:
-        return "_".join(str(k) for k in self.index)
-
-    def contains(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        (ylo, yhi), (tlo, thi) = self.bounds["y"], self.bounds["theta"]
-        return (y >= ylo) & (y <= yhi) & (theta >= tlo) & (theta <= thi)
-
-    def centre_state(self) -> tuple[float, float]:
-        (ylo, yhi), (tlo, thi) = self.bounds["y"], self.bounds["theta"]
-        return 0.5 * (ylo + yhi), 0.5 * (tlo + thi)
-
-    def diagnostics(self) -> dict[str, Any]:
-        """Regression diagnostics and any keys beyond the schema's core ones."""
-        out: dict[str, Any] = {"n_train": self.n_train, "r2": self.r2}
-        for key, value in self.raw.items():
-            if key not in _KNOWN_CELL_KEYS:
-                out[key] = value
-        return out
-
-
-@dataclass(frozen=True)
-class Abstraction:
-    """An abstraction document with typed cells and lookups.
-
-    Build with ``Abstraction.load(path_or_dict)``. ``data`` keeps the original document.
-    """
-
-    system: str
-    invariant: str
-    norm: str
-    order: float
-    domain: dict[str, tuple[float, float]]
-    shape: tuple[int, int]
-    partition_name: str
-    cells: tuple[CellRecord, ...]
-    data: dict[str, Any] = field(repr=False)
-    source: str | None = None
-
-    @classmethod
-    def load(cls, source: str | Path | Mapping[str, Any] | Abstraction) -> Abstraction:
-        """From a path to ``abstraction.json``, the parsed document, or an Abstraction."""
-        if isinstance(source, Abstraction):
-            return source
-        origin = None
-        if isinstance(source, (str, Path)):
-            from explorer.abstraction.io import read_abstraction
-
-            # Lenient: the viewer also opens documents from older or other tools; the
-            # fields it draws are checked in _from_document.
-            document = read_abstraction(source, check=False)
-            origin = str(source)
-        elif isinstance(source, Mapping):
-            document = dict(source)
-        else:
-            raise ExplorerError(f"cannot read an abstraction from {type(source).__name__}")
-        return cls._from_document(document, origin)
-
-    @classmethod
-    def _from_document(cls, doc: dict[str, Any], origin: str | None) -> Abstraction:
-        schema = doc.get("schema")
-        if schema is not None and not str(schema).startswith("explorer.abstraction/"):
-            raise ExplorerError(f"not an explorer abstraction (schema {schema!r})")
-        try:
-            partition = doc["partition"]
-            raw_cells = doc["cells"]
-            system = str(doc["system"] if isinstance(doc["system"], str) else doc["system"]["name"])
-        except (KeyError, TypeError) as error:
-            raise ExplorerError(f"abstraction lacks {error}") from None
-        domain = {a: (float(v[0]), float(v[1])) for a, v in partition["domain"].items()}
-        shape = tuple(int(s) for s in partition["shape"])
-        cells = []
-        for entry in raw_cells:
-            cells.append(
-                CellRecord(
-                    index=tuple(int(k) for k in entry["index"]),
-                    bounds={a: (float(v[0]), float(v[1])) for a, v in entry["bounds"].items()},
-                    A=_matrix(entry.get("A"), (2, 2)),
-                    b=_matrix(entry.get("b"), (2,)),
-                    radius=_radius(entry.get("radius")),
-                    radius_estimate=_radius(entry.get("radius_estimate")),
-                    n_train=entry.get("n_train"),
-                    r2=entry.get("r2"),
-                    branches=entry.get("branches"),
-                    certificate=entry.get("certificate"),
-                    precision=dict(entry.get("precision") or {}),
-                    cbmc=entry.get("cbmc"),
-                    raw=dict(entry),
-                )
-            )
-        norm = doc.get("norm", "l2")
-        if isinstance(norm, Mapping):
-            norm = norm.get("name", norm.get("order", "l2"))
-        invariant = doc.get("invariant", "V1")
-        if isinstance(invariant, Mapping):
-            invariant = invariant.get("name", "V1")
-        return cls(
-            system=system,
-            invariant=str(invariant),
-            norm=str(norm),
-            order=norm_order(norm),
-            domain=domain,
-            shape=(shape[0], shape[1]),
-            partition_name=str(partition.get("name", f"{shape[0]}x{shape[1]}")),
-            cells=tuple(cells),
-            data=doc,
-            source=origin,
-        )
-
-    # ----------------------------------------------------------------- lookups
-    def cell(self, i: int, j: int | None = None) -> CellRecord:
-        """The cell with grid index (i, j) (or any index tuple as ``i``)."""
-        index = tuple(int(k) for k in i) if j is None else (int(i), int(j))  # type: ignore[arg-type]
-        for cell in self.cells:
-            if cell.index == index:
-                return cell
-        raise ExplorerError(f"the {self.partition_name} abstraction has no cell {list(index)}")
-
-    def position(self, index: tuple[int, ...]) -> int:
-        for k, cell in enumerate(self.cells):
-            if cell.index == tuple(index):
-                return k
-        raise ExplorerError(f"no cell {list(index)}")
-
-    def locate(self, y: npt.ArrayLike, theta: npt.ArrayLike) -> np.ndarray:
-        """Position in ``cells`` of the cell holding each (y, theta); -1 outside the partition
-        (``explorer.partition.Partition.locate``: half-open boxes)."""
-        return self.partition().locate(y, theta)
-
-    def partition(self) -> Partition:
-        """The cells as an ``explorer.partition.Partition`` (built once)."""
-        cached = self.__dict__.get("_partition")
-        if cached is None:
-            cells = tuple(
-                Cell(tuple(int(k) for k in c.index),
-                     {a: (float(c.bounds[a][0]), float(c.bounds[a][1])) for a in ("y", "theta")})
-                for c in self.cells
-            )
-            domain = {a: (float(self.domain[a][0]), float(self.domain[a][1]))
-                      for a in ("y", "theta")}
-            cached = Partition(domain, cells, self.shape)
-            self.__dict__["_partition"] = cached
-        return cached
-
-    def edges(self) -> tuple[np.ndarray, np.ndarray]:
-        """Grid edges along y and theta of the uniform grid the partition starts from."""
-        (ylo, yhi), (tlo, thi) = self.domain["y"], self.domain["theta"]
-        return (np.linspace(ylo, yhi, self.shape[0] + 1), np.linspace(tlo, thi, self.shape[1] + 1))
-
-    def grid(self, value: str, test_set: str | None = None) -> np.ndarray:
-        """A (shape) grid of one number per cell, NaN where missing.
-
-        ``value``: ``"precision"`` (needs ``test_set``), ``"radius"``, ``"radius_estimate"``,
-        ``"r2"``, ``"n_train"`` or ``"cbmc"`` (1 proved, 0 failed, NaN otherwise).
-        Refined cells are not drawn on the uniform grid (their parent's square stays NaN).
-        """
-        out = np.full(self.shape, np.nan)
-        for cell in self.cells:
-            if len(cell.index) != 2:
-                continue
-            i, j = cell.index
-            out[i, j] = _cell_number(cell, value, test_set)
-        return out
-
-    def test_set_names(self) -> list[str]:
-        names: list[str] = []
-        for cell in self.cells:
-            for name in cell.precision:
-                if name not in names:
-                    names.append(name)
-        return names
-
-
-def _cell_number(cell: CellRecord, value: str, test_set: str | None) -> float:
-    if value == "precision":
-        entry = cell.precision.get(test_set or "")
-        if entry is None:
-            return math.nan
-        number = entry.get("value") if isinstance(entry, Mapping) else entry
-        return math.nan if number is None else float(number)
-    if value in ("radius", "radius_estimate"):
-        r = getattr(cell, value)
-        return math.nan if r is None else float(r)
-    if value == "r2":
-        r2 = cell.r2
-        if isinstance(r2, (list, tuple)):
-            r2 = min(float(v) for v in r2) if r2 else None
-        elif isinstance(r2, Mapping):
-            r2 = min((float(v) for v in r2.values()), default=None)
-        return math.nan if r2 is None else float(r2)
-    if value == "n_train":
-        return math.nan if cell.n_train is None else float(cell.n_train)
-    if value == "cbmc":
-        result = str((cell.cbmc or {}).get("result", "")).lower()
-        return {
-            "proved": 1.0,
-            "success": 1.0,
-            "verified": 1.0,
-            "failed": 0.0,
-            "refuted": 0.0,
-            "failure": 0.0,
-        }.get(result, math.nan)
-    raise ExplorerError(f"unknown cell value {value!r}")
 
 
 # --------------------------------------------------------------------------- samples
@@ -376,11 +62,15 @@ class SampleTable:
     def percepts(self, rows: npt.ArrayLike | slice = slice(None)) -> np.ndarray:
         return np.column_stack([self.columns["d"][rows], self.columns["psi"][rows]])
 
-    def truths(self, rows: npt.ArrayLike | slice = slice(None)) -> np.ndarray:
+    def truths(self, rows: npt.ArrayLike | slice = slice(None), system: Any = None) -> np.ndarray:
+        """Ground truths z* (n, 2): the ``d_true, psi_true`` columns, or else ``system``'s
+        ``ground_truth`` m*(x) of the rows' states."""
         if "d_true" in self.columns and "psi_true" in self.columns:
             return np.column_stack([self.columns["d_true"][rows], self.columns["psi_true"][rows]])
-        # The project's convention m*(x, y, theta) = (-y, -theta).
-        return -np.column_stack([self.columns["y"][rows], self.columns["theta"][rows]])
+        if system is None:
+            raise ExplorerError("the samples have no d_true, psi_true columns and no system "
+                                "was given to compute the ground truth m*(x)")
+        return np.asarray(system.ground_truth(self.states(rows)), float).reshape(-1, 2)
 
     def record(self, row: int) -> dict[str, Any]:
         """One sample as a plain dict (what the renderer takes)."""

@@ -22,11 +22,18 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.model import (
+    Abstraction,
+    CellRecord,
+    NormName,
+    norm_of,
+    radius_to_json,
+)
 from explorer.errors import ExplorerError
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
 from explorer.ui.images import ImageSource, annotated_image, default_images
-from explorer.ui.model import Abstraction, CellRecord, SampleTable, as_sample_table, percept_norm
+from explorer.ui.model import SampleTable, as_sample_table
 
 
 @dataclass
@@ -82,8 +89,7 @@ class CellView:
     position: int
     cell: CellRecord
     invariant: str
-    norm: str
-    order: float
+    norm: NormName
     precision: dict[str, CellSamples]
     train_count: int | None
     images: list[CellImage]
@@ -232,8 +238,8 @@ class CellView:
             "bounds": {k: list(v) for k, v in self.bounds.items()},
             "A": self.A.tolist(),
             "b": self.b.tolist(),
-            "radius": _json_radius(self.radius),
-            "radius_estimate": _json_radius(self.radius_estimate),
+            "radius": radius_to_json(self.radius),
+            "radius_estimate": radius_to_json(self.radius_estimate),
             "certified": self.certified,
             "cbmc": self.cbmc,
             "precision": {
@@ -267,12 +273,6 @@ def _radius_text(r: float | None) -> str:
     if math.isinf(r):
         return "inf (every percept is safe)"
     return f"{r:.4g}"
-
-
-def _json_radius(r: float | None) -> float | str | None:
-    if r is None:
-        return None
-    return "inf" if math.isinf(r) else float(r)
 
 
 def _value_text(value: Any) -> str:
@@ -435,14 +435,15 @@ class CellExplorer:
         table = self.test_sets[name]
         cell = self.abstraction.cells[position]
         rows = self._members[name][position]
-        truth = table.truths(rows)
+        truth = table.truths(rows, self.system)
         percept = table.percepts(rows)
-        centre = truth @ cell.A.T + cell.b
-        distance = percept_norm(percept - centre, self.abstraction.order)
+        centre = cell.centres(truth)
+        distance = norm_of(percept - centre, self.abstraction.norm)
         failed = ~np.isfinite(percept).all(axis=1)
         if "flag" in table:
             failed |= table["flag"][rows] != 0
-        inside = _inside_ball(self.abstraction, cell, truth, percept, distance) & ~failed
+        at = np.full(len(truth), position, np.int64)
+        inside = self.abstraction.ball_contains(at, truth, percept) & ~failed
         return CellSamples(
             name,
             rows,
@@ -533,7 +534,6 @@ class CellExplorer:
             cell=cell,
             invariant=self.abstraction.invariant,
             norm=self.abstraction.norm,
-            order=self.abstraction.order,
             precision=precision,
             train_count=train_count,
             images=images,
@@ -686,31 +686,6 @@ class CellExplorer:
         return traj.closed_loop(
             self.system, self.abstraction, x0, self.steps, tuple(modes), self.perceive
         )
-
-
-def _inside_ball(
-    abstraction: Abstraction,
-    cell: CellRecord,
-    truth: np.ndarray,
-    percept: np.ndarray,
-    distance: np.ndarray,
-) -> np.ndarray:
-    """The precision test, as ``explorer.abstraction`` defines it when that is installed."""
-    try:
-        from explorer.abstraction.engine import inside_ball
-    except ImportError:
-        inside_ball = None
-    if inside_ball is not None and cell.raw.get("A") is not None:
-        return inside_ball(
-            cell.raw, abstraction.norm, truth, percept, abstraction.data.get("percept_domain")
-        )
-    r = cell.radius
-    finite = np.isfinite(percept).all(axis=1)
-    if r is None or r <= 0:
-        return np.zeros(len(percept), dtype=bool)
-    if math.isinf(r):
-        return finite
-    return finite & (distance <= r)
 
 
 def _ms(since: float) -> float:

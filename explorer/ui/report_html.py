@@ -8,12 +8,8 @@ a cell as viser's static export (``scene.as_html()``) inside an ``<iframe srcdoc
 
 from __future__ import annotations
 
-import base64
-import html
-import io
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -21,64 +17,14 @@ from typing import Any
 
 import numpy as np
 
-_STYLE = """
-body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1200px;
-       color: #222; }
-h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
-table.cells { border-collapse: collapse; font-size: 0.8em; }
-table.cells td, table.cells th { border: 1px solid #ddd; padding: 2px 6px; text-align: right; }
-table.cells th { background: #f4f4f4; }
-.explorer-cell table { font-size: 0.85em; }
-.images img { margin: 2px; border: 1px solid #ccc; }
-.note { color: #666; font-size: 0.85em; }
-iframe.scene { width: 100%; height: 560px; border: 1px solid #ccc; }
-"""
-
-
-def _png(figure: Any, dpi: int = 100) -> str:
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=dpi)
-    return base64.b64encode(buffer.getvalue()).decode("ascii")
-
-
-def _image_tag(image: np.ndarray, title: str = "") -> str:
-    import cv2
-
-    _ok, data = cv2.imencode(
-        ".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 85]
-    )
-    encoded = base64.b64encode(data.tobytes()).decode("ascii")
-    return (
-        f"<img src='data:image/jpeg;base64,{encoded}' title='{html.escape(title)}' "
-        f"width='{min(image.shape[1], 320)}'>"
-    )
-
-
-def _figure_tag(figure: Any, alt: str) -> str:
-    return f"<img src='data:image/png;base64,{_png(figure)}' alt='{html.escape(alt)}'>"
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        if math.isinf(value):
-            return "inf"
-        if math.isnan(value):
-            return "–"
-        return f"{value:.3g}"
-    return html.escape(str(value))
+from explorer.report.html import HtmlPage, escape, figure_tag, fmt, jpeg_tag, table
 
 
 def cells_table(explorer: Any) -> str:
     """All cells: bounds, radius, estimate, CBMC, precision per test set."""
     names = explorer.test_set_names
-    head = (
-        "<tr><th>cell</th><th>y (m)</th><th>theta (deg)</th><th>radius</th>"
-        "<th>estimate</th><th>CBMC</th>"
-        + "".join(f"<th>precision {html.escape(n)}</th>" for n in names)
-        + "</tr>"
-    )
+    header = ["cell", "y (m)", "theta (deg)", "radius", "estimate", "CBMC"]
+    header += [f"precision {escape(n)}" for n in names]
     grids = {n: explorer.precision_grid(n) for n in names}
     rows = []
     for cell in explorer.abstraction.cells:
@@ -86,14 +32,14 @@ def cells_table(explorer: Any) -> str:
         prec = []
         for n in names:
             v = grids[n][cell.index] if len(cell.index) == 2 else math.nan
-            prec.append(f"<td>{'–' if not np.isfinite(v) else f'{100 * v:.0f} %'}</td>")
-        rows.append(
-            f"<tr><td>{cell.index}</td><td>[{ylo:+.2f}, {yhi:+.2f}]</td>"
-            f"<td>[{math.degrees(tlo):+.1f}, {math.degrees(thi):+.1f}]</td>"
-            f"<td>{_fmt(cell.radius)}</td><td>{_fmt(cell.radius_estimate)}</td>"
-            f"<td>{_fmt((cell.cbmc or {}).get('result'))}</td>{''.join(prec)}</tr>"
-        )
-    return f"<table class='cells'>{head}{''.join(rows)}</table>"
+            prec.append("–" if not np.isfinite(v) else f"{100 * v:.0f} %")
+        rows.append([
+            str(cell.index), f"[{ylo:+.2f}, {yhi:+.2f}]",
+            f"[{math.degrees(tlo):+.1f}, {math.degrees(thi):+.1f}]",
+            fmt(cell.radius), fmt(cell.radius_estimate), fmt((cell.cbmc or {}).get("result")),
+            *prec,
+        ])
+    return table(header, rows, css="cells")
 
 
 def pick_cells(explorer: Any, count: int = 3) -> list[tuple[int, int]]:
@@ -139,16 +85,16 @@ def write_report(
     a = explorer.abstraction
     title = title or f"{explorer.system.title}: abstraction {a.partition_name} {a.invariant}"
     cells = list(cells) if cells is not None else pick_cells(explorer)
-    parts = [f"<h1>{html.escape(title)}</h1>"]
+    page = HtmlPage(title)
+    parts = page.parts
     synthetic = " (synthetic data: not a real study)" if a.data.get("synthetic") else ""
-    parts.append(
-        f"<p class='note'>system {html.escape(a.system)}; partition {a.partition_name}; "
-        f"invariant {html.escape(a.invariant)}; norm {html.escape(a.norm)}; "
-        f"{len(a.cells)} cells; source {html.escape(a.source or 'in memory')}{synthetic}; "
-        f"written {datetime.now(UTC):%Y-%m-%d %H:%M} UTC.</p>"
+    page.note(
+        f"system {a.system}; partition {a.partition_name}; invariant {a.invariant}; "
+        f"norm {a.norm}; {len(a.cells)} cells; source {a.source or 'in memory'}{synthetic}; "
+        f"written {datetime.now(UTC):%Y-%m-%d %H:%M} UTC."
     )
     if notes:
-        parts.append(f"<p>{html.escape(notes)}</p>")
+        page.paragraph(notes)
 
     # Heatmaps per test set.
     parts.append("<h2>Precision heatmaps</h2><div>")
@@ -161,15 +107,15 @@ def write_report(
             explorer.precision_grid(name),
             title=f"{a.partition_name} {a.invariant}, {name}",
         )
-        parts.append(_figure_tag(fig, f"heatmap {name}"))
+        parts.append(figure_tag(fig, f"heatmap {name}", dpi=100))
         plt.close(fig)
     parts.append(
         "</div><p class='note'>Darker green: a larger share of the test set's "
         "percepts lie inside the cell's proven-safe ball. Hatched: no safe ball. "
-        "Grey: no test samples.</p>"
+        "Grey dots: no test samples.</p>"
     )
     for caption, fig in (figures or {}).items():
-        parts.append(f"<h2>{html.escape(caption)}</h2>{_figure_tag(fig, caption)}")
+        page.heading(caption).figure(fig, caption, dpi=100)
 
     # Cells in detail. Each is selected in turn to gather its view; the user's selection
     # (the panel, the heatmap mark) is restored afterwards, so writing a report from a
@@ -181,11 +127,11 @@ def write_report(
             view = explorer.on_cell(*index)
             explorer.wait_trajectories()
             first_view = first_view or view
-            parts.append(f"<h2>{html.escape(view.title)}</h2>")
+            page.heading(view.title)
             parts.append(view.html_table(title=False))
             if view.images:
                 tags = [
-                    _image_tag(
+                    jpeg_tag(
                         im.image,
                         f"{im.test_set} row {im.row}: {'in ball' if im.inside else 'outside'}",
                     )
@@ -197,7 +143,7 @@ def write_report(
                     "lines where the percept puts them; cyan: where they are.</p>"
                 )
             fig = plot_percept_scatter(view, explorer.test_set)
-            parts.append(_figure_tag(fig, f"percept scatter {view.index}"))
+            parts.append(figure_tag(fig, f"percept scatter {view.index}", dpi=100))
             plt.close(fig)
 
         if include_3d and first_view is not None:
@@ -213,7 +159,7 @@ def write_report(
             finally:
                 if own:
                     viewer.close()
-            parts.append(f"<h2>3D scene of {html.escape(first_view.title)}</h2>")
+            page.heading(f"3D scene of {first_view.title}")
             parts.append(
                 "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
                 "(green in the ball, red outside); lines: closed-loop runs from the cell "
@@ -221,32 +167,14 @@ def write_report(
                 "case, red where unsafe); red strips: the unsafe set.</p>"
             )
             parts.append(
-                f"<iframe class='scene' srcdoc=\"{html.escape(scene_html, quote=True)}\"></iframe>"
+                f"<iframe class='scene' srcdoc=\"{escape(scene_html, quote=True)}\"></iframe>"
             )
     finally:
         if selected is not None and (explorer.current is None
                                      or explorer.current.index != selected):
             explorer.on_cell(*selected)
-    parts.append("<h2>All cells</h2>" + cells_table(explorer))
-
-    document = (
-        "<!doctype html><html lang='en'><head><meta charset='utf-8'>"
-        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>"
-        + "\n".join(parts)
-        + "</body></html>"
-    )
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(dir=out.parent, suffix=".html.tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(document)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return out
+    page.heading("All cells").raw(cells_table(explorer))
+    return page.write(path)
 
 
 def _free_port() -> int:

@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from explorer.ui.model import unit_sphere
+from explorer.abstraction.model import NormName
+from explorer.abstraction.problem import unit_directions
+from explorer.systems import get_system
 
 TRUTH = "#1f77b4"
 INSIDE = "#2ca02c"
@@ -35,13 +37,13 @@ LEGEND_HTML = (
 
 
 def ball_outline(
-    centre: np.ndarray, radius: float | None, order: float, count: int = 129
+    centre: np.ndarray, radius: float | None, norm: NormName, count: int = 129
 ) -> np.ndarray:
     """Points (count, 2) on the ball's boundary (empty for no ball, large for inf)."""
     if radius is None:
         return np.zeros((0, 2))
     r = radius if math.isfinite(radius) else 1e3
-    u = unit_sphere(order, count - 1)
+    u = unit_directions(count - 1, norm)
     pts = np.asarray(centre)[None, :] + r * u
     return np.vstack([pts, pts[:1]])
 
@@ -123,7 +125,7 @@ class PerceptScatter:
             name = next((n for n, s in view.precision.items() if s.n), None)
         samples = view.precision.get(name) if name else None
         cell = view.cell
-        order = view.order
+        norm = view.norm
         if samples is None or samples.n == 0:
             truth = percept = residual = np.zeros((0, 2))
             inside = np.zeros(0, bool)
@@ -139,12 +141,13 @@ class PerceptScatter:
         self._r_outside.set_offsets(residual[~inside & ok])
         # The ball at the cell's central ground truth and the sweep of centres.
         (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-        corners = -np.array([[ylo, tlo], [yhi, tlo], [yhi, thi], [ylo, thi], [ylo, tlo]])
-        centre_truth = -np.array([0.5 * (ylo + yhi), 0.5 * (tlo + thi)])
-        centre = cell.A @ centre_truth + cell.b
-        self._ball.set_data(*ball_outline(centre, cell.radius, order).T)
-        self._sweep.set_data(*(corners @ cell.A.T + cell.b).T)
-        self._r_ball.set_data(*ball_outline(np.zeros(2), cell.radius, order).T)
+        ground_truth = get_system(view.system).ground_truth
+        corners = ground_truth(np.array([[0.0, ylo, tlo], [0.0, yhi, tlo], [0.0, yhi, thi],
+                                         [0.0, ylo, thi], [0.0, ylo, tlo]]))
+        centre = cell.centres(ground_truth(np.array([[0.0, *cell.centre_state()]])))[0]
+        self._ball.set_data(*ball_outline(centre, cell.radius, norm).T)
+        self._sweep.set_data(*cell.centres(corners).T)
+        self._r_ball.set_data(*ball_outline(np.zeros(2), cell.radius, norm).T)
         # Limits: everything finite that is drawn, with a margin.
         r = cell.radius if cell.radius is not None and math.isfinite(cell.radius) else 0.0
         pts = [

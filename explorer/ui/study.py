@@ -360,8 +360,8 @@ class Study:
         Computed once (``explorer.abstraction.compute_abstraction``), then read back.
         """
         from explorer.abstraction import add_precision, cell_precision, compute_abstraction
+        from explorer.abstraction.model import write_abstraction
         from explorer.abstraction.training import training_pairs
-        from explorer.abstraction.io import write_abstraction
         from explorer.partition import uniform_grid
         from explorer.samples import read_samples
         from explorer.systems import get_system
@@ -544,8 +544,8 @@ class Study:
         title: str | None = None,
     ):
         """The paper's heatmap grid: rows test sets (x invariants), columns partitions."""
+        from explorer.abstraction.model import Abstraction
         from explorer.ui.heatmap_widget import heatmap_grid
-        from explorer.ui.model import Abstraction
 
         invariants = list(invariants or self.config.invariants[:1])
         test_sets = list(test_sets or self.config.test_sets)

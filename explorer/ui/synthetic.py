@@ -21,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.model import SCHEMA, NormName, in_balls, parse_norm, parse_radius
+from explorer.abstraction.problem import PERCEPT_DOMAIN, unit_directions
 from explorer.systems import get_system
-from explorer.ui.model import SCHEMA, SampleTable, norm_order, percept_norm, unit_sphere
+from explorer.ui.model import SampleTable
 
 ENVIRONMENTS = {
     "gem": [f"road={r},light={li}" for r in ("2lane", "4lane", "6lane") for li in ("day", "dawn")],
@@ -121,7 +123,7 @@ def scan_radius(
     bounds: Mapping[str, Sequence[float]],
     A: np.ndarray,
     b: np.ndarray,
-    order: float = 2.0,
+    norm: NormName = "l2",
     *,
     grid: int = 5,
     directions: int = 32,
@@ -139,7 +141,7 @@ def scan_radius(
     states = np.column_stack([np.zeros(yy.size), yy.ravel(), tt.ravel()])
     centres = sys_.ground_truth(states) @ A.T + b
     radii = np.geomspace(1e-4, 1.0, 48) if radii is None else radii
-    u = unit_sphere(order, directions)
+    u = unit_directions(directions, norm)
     # (states, directions, radii)
     z = centres[:, None, None, :] + radii[None, None, :, None] * u[None, :, None, :]
     s = np.broadcast_to(states[:, None, None, :], z.shape[:3] + (3,))
@@ -166,7 +168,7 @@ def synthetic_abstraction(
     """An ``explorer.abstraction/1`` document built from synthetic samples."""
     sys_ = get_system(system)
     invariant = invariant or sys_.default_invariant
-    order = norm_order(norm)
+    norm = parse_norm(norm)
     (ylo, yhi), (tlo, thi) = sys_.domain["y"], sys_.domain["theta"]
     ny, nt = shape
     y_edges = np.linspace(ylo, yhi, ny + 1)
@@ -186,7 +188,7 @@ def synthetic_abstraction(
                 "theta": [float(t_edges[j]), float(t_edges[j + 1])],
             }
             rows = cell_rows(train, i, j)
-            truth, z = train.truths(rows), train.percepts(rows)
+            truth, z = train.truths(rows, sys_), train.percepts(rows)
             design = np.column_stack([truth, np.ones(len(rows))])
             coef, *_ = np.linalg.lstsq(design, z, rcond=None)
             A, b = coef[:2].T, coef[2]
@@ -194,7 +196,7 @@ def synthetic_abstraction(
             ss_res = ((z - fitted) ** 2).sum(axis=0)
             ss_tot = ((z - z.mean(axis=0)) ** 2).sum(axis=0)
             r2 = [float(1 - r / t) if t > 0 else None for r, t in zip(ss_res, ss_tot)]
-            estimate = scan_radius(system, invariant, bounds, A, b, order)
+            estimate = scan_radius(system, invariant, bounds, A, b, norm)
             radius: float | str | None
             if estimate == math.inf:
                 radius = "inf"
@@ -205,13 +207,10 @@ def synthetic_abstraction(
             precision = {}
             for name, table in test_sets.items():
                 trows = cell_rows(table, i, j)
-                if radius is None:
-                    inside = np.zeros(len(trows), bool)
-                elif radius == "inf":
-                    inside = np.ones(len(trows), bool)
-                else:
-                    centre = table.truths(trows) @ A.T + b
-                    inside = percept_norm(table.percepts(trows) - centre, order) <= radius
+                r = parse_radius(radius)
+                centre = table.truths(trows, sys_) @ A.T + b
+                inside = in_balls(centre, table.percepts(trows), np.nan if r is None else r,
+                                  norm, PERCEPT_DOMAIN)
                 precision[name] = {
                     "value": float(inside.mean()) if len(trows) else None,
                     "n": len(trows),

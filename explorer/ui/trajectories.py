@@ -25,11 +25,11 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from explorer.abstraction.model import Abstraction
 from explorer.closedloop.abstract import abstract_loop
 from explorer.closedloop.balls import Balls
 from explorer.closedloop.trajectories import Trajectories
 from explorer.systems import System
-from explorer.ui.model import Abstraction
 
 Perceive = Callable[[np.ndarray], np.ndarray]
 MODES = ("perfect", "cnn", "worst_case")

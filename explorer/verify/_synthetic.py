@@ -7,14 +7,13 @@ These are what ``explorer abstract`` would write for a perception that is exact 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
+from explorer.abstraction.model import SCHEMA
+from explorer.abstraction.problem import PERCEPT_DOMAIN
 from explorer.partition import uniform_grid
 from explorer.systems import get_system
-
-PERCEPT_DOMAIN = {"d": [-5.0, 5.0], "psi": [-math.pi / 2, math.pi / 2]}
 
 
 def certified_radius(system_name: str, invariant: str, norm: str, bounds: dict,
@@ -63,12 +62,12 @@ def synthetic_abstraction(
             entry["reason"] = "the certificate found no safe ball around the centre"
         out_cells.append(entry)
     return {
-        "schema": "explorer.abstraction/1",
+        "schema": SCHEMA,
         "system": system_name,
         "constants": dict(system.constants),
         "invariant": invariant,
         "norm": norm,
         "partition": {**grid.to_json(), "cells": len(grid.cells)},
-        "percept_domain": dict(PERCEPT_DOMAIN),
+        "percept_domain": {k: list(v) for k, v in PERCEPT_DOMAIN.items()},
         "cells": out_cells,
     }

@@ -19,7 +19,6 @@ came from the same harness text, CBMC options and split settings is reused unles
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import statistics
 import tempfile
@@ -29,44 +28,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from explorer.abstraction.model import parse_radius, read_abstraction, write_abstraction
 from explorer.errors import ExplorerError
 from explorer.systems import get_system
 from explorer.verify import _cbmc, _replay
 from explorer.verify._harness import HarnessOptions, build_harness
 
-SCHEMA = "explorer.abstraction/1"
 DECIDED = ("VERIFIED", "FAILED")
 SPLIT_LEVELS = 1
 """Default depth of the 2 x 2 splitting of a cell that timed out."""
-
-
-def load(path: Path) -> dict[str, Any]:
-    """The abstraction document, checked against the schema (clear error if it does not fit).
-
-    The schema's name is checked first, so a file of another kind is named as such rather
-    than listed as a heap of schema violations.
-    """
-    from explorer.abstraction.io import read_abstraction, validate
-
-    doc = read_abstraction(path, check=False)
-    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
-        schema = doc.get("schema") if isinstance(doc, dict) else None
-        raise ExplorerError(f"{path}: schema {schema!r}, expected {SCHEMA!r}")
-    validate(doc, str(path))
-    return doc
-
-
-def parse_radius(value: Any) -> float | None:
-    if value is None:
-        return None
-    if isinstance(value, str):
-        if value.strip().lower() in ("inf", "+inf", "infinity"):
-            return math.inf
-        raise ExplorerError(f"bad radius {value!r}")
-    radius = float(value)
-    if math.isnan(radius) or radius < 0:
-        raise ExplorerError(f"bad radius {value!r}")
-    return radius
 
 
 def cell_key(cell: dict[str, Any]) -> str:
@@ -219,12 +189,11 @@ def verify_abstraction(
         scheduler: a Dask scheduler address ``tcp://HOST:PORT`` (default: local processes).
         split: how many times a box that timed out is split into 2 x 2 sub-boxes (0: never).
     """
-    from explorer.abstraction.io import write_abstraction
     from explorer.executor import get_executor
 
     options = options or HarnessOptions()
     path = Path(path).resolve()
-    doc = load(path)
+    doc = read_abstraction(path)
     version = _cbmc.cbmc_version()  # raises MissingToolError with the set-up command
     backend = _cbmc.backend(sat, options.arithmetic)
     if options.mode == "contract":

@@ -1,0 +1,114 @@
+"""Precision heatmaps like the paper's Figures 8-10, one test set per map.
+
+A cell's number is its precision (the share of its test percepts inside its safe ball);
+its state says when there is no number to show: no certified ball, or no test pairs
+(``explorer.report.heatmap``). Numbers come from the abstraction's stored precision or from
+``values`` a caller computed (the notebook explorer computes them from samples).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.model import Abstraction, cell_number
+from explorer.report.figures import agg_figure, write_png
+from explorer.report.heatmap import CellPaint, paint_cells
+
+Values = Mapping[tuple[int, ...], float | None] | np.ndarray
+"""Per-cell numbers: by cell index, or a grid of the uniform partition's shape."""
+
+
+def precision_paint(abstraction: Abstraction, test_set: str | None,
+                    values: Values | None = None) -> list[CellPaint]:
+    """The cells of a precision map: stored precision of ``test_set`` unless ``values``."""
+    out = []
+    for cell in abstraction.cells:
+        value = _value(abstraction, cell, test_set, values)
+        state = "no_ball" if not cell.has_ball else ("no_data" if value is None else "value")
+        out.append(CellPaint(cell.bounds, value, state))
+    return out
+
+
+def _value(abstraction: Abstraction, cell: Any, test_set: str | None,
+           values: Values | None) -> float | None:
+    if values is None:
+        number = cell_number(cell, "precision", test_set)
+    elif isinstance(values, np.ndarray):
+        inside = len(cell.index) == 2 and values.shape == abstraction.shape
+        number = float(values[cell.index]) if inside else math.nan
+    else:
+        number = values.get(cell.index)
+    return None if number is None or not math.isfinite(number) else float(number)
+
+
+def draw_precision(ax: Any, abstraction: Abstraction, test_set: str | None, *,
+                   values: Values | None = None, annotate: bool | None = None,
+                   legend: bool = True) -> Any:
+    """Draw one precision map on ``ax``; returns the ScalarMappable for a colour bar."""
+    return paint_cells(ax, precision_paint(abstraction, test_set, values), abstraction.domain,
+                       annotate=annotate, legend=legend)
+
+
+def heatmap_title(abstraction: Abstraction, test_set: str) -> str:
+    meta = (abstraction.data.get("precision") or {}).get(test_set, {})
+    overall, env = meta.get("value"), meta.get("env")
+    refined = "" if abstraction.data["partition"].get("uniform", True) else " (refined)"
+    parts = [
+        f"{abstraction.system} {abstraction.partition_name}{refined}",
+        f"invariant {abstraction.invariant}, {abstraction.norm} ball",
+        f"test set {test_set}" + (f" ({env})" if env else ""),
+    ]
+    title = " · ".join(parts)
+    if overall is not None:
+        title += f"\noverall precision {100 * overall:.1f} % of {meta.get('n', 0)} test pairs"
+    return title
+
+
+def write_heatmap(document: Mapping[str, Any] | Abstraction, test_set: str,
+                  path: str | os.PathLike, *, dpi: int = 150) -> Path:
+    """Write the precision map of ``test_set`` as a PNG (atomically)."""
+    abstraction = Abstraction.load(document)
+    fig = agg_figure(6.4, 4.8)
+    ax = fig.add_subplot()
+    mappable = draw_precision(ax, abstraction, test_set)
+    fig.colorbar(mappable, ax=ax).set_label("precision: share of test percepts inside the safe ball")
+    ax.set_title(heatmap_title(abstraction, test_set), fontsize=8)
+    return write_png(fig, path, dpi)
+
+
+def precision_grid_figure(
+    abstractions: Sequence[Abstraction],
+    test_sets: Sequence[str],
+    *,
+    values: Mapping[tuple[int, str], Values] | None = None,
+    figure: Any = None,
+    title: str | None = None,
+) -> Any:
+    """Figures 8-10: one row per test set, one column per abstraction (partition).
+
+    ``values[(column, test_set)]`` overrides the precision stored in the abstractions.
+    ``figure``: draw into this Figure (default a new Agg one).
+    """
+    rows, cols = len(test_sets), len(abstractions)
+    if figure is None:
+        figure = agg_figure(3.9 * cols + 0.6, 3.3 * rows)
+    axes = np.atleast_2d(figure.subplots(rows, cols, squeeze=False))
+    mappable = None
+    for c, abstraction in enumerate(abstractions):
+        for r, name in enumerate(test_sets):
+            ax = axes[r, c]
+            mappable = draw_precision(ax, abstraction, name, values=(values or {}).get((c, name)),
+                                      legend=r == rows - 1)
+            ax.set_title(f"{abstraction.partition_name} {abstraction.invariant}: {name}",
+                         fontsize=9)
+    if mappable is not None:
+        figure.colorbar(mappable, ax=axes, shrink=0.7, label="precision")
+    if title:
+        figure.suptitle(title, fontsize=10)
+    return figure
