@@ -155,6 +155,7 @@ def test_radius_values():
     assert a.cell(0, 0).radius == math.inf and a.cell(1, 1).radius is None
     assert a.cell(2, 1).radius == 0.0 and not a.cell(2, 1).has_ball
     assert a.cell(1, 2).reason == "too few samples" and not a.cell(1, 2).fitted
+    assert a.cell(1, 2).diagnostics()["reason"] == "too few samples"  # the panel's note
     assert a.radius_counts() == {"positive": 5, "zero": 1, "inf": 1, "null": 2}
 
 

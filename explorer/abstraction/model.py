@@ -224,8 +224,9 @@ def in_balls(
 
 
 # --------------------------------------------------------------------------- cells
-_KNOWN_CELL_KEYS = {"index", "key", "bounds", "A", "b", "n_train", "r2", "radius",
-                    "radius_estimate", "reason", "branches", "certificate", "precision", "cbmc"}
+# The keys CellRecord holds as fields; diagnostics() lists the others (reason, coverage, ...).
+_KNOWN_CELL_KEYS = {"index", "bounds", "A", "b", "n_train", "r2", "radius", "radius_estimate",
+                    "branches", "certificate", "precision", "cbmc"}
 
 
 @dataclass(frozen=True)
