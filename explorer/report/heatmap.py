@@ -48,7 +48,7 @@ class StateStyle:
 
 STYLES: dict[CellState, StateStyle] = {
     "value": StateStyle(None, None, EDGE, "share (colour bar)"),
-    "no_data": StateStyle("#eeeeee", "..", "#aaaaaa", "no samples in the cell"),
+    "no_data": StateStyle("#eeeeee", "..", "#aaaaaa", "no samples or runs in the cell"),
     "no_ball": StateStyle("white", "///", "#b0b0b0", "no certified ball", "–"),
     "outside_domain": StateStyle("#f4f4f4", "xx", "#c8c8c8", "outside the domain"),
 }
