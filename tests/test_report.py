@@ -105,3 +105,18 @@ def test_html_page_escapes_and_writes_atomically(tmp_path):
     assert "<td>inf</td>" in text and "<td>–</td>" in text
     assert "data:image/png;base64," in text and "alt='a line'" in text
     assert [p.name for p in out.parent.iterdir()] == ["report.html"]
+
+
+def test_run_report_reads_the_abstractions_through_the_model(abstraction, tmp_path):
+    from explorer.abstraction.model import write_abstraction
+    from explorer.pipeline.report import write_run_report
+
+    doc = dict(abstraction.data)
+    doc["precision"] = {"t": {"value": 0.6, "n": 30}}
+    path = write_abstraction(tmp_path / "a.json", doc)
+    out = write_run_report("agbot", "tiny", [{"abstraction": str(path)}], tmp_path / "r.html")
+    text = out.read_text()
+    assert "<title>explorer: " in text and "(tiny)</title>" in text
+    # cells 4: r > 0 two (0.1, 0.2), inf one, none one
+    assert "<td>2x2</td><td>V1</td><td>4</td><td>2</td><td>0</td><td>1</td><td>1</td>" in text
+    assert "Precision heatmaps, V1" in text and text.count("data:image/png") == 1

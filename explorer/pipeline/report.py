@@ -39,8 +39,7 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
 
     models = [Abstraction.read(a["abstraction"]) for a in abstractions]
     title = get_system(system).title
-    page = HtmlPage(title)
-    page.title = f"explorer: {title} ({scale})"
+    page = HtmlPage(f"explorer: {title} ({scale})", h1=title)
     page.note(f"explorer run {system} --scale {scale}, {datetime.now(UTC):%Y-%m-%d %H:%M UTC}. "
               "Precision: the share of test percepts inside their cell's certified safe ball "
               "(hatched: no certified ball).")

@@ -91,11 +91,15 @@ def table(header: Sequence[str], rows: Sequence[Sequence[str]], *, css: str = ""
 
 
 class HtmlPage:
-    """A report page built part by part; every method returns the page (chainable)."""
+    """A report page built part by part; every method returns the page (chainable).
 
-    def __init__(self, title: str) -> None:
+    Args:
+        title: the page's title (the browser's tab) and, unless ``h1`` is given, its heading.
+    """
+
+    def __init__(self, title: str, *, h1: str | None = None) -> None:
         self.title = title
-        self.parts: list[str] = [f"<h1>{escape(title)}</h1>"]
+        self.parts: list[str] = [f"<h1>{escape(h1 or title)}</h1>"]
 
     def heading(self, text: str) -> HtmlPage:
         self.parts.append(f"<h2>{escape(text)}</h2>")
