@@ -203,7 +203,7 @@ def test_largest_radius_cells_keep_refined_indices():
 
 def test_a_missing_cbmc_is_an_error_not_a_skipped_step(tmp_path, monkeypatch):
     """No silent fallback: the CBMC step raises the set-up error (it once returned None)."""
-    from explorer.abstraction.io import write_abstraction
+    from explorer.abstraction.model import write_abstraction
     from explorer.errors import MissingToolError
     from explorer.pipeline.steps import verify_largest
     from explorer.verify import _cbmc

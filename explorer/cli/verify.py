@@ -54,9 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from explorer.abstraction.model import read_abstraction
     from explorer.verify import (
         HarnessOptions,
-        load,
         markdown_table,
         select_cells,
         summary_lines,
@@ -84,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
         options=options, sat=args.sat, folder=args.out, force=args.force, progress=progress,
         scheduler=args.scheduler, split=args.split,
     )
-    doc = load(Path(args.abstraction))
+    doc = read_abstraction(Path(args.abstraction))
     chosen = select_cells(doc, args.cells)
     print(text_table(doc, chosen))
     for line in summary_lines(summary):

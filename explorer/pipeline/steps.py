@@ -74,7 +74,7 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     ``system``: checked against the samples' manifest (default: the manifest's system).
     """
     from explorer.abstraction.engine import compute_abstraction
-    from explorer.abstraction.io import write_abstraction
+    from explorer.abstraction.model import write_abstraction
     from explorer.abstraction.refine import refine
     from explorer.abstraction.training import training_pairs
     from explorer.partition import uniform_grid
@@ -120,14 +120,14 @@ def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: 
     """``explorer precision``: per cell, the share of the samples' pairs (of ``split`` and
     ``env``) inside the cell's certified ball; written into ``abstraction`` (atomically,
     validated) with the heatmap PNG. Returns the summary ``precision[name]``."""
-    from explorer.abstraction.heatmap import write_heatmap
-    from explorer.abstraction.io import read_abstraction, write_abstraction
+    from explorer.abstraction.model import read_abstraction, write_abstraction
     from explorer.abstraction.precision import (
         add_precision,
         cell_precision,
         check_name,
         select_rows,
     )
+    from explorer.report.precision_maps import write_heatmap
     from explorer.samples import read_samples
 
     name = check_name(name)

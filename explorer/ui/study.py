@@ -146,7 +146,7 @@ class Study:
         return self._evaluated(partition, self._invariant(invariant)).path("abstraction.json")
 
     def abstraction(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
-        from explorer.abstraction.io import read_abstraction
+        from explorer.abstraction.model import read_abstraction
 
         return read_abstraction(self.abstraction_path(partition, invariant))
 
