@@ -165,20 +165,14 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
     import dataclasses
     import statistics
 
+    from explorer.abstraction.model import parse_radius, read_abstraction
     from explorer.executor import get_executor
     from explorer.systems import get_system
     from explorer.verify import _cbmc
     from explorer.verify._harness import build_harness
-    from explorer.verify._verify import (
-        BoxTask,
-        cell_key,
-        check_box,
-        load,
-        parse_radius,
-        select_cells,
-    )
+    from explorer.verify._verify import BoxTask, cell_key, check_box, select_cells
 
-    doc = load(path)
+    doc = read_abstraction(path)
     system = get_system(doc["system"])
     candidate = dataclasses.replace(options, **_parse_changes(args.new))
     encodings = {"today": (options, 0, args.sat),
