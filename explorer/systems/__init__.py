@@ -1,4 +1,4 @@
-"""The case studies, each defined once (``gem``, ``agbot``), and their back ends.
+"""The case studies, each defined once (``gem``, ``agbot``), their back ends, and yours.
 
     >>> from explorer.systems import get_system
     >>> gem = get_system("gem")
@@ -7,17 +7,23 @@
     >>> gem.pyomo_invariant("V1", env, "unsaturated")  # Pyomo terms of one branch
     >>> gem.enclose_invariant("V1", boxes)             # rigorous intervals
 
-Adding a system means adding one module with a ``build() -> System`` and one line in
-``_BUILDERS``.
+A system of your own is a function returning a ``System``. Every command's ``--system``
+takes it as ``path/to/file.py:build`` or ``package.module:build``; ``register("mine",
+build)`` names it in this process, and installed packages name theirs with an entry point
+of the group ``explorer.systems`` (``explorer.systems._registry``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import cache
-
-from explorer.errors import ExplorerError
-from explorer.systems import agbot, gem
+from explorer.systems._registry import ENTRY_POINT_GROUP as ENTRY_POINT_GROUP
+from explorer.systems._registry import canonical_source as canonical_source
+from explorer.systems._registry import definition_hash as definition_hash
+from explorer.systems._registry import known_names as known_names
+from explorer.systems._registry import load_system as load_system
+from explorer.systems._registry import register as register
+from explorer.systems._registry import require_scene as require_scene
+from explorer.systems._registry import system_for_document as system_for_document
+from explorer.systems._registry import system_record as system_record
 from explorer.systems.system import PERCEPT_NAMES as PERCEPT_NAMES
 from explorer.systems.system import STATE_NAMES as STATE_NAMES
 from explorer.systems.system import System as System
@@ -25,17 +31,9 @@ from explorer.systems.system import SystemInputError as SystemInputError
 from explorer.systems.system import TrackingError as TrackingError
 from explorer.systems.system import UnsafeBound as UnsafeBound
 
-_BUILDERS: dict[str, Callable[[], System]] = {"gem": gem.build, "agbot": agbot.build}
-SYSTEM_NAMES: tuple[str, ...] = tuple(_BUILDERS)
+SYSTEM_NAMES: tuple[str, ...] = ("gem", "agbot")  # the built-in case studies
 
 
-@cache
-def get_system(name: str) -> System:
-    """The system called ``name`` ("gem" or "agbot")."""
-    try:
-        builder = _BUILDERS[str(name).strip().lower()]
-    except KeyError:
-        raise ExplorerError(
-            f"unknown system {name!r}; known systems: {', '.join(SYSTEM_NAMES)}"
-        ) from None
-    return builder()
+def get_system(spec: str | System) -> System:
+    """The system ``spec`` names: a registered name, ``module:function`` or ``FILE.py:function``."""
+    return load_system(spec)

@@ -66,5 +66,8 @@ def build() -> System:
         x_range=(0.0, 20.0),
         initial_set={"x": (0.0, 0.0), "y": (-0.228, 0.228), "theta": (-math.pi / 6, math.pi / 6)},
         partitions=("5x5", "10x10", "20x20"),
+        scene="agbot",
+        perception="agbot",
+        test_sets={"all_fields": None},
         notes="Unsafe set taken as the union of the two outcomes the paper's text names.",
     )

@@ -66,5 +66,8 @@ def build() -> System:
         x_range=(0.0, 40.0),
         initial_set={"x": (0.0, 0.0), "y": (-1.2, 1.2), "theta": (-math.pi / 12, math.pi / 12)},
         partitions=("8x5", "8x10", "8x20"),
+        scene="gem",
+        perception="gem",
+        test_sets={"all_roads": None, "two_lane": "road=2lane"},  # the paper's two
         notes="Unsafe set and constants from the paper's Section 5 and Appendix A.",
     )

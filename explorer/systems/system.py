@@ -72,6 +72,13 @@ class System:
     partitions: tuple[str, ...]
     default_invariant: str = "V1"
     notes: str = ""
+    scene: str | None = None  # scenes/<scene>.json renders its camera images; None: no scene
+    perception: str | None = None  # name of its default perception model; None: none
+    # named test sets: environment filter of the scene (None: every environment)
+    test_sets: Mapping[str, str | None] = field(default_factory=lambda: {"all": None})
+    # how it was loaded (a registered name, package.module:function or FILE.py:function);
+    # set by explorer.systems.load_system, not part of the definition
+    source: str | None = field(default=None, repr=False)
     _derived: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
