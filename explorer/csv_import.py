@@ -20,9 +20,12 @@ import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from explorer.errors import ExplorerError
+
+if TYPE_CHECKING:
+    from explorer.systems import System
 
 REQUIRED = ("x", "y", "theta", "env", "d_true", "psi_true", "d", "psi")
 NUMERIC = ("x", "y", "theta", "d_true", "psi_true", "d", "psi")
@@ -40,7 +43,7 @@ class CsvImport:
     extra_columns: list[str] = field(default_factory=list)
 
 
-def read_csv(path: str | Path, system_name: str) -> CsvImport:
+def read_csv(path: str | Path, system_name: str | System) -> CsvImport:
     """Parse and check a samples CSV (see the module docstring); never raises for bad rows."""
     import numpy as np
 
@@ -137,17 +140,17 @@ def format_bad(bad: list[tuple[int, str]], limit: int = SHOW_BAD) -> str:
     return "\n".join(lines)
 
 
-def import_csv(path: str | Path, system_name: str, out: str | Path, *,
+def import_csv(path: str | Path, system_name: str | System, out: str | Path, *,
                drop_bad: bool = False, warn=print) -> dict[str, Any]:
     """Import a CSV into a samples folder; returns the manifest written."""
     import numpy as np
 
     from explorer.partition import uniform_grid
     from explorer.samples import Samples, write_samples
-    from explorer.systems import get_system
+    from explorer.systems import get_system, system_record
 
     system = get_system(system_name)
-    parsed = read_csv(path, system.name)
+    parsed = read_csv(path, system)
     if parsed.bad and not drop_bad:
         raise ExplorerError(
             f"{path}: {len(parsed.bad)} bad line(s); fix them or pass --drop-bad to leave "
@@ -181,6 +184,7 @@ def import_csv(path: str | Path, system_name: str, out: str | Path, *,
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     manifest = {
         "system": system.name,
+        "system_record": system_record(system),
         "partition": partition.name,
         "source": {
             "kind": "csv",

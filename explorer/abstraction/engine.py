@@ -30,7 +30,7 @@ from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
 from explorer.abstraction.scan import ray_scan
 from explorer.errors import ExplorerError
 from explorer.partition import Cell, Partition
-from explorer.systems import get_system
+from explorer.systems import System, get_system, system_record
 
 SCHEMA = "explorer.abstraction/1"
 DEFAULT_STARTS = 3
@@ -188,7 +188,7 @@ def fit_cells(
 
 
 def compute_abstraction(
-    system_name: str,
+    system_name: str | System,
     partition: Partition,
     zstar: np.ndarray,
     z: np.ndarray,
@@ -211,7 +211,7 @@ def compute_abstraction(
     """The abstraction document (``abstraction.json`` minus the samples reference).
 
     Args:
-        system_name: "gem" or "agbot".
+        system_name: the system, or its spec ("gem", "FILE.py:build", ...).
         partition: the cells.
         zstar, z, states: training pairs (n, 2), (n, 2) and their states (n, 3).
         invariant, norm, starts, seed, min_samples: see the command line.
@@ -223,6 +223,8 @@ def compute_abstraction(
             they are (adaptive refinement re-solves only new cells).
     """
     system = get_system(system_name)
+    # workers load the system again from its source (plain data crosses the process line)
+    source = system.source or system.name
     system.check_invariant(invariant)
     check_norm(norm)
     if starts < 1:
@@ -255,7 +257,7 @@ def compute_abstraction(
                         entry[k] = v
             else:
                 tasks.append({
-                    "key": cell.key, "system": system_name, "invariant": invariant,
+                    "key": cell.key, "system": source, "invariant": invariant,
                     "norm": norm, "bounds": entry["bounds"], "A": fit["A"], "b": fit["b"],
                     "starts": starts, "seed": seed + len(tasks), "rtol": rtol, "atol": atol,
                     "max_boxes": max_boxes, "use_ipopt": use_ipopt,
@@ -278,7 +280,8 @@ def compute_abstraction(
                   if e["key"] in results and e.get("certificate")]
     return {
         "schema": SCHEMA,
-        "system": system_name,
+        "system": system.name,
+        "system_record": system_record(system),
         "system_description": system.describe(),
         "constants": dict(system.constants),
         "invariant": invariant,

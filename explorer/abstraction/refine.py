@@ -20,6 +20,7 @@ import numpy as np
 from explorer.abstraction.engine import compute_abstraction, radius_from_json
 from explorer.errors import ExplorerError
 from explorer.partition import Partition
+from explorer.systems import system_for_document
 
 DEFAULT_FRACTION = 0.1
 
@@ -91,7 +92,7 @@ def refine(
         previous = {c["key"]: c for c in document["cells"]}
         partition = partition.refine(chosen)
         document = compute_abstraction(
-            document["system"], partition, zstar, z, states, previous=previous, **settings
+            system_for_document(document), partition, zstar, z, states, previous=previous, **settings
         )
         history.append([list(i) for i in chosen])
         document["partition"]["refinements"] = history

@@ -1,24 +1,46 @@
-"""Pieces that several commands share."""
+"""Pieces that several commands share: the one ``--system`` option and its resolver."""
 
 from __future__ import annotations
 
-from typing import Any
+import argparse
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
-from explorer.errors import ExplorerError
+if TYPE_CHECKING:
+    from explorer.systems import System
 
-
-def resolve_system(args_system: str | None, manifest: dict[str, Any]) -> str:
-    from explorer.systems import get_system
-
-    recorded = manifest.get("system")
-    if isinstance(recorded, dict):
-        recorded = recorded.get("name")
-    if args_system is None and recorded is None:
-        raise ExplorerError("the samples' manifest names no system: pass --system gem|agbot")
-    if args_system is not None and recorded is not None and \
-            get_system(args_system).name != get_system(recorded).name:
-        raise ExplorerError(f"--system {args_system} disagrees with the samples' system "
-                            f"{recorded}")
-    return get_system(args_system or recorded).name
+SYSTEM_HELP = ("a registered name (gem, agbot, or an entry point of explorer.systems), "
+               "package.module:function or path/to/file.py:function returning a System")
 
 
+def add_system_argument(parser: argparse.ArgumentParser, *, positional: bool = False,
+                        default_from: str | None = None) -> None:
+    """The system, as every command takes it; ``default_from`` says where it defaults from."""
+    if positional:
+        parser.add_argument("system", help=SYSTEM_HELP)
+        return
+    extra = f" (default: the system {default_from} records)" if default_from else ""
+    parser.add_argument("--system", default=None, required=default_from is None,
+                        metavar="SYSTEM", help=SYSTEM_HELP + extra)
+
+
+def resolve_system(spec: str | None, document: Mapping[str, Any],
+                   what: str = "the samples") -> System:
+    """The system of a samples manifest or an abstraction; ``spec`` (``--system``) overrides
+    where it is loaded from, and must define the same system."""
+    from explorer.systems import system_for_document
+
+    return system_for_document(document, spec, what)
+
+
+def perception_system(spec: str, command: str) -> str:
+    """The name of a system whose camera images ``command`` renders and perceives."""
+    from explorer.errors import ExplorerError
+    from explorer.systems import get_system, require_scene
+
+    system = get_system(spec)
+    require_scene(system, command)
+    if system.perception is None:
+        raise ExplorerError(f"system {system.name!r} has no perception model "
+                            f"(System.perception), and {command} runs one")
+    return system.name

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
@@ -25,12 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from explorer.abstraction.regression import MIN_SAMPLES
 
     parser.add_argument("--samples", type=Path, required=True, help="samples folder")
-    parser.add_argument("--system", default=None,
-                        help="gem or agbot (default: the system in the samples' manifest)")
+    add_system_argument(parser, default_from="the samples' manifest")
     parser.add_argument("--partition", default=None,
                         help="NxM grid: N cells along y, M along theta (default: the finest "
-                             "of the paper's partitions: gem 8x20, agbot 20x20; the paper's "
-                             "are gem 8x5, 8x10, 8x20 and agbot 5x5, 10x10, 20x20)")
+                             "of the system's partitions, e.g. gem 8x20, agbot 20x20)")
     parser.add_argument("--invariant", default=None,
                         help="tracking error V1, V2 or V3 (default V1)")
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
@@ -66,11 +65,9 @@ def main(args: argparse.Namespace) -> int:
     from explorer.cli._common import resolve_system
     from explorer.partition import uniform_grid
     from explorer.samples import read_samples
-    from explorer.systems import get_system
 
     samples, manifest = read_samples(args.samples)
-    system_name = resolve_system(args.system, manifest)
-    system = get_system(system_name)
+    system = resolve_system(args.system, manifest)
     invariant = args.invariant or system.default_invariant
     system.check_invariant(invariant)
     norm = check_norm(args.norm)
@@ -84,7 +81,7 @@ def main(args: argparse.Namespace) -> int:
                     max_boxes=args.max_boxes, jobs=args.jobs, scheduler=args.scheduler)
     bar = _progress_bar(len(partition.cells))
     try:
-        document = compute_abstraction(system_name, partition, zstar, z, states,
+        document = compute_abstraction(system, partition, zstar, z, states,
                                        progress=bar.update_to, **settings)
         if args.refine:
             document, partition = refine(

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import re
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
@@ -24,7 +25,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", help="gem or agbot")
+    add_system_argument(parser, positional=True)
     parser.add_argument(
         "--partition",
         default=None,
@@ -88,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
     if jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, not {jobs}")
     config = DataConfig(
-        system=system.name,
+        system=system.source or system.name,
         partition=partition,
         per_cell=args.per_cell,
         split=args.split,

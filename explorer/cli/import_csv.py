@@ -1,4 +1,4 @@
-"""``explorer import FILE.csv --system gem|agbot --out DIR``: samples from a CSV file.
+"""``explorer import FILE.csv --system SYSTEM --out DIR``: samples from a CSV file.
 
 The format and the checks are described in ``explorer.csv_import``.
 """
@@ -9,11 +9,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path,
                         help="CSV with split,x,y,theta,env,d_true,psi_true,d,psi")
-    parser.add_argument("--system", required=True, help="gem or agbot")
+    add_system_argument(parser)
     parser.add_argument("--out", type=Path, required=True, help="samples folder to write")
     parser.add_argument("--drop-bad", action="store_true",
                         help="leave out bad rows (reported) instead of failing")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
@@ -43,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="run the real loop on a Dask distributed cluster")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_system_argument(parser, default_from="the abstraction")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -56,7 +58,8 @@ def main(args: argparse.Namespace) -> int:
         seed=args.seed, directions=args.directions, weights=args.weights,
     )
     summary = run_loops(args.abstraction, config, args.out, jobs=args.jobs,
-                        scheduler=args.scheduler, progress=not args.quiet)
+                        scheduler=args.scheduler, progress=not args.quiet,
+                        system=args.system)
     for mode, entry in summary["modes"].items():
         overall = entry["overall"]
         safe = overall["safe"]

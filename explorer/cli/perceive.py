@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 
+from explorer.cli._common import add_system_argument, perception_system
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", choices=["gem", "agbot"], help="the case study")
+    add_system_argument(parser, positional=True)
     parser.add_argument("--data", required=True, help="dataset folder (`explorer data`)")
     parser.add_argument("--out", required=True, help="output dataset folder")
     parser.add_argument(
@@ -42,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     from explorer.perception.infer import perceive_dataset
 
     manifest = perceive_dataset(
-        args.system,
+        perception_system(args.system, "explorer perceive"),
         args.data,
         args.out,
         weights=args.weights,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
@@ -23,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", required=True,
                         help="name of this test set in the abstraction, e.g. two_lane")
     parser.add_argument("--out", type=Path, required=True, help="heatmap PNG to write")
+    add_system_argument(parser, default_from="the abstraction")
 
 
 
@@ -42,8 +44,9 @@ def main(args: argparse.Namespace) -> int:
     from explorer.samples import read_samples
 
     samples, manifest = read_samples(args.samples)
-    if manifest.get("system") is not None:
-        resolve_system(document["system"], manifest)
+    system = resolve_system(args.system, document, "the abstraction")
+    if manifest.get("system") is not None:  # the samples must be of the same system
+        resolve_system(system.source or system.name, manifest)
     table = select_rows(samples, args.split, args.env)
     if len(table) == 0:
         what = f"split {args.split}" + (f" and env {args.env}" if args.env else "")

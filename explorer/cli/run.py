@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", help="gem or agbot")
+    add_system_argument(parser, positional=True)
     parser.add_argument("--scale", default="small",
                         help="tiny (tests), small (minutes; default), medium (the paper's "
                              "partitions, fewer samples) or paper (the paper's sizes)")
@@ -32,6 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from explorer.errors import ExplorerError
     from explorer.pipeline.run import run_pipeline
+    from explorer.systems import get_system, require_scene
+
+    system = get_system(args.system)
+    require_scene(system, "explorer run")
 
     overrides = {}
     for name in ("train_per_cell", "test_per_cell"):
@@ -42,7 +48,7 @@ def main(args: argparse.Namespace) -> int:
             overrides[name] = value
     if args.cbmc_cells is not None:
         overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
-    summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
+    summary = run_pipeline(system.name, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "

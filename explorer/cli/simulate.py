@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", help="gem or agbot")
+    add_system_argument(parser, positional=True)
     parser.add_argument("--out", type=Path, default=None,
                         help="PNG to write (default out/SYSTEM_trajectories.png)")
     parser.add_argument("--steps", type=int, default=None,

@@ -14,9 +14,11 @@ import argparse
 import shlex
 import sys
 
+from explorer.cli._common import add_system_argument, perception_system
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", choices=["gem", "agbot"], help="the case study")
+    add_system_argument(parser, positional=True)
     parser.add_argument(
         "--config",
         default=None,
@@ -65,7 +67,8 @@ def main(args: argparse.Namespace) -> int:
         overrides["seed"] = int(args.seed)
     if args.threads is not None:
         overrides["threads"] = int(args.threads)
-    config = T.load_config(args.system, args.config, overrides)
+    system = perception_system(args.system, "explorer train")
+    config = T.load_config(system, args.config, overrides)
     command = (
         "explorer train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train"
@@ -82,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
         command=command,
     )
     print(
-        f"wrote {args.out}/{args.system}.pt ({meta['parameters']} parameters, "
+        f"wrote {args.out}/{system}.pt ({meta['parameters']} parameters, "
         f"{meta['timings']['total_s']:.0f} s)"
     )
     return 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 
+from explorer.cli._common import add_system_argument
 from explorer.verify._verify import SPLIT_LEVELS
 
 
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write the table as Markdown to FILE")
     parser.add_argument("--force", action="store_true",
                         help="re-run cells whose stored result matches the harness")
+    add_system_argument(parser, default_from="the abstraction")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -76,7 +78,7 @@ def main(args: argparse.Namespace) -> int:
     summary = verify_abstraction(
         args.abstraction, cells=args.cells, timeout=args.timeout, jobs=args.jobs,
         options=options, sat=args.sat, folder=args.out, force=args.force, progress=progress,
-        scheduler=args.scheduler, split=args.split,
+        scheduler=args.scheduler, split=args.split, system=args.system,
     )
     doc = load(Path(args.abstraction))
     chosen = select_cells(doc, args.cells)

@@ -13,6 +13,7 @@ import argparse
 import time
 from pathlib import Path
 
+from explorer.cli._common import add_system_argument
 from explorer.errors import ExplorerError
 
 
@@ -74,6 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="stop after this many seconds (default: run until Ctrl-C)",
     )
+    add_system_argument(parser, default_from="the abstraction")
 
 
 
@@ -81,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
     from explorer.ui.app import build_explorer
     from explorer.ui.viewer3d import Viewer3D
 
-    explorer = build_explorer(args.abstraction, args.test, args.images)
+    explorer = build_explorer(args.abstraction, args.test, args.images, system=args.system)
     if not explorer.test_sets:
         print(
             "explorer view: no test samples found (pass --test NAME=DIR); showing the "

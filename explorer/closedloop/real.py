@@ -59,7 +59,7 @@ def real_chunk(job: dict[str, Any]) -> dict[str, Any]:
 
     start, cpu = time.perf_counter(), time.process_time()
     system = get_system(job["system"])
-    scene = load_scene(system.name)
+    scene = load_scene(system.scene)
     pipe = _pipeline(system.name, job["weights"])
     env, seeds, steps = job["env"], job["seeds"], int(job["steps"])
     x0 = np.asarray(job["x0"], dtype=float).reshape(-1, 3)
@@ -122,7 +122,7 @@ def real_loop(
         for lo in range(0, n, CHUNK):
             rows = range(lo, min(n, lo + CHUNK))
             jobs.append({
-                "system": system.name, "env": env, "steps": int(steps), "weights": weights,
+                "system": system.source or system.name, "env": env, "steps": int(steps), "weights": weights,
                 "x0": x0[lo:rows.stop].tolist(),
                 "seeds": [trajectory_seed(seed, e, r) for r in rows],
                 "offset": e * n + lo,

@@ -118,11 +118,12 @@ def _load(abstraction: str | Path | dict[str, Any]) -> tuple[dict[str, Any], dic
     return abstraction, {"path": None, "sha256": f"sha256:{hashlib.sha256(text).hexdigest()}"}
 
 
-def environments(system: str, env: Sequence[str]) -> list[str]:
-    """The environment labels of the real loop: every value the filter keeps."""
+def environments(scene: str, env: Sequence[str]) -> list[str]:
+    """The environment labels of the real loop (scene ``scenes/<scene>.json``): every value
+    the filter keeps."""
     from explorer.scene import load_spec
 
-    return load_spec(system).space.restrict(list(env)).labels()
+    return load_spec(scene).space.restrict(list(env)).labels()
 
 
 def run_loops(
@@ -133,8 +134,13 @@ def run_loops(
     jobs: int = 1,
     scheduler: Any = None,
     progress: bool = True,
+    system: str | None = None,
 ) -> dict[str, Any]:
-    """Run the configured modes, write the outputs into ``out``; returns the summary."""
+    """Run the configured modes, write the outputs into ``out``; returns the summary.
+
+    ``system`` (``--system``) loads the system from there instead of the source the
+    abstraction records; its definition must hash as recorded.
+    """
     from tqdm.auto import tqdm
 
     from explorer.closedloop import figures
@@ -145,18 +151,19 @@ def run_loops(
     from explorer.closedloop.trajectories import write_trajectories
     from explorer.executor import get_executor
     from explorer.samples import write_json
-    from explorer.systems import get_system
+    from explorer.systems import require_scene, system_for_document
 
     config = config.checked()
     document, source = _load(abstraction)
     balls = Balls.from_abstraction(document)
     a = balls.abstraction
-    system = get_system(a.system)
+    system = system_for_document(document, system)
     system.check_invariant(a.invariant)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ExplorerError(f"--out {out} exists and is not a folder")
-    envs = environments(system.name, config.env) if "real" in config.modes else []
+    envs = (environments(require_scene(system, "explorer loop --modes real"), config.env)
+            if "real" in config.modes else [])
     x_start = float(system.initial_set.get("x", (0.0, 0.0))[0])
     positions = list(range(len(a.cells)))
     timing: dict[str, Any] = {}

@@ -105,7 +105,7 @@ class DataConfig:
     """Everything that decides a dataset's bytes.
 
     Args:
-        system: ``"gem"`` or ``"agbot"``.
+        system: its spec (``"gem"``, ``"agbot"``, ``FILE.py:build``...); it needs a scene.
         partition: uniform grid ``"NxM"`` over the system's domain (y cells x theta cells).
         per_cell: samples per cell (at least 1).
         split: ``"train"`` or ``"test"``.
@@ -129,9 +129,10 @@ class DataConfig:
     def checked(self) -> DataConfig:
         """A normalised copy; raises ``ExplorerError`` for any bad value."""
         from explorer.scene._spec import load_spec
-        from explorer.systems import get_system
+        from explorer.systems import get_system, require_scene
 
         system = get_system(self.system)
+        scene = require_scene(system, "explorer data")
         n_y, n_theta = parse_shape(self.partition)
         if isinstance(self.per_cell, bool) or int(self.per_cell) != self.per_cell:
             raise ExplorerError(f"--per-cell must be a whole number, not {self.per_cell!r}")
@@ -143,7 +144,7 @@ class DataConfig:
             raise ExplorerError(f"--seed must be an integer in [0, 2^63), not {self.seed!r}")
         if int(self.thumbnails) < 0:
             raise ExplorerError(f"thumbnails must be >= 0, not {self.thumbnails}")
-        spec = load_spec(system.name)
+        spec = load_spec(scene)
         selection = parse_selection(self.env)
         spec.space.restrict(selection)  # unknown names or values raise here
         env = None
@@ -157,7 +158,7 @@ class DataConfig:
             size = (w, h)
         images = (self.split == "train") if self.images is None else bool(self.images)
         return DataConfig(
-            system.name,
+            system.source or system.name,  # workers load it again from its source
             f"{n_y}x{n_theta}",
             int(self.per_cell),
             self.split,
@@ -227,7 +228,7 @@ def render_cell(job: Mapping[str, Any]) -> dict[str, Any]:
     out = Path(job["out"])
     files = _cell_files(out, cell.key)
     system = get_system(config.system)
-    scene = load_scene(config.system, config.image_size)
+    scene = load_scene(system.scene, config.image_size)
     space = scene.space.restrict(config.env)
     n = config.per_cell
     rows: dict[str, list] = {c: [] for c in ("x", "y", "theta", "env", "seed")}
@@ -367,12 +368,12 @@ def _versions() -> dict[str, str]:
 def plan(config: DataConfig) -> tuple[DataConfig, Partition, dict[str, Any]]:
     """Check a configuration; return it normalised, its partition and its manifest."""
     from explorer.scene._spec import load_spec
-    from explorer.systems import get_system
+    from explorer.systems import get_system, system_record
 
     config = config.checked()
     system = get_system(config.system)
     partition = uniform_grid(system.domain, config.partition)
-    spec = load_spec(config.system)
+    spec = load_spec(system.scene)
     camera = spec.camera.resized(*config.image_size) if config.image_size else spec.camera
     space = spec.space.restrict(config.env)
     codec = image_codec()
@@ -389,7 +390,8 @@ def plan(config: DataConfig) -> tuple[DataConfig, Partition, dict[str, Any]]:
         "status": "incomplete",
         "config": config.to_json(),
         "config_hash": f"sha256:{config_hash}",
-        "system": config.system,
+        "system": system.name,
+        "system_record": system_record(system),
         "split": config.split,
         "seed": config.seed,
         "partition": partition.to_json(),
@@ -410,7 +412,7 @@ def plan(config: DataConfig) -> tuple[DataConfig, Partition, dict[str, Any]]:
             if config.thumbnails
             else None
         ),
-        "scene": {"spec": f"scenes/{config.system}.json", "hash": spec.hash},
+        "scene": {"spec": f"scenes/{system.scene}.json", "hash": spec.hash},
         "seeding": "sample_seed(seed, split, cell index, k) via numpy SeedSequence",
         "versions": identity["versions"],
     }
@@ -590,4 +592,6 @@ def rerender(folder: str | Path, row: int | Mapping[str, Any]) -> np.ndarray:
     else:
         record = read_samples(folder)[0].row(int(row))
     size = tuple(manifest["image_size"]) if manifest.get("image_size") else None
-    return render_sample(manifest["system"], record, image_size=size)
+    scene = manifest.get("scene", {}).get("spec")
+    return render_sample(Path(scene).stem if scene else manifest["system"], record,
+                         image_size=size)

@@ -162,7 +162,7 @@ class Scene:
     """A system's scene in this process: renders images for (state, environment, seed).
 
     Args:
-        system: ``"gem"`` or ``"agbot"``.
+        system: the scene name (``System.scene``, e.g. ``"gem"``).
         image_size: ``(width, height)`` overriding the specification's (same field of view).
     """
 

@@ -83,7 +83,8 @@ def _camera_json(spec: CameraSpec) -> dict[str, Any]:
 
 @cache
 def load_spec(system: str) -> SceneSpec:
-    """The scene specification of ``system`` (``"gem"`` or ``"agbot"``)."""
+    """The scene specification ``scenes/<system>.json``; ``system`` is a scene name
+    (``System.scene``, e.g. ``"gem"`` or ``"agbot"``)."""
     name = str(system).strip().lower()
     path = scenes_dir() / f"{name}.json"
     if not path.is_file():

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from explorer.errors import ExplorerError
-from explorer.systems import get_system
+from explorer.systems import get_system, system_for_document
 from explorer.verify import _cbmc, _replay
 from explorer.verify._harness import HarnessOptions, build_harness
 
@@ -203,6 +203,7 @@ def verify_abstraction(
     progress: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
     split: int = SPLIT_LEVELS,
+    system: str | None = None,
 ) -> dict[str, Any]:
     """Run CBMC on the cells; update ``path`` in place; return the run's summary.
 
@@ -218,6 +219,8 @@ def verify_abstraction(
         progress: called with each cell's record as it is decided.
         scheduler: a Dask scheduler address ``tcp://HOST:PORT`` (default: local processes).
         split: how many times a box that timed out is split into 2 x 2 sub-boxes (0: never).
+        system: where to load the system from instead of the source the file records
+            (``--system``); its definition must hash as recorded.
     """
     from explorer.abstraction.io import write_abstraction
     from explorer.executor import get_executor
@@ -225,6 +228,7 @@ def verify_abstraction(
     options = options or HarnessOptions()
     path = Path(path).resolve()
     doc = load(path)
+    system = system_for_document(doc, system)  # a moved or changed system: say so first
     version = _cbmc.cbmc_version()  # raises MissingToolError with the set-up command
     backend = _cbmc.backend(sat, options.arithmetic)
     if options.mode == "contract":
@@ -238,7 +242,6 @@ def verify_abstraction(
         raise ExplorerError(f"--timeout must be positive, got {timeout}")
     if split < 0:
         raise ExplorerError(f"--split must be 0 or more, got {split}")
-    system = get_system(doc["system"])
     invariant, norm = doc["invariant"], doc["norm"]
     percept_domain = doc.get("percept_domain")
     folder = Path(folder) if folder else path.with_suffix(".cbmc")
@@ -266,7 +269,7 @@ def verify_abstraction(
         cell = box.cell
         return BoxTask(
             name=file_name(box), source=box.harness.source,
-            properties=dict(box.harness.properties), system=system.name,
+            properties=dict(box.harness.properties), system=system.source or system.name,
             invariant=invariant, norm=norm, A=cell["A"], b=cell["b"],
             radius=parse_radius(cell["radius"]), mode=options.mode,
             arithmetic=options.arithmetic, sat=backend.name, timeout=timeout,
