@@ -91,12 +91,20 @@ def _env_values(env: str | None) -> dict[str, str]:
     return out
 
 
+def world_config(scene: str) -> dict[str, Any]:
+    """The base world of ``scenes/<scene>.json`` (its ``type`` is "road" or "field")."""
+    from explorer.scene import load_spec
+
+    return dict(load_spec(scene).base.get("world", {}))
+
+
 @functools.lru_cache(maxsize=256)
 def world_lines(system: str, env: str | None = None) -> tuple[tuple[float, str], ...]:
     """Lines along x on the ground as ``(y, kind)``: lane markings or crop rows.
 
-    kinds: ``"edge"``, ``"dashed"``, ``"centre"`` (road markings), ``"row"`` (crop rows).
-    From the scene's geometry when the scene module is there (no rendering needed).
+    ``system``: the scene's name (``System.scene``). kinds: ``"edge"``, ``"dashed"``,
+    ``"centre"`` (road markings), ``"row"`` (crop rows). From the scene's geometry when the
+    scene module is there (no rendering needed), else from its specification.
     """
     try:
         from explorer.scene import load_scene
@@ -113,9 +121,11 @@ def world_lines(system: str, env: str | None = None) -> tuple[tuple[float, str],
         )
     if geometry is not None and geometry.get("type") == "field":
         return tuple((float(v), "row") for v in geometry["rows"])
-    if system == "agbot":
-        spacing = 0.76
-        return tuple((k * spacing + spacing / 2.0, "row") for k in range(-3, 3))
+    world = world_config(system)
+    if world.get("type") == "field":
+        rows = world.get("rows", {})
+        spacing, each = float(rows.get("spacing", 0.76)), int(rows.get("each_side", 3))
+        return tuple((k * spacing + spacing / 2.0, "row") for k in range(-each, each))
     lanes = 2
     road = _env_values(env).get("road", "2lane")
     digits = "".join(ch for ch in road if ch.isdigit())
@@ -194,8 +204,8 @@ def draw_percept(
 ) -> np.ndarray:
     """A copy of ``image`` with the perceived (and true) lines drawn on it.
 
-    The perceived pose is (x, -d, -psi); for GEM the ego lane's two boundaries are drawn,
-    for AgBot the row centre line and the two rows beside it.
+    The perceived pose is (x, -d, -psi); on a road the ego lane's two boundaries are drawn,
+    in a field the row centre line and the two rows beside it. ``system``: the scene name.
     """
     import cv2
 
@@ -205,8 +215,10 @@ def draw_percept(
         spec = spec.resized(w, h)
     x = float(record.get("x", 0.0))
     true_state = np.array([x, float(record["y"]), float(record["theta"])])
-    if system == "agbot":
-        drawn = [(0.0, "centre")] + [(s * 0.38, "row") for s in (-1, 1)]
+    world = world_config(system)
+    if world.get("type") == "field":
+        half = float(world.get("rows", {}).get("spacing", 0.76)) / 2.0
+        drawn = [(0.0, "centre")] + [(s * half, "row") for s in (-1, 1)]
     else:
         all_lines = lines if lines is not None else world_lines(system, record.get("env"))
         ys = sorted(y for y, _ in all_lines)
@@ -260,7 +272,7 @@ class SchematicImages:
     """Flat-shaded pinhole drawings of the road or field (numpy + OpenCV, about 1 ms each).
 
     Args:
-        system: ``"gem"`` or ``"agbot"``.
+        system: the scene's name (``System.scene``, e.g. ``"gem"``).
         size: (width, height) of the images; default the system camera's size.
     """
 
@@ -284,7 +296,8 @@ class SchematicImages:
         env = _env_values(record.get("env"))
         dawn = env.get("light", "day") != "day"
         sky = (150, 170, 200) if dawn else (170, 205, 240)
-        ground = (70, 110, 50) if self.system == "gem" else (120, 90, 60)
+        road = world_config(self.system).get("type") == "road"
+        ground = (70, 110, 50) if road else (120, 90, 60)
         image = np.empty((h, w, 3), dtype=np.uint8)
         image[:] = sky
         # Ground: everything below the horizon of level ground.
@@ -298,7 +311,7 @@ class SchematicImages:
         image[top:] = ground
         x = state[0]
         lines = world_lines(self.system, record.get("env"))
-        if self.system == "gem":
+        if road:
             ys = [y for y, _ in lines]
             self._fill_strip(image, camera, x, min(ys) - 0.5, max(ys) + 0.5, (85, 85, 90))
             for y, kind in lines:
@@ -377,7 +390,7 @@ class SceneImages:
     """Exact re-renders through ``explorer.scene.render_sample`` (PyBullet).
 
     Args:
-        system: ``"gem"`` or ``"agbot"``.
+        system: the scene's name (``System.scene``, e.g. ``"gem"``).
         image_size: (width, height) to render at; default the scene camera's size. A
             smaller size is the same scene and pose, re-rendered faster (thumbnails).
     """
@@ -405,14 +418,16 @@ class SceneImages:
         return np.ascontiguousarray(image, dtype=np.uint8)
 
 
-# Thumbnail widths for the panel: what renders fast enough for a click (the AgBot's fields
-# hold many plants, so its renders cost more per pixel).
-THUMBNAIL_WIDTH = {"gem": 256, "agbot": 160}
+# Thumbnail widths for the panel by world type: what renders fast enough for a click (a
+# field holds many plants, so its renders cost more per pixel).
+THUMBNAIL_WIDTH = {"road": 256, "field": 160}
 
 
 def thumbnail_size(system: str, width: int | None = None) -> tuple[int, int] | None:
-    """A render size at most ``width`` pixels wide with the camera's aspect (None: as is)."""
-    width = width or THUMBNAIL_WIDTH.get(system, 256)
+    """A render size at most ``width`` pixels wide with the camera's aspect (None: as is).
+
+    ``system``: the scene's name (``System.scene``)."""
+    width = width or THUMBNAIL_WIDTH.get(world_config(system).get("type"), 256)
     spec = camera_spec(system)
     if spec.width <= width:
         return None

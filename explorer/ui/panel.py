@@ -350,8 +350,10 @@ class CellExplorer:
             sets[str(name)] = as_sample_table(source)
         self.test_sets = sets
         self.train = as_sample_table(train) if train is not None else None
-        if images is None or images is True:
-            self.images: ImageSource | None = default_images(self.system.name)
+        if images is None or images is True:  # a system without a scene has no images
+            self.images: ImageSource | None = (
+                default_images(self.system.scene) if self.system.scene is not None else None
+            )
         elif images is False:
             self.images = None
         else:
@@ -652,7 +654,7 @@ class CellExplorer:
         (e.g. an imported sample whose environment label the scene does not know)."""
         try:
             return (
-                annotated_image(self.images, self.system.name, record),
+                annotated_image(self.images, self.system.scene, record),
                 self.images.camera(record),
             )
         except Exception as error:  # noqa: BLE001 - one bad record must not break a click
@@ -661,10 +663,10 @@ class CellExplorer:
 
                 spec = getattr(self.images, "spec", None)
                 size = (int(spec.width), int(spec.height)) if spec is not None else None
-                self._fallback_images = SchematicImages(self.system.name, size)
+                self._fallback_images = SchematicImages(self.system.scene, size)
             self.image_errors.append(f"{record.get('env')}: {error}")
             source = self._fallback_images
-            return annotated_image(source, self.system.name, record), source.camera(record)
+            return annotated_image(source, self.system.scene, record), source.camera(record)
 
     def clear_image_cache(self) -> None:
         self._image_cache.clear()

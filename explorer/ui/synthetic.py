@@ -24,14 +24,7 @@ import numpy as np
 from explorer.systems import get_system
 from explorer.ui.model import SCHEMA, SampleTable, norm_order, percept_norm, unit_sphere
 
-ENVIRONMENTS = {
-    "gem": [f"road={r},light={li}" for r in ("2lane", "4lane", "6lane") for li in ("day", "dawn")],
-    "agbot": [f"field={f}" for f in ("baby", "small", "adult", "early", "late")],
-}
-TEST_SETS = {
-    "gem": {"all_roads": None, "two_lane": "road=2lane"},
-    "agbot": {"all_fields": None},
-}
+NO_SCENE_ENV = "default"  # the one environment label of a system without a scene
 _NOISE = {  # (sigma_d, sigma_psi) as fractions of the domain half-widths
     "2lane": 0.06,
     "4lane": 0.11,
@@ -44,8 +37,18 @@ _NOISE = {  # (sigma_d, sigma_psi) as fractions of the domain half-widths
 }
 
 
+def environments(system: str) -> list[str]:
+    """Every environment label of ``system``'s scene (``scenes/<scene>.json``)."""
+    scene = get_system(system).scene
+    if scene is None:
+        return [NO_SCENE_ENV]
+    from explorer.scene import load_spec
+
+    return load_spec(scene).space.labels()
+
+
 def _noise_scale(env: str) -> float:
-    values = dict(p.split("=", 1) for p in env.split(","))
+    values = dict(p.split("=", 1) for p in env.split(",") if "=" in p)
     scale = _NOISE.get(values.get("road", values.get("field", "")), 0.1)
     if values.get("light") == "dawn":
         scale *= 1.3
@@ -84,7 +87,7 @@ def synthetic_samples(
     """``per_cell`` samples in every cell of a uniform ``shape`` grid over the domain."""
     sys_ = get_system(system)
     rng = np.random.default_rng(seed)
-    envs = list(envs or ENVIRONMENTS[system])
+    envs = list(envs or environments(system))
     (ylo, yhi), (tlo, thi) = sys_.domain["y"], sys_.domain["theta"]
     ny, nt = shape
     i, j = np.meshgrid(np.arange(ny), np.arange(nt), indexing="ij")
@@ -265,8 +268,8 @@ def synthetic_study(
 ) -> tuple[dict[str, Any], SampleTable, dict[str, SampleTable]]:
     """(abstraction document, training samples, test sets by name) for ``system``.
 
-    GEM has two test sets like the paper: ``all_roads`` (the training distribution) and
-    ``two_lane`` (two-lane road only); AgBot has ``all_fields``.
+    The test sets are the system's (``System.test_sets``): GEM has two like the paper,
+    ``all_roads`` (the training distribution) and ``two_lane``; AgBot has ``all_fields``.
     """
     if isinstance(shape, str):
         from explorer.partition import parse_shape
@@ -274,8 +277,8 @@ def synthetic_study(
         shape = parse_shape(shape)
     train = synthetic_samples(system, shape, per_cell_train, split="train", seed=seed)
     tests = {}
-    for k, (name, restriction) in enumerate(TEST_SETS[system].items()):
-        envs = [e for e in ENVIRONMENTS[system] if restriction is None or restriction in e]
+    for k, (name, restriction) in enumerate(get_system(system).test_sets.items()):
+        envs = [e for e in environments(system) if restriction is None or restriction in e]
         tests[name] = synthetic_samples(
             system, shape, per_cell_test, split="test", envs=envs, seed=seed + 1 + k
         )

@@ -5,7 +5,7 @@ World frame as ``explorer.scene``: x along the road (row), y to the left, z up, 
 The scene is simple geometry (ground strips, markings, crop rows as stalks), not the
 PyBullet meshes: it is for seeing where things are.
 
-    >>> viewer = Viewer3D("gem", explorer=explorer)     # serves on 127.0.0.1
+    >>> viewer = Viewer3D("gem", explorer=explorer)     # serves on 127.0.0.1 (any system spec)
     >>> print(viewer.url)                              # the port viser actually took
     >>> viewer.show(explorer.on_cell(3, 4))
     >>> viewer.close()
@@ -21,6 +21,7 @@ import io
 import math
 import threading
 from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from typing import Any, Self
 
 import numpy as np
@@ -44,6 +45,61 @@ LABELS = {
     "cnn": "CNN in the loop",
     "worst_case": "abstraction worst case",
 }
+
+
+@dataclass(frozen=True)
+class Look:
+    """How the viewer draws a kind of world (sizes in metres)."""
+
+    world: str  # the scene's world type ("road", "field"), or "schematic" without a scene
+    body: tuple[float, float, float]  # vehicle box (length, width, height)
+    back: float  # box centre behind the state's reference point
+    lift: float  # trajectories above the ground
+    line: float  # trajectory thickness
+    frustum: float  # camera frustum size
+    frustum_line: float
+    axes: tuple[float, float]  # origin frame (length, radius)
+    camera_home: tuple[tuple[float, float, float], tuple[float, float, float]]
+    unsafe_width: float  # width of the drawn unsafe bands
+    scale: float = 1.0  # lane-marking and margin scale
+
+
+# By the scene file's world type: a road is drawn at car size, a field at robot size.
+LOOKS = {
+    "road": Look("road", (2.6, 1.3, 0.25), 0.0, 0.35, 0.12, 1.2, 0.03, (0.5, 0.02),
+                 ((-7.0, -8.0, 9.0), (12.0, 0.0, 0.0)), 4.0),
+    "field": Look("field", (0.5, 0.3, 0.06), 0.0, 0.08, 0.02, 0.25, 0.006, (0.15, 0.008),
+                  ((-2.0, -2.2, 2.6), (4.0, 0.0, 0.0)), 0.35),
+}
+
+
+def look_of(system: System) -> Look:
+    """The look of ``system``'s world: its scene's, or a schematic lane at its own size."""
+    if system.scene is not None:
+        from explorer.scene import load_spec
+
+        world = load_spec(system.scene).base.get("world", {}).get("type")
+        look = LOOKS.get(world)
+        if look is not None:
+            # a wheel base L puts the reference point on the front axle: the body sits behind
+            return replace(look, back=float(system.constants.get("L", 0.0)) / 2.0)
+    # no scene: the road's look scaled to the system's lateral size (its unsafe limit)
+    half = next((b.limit for b in system.unsafe if b.variable == "y"),
+                max(abs(v) for v in system.domain.get("y", (-2.0, 2.0))))
+    k = half / 2.0
+    road = LOOKS["road"]
+    return Look(
+        "schematic", tuple(k * v for v in road.body), 0.0, k * road.lift, k * road.line,
+        k * road.frustum, k * road.frustum_line, (k * road.axes[0], k * road.axes[1]),
+        tuple(tuple(k * v for v in p) for p in road.camera_home), k * road.unsafe_width, k,
+    )
+
+
+def _schematic_lines(system: System) -> tuple[tuple[float, str], ...]:
+    """A scene-less system's lane: its centre line and the unsafe limits across y."""
+    limits = [b.limit for b in system.unsafe if b.variable == "y"]
+    half = limits[0] if limits else max(abs(v) for v in system.domain.get("y", (-1.0, 1.0)))
+    return ((-half, "edge"), (0.0, "centre"), (half, "edge"))
 
 
 @contextlib.contextmanager
@@ -152,7 +208,8 @@ class Viewer3D:
 
         if host not in LOOPBACK:
             raise ExplorerError(f"the viewer binds the loopback interface only, not {host!r}")
-        self.system = get_system(system) if isinstance(system, str) else system
+        self.system = get_system(system)
+        self.look = look_of(self.system)
         self.explorer = explorer
         with _quiet(not verbose):  # viser prints a banner; callers print the URL themselves
             self.server = viser.ViserServer(
@@ -181,15 +238,15 @@ class Viewer3D:
     def _build_scene(self) -> None:
         scene = self.server.scene
         scene.set_up_direction("+z")
-        s = self.system
+        s, look = self.system, self.look
         x0, x1 = -10.0, max(s.x_range[1], 30.0) + 20.0
         length, mid = x1 - x0, 0.5 * (x0 + x1)
         unsafe_y = next((b.limit for b in s.unsafe if b.variable == "y"), None)
-        if s.name == "agbot":
+        if look.world == "field":
             self._ground(mid, 0.0, length, 6.0, (120, 92, 62))
             stalk_v, stalk_f = _cylinder_mesh(0.03, 0.6)
             xs = np.arange(x0, x1, 0.30)
-            rows = [y for y, _ in world_lines(s.name, self.env)]
+            rows = [y for y, _ in world_lines(s.scene, self.env)]
             pos = np.array([[x, y, 0.0] for y in rows for x in xs], dtype=np.float32)
             wxyz = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(pos), 1))
             scene.add_batched_meshes_simple(
@@ -203,14 +260,14 @@ class Viewer3D:
                 cast_shadow=False,
                 receive_shadow=False,
             )
-            self._camera_home = ((-2.0, -2.2, 2.6), (4.0, 0.0, 0.0))
-            unsafe_width = 0.35
         else:
-            lines = world_lines(s.name, self.env)
+            lines = (world_lines(s.scene, self.env) if look.world == "road"
+                     else _schematic_lines(s))
             ys = [y for y, _ in lines]
-            lo, hi = min(ys) - 1.0, max(ys) + 1.0
-            self._ground(mid, 0.0, length, max(60.0, 3 * (hi - lo)), (86, 125, 70))
+            lo, hi = min(ys) - look.scale, max(ys) + look.scale
+            self._ground(mid, 0.0, length, max(60.0 * look.scale, 3 * (hi - lo)), (86, 125, 70))
             self._ground(mid, 0.5 * (lo + hi), length, hi - lo, (80, 80, 84), z=0.005)
+            marking = 0.2 * look.scale
             for k, (y, kind) in enumerate(lines):
                 colour = (235, 200, 40) if kind == "centre" else (240, 240, 240)
                 if kind == "dashed":
@@ -218,7 +275,7 @@ class Viewer3D:
                     pos = np.column_stack(
                         [centres, np.full_like(centres, y), np.full_like(centres, 0.01)]
                     ).astype(np.float32)
-                    v, f = _box_mesh(3.0, 0.2, 0.01)
+                    v, f = _box_mesh(3.0, marking, 0.01)
                     wxyz = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(pos), 1))
                     scene.add_batched_meshes_simple(
                         f"/world/marking_{k}",
@@ -235,32 +292,27 @@ class Viewer3D:
                     scene.add_box(
                         f"/world/marking_{k}",
                         color=colour,
-                        dimensions=(length, 0.2, 0.01),
+                        dimensions=(length, marking, 0.01),
                         position=(mid, y, 0.01),
                         cast_shadow=False,
                         receive_shadow=False,
                     )
-            self._camera_home = ((-7.0, -8.0, 9.0), (12.0, 0.0, 0.0))
-            unsafe_width = 4.0
+        self._camera_home = look.camera_home
         if unsafe_y is not None:
             for sign, name in ((1, "left"), (-1, "right")):
                 scene.add_box(
                     f"/unsafe/{name}",
                     color=COLOURS["unsafe"],
-                    dimensions=(length, unsafe_width, 0.04),
+                    dimensions=(length, look.unsafe_width, 0.04),
                     opacity=0.35,
-                    position=(mid, sign * (unsafe_y + unsafe_width / 2), 0.03),
+                    position=(mid, sign * (unsafe_y + look.unsafe_width / 2), 0.03),
                     cast_shadow=False,
                     receive_shadow=False,
                 )
             scene.add_label(
                 "/unsafe/label", f"unsafe |y| > {unsafe_y:g} m", position=(0.0, unsafe_y + 0.1, 0.2)
             )
-        scene.add_frame(
-            "/world/origin",
-            axes_length=0.5 * (1.0 if s.name == "gem" else 0.3),
-            axes_radius=0.02 if s.name == "gem" else 0.008,
-        )
+        scene.add_frame("/world/origin", axes_length=look.axes[0], axes_radius=look.axes[1])
         position, look_at = self._camera_home
         self.server.initial_camera.position = position
         self.server.initial_camera.look_at = look_at
@@ -379,7 +431,7 @@ class Viewer3D:
 
     def _show_trajectories(self, view: Any) -> None:
         scene = self.server.scene
-        gem = self.system.name == "gem"
+        look = self.look
         for mode in ("perfect", "cnn", "worst_case"):
             key = f"{mode}:lines"
             t = view.trajectories.get(mode)
@@ -387,7 +439,7 @@ class Viewer3D:
                 if key in self._layers:
                     self._layers.pop(key).remove()
                 continue
-            lift = 0.35 if gem else 0.08
+            lift = look.lift
             segments = np.concatenate(
                 [_segments(p, lift + 0.01 * k) for k, p in enumerate(t.states)]
             )
@@ -395,7 +447,7 @@ class Viewer3D:
             colours = np.tile(np.array(COLOURS[mode], np.uint8), (len(segments), 2, 1))
             colours[unsafe] = COLOURS["unsafe"]
             self._layers[key] = scene.add_line_segments(
-                f"/cell/trajectories/{mode}", segments, colours, thickness=0.12 if gem else 0.02
+                f"/cell/trajectories/{mode}", segments, colours, thickness=look.line
             )
         self._md.content = self._markdown(view)
         self._apply_visibility()
@@ -428,9 +480,7 @@ class Viewer3D:
         if samples is None or table is None or samples.n == 0:
             return
         states = table.states(samples.rows)
-        gem = self.system.name == "gem"
-        body = (2.6, 1.3, 0.25) if gem else (0.5, 0.3, 0.06)
-        back = (self.system.constants.get("L", 1.75) / 2.0) if gem else 0.0
+        body, back = self.look.body, self.look.back
         v, f = _box_mesh(*body)
         c, s = np.cos(states[:, 2]), np.sin(states[:, 2])
         pos = np.column_stack(
@@ -473,7 +523,7 @@ class Viewer3D:
             return
         spec = camera.spec
         vfov = 2.0 * math.atan((spec.height / 2.0) / spec.fx)
-        scale = 1.2 if self.system.name == "gem" else 0.25
+        scale = self.look.frustum
         self._layers["frustum"] = scene.add_camera_frustum(
             "/cell/camera",
             fov=vfov,
@@ -485,7 +535,7 @@ class Viewer3D:
             wxyz=camera_wxyz(camera),
             position=tuple(float(v) for v in camera.position),
             color=(230, 0, 126),
-            thickness=0.03 if self.system.name == "gem" else 0.006,
+            thickness=self.look.frustum_line,
         )
 
     # ------------------------------------------------------------------ embedding
