@@ -13,7 +13,8 @@ Columns (DESIGN.md, Formats):
 
 A dataset folder holds ``samples.npz`` (one array per column; strings are fixed-width
 unicode; written with ``allow_pickle=False`` and read back the same way, never pickle) and
-``manifest.json`` (configuration, content hash, counts, versions). Both are written
+``manifest.json`` (configuration, content hash, counts, versions; ``system_record``, how to
+load the samples' system again, from ``explorer.systems.system_record``). Both are written
 atomically (temporary file, then ``os.replace``); the npz bytes depend only on the table, so
 the same table always gives the same file.
 

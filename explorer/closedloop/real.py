@@ -122,7 +122,9 @@ def real_loop(
         for lo in range(0, n, CHUNK):
             rows = range(lo, min(n, lo + CHUNK))
             jobs.append({
-                "system": system.source or system.name, "env": env, "steps": int(steps), "weights": weights,
+                # workers load the system again from its source
+                "system": system.source or system.name, "env": env, "steps": int(steps),
+                "weights": weights,
                 "x0": x0[lo:rows.stop].tolist(),
                 "seeds": [trajectory_seed(seed, e, r) for r in rows],
                 "offset": e * n + lo,
