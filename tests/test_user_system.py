@@ -250,7 +250,7 @@ def test_register_entry_names_and_module_specs():
 
 def test_documents_without_a_record_find_builtin_systems_by_name():
     assert system_for_document({"system": "agbot"}) is get_system("agbot")
-    with pytest.raises(ExplorerError, match="names no system"):
+    with pytest.raises(ExplorerError, match="no system recorded"):
         system_for_document({})
 
 

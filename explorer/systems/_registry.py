@@ -151,8 +151,8 @@ def system_for_document(doc: Mapping[str, Any], spec: str | None = None,
         named = named.get("name")
     if not isinstance(record, Mapping):
         if spec is None and named is None:
-            raise ExplorerError(f"{what} names no system: pass --system NAME or "
-                                "FILE.py:function")
+            raise ExplorerError(f"{what}: no system recorded; pass --system NAME, "
+                                "package.module:function or FILE.py:function")
         system = load_system(spec if spec is not None else str(named))
         if named is not None and spec is not None and system.name != str(named).lower():
             raise ExplorerError(f"--system {spec} is {system.name!r}, but {what} was made "
