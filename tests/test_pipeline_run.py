@@ -173,14 +173,15 @@ def test_abstract_settings_keep_the_cache_keys_of_earlier_runs():
     settings only when they differ from their default: a new setting with a default keeps
     every cached abstraction (and the keys of docs/results.md)."""
     from explorer.pipeline.steps import AbstractSettings
+    from explorer.systems import get_system
 
-    base = AbstractSettings("8x5", "V1", starts=1, seed=0).resolved("gem")
+    base = AbstractSettings("8x5", "V1", starts=1, seed=0).resolved(get_system("gem"))
     assert base.cache_config() == {"partition": "8x5", "invariant": "V1", "norm": "l2",
                                    "starts": 1, "seed": 0}
-    assert AbstractSettings().resolved("agbot").partition == "20x20"
+    assert AbstractSettings().resolved(get_system("agbot")).partition == "20x20"
     assert AbstractSettings("8x5", max_boxes=20_000).cache_config()["max_boxes"] == 20_000
     with pytest.raises(ExplorerError, match="norm"):
-        AbstractSettings("8x5", norm="l3").resolved("gem")
+        AbstractSettings("8x5", norm="l3").resolved(get_system("gem"))
 
 
 def test_largest_radius_cells_keep_refined_indices():

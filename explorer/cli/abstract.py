@@ -14,6 +14,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from explorer.cli._common import add_system_argument
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from explorer.abstraction.certify import DEFAULT_ATOL, DEFAULT_MAX_BOXES, DEFAULT_RTOL
@@ -22,12 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from explorer.abstraction.regression import MIN_SAMPLES
 
     parser.add_argument("--samples", type=Path, required=True, help="samples folder")
-    parser.add_argument("--system", default=None,
-                        help="gem or agbot (default: the system in the samples' manifest)")
+    add_system_argument(parser, default_from="the samples' manifest")
     parser.add_argument("--partition", default=None,
                         help="NxM grid: N cells along y, M along theta (default: the finest "
-                             "of the paper's partitions: gem 8x20, agbot 20x20; the paper's "
-                             "are gem 8x5, 8x10, 8x20 and agbot 5x5, 10x10, 20x20)")
+                             "of the system's partitions, e.g. gem 8x20, agbot 20x20)")
     parser.add_argument("--invariant", default=None,
                         help="tracking error V1, V2 or V3 (default V1)")
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")

@@ -154,7 +154,9 @@ class CachedSteps:
 
     def abstract(self, samples: StepResult, settings: steps.AbstractSettings) -> StepResult:
         """One abstraction of the training samples (``steps.abstract``)."""
-        settings = settings.resolved(self.system)
+        from explorer.systems import get_system
+
+        settings = settings.resolved(get_system(self.system))
 
         def build(folder: Path) -> None:
             steps.abstract(samples.path("samples"), folder / "abstraction.json", settings,

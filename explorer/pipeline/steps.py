@@ -13,13 +13,16 @@ import json
 import sys
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from explorer.abstraction.certify import DEFAULT_ATOL, DEFAULT_MAX_BOXES, DEFAULT_RTOL
 from explorer.abstraction.engine import DEFAULT_SEED, DEFAULT_STARTS
 from explorer.abstraction.refine import DEFAULT_FRACTION
 from explorer.abstraction.regression import MIN_SAMPLES
 from explorer.errors import ExplorerError
+
+if TYPE_CHECKING:
+    from explorer.systems import System
 
 # Fields of AbstractSettings that every abstract step's cache key holds; the others enter
 # the key only when they differ from their default, so a new setting with a default keeps
@@ -47,12 +50,10 @@ class AbstractSettings:
     atol: float = DEFAULT_ATOL
     max_boxes: int = DEFAULT_MAX_BOXES
 
-    def resolved(self, system_name: str) -> AbstractSettings:
+    def resolved(self, system: System) -> AbstractSettings:
         """A copy with the defaults filled in and every value checked."""
         from explorer.abstraction.problem import check_norm
-        from explorer.systems import get_system
 
-        system = get_system(system_name)
         invariant = self.invariant or system.default_invariant
         system.check_invariant(invariant)
         return replace(self, partition=self.partition or system.partitions[-1],
@@ -71,7 +72,8 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     """``explorer abstract``: regression, Ipopt radius and certificate per cell of the
     samples' training pairs; writes ``out`` (validated, atomic) and returns the document.
 
-    ``system``: checked against the samples' manifest (default: the manifest's system).
+    ``system``: a ``--system`` spec, checked against the samples' manifest (default: the
+    system the manifest records).
     """
     from explorer.abstraction.engine import compute_abstraction
     from explorer.abstraction.model import write_abstraction
@@ -79,14 +81,13 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     from explorer.abstraction.training import training_pairs
     from explorer.partition import uniform_grid
     from explorer.samples import read_samples
-    from explorer.systems import get_system
 
     samples_table, manifest = read_samples(samples)
-    system_name = resolve_system(system, manifest)
-    settings = settings.resolved(system_name)
+    resolved = resolve_system(system, manifest)
+    settings = settings.resolved(resolved)
     if jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
-    partition = uniform_grid(get_system(system_name).domain, settings.partition)
+    partition = uniform_grid(resolved.domain, settings.partition)
     states, zstar, z, excluded = training_pairs(samples_table)
     engine = {"invariant": settings.invariant, "norm": settings.norm,
               "starts": settings.starts, "seed": settings.seed,
@@ -94,7 +95,7 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
               "max_boxes": settings.max_boxes, "jobs": jobs, "scheduler": scheduler}
     bar = _Bar(len(partition.cells), progress)
     try:
-        document = compute_abstraction(system_name, partition, zstar, z, states,
+        document = compute_abstraction(resolved, partition, zstar, z, states,
                                        progress=bar.update_to, **engine)
         if settings.refine:
             document, partition = refine(
@@ -116,10 +117,14 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
 
 
 def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: str | Path,
-              *, split: str = "test", env: str | None = None) -> dict[str, Any]:
+              *, split: str = "test", env: str | None = None,
+              system: str | None = None) -> dict[str, Any]:
     """``explorer precision``: per cell, the share of the samples' pairs (of ``split`` and
     ``env``) inside the cell's certified ball; written into ``abstraction`` (atomically,
-    validated) with the heatmap PNG. Returns the summary ``precision[name]``."""
+    validated) with the heatmap PNG. Returns the summary ``precision[name]``.
+
+    ``system``: a ``--system`` spec (default: the system the abstraction records); the
+    samples must be of the same system."""
     from explorer.abstraction.model import read_abstraction, write_abstraction
     from explorer.abstraction.precision import (
         add_precision,
@@ -129,12 +134,14 @@ def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: 
     )
     from explorer.report.precision_maps import write_heatmap
     from explorer.samples import read_samples
+    from explorer.systems import system_for_document
 
     name = check_name(name)
     document = read_abstraction(abstraction)
     samples_table, manifest = read_samples(samples)
-    if manifest.get("system") is not None:
-        resolve_system(document["system"], manifest)
+    resolved = system_for_document(document, system, "the abstraction")
+    if manifest.get("system") is not None:  # the samples must be of the same system
+        resolve_system(resolved.source or resolved.name, manifest)
     table = select_rows(samples_table, split, env)
     if len(table) == 0:
         what = f"split {split}" + (f" and env {env}" if env else "")
@@ -178,21 +185,12 @@ def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float
                               scheduler=scheduler)
 
 
-def resolve_system(requested: str | None, manifest: dict[str, Any]) -> str:
-    """The system of a samples folder: ``requested`` (checked against the manifest) or
-    the manifest's own."""
-    from explorer.systems import get_system
+def resolve_system(requested: str | None, manifest: dict[str, Any]) -> System:
+    """The system of a samples folder: the one its manifest records, or ``requested`` (a
+    ``--system`` spec), which must define the same system."""
+    from explorer.systems import system_for_document
 
-    recorded = manifest.get("system")
-    if isinstance(recorded, dict):
-        recorded = recorded.get("name")
-    if requested is None and recorded is None:
-        raise ExplorerError("the samples' manifest names no system: pass --system gem|agbot")
-    if requested is not None and recorded is not None and \
-            get_system(requested).name != get_system(recorded).name:
-        raise ExplorerError(f"--system {requested} disagrees with the samples' system "
-                            f"{recorded}")
-    return get_system(requested or recorded).name
+    return system_for_document(manifest, requested, "the samples")
 
 
 def dataset_line(dataset: Any) -> str:

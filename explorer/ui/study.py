@@ -250,7 +250,7 @@ class Study:
     ):
         """The paper's heatmap grid: rows test sets (x invariants), columns partitions."""
         from explorer.ui.heatmap_widget import heatmap_grid
-        from explorer.ui.model import Abstraction
+        from explorer.abstraction.model import Abstraction
 
         invariants = list(invariants or self.config.invariants[:1])
         test_sets = list(test_sets or self.test_names)
