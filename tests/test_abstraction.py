@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from reference_radius import domain_cap, reference_radius
 
 from explorer.abstraction.engine import compute_abstraction, inside_ball, radius_from_json
 from explorer.abstraction.io import read_abstraction, validation_errors, write_abstraction
@@ -125,8 +126,14 @@ def test_abstraction_document_is_valid_and_sound(agbot_doc, tmp_path):
         if r is None:
             assert cell["reason"]
             continue
-        # certified <= r* <= r_hat (Ipopt's points are checked unsafe points)
-        assert est is not None and r <= est
+        assert est is not None
+        # certified <= r* <= the independent reference (hand-written equations, dense grid)
+        reference = reference_radius("agbot", again["invariant"], again["norm"], cell["bounds"],
+                                     cell["A"], cell["b"], states=9, directions=48, steps=40)
+        if math.isinf(r):
+            assert reference >= domain_cap(cell["bounds"], cell["A"], cell["b"]) * (1 - 1e-9)
+        else:
+            assert r <= reference * (1 + 1e-6) + 1e-9, (cell["key"], r, reference)
     certified = [c for c in again["cells"] if isinstance(c["radius"], float) and c["radius"] > 0]
     assert len(certified) >= 15
     assert any(c["radius"] is None for c in again["cells"])  # the white band at theta = 0
@@ -229,7 +236,7 @@ def test_adaptive_refinement_keeps_a_partition(agbot_train, ipopt):
     system = get_system("agbot")
     part = uniform_grid(system.domain, "3x3")
     args = (agbot_train.ground_truth(), agbot_train.percepts(), agbot_train.states())
-    settings = dict(starts=1, jobs=1, min_samples=10)
+    settings = {"starts": 1, "jobs": 1, "min_samples": 10}
     doc = compute_abstraction("agbot", part, *args, **settings)
     refined, new_part = refine(doc, part, *args, rounds=2, fraction=0.2, **settings)
     assert validation_errors(refined) == []

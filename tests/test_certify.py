@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_radius import margin as reference_margin
+from reference_radius import reference_radius
 
 from explorer.abstraction.certify import certify_cell, check_centre, prove_everywhere_safe
 from explorer.abstraction.derivative import mean_value_enclosure, saturations_continuous
@@ -41,6 +43,18 @@ def ipopt():
         require_ipopt()
     except MissingToolError as error:
         pytest.skip(str(error))
+
+
+def _reference(problem: CellProblem, **grid) -> float:
+    """The independent dense-grid radius (tests/reference_radius.py) of the problem."""
+    return reference_radius(problem.system.name, problem.invariant, problem.norm,
+                            problem.bounds, problem.A, problem.b, **grid)
+
+
+def reference_margin_at(problem: CellProblem, point: dict) -> float:
+    """V(now) - V(next) at a (y, theta, d, psi) point, by the hand-written equations."""
+    return float(reference_margin(problem.system.name, problem.invariant, point["y"],
+                                  point["theta"], point["d"], point["psi"]))
 
 
 COMBOS = [(s, v, n) for s in ("agbot", "gem") for v in ("V1", "V2", "V3") for n in NORMS]
@@ -82,8 +96,13 @@ def test_certified_radius_below_brute_force_and_close_to_it(system_name, invaria
     assert result.radius <= brute * (1 + 1e-9) + 1e-12, (result.radius, brute)
     assert result.radius >= 0.9 * brute, (result.radius, brute, result.status)
     assert result.status == "proven"
-    # The lower bound never exceeds any unsafe distance the search itself found.
-    assert result.lower_bound <= result.upper_bound
+    # The bounds against the independent reference: the lower bound is no more than the
+    # hand-written equations' least unsafe distance, and the search's own unsafe point at
+    # its upper bound really breaks the invariant by those equations.
+    reference = _reference(problem)
+    assert result.lower_bound <= reference * (1 + 1e-6) + 1e-9, (result.lower_bound, reference)
+    cx = result.counterexample
+    assert cx is not None and reference_margin_at(problem, cx) < 0, cx
 
 
 @pytest.mark.ipopt
@@ -101,7 +120,9 @@ def test_ipopt_estimate_not_above_brute_force(system_name, invariant, norm, ipop
     # should find the global minimum, i.e. not stay above the brute-force value.
     assert estimate.radius <= brute * (1 + 1e-3) + 1e-9, (estimate.radius, brute)
     certified = certify_cell(problem, estimate.radius, estimate.point)
-    assert certified.radius <= estimate.radius
+    reference = _reference(problem)
+    assert 0.9 * reference <= certified.radius <= reference * (1 + 1e-6) + 1e-9, \
+        (certified.radius, reference)
     assert set(estimate.branches) == set(problem.system.branches)
     for branch in estimate.branches.values():
         assert branch.status in {"found", "infeasible", "no_confirmed_point", "failed"}
@@ -122,7 +143,9 @@ def test_infeasible_branch_is_recorded_and_proves_nothing(ipopt):
     assert math.isinf(estimate.branches["saturated_high"].radius)
     assert math.isfinite(estimate.radius)
     certified = certify_cell(problem, estimate.radius, estimate.point)
-    assert 0 < certified.radius <= estimate.radius
+    reference = _reference(problem)
+    assert 0.9 * reference <= certified.radius <= reference * (1 + 1e-6) + 1e-9, \
+        (certified.radius, reference)
 
 
 def test_centre_unsafe_cell_gets_no_radius():
@@ -222,3 +245,41 @@ def test_mean_value_enclosure_contains_sampled_values(system_name, invariant, ce
 
     values = numpy_backend.evaluate(root, {"x": 0.0, **pts})
     assert np.all(values >= flo[0] - 1e-12) and np.all(values <= fhi[0] + 1e-12)
+
+
+# ------------------------------------------------------------ against the independent reference
+@settings(max_examples=12, deadline=None, database=None, derandomize=True)
+@given(
+    system_name=st.sampled_from(["gem", "agbot"]),
+    invariant=st.sampled_from(["V1", "V2", "V3"]),
+    norm=st.sampled_from(list(NORMS)),
+    corner=st.tuples(st.floats(0.0, 0.85), st.floats(0.0, 0.85)),
+    size=st.tuples(st.floats(0.04, 0.15), st.floats(0.04, 0.15)),
+    a=st.tuples(*[st.floats(-0.12, 0.12)] * 4),
+    b=st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02)),
+)
+def test_certified_radius_against_the_reference_over_cells_and_centre_maps(
+        system_name, invariant, norm, corner, size, a, b):
+    """Random cells, A = I + perturbation and b: the certified radius is never above the
+    hand-written equations' dense-grid minimum, and within 20 % below it; no radius comes
+    with a real unsafe centre point; "inf" only where the grid finds no unsafe percept."""
+    system = get_system(system_name)
+    bounds = {}
+    for axis, c, w in zip(("y", "theta"), corner, size):
+        lo, hi = system.domain[axis]
+        bounds[axis] = (lo + c * (hi - lo), lo + min(c + w, 1.0) * (hi - lo))
+    A = np.eye(2) + np.reshape(a, (2, 2))
+    problem = CellProblem(system, invariant, norm, bounds, A, np.asarray(b))
+    result = certify_cell(problem)
+    reference = _reference(problem, states=13, directions=72, steps=48)
+    if result.radius is None:  # the certificate's reason must be real by the reference too
+        if result.status == "centre_unsafe":
+            assert reference_margin_at(problem, result.counterexample) < 0
+        else:
+            assert result.status == "outside_domain"
+        return
+    if result.radius == "inf":
+        assert reference >= problem.domain_cap() * (1 - 1e-9), reference
+        return
+    assert result.radius <= reference * (1 + 1e-6) + 1e-9, (result.radius, reference)
+    assert result.radius >= 0.8 * reference - 1e-4, (result.radius, reference, result.status)

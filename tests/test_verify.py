@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -383,3 +384,66 @@ def test_check_box_is_module_level():
     assert check_box.__module__ == "explorer.verify._verify"
     assert check_box.__qualname__ == "check_box"
     assert BoxTask.__module__ == "explorer.verify._verify"
+
+
+# --------------------------------------------------------- every harness path, as text
+HARNESS_PATHS = [(s, v, n, m) for s in ("gem", "agbot") for v in ("V1", "V2", "V3")
+                 for n in ("l2", "l1", "linf") for m in ("assume", "contract")]
+_FLOAT_CAST = re.compile(r"\((?:double|float)\)")
+
+
+def _strip_comments(source: str) -> str:
+    return re.sub(r"/\*.*?\*/", "", source, flags=re.DOTALL)
+
+
+@pytest.mark.parametrize("system_name,invariant,norm,mode", HARNESS_PATHS)
+def test_fixed_point_harness_never_leaves_fixed_point(system_name, invariant, norm, mode):
+    """CBMC ignores casts between fixedbv and floating point and leaves the value free (the
+    V3 harness's double sqrt did that): no fixed-point harness may hold a double or float,
+    a libm call, or a float literal that is not cast to the fixed-point type."""
+    system, cell = _cell(system_name, "8x10" if system_name == "gem" else "10x10", (5, 7))
+    A, b = [[0.9, 0.1], [-0.05, 1.1]], [0.02, -0.01]
+    harness = build_harness(system, invariant=invariant, norm=norm, bounds=cell.bounds,
+                            A=A, b=b, radius=0.05, options=HarnessOptions(mode=mode))
+    code = _strip_comments(harness.source)
+    assert not re.search(r"\b(double|float)\b", code), invariant
+    assert "#include <math.h>" not in code
+    assert not re.search(r"(?<![\w.])(sqrt|sin|cos|atan2|fabs)\s*\(", code)
+    literal = r"(?:\d+\.\d*(?:[eE][+-]?\d+)?|0x[0-9a-f.]+p[+-]?\d+)"
+    cast = rf"\(\((?:explorer_real|explorer_wide|explorer_square)\)-?{literal}\)"
+    rest = re.sub(cast, "CAST", re.sub(r'"[^"]*"', '""', code))
+    bare = re.findall(rf"(?<![\w.]){literal}", rest)
+    assert not bare, bare[:5]
+    assert not _FLOAT_CAST.search(code)
+    # the centre map reaches the harness as it is: A's entries and b, not I and 0
+    centre = re.search(r"explorer_real centre_d = (.*);", code).group(1)
+    assert centre.count("truth[0]") == 1 and centre.count("truth[1]") == 1
+    for value in (0.9, 0.1, 0.02):
+        assert float(value).hex()[:8] in centre or f"{float(value).hex()}" in centre
+
+
+@pytest.mark.parametrize("arithmetic", ["fixed", "double"])
+def test_v3_assertion_compares_the_radicands(arithmetic):
+    """sqrt is monotone: the V3 assertion compares d**2 + psi**2 of next and now."""
+    system, cell = _cell("agbot", "10x10", (7, 3))
+    harness = build_harness(system, invariant="V3", norm="l2", bounds=cell.bounds,
+                            A=np.eye(2), b=np.zeros(2), radius=0.05,
+                            options=HarnessOptions(arithmetic=arithmetic))
+    assertion = next(line for line in harness.source.splitlines()
+                     if "invariant: V3(next) <= V3(now)" in line and "assert" in line)
+    assert "agbot_V3_radicand(next_truth[0], next_truth[1]) <= " \
+           "agbot_V3_radicand(truth[0], truth[1])" in assertion
+    assert "invariant: V3(next) <= V3(now)" in harness.properties
+    v1 = build_harness(system, invariant="V1", norm="l2", bounds=cell.bounds, A=np.eye(2),
+                       b=np.zeros(2), radius=0.05, options=HarnessOptions(arithmetic=arithmetic))
+    assert "radicand" not in v1.source  # V1 = |.| is compared as it is
+
+
+def test_a_run_where_cbmc_ignored_a_cast_is_an_error():
+    messages = [{"program": "CBMC 6.6.0"},
+                {"messageText": "warning: ignoring typecast\n  * type: floatbv",
+                 "messageType": "WARNING"},
+                {"result": [{"property": "p", "status": "SUCCESS"}]},
+                {"cProverStatus": "success"}]
+    outcome = _cbmc.parse(json.dumps(messages), 0, 1.0)
+    assert outcome.result == "ERROR" and "ignored a type conversion" in outcome.message

@@ -12,8 +12,11 @@ below a certified one is certified too), so CBMC decides each run in seconds.
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 
+import numpy as np
 import pytest
 
 from explorer.abstraction.io import validation_errors
@@ -158,3 +161,143 @@ def test_cells_run_on_a_dask_cluster(tmp_path):
     assert doc["cells"][0]["cbmc"]["result"] == "VERIFIED"
     assert doc["cbmc"]["jobs"] == 1
     assert (path.parent / doc["cells"][0]["cbmc"]["log"]).is_file()
+
+
+# ------------------------------------------------- engine output: non-identity A, non-zero b
+# compute_abstraction on synthetic samples z = A_TRUE m*(x) + B_TRUE + noise over one cell (a
+# 1 x 1 partition of it), so the centre map the harness gets is a fitted, non-trivial one.
+A_TRUE = ((0.9, 0.1), (-0.05, 1.1))
+B_TRUE = (0.02, -0.01)
+ENGINE_CELLS = {"agbot": ("10x10", (7, 3), (0.0, 1.0, 0.0, 1.0)),
+                "gem": ("8x10", (5, 7), (0.0, 0.125, 0.0, 0.25))}
+"""A box of each system (cell, and sub-box of it as fractions y0, y1, t0, t1: GEM's whole
+cell takes CBMC minutes) away from the equilibrium and from the unsafe set, so every failure
+at a too-large radius is the invariant's."""
+ENGINE_TIMEOUT = 120
+
+
+@functools.cache
+def _engine_json(system_name: str, invariant: str, norm: str) -> str:
+    from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.synthetic import synthetic_samples
+    from explorer.partition import uniform_grid
+    from explorer.systems import get_system
+
+    spec, index, (y0, y1, t0, t1) = ENGINE_CELLS[system_name]
+    system = get_system(system_name)
+    cell = uniform_grid(system.domain, spec).cell(index)
+    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+    box = {"y": (ylo + (yhi - ylo) * y0, ylo + (yhi - ylo) * y1),
+           "theta": (tlo + (thi - tlo) * t0, tlo + (thi - tlo) * t1)}
+    single = uniform_grid(box, "1x1")
+    samples = synthetic_samples(system_name, 100_000, A=A_TRUE, b=B_TRUE, noise=(0.003, 0.003),
+                                seed=7)
+    states, zstar, z = samples.states(), samples.ground_truth(), samples.percepts()
+    inside = single.locate(states[:, 1], states[:, 2]) == 0
+    doc = compute_abstraction(system_name, single, zstar[inside], z[inside], states[inside],
+                              invariant=invariant, norm=norm, use_ipopt=False)
+    return json.dumps(doc)
+
+
+def _engine_document(system_name, invariant, norm):
+    """The engine's one-cell abstraction (a fresh copy) and that cell."""
+    doc = json.loads(_engine_json(system_name, invariant, norm))
+    (cell,) = doc["cells"]
+    A, b = np.asarray(cell["A"]), np.asarray(cell["b"])
+    assert np.abs(A - np.eye(2)).max() > 0.04 and np.abs(b).max() > 0.005, (A, b)
+    return doc, cell
+
+
+def _reference(system_name, invariant, norm, cell):
+    from reference_radius import reference_radius
+
+    return reference_radius(system_name, invariant, norm, cell["bounds"], cell["A"], cell["b"])
+
+
+def _verify(tmp_path, doc, mode="assume"):
+    from explorer.verify._harness import HarnessOptions
+    from explorer.verify._verify import verify_abstraction
+
+    path = _write(tmp_path, doc)
+    verify_abstraction(path, timeout=ENGINE_TIMEOUT, jobs=1, split=0,
+                       options=HarnessOptions(mode=mode))
+    written = json.loads(path.read_text())
+    assert validation_errors(written) == []
+    return written["cells"][0]["cbmc"]
+
+
+VERIFY_CASES = [
+    *[(s, v, n, "assume") for s in ENGINE_CELLS for v in ("V1", "V2", "V3") for n in ("l2", "linf")],
+    *[(s, "V3", "l1", "assume") for s in ENGINE_CELLS],
+    *[(s, v, n, "contract") for s in ENGINE_CELLS for v, n in (("V1", "l2"), ("V3", "linf"))],
+]
+FINITE = [(s, v) for s in ENGINE_CELLS for v in ("V1", "V2", "V3") if (s, v) != ("agbot", "V2")]
+"""AgBot's V2 (|d| = |y|) does not depend on the percept: its radius is inf or none."""
+
+
+@pytest.mark.parametrize("system_name,invariant,norm,mode", VERIFY_CASES)
+def test_engine_radius_verifies_at_exactly_the_certified_radius(
+        tmp_path, system_name, invariant, norm, mode):
+    doc, cell = _engine_document(system_name, invariant, norm)
+    radius = cell["radius"]
+    if (system_name, invariant) == ("agbot", "V2"):
+        assert radius == "inf", cell
+    else:
+        assert isinstance(radius, float) and radius > 0.02, cell
+        reference = _reference(system_name, invariant, norm, cell)
+        assert 0.9 * reference <= radius <= reference, (radius, reference)
+    record = _verify(tmp_path, doc, mode)
+    assert record["result"] == "VERIFIED", record
+
+
+@pytest.mark.parametrize("norm", ["l2", "linf"])
+@pytest.mark.parametrize("system_name,invariant", FINITE)
+def test_engine_cell_fails_for_real_just_above_the_reference_radius(
+        tmp_path, system_name, invariant, norm):
+    doc, cell = _engine_document(system_name, invariant, norm)
+    reference = _reference(system_name, invariant, norm, cell)
+    cell["radius"] = 1.1 * reference
+    record = _verify(tmp_path, doc)
+    assert record["result"] == "FAILED", record
+    assert record["property"] == "invariant", record
+    cex = record["counterexample"]
+    assert cex["replay"] == "real", cex
+    assert cex["properties"]["invariant"]["exact"] is False
+    assert cex["distance"] <= 1.1 * reference * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("system_name,invariant", FINITE)
+def test_engine_contract_mode_fails_at_three_times_the_radius(tmp_path, system_name, invariant):
+    doc, cell = _engine_document(system_name, invariant, "l2")
+    cell["radius"] = 3.0 * cell["radius"]
+    record = _verify(tmp_path, doc, "contract")
+    assert record["result"] == "FAILED", record
+    assert record["encoding"]["mode"] == "contract"
+    assert record["counterexample"]["replay"] == "real", record["counterexample"]
+
+
+def test_fixed_point_sqrt_is_the_root_rounded_down(tmp_path):
+    """explorer_sqrt of the fixed-point harness: exact on a square, the root rounded down to
+    the grid elsewhere, never above the root's bound. (The double sqrt cast back to fixed
+    point, which CBMC leaves free, failed all three.)"""
+    from explorer.verify import _cbmc, _encoding
+    from explorer.verify._harness import fixed_sqrt_c
+
+    bits = _encoding.FIXED_FRACTION
+    root2 = float(_encoding.grid(math.sqrt(2.0), bits, "down"))
+    source = (
+        f"#define EXPLORER_FIXED_WIDTH 32\n#define EXPLORER_FIXED_FRACTION {bits}\n"
+        '#include "explorer_cbmc.h"\n' + fixed_sqrt_c(bits) +
+        "int main(void) {\n"
+        "    explorer_real quarter = explorer_between((explorer_real)0.25, (explorer_real)0.25);\n"
+        '    __CPROVER_assert(explorer_sqrt(quarter) == (explorer_real)0.5, "exact square");\n'
+        "    explorer_real two = explorer_between((explorer_real)2.0, (explorer_real)2.0);\n"
+        f'    __CPROVER_assert(explorer_sqrt(two) == ((explorer_real){root2.hex()}), "sqrt(2)");\n'
+        "    explorer_real v = explorer_between((explorer_real)0.0, (explorer_real)4.0);\n"
+        '    __CPROVER_assert(explorer_sqrt(v) <= (explorer_real)2.0, "bounded");\n'
+        "    return 0;\n}\n"
+    )
+    path = tmp_path / "sqrt.c"
+    path.write_text(source)
+    outcome = _cbmc.run(path, timeout=240)
+    assert outcome.result == "VERIFIED", outcome
