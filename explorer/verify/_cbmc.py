@@ -5,7 +5,9 @@ CBMC's built-in MiniSat for the fixed-point program (measured 2-3x faster than k
 no CNF file to write and re-read) and kissat (``--external-sat-solver``, installed by the
 set-up script) for the double program (where MiniSat timed out and kissat did not). A run gets its own process group, so a time-out kills CBMC and the SAT solver it
 started. Verdicts come from ``--json-ui``: CBMC's exit status 0 (all properties hold) or 10
-(one fails) together with the properties' statuses; anything else is ERROR.
+(one fails) together with the properties' statuses; anything else is ERROR, and so is a run
+in which CBMC warned that it ignored a typecast (it leaves that value free, so neither
+verdict would mean anything).
 """
 
 from __future__ import annotations
@@ -198,6 +200,14 @@ def run(
     return outcome
 
 
+IGNORED_CAST = "ignoring typecast"
+IGNORED_CAST_MESSAGE = (
+    "CBMC ignored a type conversion it cannot encode (e.g. between fixed point and floating "
+    "point) and left its result unconstrained: the harness is not the program it claims to be"
+)
+"""CBMC's warning for a cast its bit-vector back end does not support, and our ERROR text."""
+
+
 def parse(out: str, code: int, seconds: float, err: str = "") -> Outcome:
     """Verdict and counterexample from CBMC's ``--json-ui`` output and exit status."""
     try:
@@ -208,6 +218,10 @@ def parse(out: str, code: int, seconds: float, err: str = "") -> Outcome:
         return Outcome("ERROR", seconds, message=f"exit {code}: {last}")
     errors = [m["messageText"] for m in messages
               if isinstance(m, dict) and m.get("messageType") == "ERROR"]
+    ignored = [m for m in messages
+               if isinstance(m, dict) and IGNORED_CAST in str(m.get("messageText", ""))]
+    if ignored:  # the value cast is left free: any verdict would be about another program
+        return Outcome("ERROR", seconds, message=IGNORED_CAST_MESSAGE)
     results = [p for m in messages if isinstance(m, dict) and "result" in m for p in m["result"]]
     # with --stop-on-fail the failed property comes as a message of its own
     results += [m for m in messages if isinstance(m, dict) and "property" in m and "status" in m]

@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 
 from explorer.errors import ExplorerError
-from explorer.systems import STATE_NAMES, System, interval
+from explorer.systems import STATE_NAMES, System, c_backend, interval
 from explorer.systems import expr as E
 from explorer.verify import _encoding
 
@@ -290,6 +290,56 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals) 
     raise ExplorerError(f"unknown norm {norm!r}; choose l2, l1 or linf")
 
 
+def fixed_sqrt_c(fraction_bits: int) -> str:
+    """``explorer_sqrt`` for the fixed-point program: sqrt rounded down to the grid.
+
+    It stays in fixed point: CBMC does not convert between fixedbv and floating point (it
+    warns "ignoring typecast" and leaves the result unconstrained), so a sqrt computed in
+    double and cast back is any value at all. The root r is pinned by exact squares:
+    r * r <= v < (r + q)**2, q = 2**-F, computed in fixedbv[2W][2F], which holds the square
+    of every fixed-point value (``explorer_wide`` would wrap around for r above 2**((W-F)/2)
+    and let a huge r through). That is one value for each v (a monotone function), so
+    V3(next) <= V3(now) compares like the exact roots up to one grid step.
+    """
+    q = f"((explorer_square){(2.0**-fraction_bits).hex()})"
+    return (
+        "/* sqrt (V3 only): the largest grid value r >= 0 with r * r <= v (sqrt rounded down\n"
+        " * to the grid), pinned by exact squares in a type that holds every square (no\n"
+        " * wrap-around). Not through double: CBMC ignores casts between fixedbv and floating\n"
+        " * point (the result would be free). */\n"
+        "typedef __CPROVER_fixedbv[2 * EXPLORER_FIXED_WIDTH][2 * EXPLORER_FIXED_FRACTION]"
+        " explorer_square;\n"
+        "static explorer_real explorer_sqrt(explorer_real v) {\n"
+        "    if (v <= 0) return 0;\n"
+        "    explorer_real r = nondet_explorer_real();\n"
+        "    explorer_square low = (explorer_square)r;\n"
+        f"    explorer_square high = low + {q};\n"
+        "    explorer_square wide_v = (explorer_square)v;\n"
+        "    __CPROVER_assume(r >= 0 && low * low <= wide_v && wide_v < high * high);\n"
+        "    return r;\n"
+        "}\n"
+    )
+
+
+def invariant_comparison(
+    system: System, invariant: str, prefix: str, math: dict[str, str]
+) -> tuple[str, str]:
+    """The C function the invariant's assertion compares, and C to add for it.
+
+    A tracking error sqrt(a) (V3) is compared through its radicand: a, a' >= 0, so
+    sqrt(a') <= sqrt(a) exactly when a' <= a. The assertion is the same in exact arithmetic,
+    at least as strict in the rounded one (equal rounded roots of a' > a fail it), and CBMC
+    encodes no root. Any other tracking error is compared as it is.
+    """
+    root = system.tracking_errors[invariant].expression
+    if not isinstance(root, E.Sqrt):
+        return f"{prefix}_{invariant}", ""
+    name = f"{prefix}_{invariant}_radicand"
+    code = c_backend.c_function(f"double {name}(double d, double psi)", root.a,
+                                {"d": "d", "psi": "psi"}, math)
+    return name, f"\n/* {invariant} = sqrt({name}): the assertion compares the radicands */\n{code}"
+
+
 def build_harness(
     system: System,
     *,
@@ -383,6 +433,8 @@ def build_harness(
     if fixed:
         math_names.update(fabs="explorer_fabs", sqrt="explorer_sqrt")
     system_c = system.c_source(prefix=prefix, math=math_names)
+    compared, compared_c = invariant_comparison(system, invariant, prefix, math_names)
+    system_c += compared_c
     if fixed:
         system_c = to_fixed_point(system_c)
     shown_radius = "inf" if everywhere else repr(radius)
@@ -401,14 +453,7 @@ def build_harness(
         parts.append("#include <math.h>")
     parts += ['#include "explorer_cbmc.h"', ""]
     if fixed:  # c_source writes every tracking error, V3 too
-        parts.append(
-            "/* sqrt (V3 only): computed in double, where CBMC's sqrt is exact, then rounded\n"
-            " * back to fixed point. */\n"
-            "#include <math.h>\n"
-            "static explorer_real explorer_sqrt(explorer_real v) {\n"
-            "    return (explorer_real)sqrt((double)v);\n"
-            "}\n"
-        )
+        parts.append(fixed_sqrt_c(options.fraction_bits))
     parts.append("/* --- sound encodings of the transcendental functions --- */")
     for name, approx in encodings.items():
         parts.append(
@@ -472,8 +517,8 @@ def build_harness(
             "}\n"
         )
 
-    now_v = f"{prefix}_{invariant}(truth[0], truth[1])"
-    next_v = f"{prefix}_{invariant}(next_truth[0], next_truth[1])"
+    now_v = f"{compared}(truth[0], truth[1])"
+    next_v = f"{compared}(next_truth[0], next_truth[1])"
     invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
     properties = {invariant_text: "invariant"}
     asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
