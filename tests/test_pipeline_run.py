@@ -18,7 +18,8 @@ EXPLORER = [sys.executable, "-m", "explorer.cli"]
 
 
 def run_cli(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:
-    return subprocess.run([*EXPLORER, *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([*EXPLORER, *args], capture_output=True, text=True, timeout=timeout,
+                          check=False)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +48,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
-    root, _, resumed, _ = tiny_run
+    root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
     (entry,) = summary["abstractions"]
     document = json.loads(Path(entry["abstraction"]).read_text())
@@ -55,6 +56,9 @@ def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
     assert document["partition"]["name"] == "8x5" and len(document["cells"]) == 40
     assert set(document["precision"]) == {"all_roads", "two_lane"}
     assert any(isinstance(c["radius"], float) and c["radius"] > 0 for c in document["cells"])
+    # the tiny scale runs CBMC on one cell (the largest certified radius), to a verdict
+    checked = [c["cbmc"] for c in document["cells"] if "cbmc" in c]
+    assert len(checked) == 1 and checked[0]["result"] in ("VERIFIED", "FAILED"), checked
     assert len(entry["heatmaps"]) == 2 and all(Path(p).stat().st_size > 10_000
                                                for p in entry["heatmaps"])
     report = (root / "report.html").read_text()
@@ -68,15 +72,15 @@ def test_resume_keeps_finished_cells(tiny_run):
     _, first_steps, resumed, _ = tiny_run
     assert first_steps == []  # killed inside the first step
     # The data generator reports how many cells it found finished already.
-    reused = [line for line in resumed.stdout.splitlines() if "reused" in line][0]
+    reused = next(line for line in resumed.stdout.splitlines() if "reused" in line)
     assert "reused 0)" not in reused, reused
 
 
 def test_rerun_is_all_cache_hits(tiny_run):
-    root, _, _, again = tiny_run
+    root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
     assert summary["steps"] and all(step["cached"] for step in summary["steps"])
-    assert summary["wall_seconds"] < 60
+    # how long the cached re-run takes: benchmarks/bench_latency.py
 
 
 def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
@@ -84,12 +88,10 @@ def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
 
     with pytest.raises(ExplorerError, match="unknown scale 'huge'"):
         run_pipeline("gem", "huge", root=tmp_path)
-    start = time.monotonic()
     result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
                      "--scheduler", "tcp://127.0.0.1:9", timeout=120)
-    assert result.returncode == 2
+    assert result.returncode == 2  # how quickly: benchmarks/bench_latency.py
     assert "127.0.0.1:9" in result.stderr and "Traceback" not in result.stderr
-    assert time.monotonic() - start < 60
 
 
 def _results(root: Path) -> dict:

@@ -359,10 +359,7 @@ def test_scene_images_rerender_a_record(gem_study):
     pytest.importorskip("pybullet")
     from explorer.ui.images import SceneImages, annotated_image
 
-    try:
-        source = SceneImages("gem", (128, 64))
-    except Exception as error:  # noqa: BLE001
-        pytest.skip(f"scene module not usable here: {error}")
+    source = SceneImages("gem", (128, 64))  # a broken renderer fails the test, never skips
     _, _, tests = gem_study
     record = tests["two_lane"].record(0)
     image = annotated_image(source, "gem", record)
@@ -410,10 +407,7 @@ def test_detected_lane_lines_are_drawn(gem_study):
             fit = LaneFit(-y, -theta, 0, "ok", left=lines[0], right=lines[1])
             return None, None, [fit], None
 
-    try:
-        source = DetectedLinesImages("gem", FakePipeline(), (256, 128))
-    except Exception as error:  # noqa: BLE001
-        pytest.skip(f"scene module not usable here: {error}")
+    source = DetectedLinesImages("gem", FakePipeline(), (256, 128))
     image = source.render(record)
     assert image.shape == (128, 256, 3)
     orange = (np.abs(image.astype(int) - np.array(DETECTED)).sum(axis=2) < 90).sum()

@@ -1,0 +1,66 @@
+"""Suite-wide pytest hooks: in CI (``CI=true``) a skip that is not on the allow-list fails the run.
+
+The CI machine runs ``scripts/setup.sh`` first, so CBMC, Ipopt, chromium, playwright and every
+Python dependency are there: a test that skips in CI has lost what it checks (a tool that
+stopped installing, an import that broke), and a green run would hide it. Locally a skip
+stays a skip. The allow-list names each test that may skip in CI and why.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+ALLOWED_SKIPS: dict[str, str] = {
+    "tests/test_setup_script.py::test_cbmc_wrapper_is_relocatable":
+        "on Debian 13 CBMC is the system package, not the private wrapper the test reads",
+}
+"""Node id -> why it may skip on the CI machine."""
+
+_unexpected: list[tuple[str, str]] = []
+
+
+def in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() == "true"
+
+
+def _skip_reason(report) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        return str(longrepr[2])
+    return str(longrepr)
+
+
+def unexpected_skip(nodeid: str) -> bool:
+    """A skip of this node (a test or a whole module) is not allowed in CI."""
+    return nodeid not in ALLOWED_SKIPS
+
+
+def _record(report) -> None:
+    if report.skipped and in_ci() and unexpected_skip(report.nodeid):
+        _unexpected.append((report.nodeid, _skip_reason(report)))
+
+
+def pytest_collectreport(report) -> None:
+    _record(report)  # a module-level skip (importorskip at import)
+
+
+def pytest_runtest_logreport(report) -> None:
+    if report.when in ("setup", "call"):
+        _record(report)
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    if _unexpected and exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if not _unexpected:
+        return
+    terminalreporter.section("unexpected skips (CI=true): each fails the run")
+    for nodeid, reason in _unexpected:
+        terminalreporter.line(f"SKIPPED NOT ALLOWED {nodeid}: {reason}")
+    terminalreporter.line("Install what the test needs (scripts/setup.sh) or, if the skip is "
+                          "right on the CI machine, add it to ALLOWED_SKIPS in tests/conftest.py.")
