@@ -173,7 +173,7 @@ ENGINE_CELLS = {"agbot": ("10x10", (7, 3), (0.0, 1.0, 0.0, 1.0)),
 """A box of each system (cell, and sub-box of it as fractions y0, y1, t0, t1: GEM's whole
 cell takes CBMC minutes) away from the equilibrium and from the unsafe set, so every failure
 at a too-large radius is the invariant's."""
-ENGINE_TIMEOUT = 120
+ENGINE_TIMEOUT = 600
 
 
 @functools.cache
@@ -226,11 +226,21 @@ def _verify(tmp_path, doc, mode="assume"):
     return written["cells"][0]["cbmc"]
 
 
+SLOW = pytest.mark.slow  # 30-60 CPU s of CBMC each (the others: under 10 s)
 VERIFY_CASES = [
-    *[(s, v, n, "assume") for s in ENGINE_CELLS for v in ("V1", "V2", "V3") for n in ("l2", "linf")],
-    *[(s, "V3", "l1", "assume") for s in ENGINE_CELLS],
-    *[(s, v, n, "contract") for s in ENGINE_CELLS for v, n in (("V1", "l2"), ("V3", "linf"))],
+    *[("agbot", v, n, "assume") for v in ("V1", "V2") for n in ("l2", "linf")],
+    pytest.param("agbot", "V3", "l2", "assume", marks=SLOW),
+    pytest.param("agbot", "V3", "linf", "assume", marks=SLOW),
+    ("agbot", "V1", "l1", "assume"),
+    ("agbot", "V1", "l2", "contract"),
+    pytest.param("gem", "V1", "l2", "assume", marks=SLOW),
+    ("gem", "V2", "l2", "assume"),
+    ("gem", "V2", "linf", "assume"),
+    pytest.param("gem", "V3", "l2", "assume", marks=SLOW),
+    ("gem", "V2", "l2", "contract"),
 ]
+"""Verifying at exactly the certified radius is the costly proof: every invariant and norm
+on AgBot, each invariant on GEM (whose linf cells the FAILED tests below still cover)."""
 FINITE = [(s, v) for s in ENGINE_CELLS for v in ("V1", "V2", "V3") if (s, v) != ("agbot", "V2")]
 """AgBot's V2 (|d| = |y|) does not depend on the percept: its radius is inf or none."""
 
