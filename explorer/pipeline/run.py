@@ -70,7 +70,7 @@ AGBOT_TESTS = (TestSet("all_fields", (), "all five fields"),)
 SCALES: dict[str, dict[str, Scale]] = {
     "gem": {
         "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=1,
-                      notes="for tests: a few minutes on 2 cores",
+                      cbmc_timeout=300.0, notes="for tests: a few minutes on 2 cores",
                       loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
         "small": Scale("8x10", ("8x5", "8x10"), ("V1", "V2", "V3"), 12, 10, GEM_TESTS,
                        starts=2, cbmc_cells=2, cbmc_timeout=240.0),
@@ -85,7 +85,7 @@ SCALES: dict[str, dict[str, Scale]] = {
     },
     "agbot": {
         "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=1,
-                      notes="for tests: a few minutes on 2 cores",
+                      cbmc_timeout=300.0, notes="for tests: a few minutes on 2 cores",
                       loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
         "small": Scale("10x10", ("5x5", "10x10"), ("V1", "V2", "V3"), 12, 10, AGBOT_TESTS,
                        starts=2, cbmc_cells=2, cbmc_timeout=240.0),
