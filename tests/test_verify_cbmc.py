@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pytest
 
-from explorer.abstraction.io import validation_errors
+from explorer.abstraction.model import validation_errors
 from explorer.errors import MissingToolError
 
 pytestmark = pytest.mark.cbmc
