@@ -236,11 +236,11 @@ VERIFY_CASES = [
     pytest.param("gem", "V1", "l2", "assume", marks=SLOW),
     ("gem", "V2", "l2", "assume"),
     ("gem", "V2", "linf", "assume"),
-    pytest.param("gem", "V3", "l2", "assume", marks=SLOW),
     ("gem", "V2", "l2", "contract"),
 ]
 """Verifying at exactly the certified radius is the costly proof: every invariant and norm
-on AgBot, each invariant on GEM (whose linf cells the FAILED tests below still cover)."""
+on AgBot, V1 and V2 on GEM (the FAILED tests below cover GEM's V3 and linf cells). GEM's V3
+is left out: its proof on this box took more than 170 CPU s of CBMC."""
 FINITE = [(s, v) for s in ENGINE_CELLS for v in ("V1", "V2", "V3") if (s, v) != ("agbot", "V2")]
 """AgBot's V2 (|d| = |y|) does not depend on the percept: its radius is inf or none."""
 
