@@ -265,7 +265,7 @@ def test_perceive_command_fills_the_table(tiny_runs, tmp_path):
     source, _ = read_samples(tests[0])
     assert len(table) == len(source) and table.has_percepts
     np.testing.assert_array_equal(table.seed, source.seed)
-    assert manifest["perception"]["weights_sha256"] == load_pipeline("agbot").meta["sha256"]
+    assert manifest["perception"]["model"]["sha256"] == load_pipeline("agbot").meta["sha256"]
     # the same as perceiving the re-rendered images directly
     from explorer.perception._data import render_images
 

@@ -100,6 +100,8 @@ def main(args: argparse.Namespace) -> int:
         "n_train": int(states.shape[0]),
         "excluded": excluded,
     }
+    if isinstance(manifest.get("perception"), dict) and manifest["perception"].get("model"):
+        document["perception"] = manifest["perception"]["model"]  # what made the percepts
     document["versions"] = _versions()
     write_abstraction(args.out, document)
     _summary(document, args.out)

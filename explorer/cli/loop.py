@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_model_arguments
 from explorer.errors import ExplorerError
 
 
@@ -36,8 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
     parser.add_argument("--directions", type=int, default=64,
                         help="points tried on each ball's boundary by the adversary (64)")
-    parser.add_argument("--weights", default=None,
-                        help="CNN weights folder or .pt file (default: the shipped weights)")
+    add_model_arguments(parser)  # the real loop's perception (--model SPEC, --weights)
     parser.add_argument("--jobs", type=int, default=1,
                         help="local worker processes for the real loop (1)")
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
@@ -54,6 +54,7 @@ def main(args: argparse.Namespace) -> int:
         modes=args.modes, samples=args.samples, real_samples=args.real_samples,
         real_cells=args.real_cells, steps=args.steps, env=tuple(args.env or ()),
         seed=args.seed, directions=args.directions, weights=args.weights,
+        model=args.model, model_config=args.model_config,
     )
     summary = run_loops(args.abstraction, config, args.out, jobs=args.jobs,
                         scheduler=args.scheduler, progress=not args.quiet)

@@ -1,6 +1,8 @@
 """``explorer perceive SYSTEM --data DIR --out DIR``: run the CNN over a dataset.
 
-Reads the samples table of ``--data`` (images from the folder, or re-rendered from each
+``--model SPEC`` runs your own network (ONNX, TorchScript or a Python function; see
+docs/perception_adapters.md) instead of the shipped CNN, after a check on a few rendered
+images. Reads the samples table of ``--data`` (images from the folder, or re-rendered from each
 record where the folder stores none), runs the pipeline in batches, and writes the same
 table with ``d``, ``psi`` and ``flag`` filled in to ``--out`` (``samples.npz`` +
 ``manifest.json``).
@@ -10,14 +12,14 @@ from __future__ import annotations
 
 import argparse
 
+from explorer.cli._common import add_model_arguments
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("system", choices=["gem", "agbot"], help="the case study")
     parser.add_argument("--data", required=True, help="dataset folder (`explorer data`)")
     parser.add_argument("--out", required=True, help="output dataset folder")
-    parser.add_argument(
-        "--weights", default=None, help="weights folder or .pt file (default: the shipped weights)"
-    )
+    add_model_arguments(parser)
     parser.add_argument("--batch-size", type=int, default=32, help="images per batch")
     parser.add_argument(
         "--chunk",
@@ -45,6 +47,8 @@ def main(args: argparse.Namespace) -> int:
         args.system,
         args.data,
         args.out,
+        model=args.model,
+        model_config=args.model_config,
         weights=args.weights,
         batch_size=args.batch_size,
         chunk=args.chunk,

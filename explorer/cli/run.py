@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_model_arguments
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("system", help="gem or agbot")
@@ -27,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run per-cell work on this Dask distributed scheduler")
     parser.add_argument("--train", action="store_true",
                         help="train the CNN on the run's data instead of the shipped weights")
+    add_model_arguments(parser, weights=False)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -43,7 +46,8 @@ def main(args: argparse.Namespace) -> int:
     if args.cbmc_cells is not None:
         overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
     summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
-                           scheduler=args.scheduler, train=args.train, overrides=overrides)
+                           scheduler=args.scheduler, train=args.train, overrides=overrides,
+                           model=args.model, model_config=args.model_config)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")

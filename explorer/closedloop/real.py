@@ -1,8 +1,10 @@
 """The real closed loop: render the camera image of each state, run the CNN, control, step.
 
 Per step and trajectory: ``scene.render(state, env, seed)`` (the trajectory's seed fixes its
-lighting jitter, constant along the trajectory), the shipped CNN (``load_pipeline``, as
-``explorer perceive`` loads it), the system's controller and dynamics (``System.step``).
+lighting jitter, constant along the trajectory), the perception model (the shipped CNN or
+``--model SPEC``, loaded by ``explorer.perception.models`` as ``explorer perceive`` loads
+it, and checked on a few rendered images before the first job), the system's controller
+and dynamics (``System.step``).
 
 Flagged percepts: when the CNN finds no lane or row (flag != 0, percept NaN) the controller
 holds the last unflagged percept of that trajectory; before the first one it gets z = (0, 0)
@@ -31,21 +33,19 @@ HOLD_POLICY = (
     "flagged percepts (no lane or row found) are replaced by the trajectory's last unflagged "
     "percept; before the first one by z = (0, 0), which steers straight"
 )
-_PIPELINES: dict[tuple[str, str | None], Any] = {}  # per process: the loaded CNN
 
 
-def _pipeline(system: str, weights: str | None) -> Any:
-    key = (system, weights)
-    if key not in _PIPELINES:
-        from explorer.perception._threads import passive_openmp
+def _model(job: dict[str, Any]) -> Any:
+    """The job's perception model, loaded once per process."""
+    from explorer.perception._threads import passive_openmp
 
-        passive_openmp()  # before torch loads (workers are fresh processes)
-        from explorer.perception import load_pipeline
+    passive_openmp()  # before torch loads (workers are fresh processes)
+    from explorer.perception.models import cached_model
 
-        # one thread per worker: workers share the cores, and a fixed thread count keeps
-        # the CNN's arithmetic the same in every run
-        _PIPELINES[key] = load_pipeline(system, weights, threads=1)
-    return _PIPELINES[key]
+    # one thread per worker: workers share the cores, and a fixed thread count keeps
+    # the CNN's arithmetic the same in every run
+    return cached_model(job["system"], job.get("model"), job["weights"],
+                        job.get("model_config"), threads=1)
 
 
 def real_chunk(job: dict[str, Any]) -> dict[str, Any]:
@@ -60,7 +60,7 @@ def real_chunk(job: dict[str, Any]) -> dict[str, Any]:
     start, cpu = time.perf_counter(), time.process_time()
     system = get_system(job["system"])
     scene = load_scene(system.name)
-    pipe = _pipeline(system.name, job["weights"])
+    pipe = _model(job)
     env, seeds, steps = job["env"], job["seeds"], int(job["steps"])
     x0 = np.asarray(job["x0"], dtype=float).reshape(-1, 3)
     n = len(x0)
@@ -105,14 +105,23 @@ def real_loop(
     weights: str | None = None,
     progress: Callable[[int], None] | None = None,
     invariant: str | None = None,
+    model: str | None = None,
+    model_config: str | None = None,
 ) -> tuple[Trajectories, dict[str, Any]]:
     """Every state of ``x0`` (n, 3) in every environment of ``envs``: n * len(envs) rows,
     environment-major. Returns the trajectories and timings (wall, CPU, steps per second).
 
     ``executor``: an ``explorer.executor`` executor (default: this process).
     ``progress(k)`` is called with the number of trajectories each finished job ran.
+    ``model``, ``model_config``, ``weights``: the perception model (``explorer perceive
+    --model``; None: the shipped CNN), checked here before any job starts.
     """
     from explorer.executor import LocalExecutor
+    from explorer.perception.check import check_model
+
+    model_job = {"system": system.name, "model": model, "model_config": model_config,
+             "weights": weights}
+    check_model(_model(model_job), system.name)  # a broken model fails now, in one line
 
     invariant = invariant or balls.abstraction.invariant
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
@@ -122,7 +131,7 @@ def real_loop(
         for lo in range(0, n, CHUNK):
             rows = range(lo, min(n, lo + CHUNK))
             jobs.append({
-                "system": system.name, "env": env, "steps": int(steps), "weights": weights,
+                **model_job, "env": env, "steps": int(steps),
                 "x0": x0[lo:rows.stop].tolist(),
                 "seeds": [trajectory_seed(seed, e, r) for r in rows],
                 "offset": e * n + lo,

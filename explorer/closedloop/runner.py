@@ -52,6 +52,8 @@ class LoopConfig:
         seed: base seed of initial states, random percepts and lighting jitter.
         directions: points tried on each ball's boundary by the adversary.
         weights: CNN weights (None: the shipped ones), as ``explorer perceive --weights``.
+        model, model_config: the real loop's perception model, as ``explorer perceive
+            --model SPEC --model-config ...`` (None: the system's shipped CNN).
     """
 
     modes: tuple[str, ...] = MODES
@@ -63,6 +65,8 @@ class LoopConfig:
     seed: int = 0
     directions: int = 64
     weights: str | None = None
+    model: str | None = None
+    model_config: str | None = None
 
     def checked(self) -> LoopConfig:
         modes = parse_modes(self.modes)
@@ -81,7 +85,8 @@ class LoopConfig:
         return LoopConfig(modes, int(self.samples), int(self.real_samples),
                           None if self.real_cells is None else int(self.real_cells),
                           int(self.steps), tuple(str(e) for e in self.env), int(self.seed),
-                          int(self.directions), None if self.weights is None else str(self.weights))
+                          int(self.directions), None if self.weights is None else str(self.weights),
+                          self.model, self.model_config)
 
 
 def _whole(name: str, value: Any, low: int) -> None:
@@ -183,6 +188,7 @@ def run_loops(
             runs["real"], timing["real"] = real_loop(
                 system, balls, x0, envs, config.steps, seed=config.seed, cell=cells,
                 executor=executor, weights=config.weights, progress=bar.update,
+                model=config.model, model_config=config.model_config,
             )
     ordered = {m: runs[m] for m in config.modes}
 

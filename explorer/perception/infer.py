@@ -33,6 +33,7 @@ import numpy.typing as npt
 
 from explorer.errors import ExplorerError
 from explorer.perception import lane_geometry as geo
+from explorer.perception.network import PIXEL_MEAN, InputSpec, TorchNetwork, resize_batch
 
 WEIGHTS_SCHEMA = "explorer.weights/1"
 FLAG_OK = 0
@@ -43,13 +44,6 @@ FLAG_ERROR = 2
 def weights_dir() -> Path:
     """The folder of the shipped weights (``explorer/weights``)."""
     return Path(__file__).resolve().parents[1] / "weights"
-
-
-def _threads(threads: int | None) -> None:
-    import torch
-
-    if threads:
-        torch.set_num_threads(int(threads))
 
 
 def check_images(images: Any, height: int, width: int) -> np.ndarray:
@@ -91,24 +85,12 @@ def check_images(images: Any, height: int, width: int) -> np.ndarray:
     return images
 
 
-def resize_batch(images: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Area-resample a ``(N, H, W, 3)`` uint8 batch to ``(N, height, width, 3)``."""
-    import cv2
-
-    if images.shape[1:3] == (height, width):
-        return images
-    out = np.empty((images.shape[0], height, width, 3), dtype=np.uint8)
-    for k, im in enumerate(images):
-        out[k] = cv2.resize(im, (width, height), interpolation=cv2.INTER_AREA)
-    return out
-
-
 def to_tensor(images: np.ndarray):
     """``(N, h, w, 3)`` uint8 -> ``(N, 3, h, w)`` float32 tensor in [-0.5, 0.5]."""
     import torch
 
     x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
-    return x.float().div_(255.0).sub_(0.5).contiguous()
+    return x.float().div_(255.0).sub_(PIXEL_MEAN).contiguous()
 
 
 def file_sha256(path: str | Path) -> str:
@@ -117,16 +99,26 @@ def file_sha256(path: str | Path) -> str:
 
 # ---------------------------------------------------------------------- pipelines
 class _Pipeline:
+    """Camera images -> network (``network.InputSpec`` in, one array out) -> percepts.
+
+    ``model`` is a torch module (the shipped CNNs, TorchScript) or any callable from the
+    float32 input batch to an array (``network.OnnxNetwork``).
+    """
+
     system: str = ""
 
     def __init__(
-        self, model: Any, meta: dict[str, Any], *, camera_spec: Any = None, threads: int | None = 2
+        self, model: Any, meta: dict[str, Any], *, camera_spec: Any = None,
+        threads: int | None = 2, system: str | None = None,
     ) -> None:
-        self.model = model.eval()
+        self.system = system or self.system
+        self.network = model if callable(model) and not hasattr(model, "eval") else \
+            TorchNetwork(model, threads)
+        self.model = getattr(self.network, "module", self.network)
         self.meta = meta
-        inp = meta["input"]
-        self.input_width, self.input_height = int(inp["width"]), int(inp["height"])
-        self.top = int(inp.get("top", 0))  # first camera row of the region of interest
+        self.input = InputSpec.from_json(meta.get("input"), "the model description")
+        self.input_width, self.input_height = self.input.width, self.input.height
+        self.top = self.input.top  # first camera row of the region of interest
         cam = meta.get("camera") or {}
         if camera_spec is None:
             from explorer.scene import load_spec
@@ -154,14 +146,10 @@ class _Pipeline:
         images = check_images(images, self.image_height, self.image_width)
         return resize_batch(images[:, self.top :], self.input_width, self.input_height)
 
-    def _forward(self, small: np.ndarray, batch_size: int) -> np.ndarray:
-        import torch
-
-        _threads(self.threads)
-        outs = []
-        with torch.inference_mode():
-            for k in range(0, len(small), batch_size):
-                outs.append(self.model(to_tensor(small[k : k + batch_size])).numpy())
+    def _forward(self, images: Any, batch_size: int) -> np.ndarray:
+        images = check_images(images, self.image_height, self.image_width)
+        outs = [self.network(self.input.prepare(images[k : k + batch_size]))
+                for k in range(0, len(images), batch_size)]
         if not outs:
             return np.zeros((0,), dtype=np.float32)
         return np.concatenate(outs)
@@ -182,9 +170,14 @@ class LanePipeline(_Pipeline):
 
     def segment(self, images: Any, batch_size: int = 32) -> np.ndarray:
         """Marking probabilities ``(N, h, w)`` float32 at the network's input size."""
-        logits = self._forward(self.prepare(images), batch_size)
+        logits = self._forward(images, batch_size)
         if logits.size == 0:
             return np.zeros((0, self.input_height, self.input_width), dtype=np.float32)
+        if logits.ndim != 4 or logits.shape[1] != 1:
+            raise ExplorerError(
+                f"the lane network returns shape {logits.shape}; a lane_logits model returns "
+                "(N, 1, h, w) marking logits"
+            )
         return (1.0 / (1.0 + np.exp(-logits[:, 0]))).astype(np.float32)
 
     def fit(self, probabilities: np.ndarray) -> list[geo.LaneFit]:
@@ -214,22 +207,29 @@ class CropPipeline(_Pipeline):
 
     def __init__(self, model: Any, meta: dict[str, Any], **kw: Any) -> None:
         super().__init__(model, meta, **kw)
-        targets = meta["targets"]
+        targets = meta.get("targets") or {"mean": [0.0, 0.0], "scale": [1.0, 1.0]}
         self.mean = np.asarray(targets["mean"], dtype=np.float64)
         self.scale = np.asarray(targets["scale"], dtype=np.float64)
 
     def perceive(self, images: Any, batch_size: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Percepts ``(N, 2)`` [d, psi] and flags ``(N,)`` (2 where the output is not finite)."""
-        out = self._forward(self.prepare(images), batch_size)
+        out = self._forward(images, batch_size)
         if out.size == 0:
             return np.zeros((0, 2)), np.zeros(0, dtype=np.int32)
+        if out.ndim != 2 or out.shape[1] != 2:
+            raise ExplorerError(
+                f"the network returns shape {out.shape}; a percepts model returns (N, 2) "
+                "(d, psi)"
+            )
         z = out.astype(np.float64) * self.scale + self.mean
         bad = ~np.isfinite(z).all(axis=1)
         z[bad] = np.nan
         return z, np.where(bad, FLAG_ERROR, FLAG_OK).astype(np.int32)
 
 
-_PIPELINES = {"gem": LanePipeline, "agbot": CropPipeline}
+# what a network's output is -> the pipeline that turns it into percepts
+HEADS = {"lane_logits": LanePipeline, "percepts": CropPipeline}
+ARCHITECTURE_HEADS = {"lanenet": "lane_logits", "resnet18": "percepts"}
 
 
 def build_model(model_meta: dict[str, Any]):
@@ -295,9 +295,12 @@ def load_pipeline(
     """
     import torch
 
+    from explorer.perception.models import DEFAULT_MODEL
+
     system = str(system).strip().lower()
-    if system not in _PIPELINES:
-        raise ExplorerError(f"no perception pipeline for {system!r}; known: gem, agbot")
+    if system not in DEFAULT_MODEL:
+        raise ExplorerError(f"no shipped perception model for {system!r}; known: "
+                            f"{', '.join(DEFAULT_MODEL)}; pass your own with --model SPEC")
     pt, js = weights_paths(system, weights)
     meta = read_meta(js)
     if meta.get("system") != system:
@@ -310,26 +313,24 @@ def load_pipeline(
         model.load_state_dict(state)
     except (RuntimeError, OSError, ValueError) as error:
         raise ExplorerError(f"cannot load {pt} into the described model: {error}") from None
-    return _PIPELINES[system](model, meta, threads=threads)
-
-
-_WORKER_PIPELINES: dict[tuple[str, str | None], Any] = {}
+    head = ARCHITECTURE_HEADS[meta["model"]["kind"]]
+    return HEADS[head](model, meta, threads=threads, system=system)
 
 
 def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Render a chunk of samples from their records and perceive them (runs in a worker).
 
-    ``job``: ``system``, ``weights`` (None: shipped), ``image_size``, ``batch_size``,
-    ``states`` (n, 3), ``env`` (n,), ``seed`` (n,). Returns ``(z (n, 2), flags (n,))``.
-    The pipeline is loaded once per worker process, with one torch thread (the workers
-    share the cores; one thread also keeps the percepts independent of the worker count).
+    ``job``: ``system``, ``model`` (the SPEC, None: the system's default), ``model_config``,
+    ``weights`` (None: shipped), ``image_size``, ``batch_size``, ``states`` (n, 3),
+    ``env`` (n,), ``seed`` (n,). Returns ``(z (n, 2), flags (n,))``. The model is loaded
+    once per worker process, with one thread (the workers share the cores; one thread also
+    keeps the percepts independent of the worker count).
     """
+    from explorer.perception.models import cached_model
     from explorer.scene import load_scene
 
-    key = (job["system"], job["weights"])
-    if key not in _WORKER_PIPELINES:
-        _WORKER_PIPELINES[key] = load_pipeline(job["system"], job["weights"], threads=1)
-    pipe = _WORKER_PIPELINES[key]
+    model = cached_model(job["system"], job.get("model"), job["weights"],
+                         job.get("model_config"), threads=1)
     size = job["image_size"]
     scene = load_scene(job["system"], tuple(size) if size else None)
     spec = scene.camera_spec()
@@ -337,7 +338,7 @@ def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     images = np.empty((len(states), spec.height, spec.width, 3), dtype=np.uint8)
     for k in range(len(states)):
         images[k] = scene.render(tuple(states[k]), str(envs[k]), int(seeds[k]))
-    return pipe.perceive(images, batch_size=job["batch_size"])
+    return model.perceive(images, batch_size=job["batch_size"])
 
 
 def error_stats(
@@ -371,6 +372,8 @@ def perceive_dataset(
     data: str | Path,
     out: str | Path,
     *,
+    model: str | None = None,
+    model_config: Any = None,
     weights: str | Path | None = None,
     batch_size: int = 32,
     chunk: int = 128,
@@ -395,7 +398,12 @@ def perceive_dataset(
     samples, manifest = read_samples(data)
     if manifest.get("system") not in (None, system):
         raise ExplorerError(f"{data} holds {manifest.get('system')} samples, not {system}")
-    pipe = load_pipeline(system, weights, threads=threads)  # checks the weights up front
+    from explorer.perception.check import check_model
+    from explorer.perception.models import load_model
+
+    pipe = load_model(system, model, weights=weights, config=model_config, threads=threads)
+    size = manifest.get("image_size")
+    check_model(pipe, system, image_size=tuple(size) if size else None)  # before the long run
     n = len(samples)
     z = np.full((n, 2), np.nan)
     flags = np.zeros(n, dtype=np.int32)
@@ -424,7 +432,8 @@ def perceive_dataset(
         parts = [order[k : k + size] for k in range(0, n, size)]
         states = samples.states()
         work = [
-            {"system": system, "weights": None if weights is None else str(weights),
+            {"system": system, "model": model, "model_config": model_config,
+             "weights": None if weights is None else str(weights),
              "image_size": manifest.get("image_size"), "batch_size": int(batch_size),
              "states": states[idx], "env": samples.env[idx].astype(str),
              "seed": samples.seed[idx].astype(np.int64)}
@@ -443,10 +452,8 @@ def perceive_dataset(
         "system": system,
         "source": str(data),
         "source_hash": manifest.get("content_hash"),
-        "weights_sha256": pipe.meta.get("sha256"),
-        "model": pipe.meta.get("model"),
-        "input": pipe.meta.get("input"),
-        "flags": {"0": "ok", "1": "no lane or row found", "2": "perception error"},
+        "model": pipe.record,
+        "flags": {str(k): v for k, v in sorted(pipe.flag_reasons.items())},
     }
     if out.resolve() != data.resolve():
         new_manifest["images"] = None  # the output folder holds the table only

@@ -152,8 +152,15 @@ def run_pipeline(
     scheduler: str | None = None,
     train: bool = False,
     overrides: dict[str, Any] | None = None,
+    model: str | None = None,
+    model_config: str | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the whole study; returns the run summary (also ``run.json``)."""
+    """Run (or resume) the whole study; returns the run summary (also ``run.json``).
+
+    ``model``, ``model_config``: the perception model (``explorer perceive --model``; None:
+    the shipped CNN). Its record (kind, source, sha256, input) is part of the perceive
+    step's key, so another model recomputes perception and what follows, nothing else.
+    """
     settings = get_scale(system, scale)
     if overrides:
         settings = replace(settings, **overrides)
@@ -163,6 +170,7 @@ def run_pipeline(
         from explorer.executor import get_executor
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
+    perception = _perception(system, model, model_config, train)
     root = Path(root) / f"{system}-{scale}"
     steps_root = root / "steps"
     log = RunLog()
@@ -188,13 +196,15 @@ def run_pipeline(
     def perceive_step(data: StepResult, label: str) -> StepResult:
         weights = _weights_step(system, data if train else None, log, steps_root)
         config = {"system": system, "weights": weights.key if weights else "shipped"}
+        if perception["record"] is not None:
+            config["model"] = perception["record"]
 
         def build(folder: Path) -> None:
             argv = ["perceive", system, "--data", str(data.path("data")),
                     "--out", str(folder / "samples"), "--quiet"] + parallel
             if weights:
                 argv += ["--weights", str(weights.path("weights"))]
-            command(argv)
+            command(argv + perception["argv"])
 
         upstream = [data] + ([weights] if weights else [])
         return log.add(run_step(steps_root, "perceive", config, upstream, build),
@@ -231,7 +241,8 @@ def run_pipeline(
                      "heatmaps": sorted(str(p) for p in evaluated.folder.glob("heatmap_*.png"))}
             # closed loop for one abstraction: the data partition's, first invariant (V1)
             if partition == settings.data_partition and invariant == settings.invariants[0]:
-                loop = _closed_loop_step(system, evaluated, settings, parallel, log, steps_root)
+                loop = _closed_loop_step(system, evaluated, settings,
+                                         parallel + perception["argv"], log, steps_root)
                 entry["closed_loop"] = str(loop.path("loop"))
             abstractions.append(entry)
 
@@ -250,6 +261,24 @@ def run_pipeline(
     tmp.write_text(json.dumps(summary, indent=2))
     tmp.replace(root / "run.json")
     return summary
+
+
+def _perception(system: str, model: str | None, model_config: str | None,
+                train: bool) -> dict[str, Any]:
+    """``--model``: its record (for the perceive step's key) and the commands' arguments."""
+    if model is None:
+        if model_config is not None:
+            raise ExplorerError("--model-config describes a --model; give the model too")
+        return {"record": None, "argv": []}
+    if train:
+        raise ExplorerError("--train trains the shipped CNN; it does not go with --model")
+    from explorer.perception.models import resolve
+
+    source = resolve(system, model, config=model_config)
+    argv = ["--model", source.spec]
+    if source.config is not None:
+        argv += ["--model-config", json.dumps(source.config, sort_keys=True)]
+    return {"record": source.record(), "argv": argv}
 
 
 def _weights_step(system: str, data: StepResult | None, log: RunLog,

@@ -23,6 +23,7 @@ without CNN weights the percepts come from ``explorer.ui.synthetic.synthetic_per
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -190,6 +191,11 @@ class Study:
         root: parent folder of the study folders (default ``default_root()``).
         config: overrides the scale's configuration.
         progress: show progress bars.
+        model: the perception model, a SPEC of ``explorer.perception.models`` (ONNX,
+            TorchScript, ``FILE.py:NAME``; None: the shipped CNN). Its samples and
+            abstractions live in ``folder/model-SHA`` beside the shipped model's; the data
+            are shared.
+        model_config: the description of an ONNX / TorchScript ``model`` (file, JSON, dict).
     """
 
     system: str
@@ -197,6 +203,8 @@ class Study:
     root: Path | None = None
     config: StudyConfig | None = None
     progress: bool = True
+    model: str | None = None
+    model_config: Any = None
     perception_kind: str | None = field(default=None, init=False)
     notes: list[str] = field(default_factory=list, init=False)
 
@@ -211,6 +219,15 @@ class Study:
         self.folder = self.root / f"{self.system}-{self.config.scale}"
         self.folder.mkdir(parents=True, exist_ok=True)
         self._use_ipopt: bool | None = None
+        self.model_record: dict[str, Any] | None = None
+        self.model_folder = self.folder
+        if self.model is not None:
+            from explorer.perception.models import resolve
+
+            self.model_record = resolve(self.system, self.model,
+                                        config=self.model_config).record()
+            digest = json.dumps(self.model_record, sort_keys=True).encode()
+            self.model_folder = self.folder / f"model-{hashlib.sha256(digest).hexdigest()[:12]}"
 
     # ------------------------------------------------------------------ paths
     @property
@@ -221,10 +238,10 @@ class Study:
         return self.folder / "data" / name
 
     def samples_dir(self, name: str) -> Path:
-        return self.folder / "samples" / name
+        return self.model_folder / "samples" / name
 
     def abstraction_path(self, partition: str, invariant: str) -> Path:
-        return self.folder / "abstractions" / f"{partition}_{invariant}_{self.config.norm}.json"
+        return self.model_folder / "abstractions" / f"{partition}_{invariant}_{self.config.norm}.json"
 
     def describe(self) -> str:
         c = self.config
@@ -285,7 +302,10 @@ class Study:
 
     # ------------------------------------------------------------------ perception
     def perception_available(self) -> bool:
-        """Whether the project's CNN (with weights) loads here."""
+        """Whether the project's CNN (with weights) loads here (a ``model`` always counts:
+        its errors are the user's to see)."""
+        if self.model is not None:
+            return True
         if not _available("torch"):
             return False
         try:
@@ -316,7 +336,8 @@ class Study:
             data = self.data_dir(name)
             if not (data / "manifest.json").is_file():
                 raise ExplorerError(f"no data for {name}: run make_data() first")
-            stamp = {"kind": self.perception_kind, "data": read_manifest(data).get("content_hash")}
+            stamp = {"kind": self.perception_kind, "data": read_manifest(data).get("content_hash"),
+                     "model": self.model_record}
             if (
                 marker.is_file()
                 and json.loads(marker.read_text()) == stamp
@@ -327,7 +348,8 @@ class Study:
             if use_cnn:
                 from explorer.perception import perceive_dataset
 
-                perceive_dataset(self.system, data, target, progress=self.progress)
+                perceive_dataset(self.system, data, target, model=self.model,
+                                 model_config=self.model_config, progress=self.progress)
             else:
                 from explorer.ui.synthetic import synthetic_perception
 
@@ -381,6 +403,7 @@ class Study:
                 {  # as it reads back from the file
                     "study": c.to_json(),
                     "perception": self.perception_kind,
+                    "model": self.model_record,
                     "ipopt": self.use_ipopt(),
                     "samples": hashes,
                 }
@@ -437,7 +460,8 @@ class Study:
                 },
             )
         doc["study_settings"] = settings
-        doc["perception"] = self.perception_kind
+        doc["perception"] = (manifest.get("perception") or {}).get("model") \
+            if self.perception_kind == "cnn" else {"kind": "stand-in"}
         write_abstraction(path, doc)
         return doc
 
@@ -526,13 +550,13 @@ class Study:
         kwargs.setdefault("train", self.samples_dir("train"))
         if "perceive" not in kwargs:
             kwargs["perceive"], kwargs["perceive_label"] = self.perceive_in_loop()
-        if "images" not in kwargs and self.perception_kind == "cnn" and self.system == "gem":
+        pipeline = getattr(self._loaded_model(), "pipeline", None)
+        if "images" not in kwargs and hasattr(pipeline, "perceive_detailed"):
             # The lane pipeline's own detections drawn on each image (one CNN pass each).
-            from explorer.perception import load_pipeline
             from explorer.ui.images import DetectedLinesImages, thumbnail_size
 
             kwargs["images"] = DetectedLinesImages(
-                self.system, load_pipeline(self.system), thumbnail_size(self.system)
+                self.system, pipeline, thumbnail_size(self.system)
             )
         kwargs.setdefault("trajectory_mode", "background")  # the panel first, runs after
         return CellExplorer(doc, tests, **kwargs)
@@ -595,9 +619,7 @@ class Study:
         scene = load_scene(self.system)
         env = env or scene.space.labels()[0]
         if self.perception_kind == "cnn":
-            from explorer.perception import load_pipeline
-
-            pipe = load_pipeline(self.system)
+            pipe = self._loaded_model()
 
             def perceive(states: np.ndarray) -> np.ndarray:
                 images = np.stack([scene.render(s, env, 0) for s in states])
@@ -614,6 +636,16 @@ class Study:
 
         return stand_in, f"stand-in perception in the loop ({env})"
 
+    def _loaded_model(self) -> Any:
+        """The study's perception model (``explorer.perception.models``), None without one."""
+        if self.perception_kind != "cnn":
+            return None
+        if getattr(self, "_model", None) is None:
+            from explorer.perception.models import load_model
+
+            self._model = load_model(self.system, self.model, config=self.model_config)
+        return self._model
+
     def _note(self, text: str) -> None:
         if text not in self.notes:
             self.notes.append(text)
@@ -621,5 +653,6 @@ class Study:
 
     def with_config(self, **changes: Any) -> Study:
         return Study(
-            self.system, self.scale, self.root, replace(self.config, **changes), self.progress
+            self.system, self.scale, self.root, replace(self.config, **changes), self.progress,
+            self.model, self.model_config,
         )
