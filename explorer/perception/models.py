@@ -349,6 +349,8 @@ def _load_python(source: ModelSource) -> PerceptionModel:
 
     def perceive(images: Any, batch_size: int) -> Any:
         images = check_images(images, camera.height, camera.width)
+        if len(images) == 0:
+            return np.zeros((0, 2)), np.zeros(0, dtype=np.int32)
         parts = [fn(images[k : k + batch_size]) for k in range(0, len(images), batch_size)]
         if len(parts) == 1:
             return parts[0]

@@ -1,0 +1,170 @@
+"""Your own perception model: ONNX, TorchScript and Python adapters give the shipped CNN's
+percepts, the records that identify them, and one-line errors for broken models."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import textwrap
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
+
+from explorer.cli import main as cli_main
+from explorer.errors import ExplorerError
+from explorer.perception.check import check_model
+from explorer.perception.export import add_output_bias, export_onnx, export_torchscript
+from explorer.perception.models import load_model, resolve
+from explorer.scene import load_scene
+from explorer.systems import get_system
+
+N_IMAGES = 50  # the issue's count; the renders are the test's cost
+
+
+@pytest.fixture(scope="module")
+def gem_images():
+    """50 freshly rendered GEM camera images over the domain, in two environments."""
+    system, scene = get_system("gem"), load_scene("gem")
+    rng = np.random.default_rng(2024)
+    states = np.column_stack([rng.uniform(*system.x_range, N_IMAGES),
+                              rng.uniform(*system.domain["y"], N_IMAGES),
+                              rng.uniform(*system.domain["theta"], N_IMAGES)])
+    labels = scene.space.labels()[:2]
+    return np.stack([scene.render(tuple(s), labels[k % 2], 300 + k)
+                     for k, s in enumerate(states)])
+
+
+@pytest.fixture(scope="module")
+def shipped(gem_images):
+    model = load_model("gem")
+    return model.perceive(gem_images)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("models")
+    return {"onnx": export_onnx("gem", folder / "gem.onnx"),
+            "torchscript": export_torchscript("gem", folder / "gem.pt")}
+
+
+@pytest.mark.parametrize("kind", ["onnx", "torchscript"])
+def test_exported_model_gives_the_torch_percepts(kind, exported, gem_images, shipped):
+    model = load_model("gem", str(exported[kind]))
+    z, flags = model.perceive(gem_images)
+    z0, flags0 = shipped
+    assert (flags == flags0).all() and (flags0 == 0).mean() > 0.8
+    ok = flags0 == 0
+    assert np.abs(z[ok] - z0[ok]).max() <= 1e-5
+    record = model.record
+    assert record["kind"] == kind and record["output"] == "lane_logits"
+    assert record["input"]["width"] == 256 and record["input"]["height"] == 96
+    assert record["sha256"] == resolve("gem", str(exported[kind])).record()["sha256"]
+
+
+def test_python_adapters_file_and_module(tmp_path, monkeypatch, gem_images, shipped):
+    code = textwrap.dedent("""
+        from explorer.perception import load_pipeline
+
+        def make(system):
+            pipe = load_pipeline(system)
+            return lambda images: pipe.perceive(images)[0]   # NaN rows: no percept
+    """)
+    (tmp_path / "my_adapter.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    images = gem_images[:10]
+    z0 = shipped[0][:10]
+    for spec in (f"{tmp_path / 'my_adapter.py'}:make", "my_adapter:make"):
+        model = load_model("gem", spec)
+        z, flags = model.perceive(images, batch_size=4)  # several batches, joined
+        np.testing.assert_array_equal(z, z0)
+        assert ((flags != 0) == np.isnan(z0).any(axis=1)).all()
+        assert model.record["kind"] == "python"
+        assert model.record["sha256"] == resolve("gem", spec).record()["sha256"]
+
+
+def test_shipped_models_are_registry_entries():
+    assert resolve("gem").record() == resolve("gem", "lanenet").record()
+    assert resolve("agbot").record()["source"] == "resnet"
+    with pytest.raises(ExplorerError, match="agbot's shipped CNN"):
+        resolve("gem", "resnet")
+    with pytest.raises(ExplorerError, match="expected a shipped model"):
+        resolve("gem", "nonsense")
+    with pytest.raises(ExplorerError, match="--weights"):
+        resolve("gem", "x.py:make", weights="somewhere")
+
+
+def _adapter(tmp_path, body: str, name: str = "bad") -> str:
+    path = tmp_path / f"{name}.py"
+    path.write_text("import numpy as np\n\n\ndef make():\n" + textwrap.indent(body, "    "))
+    return f"{path}:make"
+
+
+BAD_ADAPTERS = {
+    "shape": ("return lambda images: np.zeros((len(images), 3))", "shape"),
+    "dtype": ("return lambda images: np.zeros((len(images), 2), dtype=np.int64)", "int64"),
+    "raises": ("def f(images):\n    raise ValueError('weights missing')\nreturn f",
+               "raised ValueError: weights missing"),
+    "size": (("def f(images):\n    if images.shape[1:3] != (224, 224):\n"
+              "        raise ValueError(f'expects 224x224 images, got {images.shape}')\n"
+              "    return np.zeros((len(images), 2))\nreturn f"), "expects 224x224"),
+    "nan": ("return lambda images: np.full((len(images), 2), np.nan)", "every percept is NaN"),
+    "degrees": ("return lambda images: np.tile([0.0, 20.0], (len(images), 1))", "radians"),
+    "centimetres": ("return lambda images: np.tile([150.0, 0.0], (len(images), 1))", "metres"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_ADAPTERS))
+def test_bad_python_models_are_one_line_errors(case, tmp_path):
+    body, message = BAD_ADAPTERS[case]
+    model = load_model("gem", _adapter(tmp_path, body))
+    with pytest.raises(ExplorerError, match=message) as caught:
+        check_model(model, "gem", count=3)
+    assert "\n" not in str(caught.value)
+
+
+def test_onnx_that_needs_another_input_size(tmp_path, exported):
+    described = json.loads(exported["onnx"].with_suffix(".json").read_text())
+    described["input"].update(width=224, height=224)
+    with pytest.raises(ExplorerError, match="expects input") as caught:
+        load_model("gem", str(exported["onnx"]), config=json.dumps(described))
+    assert "\n" not in str(caught.value)
+    missing = tmp_path / "alone.onnx"
+    missing.write_bytes(exported["onnx"].read_bytes())
+    with pytest.raises(ExplorerError, match="needs a description"):
+        resolve("gem", str(missing))
+
+
+def test_pickles_given_as_pt_are_refused(tmp_path):
+    state = tmp_path / "state.pt"
+    torch.save({"w": torch.zeros(2)}, state)  # a state_dict: a zip holding a pickle
+    plain = tmp_path / "plain.pt"
+    plain.write_bytes(pickle.dumps({"w": [0.0, 1.0]}))
+    for path, message in ((state, "torch.save pickle"), (plain, "Python pickle")):
+        with pytest.raises(ExplorerError, match=message) as caught:
+            resolve("gem", str(path))
+        assert "\n" not in str(caught.value) and "never loads pickles" in str(caught.value)
+
+
+def test_perceive_command_records_the_model(tmp_path, exported, capsys):
+    data, out = tmp_path / "data", tmp_path / "z"
+    assert cli_main(["data", "gem", "--partition", "2x2", "--per-cell", "2", "--split", "test",
+                     "--seed", "4", "--out", str(data), "--quiet", "--jobs", "1"]) == 0
+    biased = add_output_bias(exported["onnx"], tmp_path / "biased.onnx", 2.0)
+    assert cli_main(["perceive", "gem", "--data", str(data), "--out", str(out), "--model",
+                     str(biased), "--jobs", "1", "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    record = manifest["perception"]["model"]
+    assert record["kind"] == "onnx" and record["source"] == str(biased.resolve())
+    assert record["sha256"] == resolve("gem", str(biased)).record()["sha256"]
+    assert record["sha256"] != resolve("gem", str(exported["onnx"])).record()["sha256"]
+    bad = _adapter(tmp_path, "return lambda images: np.zeros((len(images), 3))")
+    capsys.readouterr()
+    assert cli_main(["perceive", "gem", "--data", str(data), "--out", str(tmp_path / "bad"),
+                     "--model", bad, "--jobs", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("explorer perceive: error:") and "returned shape (6, 3)" in err
+    assert len(err.splitlines()) == 1
