@@ -28,9 +28,10 @@ pytest.importorskip("nbval")
 nbformat = pytest.importorskip("nbformat")
 
 
-def test_three_notebooks_exist():
+def test_the_notebooks_exist():
     names = [p.name for p in NOTEBOOKS]
-    assert names == ["01_lane_keeping.ipynb", "02_crop_rows.ipynb", "03_bring_your_own.ipynb"]
+    assert names == ["01_lane_keeping.ipynb", "02_crop_rows.ipynb", "03_bring_your_own.ipynb",
+                     "04_your_own_model.ipynb"]
 
 
 def test_outputs_are_stripped_except_checked_cells():

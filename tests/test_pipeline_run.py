@@ -175,3 +175,39 @@ def test_paper_scale_is_at_least_medium_everywhere():
         assert paper.loop_env == () and medium.loop_env == ()  # all environments
         assert paper.loop_real_cells >= medium.loop_real_cells
         assert paper.loop_starts >= medium.loop_starts
+
+
+def test_another_model_recomputes_perception_and_later_steps_only(tiny_run, tmp_path):
+    """``--model`` (a deliberately biased adapter) on the tiny run's data: the data steps
+    are cache hits, perception and every later step run again, and the abstraction (A, b,
+    precision) follows the model it records."""
+    import shutil
+
+    import numpy as np
+
+    root = tiny_run[0]
+    for folder in (root / "steps").glob("data-*"):  # the rendered data, not the results
+        shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
+    adapter = Path(__file__).resolve().parent / "models" / "biased_lanenet.py"
+    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
+                     "--model", f"{adapter}:make")
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((tmp_path / "gem-tiny" / "run.json").read_text())
+    cached = {step["step"]: step["cached"] for step in summary["steps"]}
+    assert any(name.startswith("perceive") for name in cached)
+    assert all(hit == name.startswith("data") for name, hit in cached.items()), cached
+
+    def abstraction(run: dict) -> dict:
+        return json.loads(Path(run["abstractions"][0]["abstraction"]).read_text())
+
+    shipped = abstraction(json.loads((root / "run.json").read_text()))
+    biased = abstraction(summary)
+    assert shipped["perception"]["kind"] == "shipped"
+    assert biased["perception"]["kind"] == "python"
+    assert biased["perception"]["sha256"] != shipped["perception"]["sha256"]
+    pairs = [(a, b) for a, b in zip(shipped["cells"], biased["cells"]) if a["b"] and b["b"]]
+    assert pairs
+    assert max(np.abs(np.subtract(a["A"], b["A"])).max() for a, b in pairs) > 0.01
+    assert max(np.abs(np.subtract(a["b"], b["b"])).max() for a, b in pairs) > 0.01
+    assert any(shipped["precision"][name]["value"] != biased["precision"][name]["value"]
+               for name in shipped["precision"])

@@ -2,7 +2,8 @@
 
     >>> export_onnx("gem", "out/gem.onnx")             # + out/gem.json (explorer.model/1)
     >>> export_torchscript("agbot", "out/agbot.pt")    # + out/agbot.json
-    >>> add_output_bias("out/gem.onnx", "out/gem-drift.onnx", bias)   # a perturbed copy
+    >>> add_output_bias("out/agbot.onnx", "out/agbot-bias.onnx", [0.2, 0.0])  # perturbed
+    >>> shift_when_dark("out/gem.onnx", "out/gem-dawn.onnx", pixels=8, below=-0.23)
 
 ``explorer perceive gem --model out/gem.onnx`` then gives the shipped percepts (to float
 rounding); the perturbed copy is how notebook 04 shows what a drifting network does to the
@@ -109,16 +110,76 @@ def add_output_bias(source: str | Path, out: str | Path, bias: Any) -> Path:
 
     source, out = Path(source), Path(out)
     model = onnx.load(str(source))
+    inner = _detach_output(model, source)
+    value = numpy_helper.from_array(np.asarray(bias, dtype=np.float32), name="explorer_bias")
+    model.graph.initializer.append(value)
+    model.graph.node.append(helper.make_node("Add", [inner, "explorer_bias"],
+                                             [model.graph.output[0].name]))
+    return _save_perturbed(model, source, out, "output bias added (add_output_bias)")
+
+
+def shift_when_dark(source: str | Path, out: str | Path, *, pixels: int = 8,
+                    below: float = -0.23, sharpness: float = 100.0) -> Path:
+    """A copy of the ONNX lane network ``source`` whose marking logits move ``pixels``
+    to the right on dark images: a network that drifts at dawn.
+
+    The gate is ``sigmoid(sharpness * (below - mean of the network input))``: the shipped
+    GEM input averages about -0.14 by day and -0.32 at dawn (pixels / 255 - 0.5), so
+    ``below = -0.23`` shifts dawn images only. Logits ``(N, 1, h, w)``; the left edge
+    column is repeated into the gap."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    source, out = Path(source), Path(out)
+    model = onnx.load(str(source))
+    dims = [d.dim_value for d in model.graph.output[0].type.tensor_type.shape.dim]
+    if len(dims) != 4 or not dims[3] or not 0 < int(pixels) < dims[3]:
+        raise ExplorerError(f"{source}: shift_when_dark needs (N, 1, h, w) logits of a fixed "
+                            f"width and 0 < pixels < w, not {dims} and {pixels}")
+    width, pixels = dims[3], int(pixels)
+    image = model.graph.input[0].name
+    inner = _detach_output(model, source)
+    consts = {"explorer_below": np.float32(below), "explorer_sharpness": np.float32(sharpness),
+              "explorer_axes": np.array([1, 2, 3], np.int64),
+              "explorer_start": np.array([0], np.int64),
+              "explorer_end": np.array([width - pixels], np.int64),
+              "explorer_width_axis": np.array([3], np.int64),
+              "explorer_pads": np.array([0, 0, 0, pixels, 0, 0, 0, 0], np.int64)}
+    model.graph.initializer.extend(numpy_helper.from_array(np.asarray(v), name=k)
+                                   for k, v in consts.items())
+    node = helper.make_node
+    model.graph.node.extend([
+        node("ReduceMean", [image, "explorer_axes"], ["explorer_mean"], keepdims=1),
+        node("Sub", ["explorer_below", "explorer_mean"], ["explorer_dark"]),
+        node("Mul", ["explorer_dark", "explorer_sharpness"], ["explorer_gate_in"]),
+        node("Sigmoid", ["explorer_gate_in"], ["explorer_gate"]),
+        node("Slice", [inner, "explorer_start", "explorer_end", "explorer_width_axis"],
+             ["explorer_cut"]),
+        node("Pad", ["explorer_cut", "explorer_pads"], ["explorer_shifted"], mode="edge"),
+        node("Sub", ["explorer_shifted", inner], ["explorer_change"]),
+        node("Mul", ["explorer_gate", "explorer_change"], ["explorer_gated"]),
+        node("Add", [inner, "explorer_gated"], [model.graph.output[0].name]),
+    ])
+    return _save_perturbed(model, source, out,
+                           f"logits shifted {pixels} px right when the input mean < {below} "
+                           "(shift_when_dark)")
+
+
+def _detach_output(model: Any, source: Path) -> str:
+    """Rename the graph's output inside the graph, so new nodes can compute the output."""
     graph = model.graph
     if len(graph.output) != 1:
-        raise ExplorerError(f"{source}: add_output_bias needs a model with one output")
+        raise ExplorerError(f"{source}: a perturbation needs a model with one output")
     old = graph.output[0].name
-    inner = old + "_before_bias"
+    inner = old + "_unperturbed"
     for node in graph.node:
         node.output[:] = [inner if name == old else name for name in node.output]
-    value = numpy_helper.from_array(np.asarray(bias, dtype=np.float32), name="explorer_bias")
-    graph.initializer.append(value)
-    graph.node.append(helper.make_node("Add", [inner, "explorer_bias"], [old]))
+    return inner
+
+
+def _save_perturbed(model: Any, source: Path, out: Path, note: str) -> Path:
+    import onnx
+
     onnx.checker.check_model(model)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -127,6 +188,6 @@ def add_output_bias(source: str | Path, out: str | Path, bias: Any) -> Path:
     described = source.with_suffix(".json")
     if described.is_file():
         data = json.loads(described.read_text(encoding="utf-8"))
-        data["notes"] = f"{data.get('notes', '')}; output bias added (add_output_bias)".lstrip("; ")
+        data["notes"] = f"{data.get('notes', '')}; {note}".lstrip("; ")
         _write_description(out, data)
     return out
