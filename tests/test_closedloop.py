@@ -180,7 +180,7 @@ def test_wilson_interval_contains_the_rate():
 def test_real_loop_runs_the_cnn_and_the_system_step(gem_doc):
     pytest.importorskip("pybullet")
     pytest.importorskip("torch")
-    from explorer.closedloop.real import _pipeline, real_loop, trajectory_seed
+    from explorer.closedloop.real import _model, real_loop, trajectory_seed
     from explorer.scene import load_scene
 
     system, balls = get_system("gem"), Balls.from_abstraction(gem_doc)
@@ -192,7 +192,7 @@ def test_real_loop_runs_the_cnn_and_the_system_step(gem_doc):
     for k in range(3):
         assert np.allclose(t.states[:, k + 1], system.step(t.states[:, k], t.percepts[:, k]))
     # the first percepts are the CNN's on the rendered images of the start states
-    scene, pipe = load_scene("gem"), _pipeline("gem", None)
+    scene, pipe = load_scene("gem"), _model({"system": "gem", "weights": None})
     images = np.stack([scene.render(x, env, trajectory_seed(3, 0, r)) for r, x in enumerate(x0)])
     z, flags = pipe.perceive(images)
     ok = flags == 0
@@ -200,6 +200,33 @@ def test_real_loop_runs_the_cnn_and_the_system_step(gem_doc):
     # a rough lane estimate: d within 0.5 m of -y
     assert (np.abs(t.percepts[ok, 0, 0] + x0[ok, 1]) < 0.5).all()
     assert timing["steps"] == 6 and timing["steps_per_second"] > 0
+
+
+def test_real_loop_runs_a_model_given_as_spec(gem_doc, tmp_path, capsys):
+    """``--model``: a Python adapter drives the loop, and a broken one stops it in one line."""
+    pytest.importorskip("pybullet")
+    from explorer.cli import main
+    from explorer.closedloop.real import real_loop
+
+    adapter = tmp_path / "straight.py"
+    adapter.write_text("import numpy as np\n\n\ndef make():\n"
+                       "    return lambda images: np.zeros((len(images), 2))\n")
+    system, balls = get_system("gem"), Balls.from_abstraction(gem_doc)
+    x0 = np.array([[0.0, 0.4, 0.05]])
+    t, _ = real_loop(system, balls, x0, ["road=2lane,light=day"], 2, seed=1,
+                     model=f"{adapter}:make")
+    assert (t.percepts == 0).all()  # (0, 0) every step: the adapter's percepts
+    assert np.allclose(t.states[:, 1], system.step(x0, np.zeros((1, 2))))
+    bad = tmp_path / "bad.py"
+    bad.write_text("def make():\n    return lambda images: [[0.0, 0.0, 0.0]] * len(images)\n")
+    abstraction = tmp_path / "a.json"
+    abstraction.write_text(json.dumps(gem_doc))
+    status = main(["loop", str(abstraction), "--out", str(tmp_path / "o"), "--quiet",
+                   "--modes", "real", "--real-cells", "1", "--steps", "2",
+                   "--model", f"{bad}:make"])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and err.startswith("explorer loop: error:") and "shape (6, 3)" in err
+    assert len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("argv,message", [
