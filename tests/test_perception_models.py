@@ -168,3 +168,20 @@ def test_perceive_command_records_the_model(tmp_path, exported, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("explorer perceive: error:") and "returned shape (6, 3)" in err
     assert len(err.splitlines()) == 1
+
+
+def test_agbot_onnx_regression_and_an_output_bias(tmp_path):
+    """The ResNet-style regression as ONNX (``percepts`` output, normalised targets): the
+    shipped percepts, and an output bias that moves d by bias x the target scale."""
+    exported = export_onnx("agbot", tmp_path / "agbot.onnx")
+    biased = add_output_bias(exported, tmp_path / "agbot-bias.onnx", [0.5, 0.0])
+    scene = load_scene("agbot")
+    env = scene.space.labels()[0]
+    images = np.stack([scene.render((5.0, y, t), env, k)
+                       for k, (y, t) in enumerate([(0.0, 0.0), (0.1, 0.2), (-0.1, -0.3)])])
+    z0, _ = load_model("agbot").perceive(images)
+    z1, _ = load_model("agbot", str(exported)).perceive(images)
+    z2, _ = load_model("agbot", str(biased)).perceive(images)
+    assert np.abs(z1 - z0).max() <= 1e-5
+    scale = json.loads(exported.with_suffix(".json").read_text())["targets"]["scale"]
+    np.testing.assert_allclose(z2 - z1, np.tile([0.5 * scale[0], 0.0], (3, 1)), atol=1e-5)

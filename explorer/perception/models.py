@@ -271,8 +271,9 @@ def read_model_config(path: Path, config: str | Path | dict[str, Any] | None,
         raise ExplorerError(f"{where}: output {output!r}; choose {' or '.join(HEADS)}")
     targets = data.get("targets")
     if targets is not None and not (
-        isinstance(targets, dict) and set(targets) == {"mean", "scale"}
-        and all(len(np.atleast_1d(targets[k])) == 2 for k in targets)
+        isinstance(targets, dict) and {"mean", "scale"} <= set(targets) <= {"mean", "scale",
+                                                                           "names"}
+        and all(len(np.atleast_1d(targets[k])) == 2 for k in ("mean", "scale"))
     ):
         raise ExplorerError(f'{where}: "targets" is {{"mean": [d, psi], "scale": [d, psi]}} '
                             "(percepts = output * scale + mean)")
