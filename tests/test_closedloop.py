@@ -251,3 +251,17 @@ def test_cli_missing_abstraction(tmp_path, capsys):
     status = main(["loop", str(tmp_path / "nope.json"), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert status == 2 and "no abstraction file at" in err
+
+
+def test_loop_notes_a_model_other_than_the_abstractions(tmp_path, capsys):
+    from explorer.closedloop.runner import LoopConfig, _note_other_model
+    from explorer.perception.models import resolve
+
+    adapter = tmp_path / "mine.py"
+    adapter.write_text("def make():\n    return None\n")
+    document = {"perception": resolve("gem", f"{adapter}:make").record()}
+    _note_other_model(document, "gem", LoopConfig(model=f"{adapter}:make"))
+    assert capsys.readouterr().err == ""
+    _note_other_model(document, "gem", LoopConfig())
+    err = capsys.readouterr().err
+    assert "fitted to percepts of the python model" in err and "shipped model lanenet" in err

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -123,6 +124,21 @@ def _load(abstraction: str | Path | dict[str, Any]) -> tuple[dict[str, Any], dic
     return abstraction, {"path": None, "sha256": f"sha256:{hashlib.sha256(text).hexdigest()}"}
 
 
+def _note_other_model(document: dict[str, Any], system: str, config: LoopConfig) -> None:
+    """Say so when the real loop runs another perception model than the abstraction's."""
+    from explorer.perception.models import resolve
+
+    fitted = document.get("perception")
+    if not isinstance(fitted, dict) or not fitted.get("sha256"):
+        return
+    running = resolve(system, config.model, weights=config.weights,
+                      config=config.model_config).record()
+    if running["sha256"] != fitted["sha256"]:
+        print(f"explorer loop: note: the abstraction was fitted to percepts of the "
+              f"{fitted.get('kind')} model {fitted.get('source')}; the real loop runs the "
+              f"{running['kind']} model {running['source']} (--model)", file=sys.stderr)
+
+
 def environments(system: str, env: Sequence[str]) -> list[str]:
     """The environment labels of the real loop: every value the filter keeps."""
     from explorer.scene import load_spec
@@ -162,6 +178,8 @@ def run_loops(
     if out.exists() and not out.is_dir():
         raise ExplorerError(f"--out {out} exists and is not a folder")
     envs = environments(system.name, config.env) if "real" in config.modes else []
+    if "real" in config.modes:
+        _note_other_model(document, system.name, config)
     x_start = float(system.initial_set.get("x", (0.0, 0.0))[0])
     positions = list(range(len(a.cells)))
     timing: dict[str, Any] = {}
