@@ -10,7 +10,11 @@
 * ``agbot``: a ResNet-18-style CNN (``resnet``) regressing (d, psi).
 
 ``train.train`` trains either on rendered data (``explorer train``); ``infer.perceive_dataset``
-fills a samples table (``explorer perceive``). Importing this package does not import
+fills a samples table (``explorer perceive``). ``models.load_model(system, SPEC)`` loads any
+perception model behind the same ``perceive``: the two shipped CNNs (registry entries
+``lanenet`` and ``resnet``), ONNX, TorchScript or a Python function (``--model SPEC``;
+docs/perception_adapters.md); ``check.check_model`` tries one on a few rendered images and
+``export`` writes the shipped CNNs as ONNX / TorchScript. Importing this package does not import
 torch; the names below are loaded on first use.
 """
 
@@ -33,6 +37,8 @@ _LAZY = {
     "LanePipeline": "explorer.perception.infer",
     "CropPipeline": "explorer.perception.infer",
     "load_config": "explorer.perception.train",
+    "load_model": "explorer.perception.models",
+    "check_model": "explorer.perception.check",
 }
 
 
@@ -52,10 +58,12 @@ __all__ = [
     "LaneFit",
     "LanePipeline",
     "MarkingLine",
+    "check_model",
     "error_stats",
     "fit_ego_lane",
     "fit_mask",
     "load_config",
+    "load_model",
     "load_pipeline",
     "marking_mask",
     "perceive_dataset",
