@@ -37,7 +37,7 @@ HOLD_POLICY = (
 
 def _model(job: dict[str, Any]) -> Any:
     """The job's perception model, loaded once per process."""
-    from explorer.perception._threads import passive_openmp
+    from explorer.perception import passive_openmp
 
     passive_openmp()  # before torch loads (workers are fresh processes)
     from explorer.perception.models import cached_model

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from explorer.perception._threads import passive_openmp as passive_openmp
 from explorer.perception.lane_geometry import GeometryConfig as GeometryConfig
 from explorer.perception.lane_geometry import GroundProjector as GroundProjector
 from explorer.perception.lane_geometry import LaneFit as LaneFit
@@ -66,5 +67,6 @@ __all__ = [
     "load_model",
     "load_pipeline",
     "marking_mask",
+    "passive_openmp",
     "perceive_dataset",
 ]

@@ -453,6 +453,7 @@ def perceive_dataset(
         "source": str(data),
         "source_hash": manifest.get("content_hash"),
         "model": pipe.record,
+        "weights_sha256": pipe.record["sha256"],  # the name readers before "model" use
         "flags": {str(k): v for k, v in sorted(pipe.flag_reasons.items())},
     }
     if out.resolve() != data.resolve():
