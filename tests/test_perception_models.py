@@ -185,3 +185,29 @@ def test_agbot_onnx_regression_and_an_output_bias(tmp_path):
     assert np.abs(z1 - z0).max() <= 1e-5
     scale = json.loads(exported.with_suffix(".json").read_text())["targets"]["scale"]
     np.testing.assert_allclose(z2 - z1, np.tile([0.5 * scale[0], 0.0], (3, 1)), atol=1e-5)
+
+
+def test_study_with_another_model_reuses_the_data_only(tmp_path):
+    """The cached steps (``Study`` over ``explorer.pipeline.run.CachedSteps``) at a 1x1 grid:
+    a biased adapter reuses the rendered data, and perception, abstraction and precision
+    are its own (A, b and the record differ)."""
+    from pathlib import Path
+
+    from explorer.ui.study import Study
+
+    adapter = Path(__file__).resolve().parent / "models" / "biased_lanenet.py"
+    overrides = {"data_partition": "1x1", "partitions": ("1x1",), "train_per_cell": 12,
+                 "test_per_cell": 4, "cbmc_cells": 0}
+    docs, made = {}, {}
+    for label, model in (("shipped", None), ("biased", f"{adapter}:make")):
+        study = Study("agbot", "ci", root=tmp_path, jobs=1, progress=False,
+                      overrides=overrides, model=model)
+        docs[label] = study.abstraction("1x1", "V1")
+        made[label] = {r.folder.name: r.cached for r in study._results.values()}
+    assert made["biased"] and all(cached == name.startswith("data")
+                                  for name, cached in made["biased"].items()), made
+    shipped, biased = docs["shipped"]["cells"][0], docs["biased"]["cells"][0]
+    assert np.abs(np.subtract(shipped["A"], biased["A"])).max() > 0.01
+    assert np.abs(np.subtract(shipped["b"], biased["b"])).max() > 0.01
+    assert docs["shipped"]["perception"]["kind"] == "shipped"
+    assert docs["biased"]["perception"]["kind"] == "python"
