@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -53,6 +54,8 @@ class LoopConfig:
         seed: base seed of initial states, random percepts and lighting jitter.
         directions: points tried on each ball's boundary by the adversary.
         weights: CNN weights (None: the shipped ones), as ``explorer perceive --weights``.
+        model, model_config: the real loop's perception model, as ``explorer perceive
+            --model SPEC --model-config ...`` (None: the system's shipped CNN).
     """
 
     modes: tuple[str, ...] = MODES
@@ -64,6 +67,8 @@ class LoopConfig:
     seed: int = 0
     directions: int = 64
     weights: str | None = None
+    model: str | None = None
+    model_config: str | None = None
 
     def checked(self) -> LoopConfig:
         modes = parse_modes(self.modes)
@@ -82,7 +87,8 @@ class LoopConfig:
         return LoopConfig(modes, int(self.samples), int(self.real_samples),
                           None if self.real_cells is None else int(self.real_cells),
                           int(self.steps), tuple(str(e) for e in self.env), int(self.seed),
-                          int(self.directions), None if self.weights is None else str(self.weights))
+                          int(self.directions), None if self.weights is None else str(self.weights),
+                          self.model, self.model_config)
 
 
 def _whole(name: str, value: Any, low: int) -> None:
@@ -117,6 +123,21 @@ def _load(abstraction: str | Path | dict[str, Any]) -> tuple[dict[str, Any], dic
         raise ExplorerError(f"cannot read an abstraction from {type(abstraction).__name__}")
     text = json.dumps(abstraction, sort_keys=True, default=str).encode()
     return abstraction, {"path": None, "sha256": f"sha256:{hashlib.sha256(text).hexdigest()}"}
+
+
+def _note_other_model(document: dict[str, Any], system: str, config: LoopConfig) -> None:
+    """Say so when the real loop runs another perception model than the abstraction's."""
+    from explorer.perception.models import resolve
+
+    fitted = document.get("perception")
+    if not isinstance(fitted, dict) or not fitted.get("sha256"):
+        return
+    running = resolve(system, config.model, weights=config.weights,
+                      config=config.model_config).record()
+    if running["sha256"] != fitted["sha256"]:
+        print(f"explorer loop: note: the abstraction was fitted to percepts of the "
+              f"{fitted.get('kind')} model {fitted.get('source')}; the real loop runs the "
+              f"{running['kind']} model {running['source']} (--model)", file=sys.stderr)
 
 
 def environments(scene: str, env: Sequence[str]) -> list[str]:
@@ -165,6 +186,8 @@ def run_loops(
         raise ExplorerError(f"--out {out} exists and is not a folder")
     envs = (environments(require_scene(system, "explorer loop --modes real"), config.env)
             if "real" in config.modes else [])
+    if "real" in config.modes:
+        _note_other_model(document, system.name, config)
     x_start = float(system.initial_set.get("x", (0.0, 0.0))[0])
     positions = list(range(len(a.cells)))
     timing: dict[str, Any] = {}
@@ -191,6 +214,7 @@ def run_loops(
             runs["real"], timing["real"] = real_loop(
                 system, balls, x0, envs, config.steps, seed=config.seed, cell=cells,
                 executor=executor, weights=config.weights, progress=bar.update,
+                model=config.model, model_config=config.model_config,
             )
     ordered = {m: runs[m] for m in config.modes}
 

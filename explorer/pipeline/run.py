@@ -66,6 +66,10 @@ class CachedSteps:
         jobs, scheduler: how per-cell work runs (local processes or a Dask scheduler);
             never part of a step's hash (results are the same either way).
         progress: progress bars of the long steps.
+        model, model_config: the perception model (``explorer perceive --model SPEC``;
+            None: the shipped CNN). Its record (kind, source, sha256, input) is part of the
+            perceive steps' keys: another model recomputes perception and every step after
+            it, and nothing else.
     """
 
     system: str
@@ -75,11 +79,26 @@ class CachedSteps:
     scheduler: str | None = None
     progress: bool = False
     log: RunLog = field(default_factory=RunLog)
+    model: str | None = None
+    model_config: Any = None
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
             raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
         self.root = Path(self.root)
+        self.model_record: dict[str, Any] | None = None
+        if self.model is None:
+            if self.model_config is not None:
+                raise ExplorerError("--model-config describes a --model; give the model too")
+            return
+        from explorer.perception.models import resolve
+
+        source = resolve(self.system, self.model, config=self.model_config)
+        self.model_record = source.record()
+        # as the workers and the loop's command line take them: the SPEC and JSON text
+        self.model = source.spec
+        self.model_config = None if source.config is None else \
+            json.dumps(source.config, sort_keys=True)
 
     # ------------------------------------------------------------------ data
     def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
@@ -132,12 +151,17 @@ class CachedSteps:
         from explorer.perception import passive_openmp
 
         config = {"system": self.system, "weights": weights.key if weights else "shipped"}
+        if self.model_record is not None:
+            if weights:
+                raise ExplorerError("--train trains the shipped CNN; it does not go with --model")
+            config["model"] = self.model_record
 
         def build(folder: Path) -> None:
             passive_openmp()
             from explorer.perception import perceive_dataset
 
             perceive_dataset(self.system, data.path("data"), folder / "samples",
+                             model=self.model, model_config=self.model_config,
                              weights=weights.path("weights") if weights else None,
                              jobs=self.jobs, scheduler=self.scheduler,
                              progress=self.progress)
@@ -206,7 +230,8 @@ class CachedSteps:
         config = {"modes": LOOP_MODES, "steps": n_steps, "samples": s.loop_starts,
                   "real_cells": s.loop_real_cells, "env": env, "seed": s.seed}
         loop = LoopConfig(modes=LOOP_MODES, samples=s.loop_starts, real_cells=s.loop_real_cells,
-                          steps=n_steps, env=tuple(env), seed=s.seed)
+                          steps=n_steps, env=tuple(env), seed=s.seed, model=self.model,
+                          model_config=self.model_config)
 
         def build(folder: Path) -> None:
             run_loops(evaluated.path("abstraction.json"), loop, folder / "loop", jobs=self.jobs,
@@ -238,9 +263,17 @@ def run_pipeline(
     scheduler: str | None = None,
     train: bool = False,
     overrides: dict[str, Any] | None = None,
+    model: str | None = None,
+    model_config: str | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the whole study; returns the run summary (also ``run.json``)."""
+    """Run (or resume) the whole study; returns the run summary (also ``run.json``).
+
+    ``model``, ``model_config``: your perception model (``CachedSteps``; None: the shipped
+    CNN).
+    """
     settings = get_scale(system, scale, overrides)
+    if train and model is not None:
+        raise ExplorerError("--train trains the shipped CNN; it does not go with --model")
     if jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     if scheduler is not None:
@@ -248,7 +281,8 @@ def run_pipeline(
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
     root = Path(root) / f"{system}-{scale}"
-    run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler)
+    run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
+                      model=model, model_config=model_config)
     start = time.perf_counter()
 
     train_data = run.train_data(images=train)

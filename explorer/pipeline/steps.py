@@ -111,6 +111,8 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
         "n_train": int(states.shape[0]),
         "excluded": excluded,
     }
+    if isinstance(manifest.get("perception"), dict) and manifest["perception"].get("model"):
+        document["perception"] = manifest["perception"]["model"]  # what made the percepts
     document["versions"] = _versions()
     write_abstraction(out, document)
     return document
