@@ -109,32 +109,35 @@ def _finite_or_none(value: float) -> float | None:
 
 
 class _Evaluator:
-    """Enclosures and point values of increase(x, w) for batches of boxes."""
+    """Enclosures and point values of the form's unsafe terms for batches of boxes.
+
+    The paper's form has one term, increase(x, w). A form with several unsafe terms (a
+    disjunction) is enclosed by the maximum of their enclosures (unsafe iff the maximum is
+    > 0); its state terms (the state must satisfy every one <= 0) make a box *infeasible*
+    when one is proven > 0 over it, and such a box is treated as proven safe.
+    """
 
     def __init__(self, problem: CellProblem, absolute: bool = False) -> None:
-        inc_z, inc_w = problem.increase_expressions()
-        root = inc_z if absolute else inc_w
         self.names = STATE_VARS + (("d", "psi") if absolute else OFFSET_VARS)
-        free = E.free_variables(root)
-        if "x" in free:
-            raise ExplorerError(
-                f"{problem.system.name}: the invariant depends on x; the certificate "
-                "supports systems whose V does not (straight lanes or rows)"
-            )
-        unknown = free - set(self.names)
-        if unknown:
-            raise ExplorerError(f"unexpected variables {sorted(unknown)} in the invariant")
-        self.root = root
+        self.roots = [z if absolute else w for _, z, w in problem.unsafe_expressions()]
+        self.state_roots = problem.state_expressions()
+        for root in self.roots + self.state_roots:
+            free = E.free_variables(root)
+            if "x" in free:
+                raise ExplorerError(
+                    f"{problem.system.name}: the invariant depends on x; the certificate "
+                    "supports systems whose V does not (straight lanes or rows)"
+                )
+            unknown = free - set(self.names)
+            if unknown:
+                raise ExplorerError(f"unexpected variables {sorted(unknown)} in the invariant")
+        self.root = self.roots[0]
         self.fixed: dict[str, float] = {}
-        self.use_mean_value = saturations_continuous(root)
+        self.use_mean_value = all(saturations_continuous(r) for r in self.roots)
 
-    def enclose(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Enclosure (lo, hi) of increase over boxes (N, 4) and smear scores (N, 4)."""
-        lo_map = {k: lo[:, i] for i, k in enumerate(self.names)}
-        hi_map = {k: hi[:, i] for i, k in enumerate(self.names)}
-        width = hi - lo
+    def _enclose_one(self, root: E.Expr, lo_map, hi_map, width: np.ndarray):
         if self.use_mean_value:
-            (flo, fhi), grad = mean_value_enclosure(self.root, lo_map, hi_map, self.fixed)
+            (flo, fhi), grad = mean_value_enclosure(root, lo_map, hi_map, self.fixed)
             smear = np.zeros_like(width)
             for i, g in enumerate(grad):
                 if g is not None:
@@ -142,19 +145,54 @@ class _Evaluator:
                     smear[:, i] = np.broadcast_to(mag, width[:, i].shape) * width[:, i]
         else:
             flo, fhi = I.enclose(
-                self.root, {**self.fixed, **{k: (lo_map[k], hi_map[k]) for k in self.names}}
+                root, {**self.fixed, **{k: (lo_map[k], hi_map[k]) for k in self.names}}
             )
             smear = width.copy()
-        flo = np.broadcast_to(flo, lo.shape[:1])
-        fhi = np.broadcast_to(fhi, lo.shape[:1])
+        n = width.shape[0]
+        return np.broadcast_to(flo, (n,)), np.broadcast_to(fhi, (n,)), smear
+
+    def enclose(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Enclosure (lo, hi) of the largest unsafe term over boxes (N, 4), and smear scores
+        (N, 4); boxes without a state the form asks about get (-inf, -inf)."""
+        lo_map = {k: lo[:, i] for i, k in enumerate(self.names)}
+        hi_map = {k: hi[:, i] for i, k in enumerate(self.names)}
+        width = hi - lo
+        flo, fhi, smear = self._enclose_one(self.roots[0], lo_map, hi_map, width)
+        if len(self.roots) == 1 and not self.state_roots:
+            return flo, fhi, smear
+        flo, fhi, smear = flo.copy(), fhi.copy(), smear.copy()
+        for root in self.roots[1:]:
+            tlo, thi, tsmear = self._enclose_one(root, lo_map, hi_map, width)
+            # Split along the axis that matters for the term nearest to deciding the box.
+            smear = np.where((thi > fhi)[:, None], tsmear, smear)
+            flo, fhi = np.maximum(flo, tlo), np.maximum(fhi, thi)
+        feasible_everywhere = np.ones(lo.shape[0], bool)
+        for root in self.state_roots:
+            slo, shi = I.enclose(
+                root, {**self.fixed, **{k: (lo_map[k], hi_map[k]) for k in self.names}}
+            )
+            slo, shi = np.broadcast_to(slo, flo.shape), np.broadcast_to(shi, flo.shape)
+            infeasible = slo > 0
+            flo = np.where(infeasible, -np.inf, flo)
+            fhi = np.where(infeasible, -np.inf, fhi)
+            feasible_everywhere &= shi <= 0
+        # "Surely unsafe" needs every state of the box in Inv_c: otherwise widen lo to -inf.
+        flo = np.where(feasible_everywhere, flo, -np.inf)
         return flo, fhi, smear
 
     def value(self, points: np.ndarray) -> np.ndarray:
-        """Float value of increase at points (N, 4) (not rigorous; used to find unsafe points)."""
+        """Float value of the largest unsafe term at points (N, 4), -inf at states the form
+        does not ask about (not rigorous; used to find unsafe points)."""
         env = {**self.fixed, **{k: points[:, i] for i, k in enumerate(self.names)}}
+        n = points.shape[0]
         with np.errstate(all="ignore"):
-            out = numpy_backend.evaluate(self.root, env)
-        return np.broadcast_to(out, points.shape[:1])
+            out = np.broadcast_to(numpy_backend.evaluate(self.roots[0], env), (n,))
+            for root in self.roots[1:]:
+                out = np.maximum(out, np.broadcast_to(numpy_backend.evaluate(root, env), (n,)))
+            for root in self.state_roots:
+                s = np.broadcast_to(numpy_backend.evaluate(root, env), (n,))
+                out = np.where(s > 0, -np.inf, out)
+        return out
 
 
 def check_centre(problem: CellProblem, grid: int = CENTRE_GRID) -> dict[str, float] | None:

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction import certify as C
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.abstraction.problem import PERCEPT_DOMAIN, CellProblem, check_norm, norm_of
 from explorer.abstraction.radius import MARGIN, estimate_radius
 from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
@@ -70,9 +71,29 @@ def solve_cell(task: dict[str, Any]) -> dict[str, Any]:
     cpu_begin = time.process_time()
     system = get_system(task["system"])
     bounds = {k: tuple(v) for k, v in task["bounds"].items()}
+    form = form_from_json(task)
     problem = CellProblem(system, task["invariant"], task["norm"], bounds,
-                          np.asarray(task["A"]), np.asarray(task["b"]))
+                          np.asarray(task["A"]), np.asarray(task["b"]), form=form)
     out: dict[str, Any] = {"key": task["key"]}
+    if form.sublevel:
+        outside = problem.outside_form()
+        share = 0.0 if outside else problem.form_share()
+        out["invariant_set"] = {
+            "status": "outside" if outside else ("inside" if share == 1.0 else "partial"),
+            "share": share,
+        }
+        if outside:  # no state of the cell is asked about: not "no ball"
+            out.update(
+                radius=None, radius_estimate=None, branches={},
+                reason="outside the invariant: no state of the cell lies in Inv_c",
+                certificate={"status": "outside_invariant", "seconds": 0.0, "boxes": 0,
+                             "lower_bound": None, "upper_bound": None,
+                             "counterexample": None},
+                scan_radius=None,
+            )
+            out["seconds"] = time.perf_counter() - begin
+            out["cpu_seconds"] = time.process_time() - cpu_begin
+            return out
 
     def centre_unsafe(bad: dict[str, float]) -> dict[str, Any]:
         out.update(
@@ -207,6 +228,7 @@ def compute_abstraction(
     use_ipopt: bool = True,
     progress: Callable[[int, int], None] | None = None,
     previous: dict[str, dict[str, Any]] | None = None,
+    form: InvariantForm = DECREASE,
 ) -> dict[str, Any]:
     """The abstraction document (``abstraction.json`` minus the samples reference).
 
@@ -221,6 +243,7 @@ def compute_abstraction(
             seeded by the numpy scan). For tests and machines without Ipopt.
         previous: cells already solved (by key, with identical bounds and fit), reused as
             they are (adaptive refinement re-solves only new cells).
+        form: the invariant form (``invariant_form.make_form``; default the paper's).
     """
     system = get_system(system_name)
     system.check_invariant(invariant)
@@ -259,6 +282,7 @@ def compute_abstraction(
                     "norm": norm, "bounds": entry["bounds"], "A": fit["A"], "b": fit["b"],
                     "starts": starts, "seed": seed + len(tasks), "rtol": rtol, "atol": atol,
                     "max_boxes": max_boxes, "use_ipopt": use_ipopt,
+                    "invariant_form": form.to_json(),
                 })
         cells_json.append(entry)
     results = {r["key"]: r for r in _map(solve_cell, tasks, jobs, scheduler, progress)}
@@ -267,8 +291,9 @@ def compute_abstraction(
         if result is not None:
             entry.update({k: v for k, v in result.items() if k != "key"})
     where = partition.locate(states[:, 1], states[:, 2])
+    asked = form.contains(system, invariant, states)  # the pairs the form makes a claim for
     for k, entry in enumerate(cells_json):
-        mask = where == k
+        mask = (where == k) & asked
         if entry.get("A") is None or not mask.any():
             entry["train_coverage"] = None
             continue
@@ -282,6 +307,7 @@ def compute_abstraction(
         "system_description": system.describe(),
         "constants": dict(system.constants),
         "invariant": invariant,
+        "invariant_form": form.to_json(),
         "norm": norm,
         "partition": {**partition.to_json(), "cells": len(partition.cells),
                       "uniform": partition.is_uniform},

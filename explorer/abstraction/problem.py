@@ -17,6 +17,11 @@ Percept domain Z: every claim is made for percepts in the bounded box
 the ball of radius r around c(x) lies inside Z for every x in the cell, so the claim "every
 percept within r of the centre keeps the invariant" needs no domain qualifier; the radius
 "inf" means "every percept in Z keeps the invariant" (Z is written into abstraction.json).
+
+Invariant forms (``invariant_form.py``): the above is the paper's form, ``decrease``. With
+``form`` the sublevel form, a percept is unsafe at a state of X_i ∩ Inv_c iff the next state
+leaves Inv_c; the question is the same minimum with the form's terms (a disjunction of
+unsafe terms, and state terms that restrict x to Inv_c), and ``margin`` is the form's.
 """
 
 from __future__ import annotations
@@ -27,9 +32,11 @@ from typing import Literal
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.errors import ExplorerError
 from explorer.systems import System
 from explorer.systems import expr as E
+from explorer.systems import interval as I
 
 NormName = Literal["l2", "l1", "linf"]
 NORMS: tuple[NormName, ...] = ("l2", "l1", "linf")
@@ -93,6 +100,7 @@ class CellProblem:
         norm: "l2", "l1" or "linf".
         bounds: {"y": (lo, hi), "theta": (lo, hi)}.
         A: (2, 2) matrix; b: (2,) vector; the centre is A m*(x) + b.
+        form: the invariant form (default the paper's one-step non-increase).
     """
 
     system: System
@@ -104,6 +112,7 @@ class CellProblem:
     percept_domain: dict[str, tuple[float, float]] = field(
         default_factory=lambda: dict(PERCEPT_DOMAIN)
     )
+    form: InvariantForm = DECREASE
 
     def __post_init__(self) -> None:
         self.system.check_invariant(self.invariant)
@@ -131,6 +140,33 @@ class CellProblem:
         )
         return inc_z, inc_w
 
+    def unsafe_expressions(self) -> list[tuple[str, E.Expr, E.Expr]]:
+        """The form's unsafe terms as ``(kind, term in z, term in w)``; unsafe iff one is > 0."""
+        centre = self.centre_expressions(self.system.ground_truth_exprs)
+        offset = {"d": centre[0] + E.Var("w_d"), "psi": centre[1] + E.Var("w_psi")}
+        return [(kind, term, E.substitute(term, offset))
+                for kind, term in self.form.unsafe_terms(self.system, self.invariant)]
+
+    def state_expressions(self) -> list[E.Expr]:
+        """The form's state terms (in y, theta): the state is asked about iff all are <= 0."""
+        return self.form.state_terms(self.system, self.invariant)
+
+    def outside_form(self) -> bool:
+        """Whether the form asks about no state of the cell (proven: X_i ∩ Inv_c is empty)."""
+        for term in self.state_expressions():
+            boxes = {"x": (np.array(self._x_fixed),) * 2,
+                     **{k: (np.array(lo), np.array(hi)) for k, (lo, hi) in self.bounds.items()}}
+            lo, _ = I.enclose(term, boxes)
+            if float(np.min(lo)) > 0:
+                return True
+        return False
+
+    def form_share(self, grid: int = 41) -> float:
+        """Share of a grid of the cell's states that the form asks about (1 for the paper's)."""
+        ys, ts = self.grid(grid, grid)
+        return float(np.mean(self.form.contains(self.system, self.invariant,
+                                                self.states(ys, ts))))
+
     def centre_expressions(self, gt: dict[str, E.Expr]) -> tuple[E.Expr, E.Expr]:
         A, b = self.A, self.b
         return (
@@ -155,11 +191,13 @@ class CellProblem:
         return (zstar @ self.A.T + self.b).reshape(states.shape[:-1] + (2,))
 
     def margin(self, y: np.ndarray, theta: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """V(now) - V(next) at states (y, theta) and percepts z (>= 0: invariant holds)."""
+        """The form's margin at states (y, theta) and percepts z (>= 0: safe). Paper's form:
+        V(now) - V(next); sublevel: see ``InvariantForm.margin`` (+inf outside Inv_c)."""
         states = self.states(y, theta)
         shape = states.shape[:-1]
         z = np.broadcast_to(np.asarray(z, float), shape + (2,))
-        out = self.system.invariant_margin(self.invariant, states.reshape(-1, 3), z.reshape(-1, 2))
+        out = self.form.margin(self.system, self.invariant, states.reshape(-1, 3),
+                               z.reshape(-1, 2))
         return np.asarray(out).reshape(shape)
 
     def margin_w(self, y: np.ndarray, theta: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -142,7 +142,7 @@ def require_ipopt() -> None:
 class _BranchModel:
     """The Pyomo model of one (cell, branch), compiled once, re-solved from many starts."""
 
-    def __init__(self, problem: CellProblem, branch: str) -> None:
+    def __init__(self, problem: CellProblem, branch: str, term: int | None = None) -> None:
         import pyomo.environ as pyo
         from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
         from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
@@ -182,8 +182,18 @@ class _BranchModel:
                 m.abs.add(m.t - e >= 0.0)
                 m.abs.add(m.t + e >= 0.0)
             m.obj = pyo.Objective(expr=m.t)
-        s_now, s_next, guards = system.pyomo_invariant(problem.invariant, env, branch)
-        m.unsafe = pyo.Constraint(expr=s_next - s_now >= MARGIN)
+        if term is None:  # the paper's form, exactly as it always was built
+            s_now, s_next, guards = system.pyomo_invariant(problem.invariant, env, branch)
+            m.unsafe = pyo.Constraint(expr=s_next - s_now >= MARGIN)
+        else:  # one disjunct of the form's unsafe set, at states the form asks about
+            _, expression, _ = problem.unsafe_expressions()[term]
+            unsafe, guards = pyomo_backend.to_pyomo(expression, env, branch)
+            m.unsafe = pyo.Constraint(expr=unsafe >= MARGIN)
+            m.states = pyo.ConstraintList()
+            for state_term in problem.state_expressions():
+                value, more = pyomo_backend.to_pyomo(state_term, env, branch)
+                guards = guards + more
+                m.states.add(value <= 0.0)
         m.guards = pyo.ConstraintList()
         for guard in guards:
             if guard.lower is not None:
@@ -277,36 +287,48 @@ def estimate_radius(
     best, best_point = math.inf, None
     r_guess = scan.radius if scan is not None and math.isfinite(scan.radius) else 0.1
     r_guess = max(r_guess, 1e-3)
+    # The paper's form is one problem per branch; a form with a disjunction of unsafe terms
+    # is one problem per (branch, term), each from its own starts, merged per branch.
+    terms: list[int | None] = (
+        [None] if problem.form.name == "decrease" else list(range(len(problem.unsafe_expressions())))
+    )
     for b_index, branch in enumerate(branches or system.branches):
         t0 = time.perf_counter()
-        try:
-            model = _BranchModel(problem, branch)
-        except Exception as error:  # a model Pyomo cannot compile: recorded, not fatal
-            results[branch] = BranchResult("failed", math.inf, None, 0,
-                                           time.perf_counter() - t0, {type(error).__name__: 1})
-            continue
         counts: dict[str, int] = {}
         radius, point = math.inf, None
-        points = start_points(problem, branch, starts, scan, seed * 7919 + b_index, r_guess)
         tried = 0
-        for y0, t0_, d0, p0 in points:
-            if (not math.isfinite(radius) and counts.get("infeasible", 0) >= INFEASIBLE_STOP
-                    and counts["infeasible"] == tried):
-                break  # every start so far was called infeasible: stop this branch early
-            tried += 1
+        points = start_points(problem, branch, starts, scan, seed * 7919 + b_index, r_guess)
+        for term in terms:
             try:
-                sol, status = model.solve(y0, t0_, d0, p0)
-            except Exception as error:  # Ipopt evaluation errors and the like
-                name = type(error).__name__
-                counts[name] = counts.get(name, 0) + 1
+                model = _BranchModel(problem, branch, term)
+            except Exception as error:  # a model Pyomo cannot compile: recorded, not fatal
+                counts[type(error).__name__] = counts.get(type(error).__name__, 0) + 1
                 continue
-            name = _STATUS.get(status, f"status_{status}")
-            counts[name] = counts.get(name, 0) + 1
-            dist = confirm(problem, sol)
-            if dist is not None and dist < radius:
-                radius = dist
-                point = {"y": float(sol[0]), "theta": float(sol[1]),
-                         "d": float(sol[2]), "psi": float(sol[3])}
+            tried_term, infeasible_before = 0, counts.get("infeasible", 0)
+            for y0, t0_, d0, p0 in points:
+                infeasible = counts.get("infeasible", 0) - infeasible_before
+                if (not math.isfinite(radius) and infeasible >= INFEASIBLE_STOP
+                        and infeasible == tried_term):
+                    break  # every start so far was called infeasible: stop this problem early
+                tried += 1
+                tried_term += 1
+                try:
+                    sol, status = model.solve(y0, t0_, d0, p0)
+                except Exception as error:  # Ipopt evaluation errors and the like
+                    name = type(error).__name__
+                    counts[name] = counts.get(name, 0) + 1
+                    continue
+                name = _STATUS.get(status, f"status_{status}")
+                counts[name] = counts.get(name, 0) + 1
+                dist = confirm(problem, sol)
+                if dist is not None and dist < radius:
+                    radius = dist
+                    point = {"y": float(sol[0]), "theta": float(sol[1]),
+                             "d": float(sol[2]), "psi": float(sol[3])}
+        if tried == 0 and counts and "infeasible" not in counts:
+            results[branch] = BranchResult("failed", math.inf, None, 0,
+                                           time.perf_counter() - t0, counts)
+            continue
         if math.isfinite(radius):
             status = "found"
         elif counts and set(counts) <= {"infeasible"}:

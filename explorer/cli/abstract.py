@@ -33,6 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "are gem 8x5, 8x10, 8x20 and agbot 5x5, 10x10, 20x20)")
     parser.add_argument("--invariant", default=None,
                         help="tracking error V1, V2 or V3 (default V1)")
+    parser.add_argument("--form", default="decrease",
+                        help="invariant form: decrease (the paper's one-step non-increase of V, "
+                             "default) or sublevel (the set Inv_c = {x in D : V(m*(x)) <= c} "
+                             "inside the safe set)")
+    parser.add_argument("--level", default=None,
+                        help="c of the sublevel form: a number in (0, max of V over D], or "
+                             "auto (default; the rule in explorer.abstraction.invariant_form)")
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
     parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
                         help=f"Ipopt starts per controller branch (default {DEFAULT_STARTS})")
@@ -59,6 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.invariant_form import make_form
     from explorer.abstraction.io import write_abstraction
     from explorer.abstraction.problem import check_norm
     from explorer.abstraction.refine import refine
@@ -74,6 +82,7 @@ def main(args: argparse.Namespace) -> int:
     invariant = args.invariant or system.default_invariant
     system.check_invariant(invariant)
     norm = check_norm(args.norm)
+    form = make_form(system, invariant, args.form, args.level)
     if args.jobs < 1:
         raise ExplorerError(f"--jobs must be at least 1, got {args.jobs}")
     spec = args.partition or system.partitions[-1]
@@ -81,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
     states, zstar, z, excluded = training_pairs(samples)
     settings = dict(invariant=invariant, norm=norm, starts=args.starts, seed=args.seed,
                     min_samples=args.min_samples, rtol=args.rtol, atol=args.atol,
-                    max_boxes=args.max_boxes, jobs=args.jobs, scheduler=args.scheduler)
+                    max_boxes=args.max_boxes, jobs=args.jobs, scheduler=args.scheduler,
+                    form=form)
     bar = _progress_bar(len(partition.cells))
     try:
         document = compute_abstraction(system_name, partition, zstar, z, states,
@@ -149,12 +159,22 @@ def _versions() -> dict[str, str]:
 def _summary(document: dict[str, Any], out: Path) -> None:
     cells = document["cells"]
     radii = [c["radius"] for c in cells]
+    outside = sum(1 for c in cells if (c.get("invariant_set") or {}).get("status") == "outside")
     finite = [r for r in radii if isinstance(r, (int, float))]
     print(
         f"explorer abstract: {document['system']} {document['partition']['name']}"
-        f" ({len(cells)} cells), {document['invariant']}, {document['norm']}: "
+        f" ({len(cells)} cells), {document['invariant']}{_form_text(document)}, "
+        f"{document['norm']}: "
         f"{sum(1 for r in finite if r > 0)} cells with a certified ball, "
         f"{sum(1 for r in radii if r == 'inf')} inf, "
-        f"{sum(1 for r in radii if r is None)} without one; "
+        f"{sum(1 for r in radii if r is None) - outside} without one"
+        f"{f', {outside} outside the invariant' if outside else ''}; "
         f"{document['timing']['wall_seconds']:.1f} s -> {out}"
     )
+
+
+def _form_text(document: dict[str, Any]) -> str:
+    form = document.get("invariant_form") or {"form": "decrease"}
+    if form["form"] == "decrease":
+        return ""
+    return f" sublevel c={form['level']:.6g}"

@@ -38,6 +38,7 @@ from typing import Literal
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.errors import ExplorerError
 from explorer.systems import STATE_NAMES, System, interval
 from explorer.systems import expr as E
@@ -122,6 +123,7 @@ class Harness:
     encodings: dict[str, _encoding.Approximation]
     options: HarnessOptions
     properties: dict[str, str] = field(default_factory=dict)  # description -> kind
+    form: InvariantForm = DECREASE
 
     def encoding_summary(self) -> dict:
         precision, tolerance, max_degree = self.options.resolved()
@@ -132,7 +134,7 @@ class Harness:
             "polynomial_precision": precision,
             "tolerance": tolerance,
             "max_degree": max_degree,
-            "claim": claim(self.options),
+            "claim": claim(self.options, self.form),
             "functions": {
                 name: {"range": [a.lo, a.hi], "degree": a.degree, "error": a.error}
                 for name, a in self.encodings.items()
@@ -140,8 +142,19 @@ class Harness:
         }
 
 
-def claim(options: HarnessOptions) -> str:
+def claim(options: HarnessOptions, form: InvariantForm = DECREASE) -> str:
     """What a VERIFIED result means under these options, in one paragraph."""
+    text = _claim_decrease(options)
+    if form.sublevel:  # the same program, asked about the states of Inv_c only
+        text = text.replace(
+            "satisfies V(m*(next)) <= V(m*(now))",
+            f"satisfies, whenever V(m*(now)) <= c = {form.level!r} (the state lies in Inv_c), "
+            "that the next state lies in the partition domain D, V(m*(next)) <= c",
+        )
+    return text
+
+
+def _claim_decrease(options: HarnessOptions) -> str:
     if options.arithmetic == "fixed":
         q = 2.0**-options.fraction_bits
         return (
@@ -302,10 +315,13 @@ def build_harness(
     percept_domain: dict[str, Sequence[float]] | None = None,
     options: HarnessOptions = HarnessOptions(),
     title: str = "",
+    form: InvariantForm = DECREASE,
 ) -> Harness:
     """C source of the one-step check of one cell (see the module docstring).
 
     ``radius`` may be ``math.inf``: then the percept is anywhere in ``percept_domain``.
+    ``form``: the invariant form; the sublevel form's assumption and assertions are
+    :func:`sublevel_checks`.
     """
     system.check_invariant(invariant)
     precision, tolerance, max_degree = options.resolved()
@@ -474,10 +490,14 @@ def build_harness(
 
     now_v = f"{prefix}_{invariant}(truth[0], truth[1])"
     next_v = f"{prefix}_{invariant}(next_truth[0], next_truth[1])"
-    invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
-    properties = {invariant_text: "invariant"}
-    asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
     fabs = "explorer_fabs" if fixed else "fabs"
+    state_assume = ""
+    if form.sublevel:
+        state_assume, asserts, properties = sublevel_checks(form, invariant, now_v, next_v, lit)
+    else:
+        invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
+        properties = {invariant_text: "invariant"}
+        asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
     for bound in system.unsafe:
         k = STATE_NAMES.index(bound.variable)
         text = f"unsafe: next state not unsafe, |{bound.variable}(next)| <= {bound.limit!r}"
@@ -494,7 +514,8 @@ def build_harness(
         f"    {real} state[3] = {{state_x, state_y, state_theta}};\n"
         f"    {real} truth[2];\n"
         f"    {prefix}_ground_truth(state, truth);\n"
-        f"    {real} centre_d = {centre_c[0]};\n"
+        + state_assume
+        + f"    {real} centre_d = {centre_c[0]};\n"
         f"    {real} centre_psi = {centre_c[1]};\n"
         "    /* the percept: any value the abstraction allows */\n"
         "    explorer_percept_t z =\n"
@@ -510,8 +531,33 @@ def build_harness(
         + "\n    return 0;\n}\n"
     )
     return Harness(
-        "\n".join(parts), radius, percept_box, encodings, options, properties
+        "\n".join(parts), radius, percept_box, encodings, options, properties, form
     )
+
+
+def sublevel_checks(
+    form: InvariantForm, invariant: str, now_v: str, next_v: str, lit: _Literals
+) -> tuple[str, list[str], dict[str, str]]:
+    """The sublevel form's part of ``main``: the state is assumed in Inv_c, and the next state
+    is asserted in D and at V <= c (the unsafe-set assertions are added for every form).
+
+    Returns (assumption line, assertion lines, {assertion text: kind}). Fixed point: the
+    assumption's bound is rounded up (every state of Inv_c is admitted), the assertions'
+    bounds inward (a VERIFIED next state lies in the exact Inv_c).
+    """
+    level = float(form.level)
+    assume = (f"    /* the state: in Inv_c = {{x in D : {invariant}(m*(x)) <= {level!r}}} */\n"
+              f"    __CPROVER_assume({now_v} <= {lit(level, 'up')});\n")
+    text = f"invariant: {invariant}(next) <= c = {level!r}"
+    asserts = [f'    __CPROVER_assert({next_v} <= {lit(level, "down")}, "{text}");']
+    properties = {text: "invariant"}
+    for axis, lo, hi in form.domain:
+        k = STATE_NAMES.index(axis)
+        text = f"domain: next state in D, {axis}(next) in [{lo!r}, {hi!r}]"
+        properties[text] = "domain"
+        asserts.append(f'    __CPROVER_assert(next[{k}] >= {lit(lo, "up")} && '
+                       f'next[{k}] <= {lit(hi, "down")}, "{text}");')
+    return assume, asserts, properties
 
 
 def _ensures(box_c: str, ball_c: str) -> str:

@@ -31,7 +31,8 @@ from typing import Any
 import mpmath
 import numpy as np
 
-from explorer.systems import System
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm
+from explorer.systems import STATE_NAMES, System
 from explorer.systems import expr as E
 
 DIGITS = 60
@@ -80,10 +81,32 @@ def exact_step(system: System, invariant: str, state, percept) -> dict[str, Any]
     unsafe = any(abs(next_state[b.variable]) > b.limit for b in system.unsafe)
     return {
         "next_state": [float(next_state[k]) for k in ("x", "y", "theta")],
+        "next_state_exact": [next_state[k] for k in ("x", "y", "theta")],
         "v_now": v_now,
         "v_next": v_next,
         "margin": float(v_now - v_next),
         "unsafe": bool(unsafe),
+    }
+
+
+def sublevel_properties(
+    system: System, invariant: str, form: InvariantForm, state, percept, exact: dict[str, Any]
+) -> dict[str, dict[str, bool]]:
+    """The sublevel form's properties at a pair, exactly and in double: the state in Inv_c
+    (the assumption), V(next) <= c ("invariant"), the next state in D ("domain")."""
+    c = form.level
+    x, z = np.asarray(state, float), np.asarray(percept, float)
+    nxt = system.step(x, z)
+    v_now = float(system.tracking_error(invariant, system.ground_truth(x)))
+    v_next = float(system.tracking_error(invariant, system.ground_truth(nxt)))
+
+    def in_domain(values) -> bool:
+        return all(lo <= values[STATE_NAMES.index(a)] <= hi for a, lo, hi in form.domain)
+
+    return {
+        "in_invariant_set": {"exact": bool(exact["v_now"] <= c), "double": v_now <= c},
+        "invariant": {"exact": bool(exact["v_next"] <= c), "double": v_next <= c},
+        "domain": {"exact": in_domain(exact["next_state_exact"]), "double": in_domain(nxt)},
     }
 
 
@@ -109,6 +132,7 @@ def classify(
     kind: str,
     values: dict[str, float],
     arithmetic: str = "double",
+    form: InvariantForm = DECREASE,
 ) -> dict[str, Any]:
     """The counterexample record for abstraction.json (state, percept, replay, cause...).
 
@@ -147,7 +171,18 @@ def classify(
             "unsafe": {"exact": not exact["unsafe"], "double": not double_unsafe},
         },
     )
-    if kind == "invariant":
+    if form.sublevel:
+        sub = sublevel_properties(system, invariant, form, state, percept, exact)
+        record["properties"].update(sub)
+        if not sub["in_invariant_set"]["exact"]:
+            record.update(replay="artefact", cause="state-outside-invariant",
+                          detail="the state lies outside Inv_c in exact arithmetic (the "
+                                 "harness's assumption V(now) <= c was rounded to admit it)")
+            return record
+    if form.sublevel and kind in ("invariant", "domain"):
+        math_fails = not sub[kind]["exact"]
+        double_fails = not sub[kind]["double"]
+    elif kind == "invariant":
         math_fails, double_fails = exact["margin"] < 0, double_margin < 0
     elif kind == "unsafe":
         math_fails, double_fails = exact["unsafe"], double_unsafe

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.errors import ExplorerError
 from explorer.systems import get_system
 from explorer.verify import _cbmc, _replay
@@ -113,6 +114,7 @@ class BoxTask:
     arithmetic: str
     sat: str  # back-end name, resolved again where the task runs
     timeout: float
+    form: InvariantForm = DECREASE
 
 
 def check_box(task: BoxTask) -> dict[str, Any]:
@@ -148,7 +150,7 @@ def check_box(task: BoxTask) -> dict[str, Any]:
         record["counterexample"] = _replay.classify(
             get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
             b=task.b, radius=task.radius, kind=kind, values=outcome.values,
-            arithmetic=task.arithmetic,
+            arithmetic=task.arithmetic, form=task.form,
         )
     return {"record": record, "log": log, "output": output}
 
@@ -240,6 +242,7 @@ def verify_abstraction(
         raise ExplorerError(f"--split must be 0 or more, got {split}")
     system = get_system(doc["system"])
     invariant, norm = doc["invariant"], doc["norm"]
+    form = form_from_json(doc)
     percept_domain = doc.get("percept_domain")
     folder = Path(folder) if folder else path.with_suffix(".cbmc")
     folder.mkdir(parents=True, exist_ok=True)
@@ -257,7 +260,7 @@ def verify_abstraction(
         box.harness = build_harness(
             system, invariant=invariant, norm=norm, bounds=bounds, A=cell["A"], b=cell["b"],
             radius=parse_radius(cell["radius"]), percept_domain=percept_domain,
-            options=options, title=f"{path.name} {label}",
+            options=options, title=f"{path.name} {label}", form=form,
         )
         (folder / f"{file_name(box)}.c").write_text(box.harness.source)
         return box
@@ -269,7 +272,7 @@ def verify_abstraction(
             properties=dict(box.harness.properties), system=system.name,
             invariant=invariant, norm=norm, A=cell["A"], b=cell["b"],
             radius=parse_radius(cell["radius"]), mode=options.mode,
-            arithmetic=options.arithmetic, sat=backend.name, timeout=timeout,
+            arithmetic=options.arithmetic, sat=backend.name, timeout=timeout, form=form,
         )
 
     pending: list[_Box] = []
@@ -351,7 +354,7 @@ def verify_abstraction(
     summary = summarise(doc, chosen, wall=wall, jobs=executor.jobs)
     summary.update(
         cbmc=version, backend=backend.description, encoding=options.name,
-        claim=build_claim(options), timeout=timeout, split=split, folder=str(folder),
+        claim=build_claim(options, form), timeout=timeout, split=split, folder=str(folder),
     )
     doc["cbmc"] = summary
     write_abstraction(path, doc)
@@ -384,10 +387,10 @@ def _tree_record(box: _Box) -> dict[str, Any]:
     }
 
 
-def build_claim(options: HarnessOptions) -> str:
+def build_claim(options: HarnessOptions, form: InvariantForm = DECREASE) -> str:
     from explorer.verify._harness import claim
 
-    return claim(options)
+    return claim(options, form)
 
 
 def summarise(doc: dict[str, Any], chosen: list[dict[str, Any]], *, wall: float,
