@@ -5,6 +5,10 @@ Greens colour map by precision (darker green = higher precision). White: the cel
 safe ball (radius null or 0, or no abstraction). Light grey with a dot pattern: the cell has
 a ball but no test pairs. A colour bar and a title with the system, partition, invariant and
 test set. Works with any partition, refined ones included.
+
+Sublevel form: a cell outside the invariant set Inv_c (nothing is claimed there) is drawn
+pale blue with cross hatching and "out", apart from white "no ball"; the level set
+V(m*(x)) = c is drawn as a dashed line.
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ def draw_heatmap(ax: Any, document: dict[str, Any], name: str, *, annotate: bool
         tlo, thi = math.degrees(tlo), math.degrees(thi)
         entry = cell.get("precision", {}).get(name)
         value = None if entry is None else entry.get("value")
-        if not _has_ball(cell):
+        if _outside_invariant(cell):
+            face, hatch, text = OUTSIDE_FACE, "xx", "out"
+        elif not _has_ball(cell):
             face, hatch, text = "white", None, "–"
         elif value is None:
             face, hatch, text = "#eeeeee", "..", ""
@@ -52,7 +58,34 @@ def draw_heatmap(ax: Any, document: dict[str, Any], name: str, *, annotate: bool
             dark = value is not None and _has_ball(cell) and value > 0.6
             ax.text(0.5 * (ylo + yhi), 0.5 * (tlo + thi), text, ha="center", va="center",
                     fontsize=6, color="white" if dark else "#333333")
+    draw_level_set(ax, document)
     return finish_axes(ax, document, normaliser, colours)
+
+
+OUTSIDE_FACE = "#dde6f0"
+"""Fill of cells outside the invariant set (sublevel form)."""
+
+
+def _outside_invariant(cell: dict[str, Any]) -> bool:
+    return (cell.get("invariant_set") or {}).get("status") == "outside"
+
+
+def draw_level_set(ax: Any, document: dict[str, Any], grid: int = 201) -> None:
+    """The level set V(m*(x)) = c of a sublevel-form document, dashed (nothing otherwise)."""
+    from explorer.abstraction.invariant_form import form_from_json
+    from explorer.systems import get_system
+
+    form = form_from_json(document)
+    if not form.sublevel:
+        return
+    system = get_system(document["system"])
+    (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
+        document["partition"]["domain"]["theta"]
+    ys, ts = np.meshgrid(np.linspace(ylo, yhi, grid), np.linspace(tlo, thi, grid))
+    states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
+    v = system.tracking_error(document["invariant"], system.ground_truth(states))
+    ax.contour(ys, np.degrees(ts), v.reshape(ys.shape), levels=[form.level],
+               colors="#1f4e99", linestyles="--", linewidths=1.0)
 
 
 def finish_axes(ax: Any, document: dict[str, Any], normaliser: Any, colours: Any) -> Any:
@@ -78,13 +111,18 @@ def heatmap_title(document: dict[str, Any], name: str) -> str:
     parts = [
         f"{document['system']} {document['partition']['name']}"
         f"{'' if document['partition'].get('uniform', True) else ' (refined)'}",
-        f"invariant {document['invariant']}, {document['norm']} ball",
+        f"invariant {document['invariant']}{_form_label(document)}, {document['norm']} ball",
         f"test set {name}" + (f" ({env})" if env else ""),
     ]
     title = " · ".join(parts)
     if overall is not None:
         title += f"\noverall precision {100 * overall:.1f} % of {meta.get('n', 0)} test pairs"
     return title
+
+
+def _form_label(document: dict[str, Any]) -> str:
+    form = document.get("invariant_form") or {"form": "decrease"}
+    return "" if form["form"] == "decrease" else f" sublevel c = {form['level']:.4g}"
 
 
 def write_heatmap(document: dict[str, Any], name: str, path: str | os.PathLike, *,

@@ -7,6 +7,10 @@ A pair whose perception failed (``flag != 0``) counts as outside the ball: the p
 system produced no usable percept. A cell with no safe ball (radius null or 0, or no
 abstraction) has precision 0 when it has test pairs; a cell without test pairs has
 precision null. Radius "inf" covers the percept domain Z (``percept_domain``).
+
+Sublevel form: the abstraction claims nothing for states outside Inv_c, so precision counts
+only the test pairs whose state lies in Inv_c; the others are reported apart per cell
+(``outside_invariant``: their count and share of the cell's pairs).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.engine import inside_ball
+from explorer.abstraction.invariant_form import form_from_json
 from explorer.errors import ExplorerError
 from explorer.partition import Cell, Partition
 
@@ -65,17 +70,27 @@ def cell_precision(
             "test samples without percepts (d, psi are NaN): run `explorer perceive` first"
         )
     where = partition_of(document).locate(states[:, 1], states[:, 2])
+    form = form_from_json(document)
+    asked = np.ones(states.shape[0], bool)
+    if form.sublevel:
+        from explorer.systems import get_system
+
+        asked = form.contains(get_system(document["system"]), document["invariant"], states)
     out = []
     for k, cell in enumerate(document["cells"]):
-        mask = where == k
+        located = where == k
+        mask = located & asked
         n = int(mask.sum())
-        if n == 0:
-            out.append({"value": None, "n": 0, "inside": 0})
-            continue
-        inside = inside_ball(cell, document["norm"], zstar[mask], z[mask],
-                             document.get("percept_domain")) & ok[mask]
-        hits = int(inside.sum())
-        out.append({"value": hits / n, "n": n, "inside": hits})
+        entry: dict[str, Any] = {"value": None, "n": n, "inside": 0}
+        if n:
+            inside = inside_ball(cell, document["norm"], zstar[mask], z[mask],
+                                 document.get("percept_domain")) & ok[mask]
+            entry.update(value=int(inside.sum()) / n, inside=int(inside.sum()))
+        if form.sublevel:
+            total = int(located.sum())
+            entry["outside_invariant"] = {"n": total - n,
+                                          "share": (total - n) / total if total else None}
+        out.append(entry)
     return out
 
 
@@ -95,6 +110,8 @@ def add_precision(
     n = sum(e["n"] for e in per_cell)
     inside = sum(e["inside"] for e in per_cell)
     summary = {"value": (inside / n) if n else None, "n": int(n), **(meta or {})}
+    if any("outside_invariant" in e for e in per_cell):
+        summary["outside_invariant"] = int(sum(e["outside_invariant"]["n"] for e in per_cell))
     document.setdefault("precision", {})[name] = summary
     return summary
 

@@ -62,5 +62,8 @@ def main(args: argparse.Namespace) -> int:
     value = summary["value"]
     shown = "n/a" if value is None else f"{100 * value:.1f} %"
     print(f"explorer precision: {name}: {shown} of {summary['n']} test pairs inside their "
-          f"cell's safe ball -> {args.out}, {args.abstraction}")
+          f"cell's safe ball"
+          + (f" ({summary['outside_invariant']} more outside the invariant set, not counted)"
+             if "outside_invariant" in summary else "")
+          + f" -> {args.out}, {args.abstraction}")
     return 0

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import form_from_json
 from explorer.errors import ExplorerError
 from explorer.systems import System
 from explorer.ui.model import Abstraction, percept_norm, unit_sphere
@@ -173,7 +174,8 @@ class Balls:
 
         ``perfect``: m*(x). ``random``: uniform in the ball (needs ``rng``). ``adversarial``:
         of ``directions`` points on the ball's boundary, the one with the smallest invariant
-        margin V(m*(x)) - V(m*(f(x, g(z)))) (the greedy one-step adversary).
+        margin V(m*(x)) - V(m*(f(x, g(z)))) (the greedy one-step adversary; for a
+        sublevel-form abstraction the form's margin: the percept nearest to leaving Inv_c).
         """
         truth = system.ground_truth(states)
         positions = self.locate(states)
@@ -218,7 +220,9 @@ class Balls:
                 square = unit_sphere(math.inf, directions)
                 candidates[~b_rows] = (mid + half * square)[None]
             xs = np.repeat(states[rows], directions, axis=0)
-            margin = system.invariant_margin(invariant, xs, candidates.reshape(-1, 2))
+            # The abstraction's own invariant form (sublevel: leaving Inv_c is what counts).
+            form = form_from_json(self.abstraction.data)
+            margin = form.margin(system, invariant, xs, candidates.reshape(-1, 2))
             worst = np.argmin(margin.reshape(rows.size, directions), axis=1)
             z[rows] = candidates[np.arange(rows.size), worst]
         return z, status

@@ -10,6 +10,9 @@ Per trajectory:
   abstract loops a certified radius promises this, so a failure is a bug or a wrong radius;
 * ``v_kept_all``: V did not grow at any step at all;
 * real loop only: ``in_balls`` (every percept in its cell's safe ball) and ``flagged``.
+
+Sublevel-form abstractions add ``invariant_set`` (``invariant_set.py``): for runs that start
+in Inv_c, the share that stays in Inv_c and safe, and the runs covered end to end.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from explorer.closedloop.balls import CERTIFIED, EVERYWHERE, NO_RADIUS, OUTSIDE, Balls
+from explorer.closedloop.invariant_set import invariant_set_rates
 from explorer.closedloop.stats import rate
 from explorer.closedloop.trajectories import Trajectories
 
@@ -92,6 +96,9 @@ def mode_summary(
         out["cells"].append(entry)
     if real:
         out["environments"] = {env: _rates(m, t.env == k, real) for k, env in enumerate(envs)}
+    sublevel = invariant_set_rates(t, balls)
+    if sublevel is not None:
+        out["invariant_set"] = sublevel
     return out
 
 

@@ -11,6 +11,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.partition import uniform_grid
 from explorer.systems import get_system
 
@@ -18,12 +19,13 @@ PERCEPT_DOMAIN = {"d": [-5.0, 5.0], "psi": [-math.pi / 2, math.pi / 2]}
 
 
 def certified_radius(system_name: str, invariant: str, norm: str, bounds: dict,
-                     A=((1.0, 0.0), (0.0, 1.0)), b=(0.0, 0.0)) -> float | str | None:
+                     A=((1.0, 0.0), (0.0, 1.0)), b=(0.0, 0.0),
+                     form: InvariantForm = DECREASE) -> float | str | None:
     """The abstraction engine's certified radius of one cell (a float, "inf" or None)."""
     from explorer.abstraction.certify import certify_cell
     from explorer.abstraction.problem import CellProblem
 
-    problem = CellProblem(get_system(system_name), invariant, norm, bounds, A, b)
+    problem = CellProblem(get_system(system_name), invariant, norm, bounds, A, b, form=form)
     return certify_cell(problem).radius
 
 
@@ -36,8 +38,10 @@ def synthetic_abstraction(
     cells: Sequence[tuple[int, int]] | None = None,
     radii: dict[tuple[int, int], float | str | None] | None = None,
     scale: float = 1.0,
+    form: InvariantForm = DECREASE,
 ) -> dict[str, Any]:
-    """An abstraction document; radii certified (times ``scale``) unless given per cell."""
+    """An abstraction document; radii certified (times ``scale``) unless given per cell;
+    ``form``: the invariant form the radii are certified for (and the document records)."""
     system = get_system(system_name)
     grid = uniform_grid(system.domain, partition)
     wanted = None if cells is None else {tuple(c) for c in cells}
@@ -49,7 +53,7 @@ def synthetic_abstraction(
         if radii is not None and cell.index in radii:
             radius = radii[cell.index]
         else:
-            radius = certified_radius(system_name, invariant, norm, bounds)
+            radius = certified_radius(system_name, invariant, norm, bounds, form=form)
             if isinstance(radius, float):
                 radius *= scale
         entry = {
@@ -67,6 +71,7 @@ def synthetic_abstraction(
         "system": system_name,
         "constants": dict(system.constants),
         "invariant": invariant,
+        "invariant_form": form.to_json(),
         "norm": norm,
         "partition": {**grid.to_json(), "cells": len(grid.cells)},
         "percept_domain": dict(PERCEPT_DOMAIN),
