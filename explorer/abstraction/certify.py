@@ -32,6 +32,12 @@ None. Boxes around states where the centre is only just safe (the origin, where 
 cannot be proven, so L stays near 0 there: radius about 0, status "budget" or "proven" (with
 U <= atol).
 
+Invariant forms (``invariant_form.py``): the sublevel form's unsafe set is a disjunction
+(leave a face of D, or V(next) > c) over the states of X_i ∩ Inv_c. The same search runs
+on the maximum of the disjuncts' enclosures (a box is proven when every disjunct is <= 0
+over it), and a box whose states are all outside Inv_c (the state term's enclosure > 0) is
+proven too; a box counts as wholly unsafe only if all its states are in Inv_c.
+
 "inf": only when no unsafe percept is known, :func:`prove_everywhere_safe` runs the same
 branch and bound over (cell) x (percept domain Z, absolute coordinates) and claims "inf" only
 if every box is proven.

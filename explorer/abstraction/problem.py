@@ -126,6 +126,7 @@ class CellProblem:
             if not lo <= hi:
                 raise ExplorerError(f"empty cell: {axis} bounds {lo} > {hi}")
         self._x_fixed = 0.0
+        self._cache: dict[str, object] = {}
 
     # ---------------------------------------------------------------- expressions
     def increase_expressions(self) -> tuple[E.Expr, E.Expr]:
@@ -141,11 +142,27 @@ class CellProblem:
         return inc_z, inc_w
 
     def unsafe_expressions(self) -> list[tuple[str, E.Expr, E.Expr]]:
-        """The form's unsafe terms as ``(kind, term in z, term in w)``; unsafe iff one is > 0."""
+        """The form's unsafe terms as ``(kind, term in z, term in w)``; unsafe iff one is > 0.
+
+        The first term (the tracking error's) is always kept; a face of D whose term is
+        proven <= 0 over the cell x Z by interval arithmetic cannot be crossed by any
+        percept of Z from this cell, and is left out (every ball lies in Z).
+        """
+        if "unsafe_expressions" in self._cache:
+            return self._cache["unsafe_expressions"]
         centre = self.centre_expressions(self.system.ground_truth_exprs)
         offset = {"d": centre[0] + E.Var("w_d"), "psi": centre[1] + E.Var("w_psi")}
-        return [(kind, term, E.substitute(term, offset))
-                for kind, term in self.form.unsafe_terms(self.system, self.invariant)]
+        terms = self.form.unsafe_terms(self.system, self.invariant)
+        boxes = {"x": (np.array(self._x_fixed),) * 2,
+                 **{k: (np.array(lo), np.array(hi)) for k, (lo, hi) in self.bounds.items()},
+                 **{k: (np.array(lo), np.array(hi)) for k, (lo, hi) in self.percept_domain.items()}}
+        out = []
+        for k, (kind, term) in enumerate(terms):
+            if k > 0 and float(np.max(I.enclose(term, boxes)[1])) <= 0:
+                continue
+            out.append((kind, term, E.substitute(term, offset)))
+        self._cache["unsafe_expressions"] = out
+        return out
 
     def state_expressions(self) -> list[E.Expr]:
         """The form's state terms (in y, theta): the state is asked about iff all are <= 0."""

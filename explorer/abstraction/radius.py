@@ -21,8 +21,10 @@ points spread over the cell with percepts on rings around the centre. Ipopt is l
 proves nothing: a returned point counts only if numpy confirms it lies in the cell and breaks
 the invariant; then its distance is an upper bound on r*. A branch Ipopt calls infeasible is
 just that (no point found), not a proof that the branch is safe. ``r_hat`` is the smallest
-confirmed distance over branches (inf if none); the certificate (``certify.py``) turns this
-estimate into a proven radius.
+confirmed distance over branches (inf if none); for the sublevel form, every branch is solved
+once per disjunct of the unsafe set (leave each face of D, V(next) > c) with the state held
+in Inv_c (V(now)**2 <= c**2), each from the same starts. The certificate (``certify.py``)
+turns this estimate into a proven radius.
 """
 
 from __future__ import annotations

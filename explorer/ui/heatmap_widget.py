@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.heatmap import draw_level_set
 from explorer.ui.model import Abstraction
 
 CMAP = "Greens"
@@ -73,22 +74,24 @@ def plot_heatmap(
                     lw=0.4,
                 )
             )
-    # Cells without a safe ball: hatched.
+    # Cells without a safe ball: hatched; outside the invariant set (sublevel form): crossed.
     for cell in abstraction.cells:
         if len(cell.index) == 2 and cell.radius is None:
             (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+            outside = (cell.raw.get("invariant_set") or {}).get("status") == "outside"
             ax.add_patch(
                 _rect(
                     ylo,
                     math.degrees(tlo),
                     yhi - ylo,
                     math.degrees(thi - tlo),
-                    hatch="///",
+                    hatch="xx" if outside else "///",
                     fill=False,
-                    edgecolor="#b0b0b0",
+                    edgecolor="#6f8fb5" if outside else "#b0b0b0",
                     lw=0,
                 )
             )
+    draw_level_set(ax, abstraction.data)
     ny, nt = abstraction.shape
     if annotate is None:
         annotate = ny * nt <= 200

@@ -91,6 +91,7 @@ class CellView:
     selected_image: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
     trajectories_ready: bool = True  # False until background trajectories arrive
+    form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
 
     # ------------------------------------------------------------------ convenience
     @property
@@ -144,13 +145,16 @@ class CellView:
             ),
             ("A", _matrix(self.A)),
             ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
-            ("invariant / norm", f"{self.invariant} / {self.norm}"),
+            ("invariant / norm", f"{self.invariant}{self.form_text} / {self.norm}"),
             (
                 "radius (certified)",
                 _radius_text(self.radius) + ("" if self.certified else "  (not rigorous)"),
             ),
             ("radius estimate", _radius_text(self.radius_estimate)),
         ]
+        invariant_set = self.cell.raw.get("invariant_set")
+        if invariant_set:
+            rows.append(("invariant set", invariant_set_text(invariant_set)))
         diagnostics = self.cell.diagnostics()
         for key, label in DIAGNOSTICS.items():
             if diagnostics.get(key) is not None:
@@ -540,6 +544,7 @@ class CellExplorer:
             trajectories=trajectories,
             timings_ms=timings,
             trajectories_ready=self.trajectory_mode != "background",
+            form_text=form_text(self.abstraction.data),
         )
         timings["on_cell"] = _ms(started)
         self.current = view
@@ -715,3 +720,19 @@ def _inside_ball(
 
 def _ms(since: float) -> float:
     return 1000.0 * (time.perf_counter() - since)
+
+
+def form_text(document: Mapping[str, Any]) -> str:
+    """" sublevel, c = 0.452" for a sublevel-form abstraction; "" for the paper's form."""
+    form = document.get("invariant_form") or {}
+    if form.get("form") != "sublevel":
+        return ""
+    return f" sublevel, c = {float(form['level']):.4g}"
+
+
+def invariant_set_text(entry: Mapping[str, Any]) -> str:
+    """The cell's place in Inv_c, in words (sublevel form)."""
+    if entry.get("status") == "outside":
+        return "outside the invariant (no state of the cell lies in Inv_c)"
+    share = 100 * float(entry.get("share", 0.0))
+    return "inside Inv_c" if entry.get("status") == "inside" else f"{share:.0f} % of the cell in Inv_c"
