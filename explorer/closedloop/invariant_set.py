@@ -57,3 +57,17 @@ def invariant_set_rates(t: Trajectories, balls: Balls) -> dict[str, Any] | None:
         "rows": [int(r) for r in rows[:ROWS_SHOWN]],
         "rows_left_off": max(0, int(rows.size) - ROWS_SHOWN),
     }
+
+
+def rescore(t: Trajectories, balls: Balls, system) -> Trajectories:
+    """The same runs judged by another abstraction: each step's cell status and whether its
+    percept lay in that abstraction's ball (the states and percepts stay as they were, so a
+    real loop need not be rendered again to be measured against a second form)."""
+    from dataclasses import replace
+
+    n, steps = t.percepts.shape[:2]
+    states = t.states[:, :steps].reshape(-1, 3)
+    percepts = t.percepts.reshape(-1, 2)
+    status = balls.status(balls.locate(states)).reshape(n, steps)
+    in_ball = balls.contains(system, states, percepts).reshape(n, steps)
+    return replace(t, status=status, in_ball=in_ball)

@@ -1,0 +1,148 @@
+"""The two invariant forms side by side on one case study (docs/results.md, issue 14).
+
+    python scripts/sublevel_compare.py --decrease D/abstraction.json --sublevel S.json \
+        --test all_fields --loop LOOPDIR --png docs/results/sublevel_agbot.png
+
+``--decrease``: an evaluated abstraction of the paper's form (precision and CBMC results
+written by ``explorer precision`` / ``explorer verify``); ``--sublevel``: the same for
+``--form sublevel``; ``--loop``: an ``explorer loop`` folder whose real runs are judged by
+both abstractions (``closedloop.invariant_set.rescore``: the runs are not rendered again).
+Prints one Markdown table and writes a PNG with both heatmaps.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.engine import radius_from_json
+from explorer.abstraction.invariant_form import form_from_json
+from explorer.abstraction.io import read_abstraction
+
+
+def cell_counts(doc: dict[str, Any]) -> dict[str, int]:
+    out = Counter()
+    for cell in doc["cells"]:
+        r = radius_from_json(cell.get("radius"))
+        if (cell.get("invariant_set") or {}).get("status") == "outside":
+            out["outside"] += 1
+        elif r is None or r <= 0:
+            out["no_ball"] += 1
+        elif np.isinf(r):
+            out["inf"] += 1
+        else:
+            out["finite"] += 1
+    return dict(out)
+
+
+def cbmc_counts(doc: dict[str, Any]) -> str:
+    results = Counter()
+    failed = Counter()
+    for cell in doc["cells"]:
+        record = cell.get("cbmc")
+        if not record or record["result"] == "SKIPPED":
+            continue
+        results[record["result"]] += 1
+        if record["result"] == "FAILED":
+            cex = record.get("counterexample") or {}
+            failed[f"{record.get('property')} {cex.get('replay', '?')}"] += 1
+    text = ", ".join(f"{k} {v}" for k, v in sorted(results.items())) or "not run"
+    if failed:
+        text += " (FAILED: " + ", ".join(f"{k} {v}" for k, v in sorted(failed.items())) + ")"
+    return text
+
+
+def loop_rates(doc: dict[str, Any], loop: Path) -> str:
+    from explorer.closedloop.balls import CERTIFIED, EVERYWHERE, Balls
+    from explorer.closedloop.invariant_set import invariant_set_rates, rescore
+    from explorer.closedloop.trajectories import read_trajectories
+    from explorer.systems import get_system
+
+    runs = read_trajectories(loop / "trajectories.npz").get("real")
+    if runs is None:
+        return "no real runs"
+    system = get_system(doc["system"])
+    balls = Balls.from_abstraction(doc)
+    runs = rescore(runs, balls, system)
+    sub = invariant_set_rates(runs, balls)
+    if sub is not None:
+        return (f"{sub['start_in_invariant']} of {len(runs)} start in Inv_c; of those "
+                f"{sub['stay_safe']['k']} stay in Inv_c and safe, "
+                f"{sub['in_balls']['k']} keep every percept in its ball, "
+                f"{sub['covered']['k']} covered end to end "
+                f"(of which {sub['covered_stay_safe']['k']} stay in Inv_c and safe)")
+    certified = ((runs.status == CERTIFIED) | (runs.status == EVERYWHERE)).all(axis=1)
+    covered = certified & runs.in_ball.all(axis=1)
+    safe = ~runs.unsafe
+    return (f"{len(runs)} runs, {int(safe.sum())} safe; {int(runs.in_ball.all(axis=1).sum())} "
+            f"keep every percept in its ball; {int(covered.sum())} covered end to end "
+            f"(of which {int((covered & safe).sum())} safe)")
+
+
+def row(label: str, doc: dict[str, Any], test: str, loop: Path | None) -> list[str]:
+    counts = cell_counts(doc)
+    prec = doc.get("precision", {}).get(test, {})
+    value = prec.get("value")
+    shown = "n/a" if value is None else f"{100 * value:.1f} % of {prec.get('n', 0)}"
+    if "outside_invariant" in prec:
+        shown += f" ({prec['outside_invariant']} pairs outside Inv_c, not counted)"
+    return [
+        label,
+        f"{counts.get('finite', 0) + counts.get('inf', 0)} ({counts.get('inf', 0)} inf)",
+        str(counts.get("no_ball", 0)),
+        str(counts.get("outside", 0)),
+        shown,
+        cbmc_counts(doc),
+        loop_rates(doc, loop) if loop else "-",
+    ]
+
+
+def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> None:
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from explorer.abstraction.heatmap import draw_heatmap, heatmap_title
+    from explorer.samples import atomic_write_bytes
+
+    fig = Figure(figsize=(12.8, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    for k, (label, doc) in enumerate(docs):
+        ax = fig.add_subplot(1, len(docs), k + 1)
+        mappable = draw_heatmap(ax, doc, test)
+        ax.set_title(f"{label}\n{heatmap_title(doc, test)}", fontsize=7)
+    fig.colorbar(mappable, ax=fig.axes, label="precision")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--decrease", type=Path, required=True)
+    parser.add_argument("--sublevel", type=Path, required=True)
+    parser.add_argument("--test", required=True, help="precision test set name")
+    parser.add_argument("--loop", type=Path, default=None, help="explorer loop folder")
+    parser.add_argument("--png", type=Path, required=True)
+    args = parser.parse_args()
+    docs = [("decrease (paper)", read_abstraction(args.decrease)),
+            ("sublevel", read_abstraction(args.sublevel))]
+    level = form_from_json(docs[1][1]).level
+    print(f"| form | cells with a ball | no ball | outside Inv_c | precision ({args.test}) "
+          "| CBMC | real closed loop |")
+    print("|---|---|---|---|---|---|---|")
+    for label, doc in docs:
+        if label == "sublevel":
+            label = f"sublevel, c = {level:.4g}"
+        print("| " + " | ".join(row(label, doc, args.test, args.loop)) + " |")
+    write_png(docs, args.test, args.png)
+    print(f"\n(heatmaps: {args.png})")
+
+
+if __name__ == "__main__":
+    main()
