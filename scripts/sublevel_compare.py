@@ -101,6 +101,41 @@ def row(label: str, doc: dict[str, Any], test: str, loop: Path | None) -> list[s
     ]
 
 
+def draw_radii(ax: Any, doc: dict[str, Any]) -> Any:
+    """Each cell coloured by its certified radius (the ring pattern of the sublevel form)."""
+    import math
+
+    import matplotlib as mpl
+    from matplotlib.patches import Rectangle
+
+    from explorer.abstraction.heatmap import draw_level_set, finish_axes
+
+    finite = [r for c in doc["cells"] if (r := radius_from_json(c.get("radius"))) is not None
+              and math.isfinite(r)]
+    colours = mpl.colormaps["Blues"]
+    normaliser = mpl.colors.Normalize(vmin=0.0, vmax=max(finite, default=1.0))
+    for cell in doc["cells"]:
+        (ylo, yhi), (tlo, thi) = cell["bounds"]["y"], cell["bounds"]["theta"]
+        r = radius_from_json(cell.get("radius"))
+        hatch = None
+        if (cell.get("invariant_set") or {}).get("status") == "outside":
+            face, hatch = "#dde6f0", "xx"
+        elif r is None or r <= 0:
+            face = "white"
+        elif math.isinf(r):
+            face = "#08306b"
+        else:
+            face = colours(normaliser(r))
+        ax.add_patch(Rectangle((ylo, math.degrees(tlo)), yhi - ylo, math.degrees(thi - tlo),
+                               facecolor=face, edgecolor="#999999", linewidth=0.4,
+                               hatch=hatch))
+    draw_level_set(ax, doc)
+    finish_axes(ax, doc, normaliser, colours)
+    mappable = mpl.cm.ScalarMappable(norm=normaliser, cmap=colours)
+    mappable.set_array(np.array([]))
+    return mappable
+
+
 def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> None:
     import io
 
@@ -110,13 +145,20 @@ def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> 
     from explorer.abstraction.heatmap import draw_heatmap, heatmap_title
     from explorer.samples import atomic_write_bytes
 
-    fig = Figure(figsize=(12.8, 4.8), layout="constrained")
+    fig = Figure(figsize=(16.0, 4.6), layout="constrained")
     FigureCanvasAgg(fig)
+    axes = []
     for k, (label, doc) in enumerate(docs):
-        ax = fig.add_subplot(1, len(docs), k + 1)
+        ax = fig.add_subplot(1, len(docs) + 1, k + 1)
         mappable = draw_heatmap(ax, doc, test)
         ax.set_title(f"{label}\n{heatmap_title(doc, test)}", fontsize=7)
-    fig.colorbar(mappable, ax=fig.axes, label="precision")
+        axes.append(ax)
+    fig.colorbar(mappable, ax=axes, label="precision")
+    ax = fig.add_subplot(1, len(docs) + 1, len(docs) + 1)
+    radii = draw_radii(ax, docs[-1][1])
+    ax.set_title(f"{docs[-1][0]}: certified radius per cell\n(navy: inf; white: no ball; "
+                 "hatched: outside Inv_c)", fontsize=7)
+    fig.colorbar(radii, ax=ax, label="radius (l2, percept units)")
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110)
     atomic_write_bytes(path, buffer.getvalue())
