@@ -19,15 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.engine import radius_from_json
 from explorer.abstraction.invariant_form import form_from_json
-from explorer.abstraction.io import read_abstraction
+from explorer.abstraction.model import Abstraction, parse_radius, read_abstraction
 
 
 def cell_counts(doc: dict[str, Any]) -> dict[str, int]:
     out = Counter()
     for cell in doc["cells"]:
-        r = radius_from_json(cell.get("radius"))
+        r = parse_radius(cell.get("radius"))
         if (cell.get("invariant_set") or {}).get("status") == "outside":
             out["outside"] += 1
         elif r is None or r <= 0:
@@ -108,15 +107,16 @@ def draw_radii(ax: Any, doc: dict[str, Any]) -> Any:
     import matplotlib as mpl
     from matplotlib.patches import Rectangle
 
-    from explorer.abstraction.heatmap import draw_level_set, finish_axes
+    from explorer.report.heatmap import finish_axes
+    from explorer.report.precision_maps import draw_level_set
 
-    finite = [r for c in doc["cells"] if (r := radius_from_json(c.get("radius"))) is not None
+    finite = [r for c in doc["cells"] if (r := parse_radius(c.get("radius"))) is not None
               and math.isfinite(r)]
     colours = mpl.colormaps["Blues"]
     normaliser = mpl.colors.Normalize(vmin=0.0, vmax=max(finite, default=1.0))
     for cell in doc["cells"]:
         (ylo, yhi), (tlo, thi) = cell["bounds"]["y"], cell["bounds"]["theta"]
-        r = radius_from_json(cell.get("radius"))
+        r = parse_radius(cell.get("radius"))
         hatch = None
         if (cell.get("invariant_set") or {}).get("status") == "outside":
             face, hatch = "#dde6f0", "xx"
@@ -130,7 +130,7 @@ def draw_radii(ax: Any, doc: dict[str, Any]) -> Any:
                                facecolor=face, edgecolor="#999999", linewidth=0.4,
                                hatch=hatch))
     draw_level_set(ax, doc)
-    finish_axes(ax, doc, normaliser, colours)
+    finish_axes(ax, doc["partition"]["domain"])
     mappable = mpl.cm.ScalarMappable(norm=normaliser, cmap=colours)
     mappable.set_array(np.array([]))
     return mappable
@@ -142,7 +142,7 @@ def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from explorer.abstraction.heatmap import draw_heatmap, heatmap_title
+    from explorer.report.precision_maps import draw_precision, heatmap_title
     from explorer.samples import atomic_write_bytes
 
     fig = Figure(figsize=(16.0, 4.6), layout="constrained")
@@ -150,8 +150,9 @@ def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> 
     axes = []
     for k, (label, doc) in enumerate(docs):
         ax = fig.add_subplot(1, len(docs) + 1, k + 1)
-        mappable = draw_heatmap(ax, doc, test)
-        ax.set_title(f"{label}\n{heatmap_title(doc, test)}", fontsize=7)
+        abstraction = Abstraction.load(doc)
+        mappable = draw_precision(ax, abstraction, test)
+        ax.set_title(f"{label}\n{heatmap_title(abstraction, test)}", fontsize=7)
         axes.append(ax)
     fig.colorbar(mappable, ax=axes, label="precision")
     ax = fig.add_subplot(1, len(docs) + 1, len(docs) + 1)

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from explorer.abstraction.invariant_form import make_form
-from explorer.abstraction.io import write_abstraction
+from explorer.abstraction.model import write_abstraction
 from explorer.systems import get_system
 from explorer.verify._synthetic import synthetic_abstraction
 

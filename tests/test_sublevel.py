@@ -14,7 +14,7 @@ import pytest
 
 from explorer.abstraction import certify as C
 from explorer.abstraction.engine import compute_abstraction
-from explorer.abstraction.heatmap import write_heatmap
+from explorer.report.precision_maps import write_heatmap
 from explorer.abstraction.invariant_form import (
     DECREASE,
     check_domain_safe,
@@ -22,7 +22,7 @@ from explorer.abstraction.invariant_form import (
     make_form,
     max_level,
 )
-from explorer.abstraction.io import validation_errors
+from explorer.abstraction.model import validation_errors
 from explorer.abstraction.precision import cell_precision
 from explorer.abstraction.problem import CellProblem
 from explorer.abstraction.scan import brute_force_radius, ray_scan

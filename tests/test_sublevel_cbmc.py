@@ -10,7 +10,7 @@ import json
 import pytest
 
 from explorer.abstraction.invariant_form import make_form
-from explorer.abstraction.io import validation_errors
+from explorer.abstraction.model import validation_errors
 from explorer.errors import MissingToolError
 from explorer.systems import get_system
 

@@ -20,10 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.engine import inside_ball
 from explorer.abstraction.invariant_form import form_from_json
+from explorer.abstraction.model import Abstraction
 from explorer.errors import ExplorerError
-from explorer.partition import Cell, Partition
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
@@ -35,18 +34,6 @@ def check_name(name: str) -> str:
             "(starting with a letter or digit)"
         )
     return str(name)
-
-
-def partition_of(document: dict[str, Any]) -> Partition:
-    """The partition of an abstraction document, rebuilt from its cells."""
-    part = document["partition"]
-    domain = {a: (float(v[0]), float(v[1])) for a, v in part["domain"].items()}
-    cells = tuple(
-        Cell(tuple(int(k) for k in c["index"]),
-             {a: (float(c["bounds"][a][0]), float(c["bounds"][a][1])) for a in ("y", "theta")})
-        for c in document["cells"]
-    )
-    return Partition(domain, cells, tuple(int(s) for s in part["shape"]))
 
 
 def cell_precision(
@@ -69,23 +56,24 @@ def cell_precision(
         raise ExplorerError(
             "test samples without percepts (d, psi are NaN): run `explorer perceive` first"
         )
-    where = partition_of(document).locate(states[:, 1], states[:, 2])
-    form = form_from_json(document)
+    abstraction = Abstraction.load(document)
+    where = abstraction.locate(states[:, 1], states[:, 2])
+    inside = abstraction.ball_contains(where, zstar, z) & ok
+    form = form_from_json(abstraction.data)
     asked = np.ones(states.shape[0], bool)
-    if form.sublevel:
+    if form.sublevel:  # only pairs whose state lies in Inv_c; the rest reported apart
         from explorer.systems import get_system
 
-        asked = form.contains(get_system(document["system"]), document["invariant"], states)
+        asked = form.contains(get_system(abstraction.system), abstraction.invariant, states)
     out = []
-    for k, cell in enumerate(document["cells"]):
+    for k in range(len(abstraction.cells)):
         located = where == k
         mask = located & asked
         n = int(mask.sum())
         entry: dict[str, Any] = {"value": None, "n": n, "inside": 0}
         if n:
-            inside = inside_ball(cell, document["norm"], zstar[mask], z[mask],
-                                 document.get("percept_domain")) & ok[mask]
-            entry.update(value=int(inside.sum()) / n, inside=int(inside.sum()))
+            hits = int(inside[mask].sum())
+            entry.update(value=hits / n, inside=hits)
         if form.sublevel:
             total = int(located.sum())
             entry["outside_invariant"] = {"n": total - n,

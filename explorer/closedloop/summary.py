@@ -17,7 +17,6 @@ in Inv_c, the share that stays in Inv_c and safe, and the runs covered end to en
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -153,9 +152,3 @@ def real_failures(
             },
         })
     return out
-
-
-def json_radius(value: float) -> float | str | None:
-    if math.isnan(value):
-        return None
-    return "inf" if math.isinf(value) else float(value)
