@@ -14,7 +14,6 @@ import pytest
 
 from explorer.abstraction import certify as C
 from explorer.abstraction.engine import compute_abstraction
-from explorer.report.precision_maps import write_heatmap
 from explorer.abstraction.invariant_form import (
     DECREASE,
     check_domain_safe,
@@ -29,6 +28,7 @@ from explorer.abstraction.scan import brute_force_radius, ray_scan
 from explorer.abstraction.synthetic import synthetic_samples
 from explorer.errors import ExplorerError
 from explorer.partition import uniform_grid
+from explorer.report.precision_maps import write_heatmap
 from explorer.systems import get_system
 
 A_PERTURBED = np.array([[0.95, 0.03], [-0.02, 0.9]])
