@@ -49,6 +49,8 @@ class AbstractSettings:
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
     max_boxes: int = DEFAULT_MAX_BOXES
+    form: str = "decrease"  # invariant form: decrease (the paper's) or sublevel
+    level: str | float | None = None  # sublevel only: c, or "auto" (None: auto)
 
     def resolved(self, system: System) -> AbstractSettings:
         """A copy with the defaults filled in and every value checked."""
@@ -89,7 +91,10 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     partition = uniform_grid(resolved.domain, settings.partition)
     states, zstar, z, excluded = training_pairs(samples_table)
-    engine = {"invariant": settings.invariant, "norm": settings.norm,
+    from explorer.abstraction.invariant_form import make_form
+
+    form = make_form(get_system(system_name), settings.invariant, settings.form, settings.level)
+    engine = {"invariant": settings.invariant, "norm": settings.norm, "form": form,
               "starts": settings.starts, "seed": settings.seed,
               "min_samples": settings.min_samples, "rtol": settings.rtol, "atol": settings.atol,
               "max_boxes": settings.max_boxes, "jobs": jobs, "scheduler": scheduler}

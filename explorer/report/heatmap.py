@@ -13,7 +13,9 @@ A cell's look comes from its state (:data:`CellState`), defined once in :data:`S
 * ``"no_ball"``: hatched ``///``: no certified ball (radius null or 0, or no fit); the fill
   still shows the cell's number if it has one (a closed-loop rate), white otherwise;
 * ``"outside_domain"``: grey cross-hatch: the plane outside the partition's domain (drawn
-  when ``extent`` reaches past it), where the abstraction says nothing.
+  when ``extent`` reaches past it), where the abstraction says nothing;
+* ``"outside_invariant"``: pale blue, blue cross-hatch: (sublevel form) no state of the cell
+  lies in Inv_c, so nothing is claimed there; not the same as "no ball".
 
 A legend lists the states other than ``"value"`` that the picture shows. A new state (for
 example "outside the invariant") is one entry in :data:`CellState` and :data:`STYLES`.
@@ -28,7 +30,7 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-CellState = Literal["value", "no_data", "no_ball", "outside_domain"]
+CellState = Literal["value", "no_data", "no_ball", "outside_domain", "outside_invariant"]
 CELL_STATES: tuple[CellState, ...] = get_args(CellState)
 CMAP = "Greens"
 EDGE = "#999999"
@@ -51,6 +53,8 @@ STYLES: dict[CellState, StateStyle] = {
     "no_data": StateStyle("#eeeeee", "..", "#aaaaaa", "no samples or runs in the cell"),
     "no_ball": StateStyle("white", "///", "#b0b0b0", "no certified ball", "–"),
     "outside_domain": StateStyle("#f4f4f4", "xx", "#c8c8c8", "outside the domain"),
+    "outside_invariant": StateStyle("#dde6f0", "xx", "#6f8fb5", "outside the invariant set",
+                                    "out"),
 }
 
 

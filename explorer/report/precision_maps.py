@@ -30,7 +30,12 @@ def precision_paint(abstraction: Abstraction, test_set: str | None,
     out = []
     for cell in abstraction.cells:
         value = _value(abstraction, cell, test_set, values)
-        state = "no_ball" if not cell.has_ball else ("no_data" if value is None else "value")
+        if (cell.raw.get("invariant_set") or {}).get("status") == "outside":
+            state = "outside_invariant"  # sublevel form: nothing is claimed for the cell
+        elif not cell.has_ball:
+            state = "no_ball"
+        else:
+            state = "no_data" if value is None else "value"
         out.append(CellPaint(cell.bounds, value, state))
     return out
 
@@ -50,9 +55,36 @@ def _value(abstraction: Abstraction, cell: Any, test_set: str | None,
 def draw_precision(ax: Any, abstraction: Abstraction, test_set: str | None, *,
                    values: Values | None = None, annotate: bool | None = None,
                    legend: bool = True) -> Any:
-    """Draw one precision map on ``ax``; returns the ScalarMappable for a colour bar."""
-    return paint_cells(ax, precision_paint(abstraction, test_set, values), abstraction.domain,
-                       annotate=annotate, legend=legend)
+    """Draw one precision map on ``ax``; returns the ScalarMappable for a colour bar.
+    A sublevel-form abstraction also gets its level set V(m*(x)) = c, dashed."""
+    mappable = paint_cells(ax, precision_paint(abstraction, test_set, values),
+                           abstraction.domain, annotate=annotate, legend=legend)
+    draw_level_set(ax, abstraction.data)
+    return mappable
+
+
+def draw_level_set(ax: Any, document: Mapping[str, Any], grid: int = 201) -> None:
+    """The level set V(m*(x)) = c of a sublevel-form document, dashed (nothing otherwise)."""
+    from explorer.abstraction.invariant_form import form_from_json
+    from explorer.systems import get_system
+
+    form = form_from_json(document)
+    if not form.sublevel:
+        return
+    system = get_system(document["system"])
+    (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
+        document["partition"]["domain"]["theta"]
+    ys, ts = np.meshgrid(np.linspace(ylo, yhi, grid), np.linspace(tlo, thi, grid))
+    states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
+    v = system.tracking_error(document["invariant"], system.ground_truth(states))
+    ax.contour(ys, np.degrees(ts), v.reshape(ys.shape), levels=[form.level],
+               colors="#1f4e99", linestyles="--", linewidths=1.0, zorder=4)
+
+
+def form_label(document: Mapping[str, Any]) -> str:
+    """" sublevel c = 0.452" for a sublevel-form document, "" for the paper's form."""
+    form = document.get("invariant_form") or {"form": "decrease"}
+    return "" if form["form"] == "decrease" else f" sublevel c = {form['level']:.4g}"
 
 
 def heatmap_title(abstraction: Abstraction, test_set: str) -> str:
@@ -61,7 +93,8 @@ def heatmap_title(abstraction: Abstraction, test_set: str) -> str:
     refined = "" if abstraction.data["partition"].get("uniform", True) else " (refined)"
     parts = [
         f"{abstraction.system} {abstraction.partition_name}{refined}",
-        f"invariant {abstraction.invariant}, {abstraction.norm} ball",
+        (f"invariant {abstraction.invariant}{form_label(abstraction.data)}, "
+         f"{abstraction.norm} ball"),
         f"test set {test_set}" + (f" ({env})" if env else ""),
     ]
     title = " · ".join(parts)

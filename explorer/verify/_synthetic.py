@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.abstraction.model import SCHEMA
 from explorer.abstraction.problem import PERCEPT_DOMAIN
 from explorer.partition import uniform_grid
@@ -17,12 +18,13 @@ from explorer.systems import get_system
 
 
 def certified_radius(system_name: str, invariant: str, norm: str, bounds: dict,
-                     A=((1.0, 0.0), (0.0, 1.0)), b=(0.0, 0.0)) -> float | str | None:
+                     A=((1.0, 0.0), (0.0, 1.0)), b=(0.0, 0.0),
+                     form: InvariantForm = DECREASE) -> float | str | None:
     """The abstraction engine's certified radius of one cell (a float, "inf" or None)."""
     from explorer.abstraction.certify import certify_cell
     from explorer.abstraction.problem import CellProblem
 
-    problem = CellProblem(get_system(system_name), invariant, norm, bounds, A, b)
+    problem = CellProblem(get_system(system_name), invariant, norm, bounds, A, b, form=form)
     return certify_cell(problem).radius
 
 
@@ -35,8 +37,10 @@ def synthetic_abstraction(
     cells: Sequence[tuple[int, int]] | None = None,
     radii: dict[tuple[int, int], float | str | None] | None = None,
     scale: float = 1.0,
+    form: InvariantForm = DECREASE,
 ) -> dict[str, Any]:
-    """An abstraction document; radii certified (times ``scale``) unless given per cell."""
+    """An abstraction document; radii certified (times ``scale``) unless given per cell;
+    ``form``: the invariant form the radii are certified for (and the document records)."""
     system = get_system(system_name)
     grid = uniform_grid(system.domain, partition)
     wanted = None if cells is None else {tuple(c) for c in cells}
@@ -48,7 +52,7 @@ def synthetic_abstraction(
         if radii is not None and cell.index in radii:
             radius = radii[cell.index]
         else:
-            radius = certified_radius(system_name, invariant, norm, bounds)
+            radius = certified_radius(system_name, invariant, norm, bounds, form=form)
             if isinstance(radius, float):
                 radius *= scale
         entry = {
@@ -66,6 +70,7 @@ def synthetic_abstraction(
         "system": system_name,
         "constants": dict(system.constants),
         "invariant": invariant,
+        "invariant_form": form.to_json(),
         "norm": norm,
         "partition": {**grid.to_json(), "cells": len(grid.cells)},
         "percept_domain": {k: list(v) for k, v in PERCEPT_DOMAIN.items()},
