@@ -110,6 +110,14 @@ def test_bad_files_give_one_line_errors(tmp_path, text, message):
         Abstraction.read(tmp_path / "missing.json")
 
 
+def test_a_samples_csv_given_as_abstraction_points_to_explorer_import(tmp_path):
+    path = tmp_path / "samples.csv"
+    path.write_text("split,x,y,theta,env,d_true,psi_true,d,psi\n")
+    with pytest.raises(ExplorerError, match="explorer import FILE --system") as error:
+        Abstraction.read(path)
+    assert "\n" not in str(error.value)
+
+
 def test_schema_violations_are_named_and_writes_refused(tmp_path):
     doc = document()
     doc["cells"][2]["radius"] = -1.0

@@ -106,6 +106,12 @@ def read_abstraction(path: str | os.PathLike, *, check: bool = True) -> dict[str
     path = Path(path)
     if not path.is_file():
         raise ExplorerError(f"no abstraction file at {path}")
+    if path.suffix.lower() in (".csv", ".tsv", ".npz"):
+        # a samples file where an abstraction belongs: point to the commands that turn
+        # samples into one
+        raise ExplorerError(
+            f"{path} is a samples file, not an abstraction.json: import it with `explorer "
+            "import FILE --system SYSTEM --out DIR`, then `explorer abstract --samples DIR`")
     document = read_json_object(path)
     if check:
         validate(document, str(path))
