@@ -7,15 +7,13 @@ libraries are imported inside the checks, so a broken part shows up as one FAILE
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import importlib.metadata
 import math
-import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -98,25 +96,6 @@ def check_python() -> Component:
     )
 
 
-@contextlib.contextmanager
-def _quiet_c_output() -> Iterator[None]:
-    """Silence C-level prints (pybullet announces its build time on stderr at import)."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = {fd: os.dup(fd) for fd in (1, 2)}
-    try:
-        with open(os.devnull, "w") as devnull:
-            for fd in saved:
-                os.dup2(devnull.fileno(), fd)
-        yield
-    finally:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        for fd, copy in saved.items():
-            os.dup2(copy, fd)
-            os.close(copy)
-
-
 def check_package(name: str, module: str, distribution: str | None = None) -> Component:
     """Import MODULE and report the installed version of its distribution."""
     try:
@@ -124,7 +103,7 @@ def check_package(name: str, module: str, distribution: str | None = None) -> Co
     except importlib.metadata.PackageNotFoundError:
         return Component(name, "MISSING", detail="not installed", fix=SETUP_COMMAND)
     try:
-        with _quiet_c_output():
+        with tools.quiet_c_output():
             importlib.import_module(module)
     except Exception as error:  # noqa: BLE001 - any import failure is this line's FAILED
         return Component(name, "FAILED", version, f"import {module}: {error}", SETUP_COMMAND)

@@ -9,9 +9,11 @@ absent, so callers never show a traceback for a missing install.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from explorer.errors import SETUP_COMMAND, MissingToolError
@@ -108,3 +110,31 @@ def ipopt_available() -> tuple[bool, str]:
         True,
         f"Ipopt {version} (cyipopt {cyipopt.__version__}), PyNumero {AmplInterface.libname}",
     )
+
+
+@contextlib.contextmanager
+def quiet_c_output() -> Iterator[None]:
+    """Silence C-level prints to stdout and stderr (pybullet announces its build time at
+    import, in every process that imports it)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    try:
+        with open(os.devnull, "w") as devnull:
+            for fd in saved:
+                os.dup2(devnull.fileno(), fd)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+def import_pybullet():
+    """``pybullet``, imported without its build-time banner (printed once per process)."""
+    if "pybullet" not in sys.modules:
+        with quiet_c_output():
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]

@@ -238,3 +238,19 @@ def test_scene_geometry():
     rows = load_scene("agbot").geometry("field=baby")["rows"]
     assert rows[len(rows) // 2 - 1] == pytest.approx(-0.38)
     assert rows[len(rows) // 2] == pytest.approx(0.38)
+
+
+def test_rendering_prints_no_pybullet_banner():
+    """pybullet announces its build time on import; a render in a fresh process prints
+    nothing of it (issue 17: four banners for one `explorer data`, red boxes in notebooks)."""
+    import subprocess
+    import sys
+
+    code = ("from explorer.scene import load_scene\n"
+            "scene = load_scene('agbot')\n"
+            "image = scene.render((0.0, 0.0, 0.0), scene.space.labels()[0], 0)\n"
+            "print('rendered', image.shape)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=300, check=True)
+    assert "rendered" in result.stdout
+    assert "pybullet build time" not in result.stdout + result.stderr

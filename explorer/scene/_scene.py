@@ -32,7 +32,9 @@ class World:
     """One pybullet DIRECT world built from a world configuration (a road or a field)."""
 
     def __init__(self, config: Mapping[str, Any]) -> None:
-        import pybullet as p
+        from explorer.tools import import_pybullet
+
+        p = import_pybullet()  # the first import in a process, without its banner
 
         from explorer.scene._field import build_field
         from explorer.scene._road import build_road
