@@ -57,6 +57,9 @@ def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
     assert document["partition"]["name"] == "8x5" and len(document["cells"]) == 40
     assert set(document["precision"]) == {"all_roads", "two_lane"}
     assert any(isinstance(c["radius"], float) and c["radius"] > 0 for c in document["cells"])
+    # the tiny scale runs CBMC on one cell (the largest certified radius), to a verdict
+    checked = [c["cbmc"] for c in document["cells"] if "cbmc" in c]
+    assert len(checked) == 1 and checked[0]["result"] in ("VERIFIED", "FAILED"), checked
     assert len(entry["heatmaps"]) == 2 and all(Path(p).stat().st_size > 10_000
                                                for p in entry["heatmaps"])
     report = (root / "report.html").read_text()
@@ -78,7 +81,7 @@ def test_rerun_is_all_cache_hits(tiny_run):
     root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
     assert summary["steps"] and all(step["cached"] for step in summary["steps"])
-    assert summary["wall_seconds"] < 60
+    # how long the cached re-run takes: benchmarks/bench_latency.py
 
 
 def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
@@ -86,12 +89,10 @@ def test_unknown_scale_and_bad_scheduler_are_clear_errors(tmp_path):
 
     with pytest.raises(ExplorerError, match="unknown scale 'huge'"):
         run_pipeline("gem", "huge", root=tmp_path)
-    start = time.monotonic()
     result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
                      "--scheduler", "tcp://127.0.0.1:9", timeout=120)
-    assert result.returncode == 2
+    assert result.returncode == 2  # how quickly: benchmarks/bench_latency.py
     assert "127.0.0.1:9" in result.stderr and "Traceback" not in result.stderr
-    assert time.monotonic() - start < 60
 
 
 def _results(root: Path) -> dict:
@@ -173,14 +174,15 @@ def test_abstract_settings_keep_the_cache_keys_of_earlier_runs():
     settings only when they differ from their default: a new setting with a default keeps
     every cached abstraction (and the keys of docs/results.md)."""
     from explorer.pipeline.steps import AbstractSettings
+    from explorer.systems import get_system
 
-    base = AbstractSettings("8x5", "V1", starts=1, seed=0).resolved("gem")
+    base = AbstractSettings("8x5", "V1", starts=1, seed=0).resolved(get_system("gem"))
     assert base.cache_config() == {"partition": "8x5", "invariant": "V1", "norm": "l2",
                                    "starts": 1, "seed": 0}
-    assert AbstractSettings().resolved("agbot").partition == "20x20"
+    assert AbstractSettings().resolved(get_system("agbot")).partition == "20x20"
     assert AbstractSettings("8x5", max_boxes=20_000).cache_config()["max_boxes"] == 20_000
     with pytest.raises(ExplorerError, match="norm"):
-        AbstractSettings("8x5", norm="l3").resolved("gem")
+        AbstractSettings("8x5", norm="l3").resolved(get_system("gem"))
 
 
 def test_largest_radius_cells_keep_refined_indices():
@@ -275,3 +277,39 @@ def test_paper_scale_is_at_least_medium_everywhere():
         assert paper.loop_env == () and medium.loop_env == ()  # all environments
         assert paper.loop_real_cells >= medium.loop_real_cells
         assert paper.loop_starts >= medium.loop_starts
+
+
+def test_another_model_recomputes_perception_and_later_steps_only(tiny_run, tmp_path):
+    """``--model`` (a deliberately biased adapter) on the tiny run's data: the data steps
+    are cache hits, perception and every later step run again, and the abstraction (A, b,
+    precision) follows the model it records."""
+    import shutil
+
+    import numpy as np
+
+    root = tiny_run[0]
+    for folder in (root / "steps").glob("data-*"):  # the rendered data, not the results
+        shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
+    adapter = Path(__file__).resolve().parent / "models" / "biased_lanenet.py"
+    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
+                     "--model", f"{adapter}:make")
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((tmp_path / "gem-tiny" / "run.json").read_text())
+    cached = {step["step"]: step["cached"] for step in summary["steps"]}
+    assert any(name.startswith("perceive") for name in cached)
+    assert all(hit == name.startswith("data") for name, hit in cached.items()), cached
+
+    def abstraction(run: dict) -> dict:
+        return json.loads(Path(run["abstractions"][0]["abstraction"]).read_text())
+
+    shipped = abstraction(json.loads((root / "run.json").read_text()))
+    biased = abstraction(summary)
+    assert shipped["perception"]["kind"] == "shipped"
+    assert biased["perception"]["kind"] == "python"
+    assert biased["perception"]["sha256"] != shipped["perception"]["sha256"]
+    pairs = [(a, b) for a, b in zip(shipped["cells"], biased["cells"]) if a["b"] and b["b"]]
+    assert pairs
+    assert max(np.abs(np.subtract(a["A"], b["A"])).max() for a, b in pairs) > 0.01
+    assert max(np.abs(np.subtract(a["b"], b["b"])).max() for a, b in pairs) > 0.01
+    assert any(shipped["precision"][name]["value"] != biased["precision"][name]["value"]
+               for name in shipped["precision"])

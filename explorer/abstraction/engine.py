@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction import certify as C
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.abstraction.model import SCHEMA, CellRecord, radius_to_json
 from explorer.abstraction.problem import PERCEPT_DOMAIN, CellProblem, check_norm
 from explorer.abstraction.radius import MARGIN, estimate_radius
@@ -31,7 +32,7 @@ from explorer.abstraction.regression import MIN_SAMPLES, fit_affine
 from explorer.abstraction.scan import ray_scan
 from explorer.errors import ExplorerError
 from explorer.partition import Cell, Partition
-from explorer.systems import get_system
+from explorer.systems import System, get_system, system_record
 
 DEFAULT_STARTS = 3
 DEFAULT_SEED = 0
@@ -47,9 +48,29 @@ def solve_cell(task: dict[str, Any]) -> dict[str, Any]:
     cpu_begin = time.process_time()
     system = get_system(task["system"])
     bounds = {k: tuple(v) for k, v in task["bounds"].items()}
+    form = form_from_json(task)
     problem = CellProblem(system, task["invariant"], task["norm"], bounds,
-                          np.asarray(task["A"]), np.asarray(task["b"]))
+                          np.asarray(task["A"]), np.asarray(task["b"]), form=form)
     out: dict[str, Any] = {"key": task["key"]}
+    if form.sublevel:
+        outside = problem.outside_form()
+        share = 0.0 if outside else problem.form_share()
+        out["invariant_set"] = {
+            "status": "outside" if outside else ("inside" if share == 1.0 else "partial"),
+            "share": share,
+        }
+        if outside:  # no state of the cell is asked about: not "no ball"
+            out.update(
+                radius=None, radius_estimate=None, branches={},
+                reason="outside the invariant: no state of the cell lies in Inv_c",
+                certificate={"status": "outside_invariant", "seconds": 0.0, "boxes": 0,
+                             "lower_bound": None, "upper_bound": None,
+                             "counterexample": None},
+                scan_radius=None,
+            )
+            out["seconds"] = time.perf_counter() - begin
+            out["cpu_seconds"] = time.process_time() - cpu_begin
+            return out
 
     def centre_unsafe(bad: dict[str, float]) -> dict[str, Any]:
         out.update(
@@ -165,7 +186,7 @@ def fit_cells(
 
 
 def compute_abstraction(
-    system_name: str,
+    system_name: str | System,
     partition: Partition,
     zstar: np.ndarray,
     z: np.ndarray,
@@ -184,11 +205,12 @@ def compute_abstraction(
     use_ipopt: bool = True,
     progress: Callable[[int, int], None] | None = None,
     previous: dict[str, dict[str, Any]] | None = None,
+    form: InvariantForm = DECREASE,
 ) -> dict[str, Any]:
     """The abstraction document (``abstraction.json`` minus the samples reference).
 
     Args:
-        system_name: "gem" or "agbot".
+        system_name: the system, or its spec ("gem", "FILE.py:build", ...).
         partition: the cells.
         zstar, z, states: training pairs (n, 2), (n, 2) and their states (n, 3).
         invariant, norm, starts, seed, min_samples: see the command line.
@@ -198,8 +220,11 @@ def compute_abstraction(
             seeded by the numpy scan). For tests and machines without Ipopt.
         previous: cells already solved (by key, with identical bounds and fit), reused as
             they are (adaptive refinement re-solves only new cells).
+        form: the invariant form (``invariant_form.make_form``; default the paper's).
     """
     system = get_system(system_name)
+    # workers load the system again from its source (plain data crosses the process line)
+    source = system.source or system.name
     system.check_invariant(invariant)
     check_norm(norm)
     if starts < 1:
@@ -232,10 +257,11 @@ def compute_abstraction(
                         entry[k] = v
             else:
                 tasks.append({
-                    "key": cell.key, "system": system_name, "invariant": invariant,
+                    "key": cell.key, "system": source, "invariant": invariant,
                     "norm": norm, "bounds": entry["bounds"], "A": fit["A"], "b": fit["b"],
                     "starts": starts, "seed": seed + len(tasks), "rtol": rtol, "atol": atol,
                     "max_boxes": max_boxes, "use_ipopt": use_ipopt,
+                    "invariant_form": form.to_json(),
                 })
         cells_json.append(entry)
     results = {r["key"]: r for r in _map(solve_cell, tasks, jobs, scheduler, progress)}
@@ -244,8 +270,9 @@ def compute_abstraction(
         if result is not None:
             entry.update({k: v for k, v in result.items() if k != "key"})
     where = partition.locate(states[:, 1], states[:, 2])
+    asked = form.contains(system, invariant, states)  # the pairs the form makes a claim for
     for k, entry in enumerate(cells_json):
-        mask = where == k
+        mask = (where == k) & asked
         if entry.get("A") is None or not mask.any():
             entry["train_coverage"] = None
             continue
@@ -256,10 +283,12 @@ def compute_abstraction(
                   if e["key"] in results and e.get("certificate")]
     return {
         "schema": SCHEMA,
-        "system": system_name,
+        "system": system.name,
+        "system_record": system_record(system),
         "system_description": system.describe(),
         "constants": dict(system.constants),
         "invariant": invariant,
+        "invariant_form": form.to_json(),
         "norm": norm,
         "partition": {**partition.to_json(), "cells": len(partition.cells),
                       "uniform": partition.is_uniform},

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from explorer.cli._common import add_model_arguments, add_system_argument
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("system", help="gem or agbot")
+    add_system_argument(parser, positional=True)
     parser.add_argument("--scale", default="small",
                         help="ci (notebook tests), tiny (tests), small (minutes; default), "
                              "medium (the paper's partitions, fewer samples) or paper (the "
@@ -28,11 +30,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run per-cell work on this Dask distributed scheduler")
     parser.add_argument("--train", action="store_true",
                         help="train the CNN on the run's data instead of the shipped weights")
+    add_model_arguments(parser, weights=False)
 
 
 def main(args: argparse.Namespace) -> int:
     from explorer.errors import ExplorerError
     from explorer.pipeline.run import run_pipeline
+    from explorer.systems import get_system, require_scene
+
+    system = get_system(args.system)
+    require_scene(system, "explorer run")
 
     overrides = {}
     for name in ("train_per_cell", "test_per_cell"):
@@ -43,8 +50,9 @@ def main(args: argparse.Namespace) -> int:
             overrides[name] = value
     if args.cbmc_cells is not None:
         overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
-    summary = run_pipeline(args.system, args.scale, root=args.root, jobs=args.jobs,
-                           scheduler=args.scheduler, train=args.train, overrides=overrides)
+    summary = run_pipeline(system.name, args.scale, root=args.root, jobs=args.jobs,
+                           scheduler=args.scheduler, train=args.train, overrides=overrides,
+                           model=args.model, model_config=args.model_config)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")

@@ -63,6 +63,11 @@ class Study:
             ``--train-per-cell`` and ``--cbmc-cells`` do.
         jobs: local worker processes (never part of a step's hash).
         progress: show progress bars.
+        model: the perception model, a SPEC of ``explorer.perception.models`` (ONNX,
+            TorchScript, ``FILE.py:NAME``; None: the shipped CNN), as ``explorer run
+            --model``: the data steps are shared with every other model's study, perception
+            and what follows are the model's own.
+        model_config: the description of an ONNX / TorchScript ``model`` (file, JSON, dict).
     """
 
     system: str
@@ -71,6 +76,8 @@ class Study:
     overrides: Mapping[str, Any] | None = None
     jobs: int = 2
     progress: bool = True
+    model: str | None = None
+    model_config: Any = None
     config: Scale = field(init=False)
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
@@ -80,7 +87,9 @@ class Study:
         self.root = Path(self.root) if self.root else default_root()
         self.folder = self.root / f"{self.system}-{self.scale}"
         self.steps = CachedSteps(self.system, self.config, self.folder / "steps",
-                                 jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True))
+                                 jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True),
+                                 model=self.model, model_config=self.model_config)
+        self._model: Any = None
 
     # ------------------------------------------------------------------ what it holds
     @property
@@ -134,7 +143,8 @@ class Study:
         return {name: self._data(name).path("data") for name in self.sets}
 
     def perceive(self) -> dict[str, Path]:
-        """The CNN (shipped weights) over every set: samples folders with z filled in."""
+        """The perception model (``model``, default the shipped CNN) over every set: samples
+        folders with z filled in."""
         return {name: self._samples(name).path("samples") for name in self.sets}
 
     def samples_dir(self, name: str) -> Path:
@@ -187,7 +197,7 @@ class Study:
         doc = self.abstraction(partition, invariant)
         cbmc = doc.get("cbmc") or {}
         return {
-            "cnn_weights": (manifest.get("perception") or {}).get("weights_sha256"),
+            "cnn_weights": ((manifest.get("perception") or {}).get("model") or {}).get("sha256"),
             "ipopt_estimates": sum(1 for c in doc["cells"]
                                    if c.get("radius_estimate") is not None),
             "cbmc_version": cbmc.get("cbmc"),
@@ -224,7 +234,7 @@ class Study:
 
     def explorer(self, partition: str, invariant: str | None = None, **kwargs: Any):
         """A ``CellExplorer`` on this study's abstraction with its test sets."""
-        from explorer.perception import LanePipeline, load_pipeline
+        from explorer.perception import LanePipeline
         from explorer.ui.panel import CellExplorer
 
         doc = self.abstraction(partition, invariant)
@@ -232,7 +242,7 @@ class Study:
         kwargs.setdefault("train", self.samples_dir("train"))
         if "perceive" not in kwargs:
             kwargs["perceive"], kwargs["perceive_label"] = self.perceive_in_loop()
-        pipe = load_pipeline(self.system)
+        pipe = self.perception_model().pipeline
         if "images" not in kwargs and isinstance(pipe, LanePipeline):
             # The lane pipeline's own detections drawn on each image (one CNN pass each).
             from explorer.ui.images import DetectedLinesImages, thumbnail_size
@@ -250,7 +260,7 @@ class Study:
     ):
         """The paper's heatmap grid: rows test sets (x invariants), columns partitions."""
         from explorer.ui.heatmap_widget import heatmap_grid
-        from explorer.ui.model import Abstraction
+        from explorer.abstraction.model import Abstraction
 
         invariants = list(invariants or self.config.invariants[:1])
         test_sets = list(test_sets or self.test_names)
@@ -278,12 +288,11 @@ class Study:
 
     def perceive_in_loop(self, env: str | None = None):
         """(``states -> percepts``, label) for closed-loop runs: render + the CNN."""
-        from explorer.perception import load_pipeline
         from explorer.scene import load_scene
 
         scene = load_scene(self.system)
         env = env or scene.space.labels()[0]
-        pipe = load_pipeline(self.system)
+        pipe = self.perception_model()
 
         def perceive(states: np.ndarray) -> np.ndarray:
             images = np.stack([scene.render(s, env, 0) for s in states])
@@ -291,6 +300,14 @@ class Study:
             return z
 
         return perceive, f"CNN in the loop ({env})"
+
+    def perception_model(self) -> Any:
+        """The study's perception model (``explorer.perception.models``), loaded once."""
+        if self._model is None:
+            from explorer.perception.models import load_model
+
+            self._model = load_model(self.system, self.model, config=self.model_config)
+        return self._model
 
 
 def _cbmc_cells(count: int | None) -> str:

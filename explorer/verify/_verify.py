@@ -28,9 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.abstraction.model import parse_radius, read_abstraction, write_abstraction
 from explorer.errors import ExplorerError
-from explorer.systems import get_system
+from explorer.systems import get_system, system_for_document
 from explorer.verify import _cbmc, _replay
 from explorer.verify._harness import HarnessOptions, build_harness
 
@@ -83,6 +84,7 @@ class BoxTask:
     arithmetic: str
     sat: str  # back-end name, resolved again where the task runs
     timeout: float
+    form: InvariantForm = DECREASE
 
 
 def check_box(task: BoxTask) -> dict[str, Any]:
@@ -118,7 +120,7 @@ def check_box(task: BoxTask) -> dict[str, Any]:
         record["counterexample"] = _replay.classify(
             get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
             b=task.b, radius=task.radius, kind=kind, values=outcome.values,
-            arithmetic=task.arithmetic,
+            arithmetic=task.arithmetic, form=task.form,
         )
     return {"record": record, "log": log, "output": output}
 
@@ -173,6 +175,7 @@ def verify_abstraction(
     progress: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
     split: int = SPLIT_LEVELS,
+    system: str | None = None,
 ) -> dict[str, Any]:
     """Run CBMC on the cells; update ``path`` in place; return the run's summary.
 
@@ -188,12 +191,15 @@ def verify_abstraction(
         progress: called with each cell's record as it is decided.
         scheduler: a Dask scheduler address ``tcp://HOST:PORT`` (default: local processes).
         split: how many times a box that timed out is split into 2 x 2 sub-boxes (0: never).
+        system: where to load the system from instead of the source the file records
+            (``--system``); its definition must hash as recorded.
     """
     from explorer.executor import get_executor
 
     options = options or HarnessOptions()
     path = Path(path).resolve()
     doc = read_abstraction(path)
+    system = system_for_document(doc, system)  # a moved or changed system: say so first
     version = _cbmc.cbmc_version()  # raises MissingToolError with the set-up command
     backend = _cbmc.backend(sat, options.arithmetic)
     if options.mode == "contract":
@@ -207,8 +213,8 @@ def verify_abstraction(
         raise ExplorerError(f"--timeout must be positive, got {timeout}")
     if split < 0:
         raise ExplorerError(f"--split must be 0 or more, got {split}")
-    system = get_system(doc["system"])
     invariant, norm = doc["invariant"], doc["norm"]
+    form = form_from_json(doc)
     percept_domain = doc.get("percept_domain")
     folder = Path(folder) if folder else path.with_suffix(".cbmc")
     folder.mkdir(parents=True, exist_ok=True)
@@ -226,7 +232,7 @@ def verify_abstraction(
         box.harness = build_harness(
             system, invariant=invariant, norm=norm, bounds=bounds, A=cell["A"], b=cell["b"],
             radius=parse_radius(cell["radius"]), percept_domain=percept_domain,
-            options=options, title=f"{path.name} {label}",
+            options=options, title=f"{path.name} {label}", form=form,
         )
         (folder / f"{file_name(box)}.c").write_text(box.harness.source)
         return box
@@ -235,10 +241,10 @@ def verify_abstraction(
         cell = box.cell
         return BoxTask(
             name=file_name(box), source=box.harness.source,
-            properties=dict(box.harness.properties), system=system.name,
+            properties=dict(box.harness.properties), system=system.source or system.name,
             invariant=invariant, norm=norm, A=cell["A"], b=cell["b"],
             radius=parse_radius(cell["radius"]), mode=options.mode,
-            arithmetic=options.arithmetic, sat=backend.name, timeout=timeout,
+            arithmetic=options.arithmetic, sat=backend.name, timeout=timeout, form=form,
         )
 
     pending: list[_Box] = []
@@ -320,7 +326,7 @@ def verify_abstraction(
     summary = summarise(doc, chosen, wall=wall, jobs=executor.jobs)
     summary.update(
         cbmc=version, backend=backend.description, encoding=options.name,
-        claim=build_claim(options), timeout=timeout, split=split, folder=str(folder),
+        claim=build_claim(options, form), timeout=timeout, split=split, folder=str(folder),
     )
     doc["cbmc"] = summary
     write_abstraction(path, doc)
@@ -353,10 +359,10 @@ def _tree_record(box: _Box) -> dict[str, Any]:
     }
 
 
-def build_claim(options: HarnessOptions) -> str:
+def build_claim(options: HarnessOptions, form: InvariantForm = DECREASE) -> str:
     from explorer.verify._harness import claim
 
-    return claim(options)
+    return claim(options, form)
 
 
 def summarise(doc: dict[str, Any], chosen: list[dict[str, Any]], *, wall: float,
