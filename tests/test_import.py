@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from explorer.csv_import import import_csv, read_csv
 from explorer.cli import main as cli_main
+from explorer.csv_import import import_csv, read_csv
 from explorer.errors import ExplorerError
 from explorer.samples import read_samples
 

@@ -78,6 +78,7 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     system the manifest records).
     """
     from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.invariant_form import make_form
     from explorer.abstraction.model import write_abstraction
     from explorer.abstraction.refine import refine
     from explorer.abstraction.training import training_pairs
@@ -91,9 +92,7 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     partition = uniform_grid(resolved.domain, settings.partition)
     states, zstar, z, excluded = training_pairs(samples_table)
-    from explorer.abstraction.invariant_form import make_form
-
-    form = make_form(get_system(system_name), settings.invariant, settings.form, settings.level)
+    form = make_form(resolved, settings.invariant, settings.form, settings.level)
     engine = {"invariant": settings.invariant, "norm": settings.norm, "form": form,
               "starts": settings.starts, "seed": settings.seed,
               "min_samples": settings.min_samples, "rtol": settings.rtol, "atol": settings.atol,

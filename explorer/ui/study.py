@@ -259,8 +259,8 @@ class Study:
         title: str | None = None,
     ):
         """The paper's heatmap grid: rows test sets (x invariants), columns partitions."""
-        from explorer.ui.heatmap_widget import heatmap_grid
         from explorer.abstraction.model import Abstraction
+        from explorer.ui.heatmap_widget import heatmap_grid
 
         invariants = list(invariants or self.config.invariants[:1])
         test_sets = list(test_sets or self.test_names)
