@@ -148,7 +148,8 @@ def test_cbmc_line_names_verify_backend(capsys: pytest.CaptureFixture[str]) -> N
     from explorer.verify import backend_summary
 
     summary = backend_summary()
-    assert summary.startswith("verify: fixed") and "minisat" in summary
+    # the set-up step installs CaDiCaL, the fixed-point default (MiniSat without it)
+    assert summary.startswith("verify: fixed") and "cadical" in summary
     line = doctor.check_cbmc().line()
     assert summary in line
 

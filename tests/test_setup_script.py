@@ -98,10 +98,10 @@ def test_cbmc_wrapper_is_relocatable() -> None:
 
 
 def test_debian13_links_system_tools_into_tools_bin(tmp_path: Path) -> None:
-    # On Debian 13 apt installs cbmc and kissat; the script links them into <tools>/bin.
+    # On Debian 13 apt installs cbmc, kissat and cadical; the script links them into <tools>/bin.
     system_bin = tmp_path / "usr-bin"
     system_bin.mkdir()
-    for name in ("cbmc", "goto-cc", "goto-instrument", "kissat"):
+    for name in ("cbmc", "goto-cc", "goto-instrument", "kissat", "cadical"):
         (system_bin / name).write_text("#!/bin/sh\n")
         (system_bin / name).chmod(0o755)
     tools_folder = tmp_path / "tools"
@@ -109,6 +109,6 @@ def test_debian13_links_system_tools_into_tools_bin(tmp_path: Path) -> None:
         f"source {SETUP} && TOOLS={tools_folder} && PATH={system_bin}:$PATH && link_system_cbmc"
     )
     assert done.returncode == 0, done.stderr
-    for name in ("cbmc", "goto-cc", "goto-instrument", "kissat"):
+    for name in ("cbmc", "goto-cc", "goto-instrument", "kissat", "cadical"):
         link = tools_folder / "bin" / name
         assert link.is_symlink() and link.resolve() == system_bin / name
