@@ -200,6 +200,15 @@ def lab(tmp_path):
         log.close()
 
 
+def _register_notebook_system(notebook: Path) -> None:
+    """Notebook 03 registers its own system in its kernel only; run its defining cell here
+    too, so that this process can draw the notebook's heatmap."""
+    cells = json.loads(notebook.read_text())["cells"]
+    source = next("".join(c["source"]) for c in cells
+                  if c["cell_type"] == "code" and "register(" in "".join(c["source"]))
+    exec(compile(source, str(notebook), "exec"), {})  # noqa: S102 - the repo's own notebook cell
+
+
 def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, float]:
     """Where cell's centre lies in the heatmap figure, as fractions of its width and height
     from the top left (the notebook's figure has the same size, dpi and layout)."""
@@ -239,6 +248,7 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     _keep(tmp_path / "ui_lab_ran.png")
 
     abstraction = lab["studies"] / "byo-ci" / "abstraction.json"
+    _register_notebook_system(ROOT / "notebooks" / "03_bring_your_own.ipynb")
     target = (0, 0)
     fx, fy = _heatmap_fraction(abstraction, target)
     figure.scroll_into_view_if_needed()
