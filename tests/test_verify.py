@@ -241,7 +241,8 @@ def test_backend_summary_names_both_programs():
     from explorer.verify import backend_summary
 
     line = backend_summary()
-    assert "fixed32.24+poly" in line and "minisat" in line and "double+poly-double" in line
+    # the set-up step installs CaDiCaL, the fixed point's default (MiniSat without it)
+    assert "fixed32.24+poly" in line and "cadical" in line and "double+poly-double" in line
 
 
 def test_radius_zero_is_skipped_and_output_validates(tmp_path, monkeypatch):
