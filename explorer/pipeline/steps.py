@@ -9,7 +9,7 @@ calls the same ones. Steps that already have a typed home are called there direc
 
 from __future__ import annotations
 
-import json
+import math
 import sys
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -168,13 +168,13 @@ def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: 
 def largest_radius_cells(document: dict[str, Any], count: int | None) -> list[str]:
     """Indices ("3,4", or longer for refined cells) of the ``count`` cells with the largest
     finite certified radius (None: every cell with a positive one), largest first."""
-    ranked = sorted(
-        (c for c in document["cells"]
-         if isinstance(c.get("radius"), (int, float)) and c["radius"] > 0),
-        key=lambda c: -c["radius"],
-    )
+    from explorer.abstraction.model import parse_radius
+
+    radii = [(parse_radius(c.get("radius")), c) for c in document["cells"]]
+    ranked = sorted(((r, c) for r, c in radii if r is not None and 0 < r < math.inf),
+                    key=lambda pair: -pair[0])
     chosen = ranked if count is None else ranked[:count]
-    return [",".join(str(k) for k in c["index"]) for c in chosen]
+    return [",".join(str(k) for k in c["index"]) for _, c in chosen]
 
 
 def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float,
@@ -182,9 +182,10 @@ def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float
     """CBMC on the ``count`` cells with the largest certified radius (None: all of them);
     the results go into ``abstraction``. Returns the run's summary, None when no cell has a
     certified ball. A missing CBMC is an error (``MissingToolError``)."""
+    from explorer.abstraction.model import read_abstraction
     from explorer.verify import verify_abstraction
 
-    cells = largest_radius_cells(json.loads(Path(abstraction).read_text()), count)
+    cells = largest_radius_cells(read_abstraction(abstraction), count)
     if not cells:
         return None
     return verify_abstraction(abstraction, cells=cells, timeout=timeout, jobs=jobs,
