@@ -88,3 +88,83 @@ def test_notebook_runs_under_nbval(notebook, tmp_path):
     tail = (proc.stdout + proc.stderr)[-6000:]
     assert proc.returncode == 0, tail
     assert " passed" in proc.stdout and "failed" not in proc.stdout, tail
+
+
+# ----------------------------------------------------------------------------- every scale
+# The checked cells of the study notebooks must print the same at every scale of the one
+# scale table (nbval compares their saved output at whatever scale the notebook runs). This
+# runs them against each scale's configuration with an abstraction per partition made up
+# from that configuration alone (no data, CNN, Ipopt or CBMC): seconds, not hours.
+STUDY_NOTEBOOKS = {"01_lane_keeping": "gem", "02_crop_rows": "agbot"}
+
+
+def _made_up_abstraction(study, partition: str, invariant: str | None = None) -> dict:
+    from explorer.partition import parse_shape
+
+    rows, cols = parse_shape(partition)
+    invariant = invariant or "V1"
+    precision = {name: {"value": 0.5, "n": 10} for name in study.test_names}
+    verified = study.config.cbmc_cells != 0 and invariant == "V1"
+    return {
+        "invariant": invariant,
+        "cells": [{"index": [i, j], "radius": 0.1, "radius_estimate": 0.12}
+                  for i in range(rows) for j in range(cols)],
+        "precision": precision,
+        "cbmc": {"counts": {"VERIFIED": 1} if verified else {}},
+    }
+
+
+def checked_outputs(notebook: str, scale: str, monkeypatch, tmp_path) -> list[str]:
+    """What each checked cell of ``notebook`` prints at ``scale`` (after its set-up cell)."""
+    import contextlib
+    import io
+
+    from explorer.ui.study import SCALE_VARIABLE, Study
+
+    monkeypatch.setenv(SCALE_VARIABLE, scale)
+    monkeypatch.setenv("EXPLORER_STUDY_DIR", str(tmp_path))
+    monkeypatch.setattr(Study, "abstraction", _made_up_abstraction)
+    nb = nbformat.read(ROOT / "notebooks" / f"{notebook}.ipynb", as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    setup = "\n".join(line for line in code[0].source.splitlines() if not line.startswith("%"))
+    namespace: dict = {}
+    with contextlib.redirect_stdout(io.StringIO()):
+        exec(setup, namespace)  # noqa: S102 - the notebook's own set-up cell
+    outputs = []
+    for cell in code:
+        if cell.source.lstrip().startswith("# NBVAL_CHECK_OUTPUT"):
+            printed = io.StringIO()
+            with contextlib.redirect_stdout(printed):
+                exec(cell.source, namespace)  # noqa: S102
+            outputs.append(printed.getvalue())
+    return outputs
+
+
+def _saved_outputs(notebook: str) -> list[str]:
+    nb = nbformat.read(ROOT / "notebooks" / f"{notebook}.ipynb", as_version=4)
+    return ["".join(o.get("text", "") for o in c.outputs if o.output_type == "stream")
+            for c in nb.cells
+            if c.cell_type == "code" and c.source.lstrip().startswith("# NBVAL_CHECK_OUTPUT")]
+
+
+@pytest.mark.parametrize("notebook", sorted(STUDY_NOTEBOOKS))
+def test_checked_cells_hold_at_every_scale(notebook, monkeypatch, tmp_path):
+    from explorer.pipeline.scales import SCALE_NAMES
+
+    saved = _saved_outputs(notebook)
+    for scale in SCALE_NAMES:
+        printed = checked_outputs(notebook, scale, monkeypatch, tmp_path)
+        assert printed == saved, f"{notebook} at scale {scale}: {printed} != saved {saved}"
+
+
+def test_notebook_03_runs_at_every_scale_name():
+    # its per-cell sample count is looked up by scale: every scale must have one
+    from explorer.pipeline.scales import SCALE_NAMES
+
+    nb = nbformat.read(ROOT / "notebooks" / "03_bring_your_own.ipynb", as_version=4)
+    source = next(c.source for c in nb.cells if "per_cell =" in c.source)
+    line = next(line for line in source.splitlines() if line.startswith("per_cell ="))
+    for scale in SCALE_NAMES:
+        namespace = {"SCALE": scale}
+        exec(line, namespace)  # noqa: S102
+        assert namespace["per_cell"] > 0, scale

@@ -130,7 +130,7 @@ def paint_cells(
     if annotate:
         for cell in cells:
             has_value = cell.value is not None and math.isfinite(cell.value)
-            text = f"{100 * cell.value:.0f}" if has_value else STYLES[cell.state].text
+            text = f"{100 * cell.value:.0f}%" if has_value else STYLES[cell.state].text
             if not text:
                 continue
             (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
@@ -143,6 +143,16 @@ def paint_cells(
     mappable = mpl.cm.ScalarMappable(norm=normaliser, cmap=colours)
     mappable.set_array(np.array([]))
     return mappable
+
+
+def share_colorbar(figure: Any, mappable: Any, label: str, **kwargs: Any) -> Any:
+    """The colour bar of a map of shares (``paint_cells``' 0-1 scale), ticked 0-100 % as
+    the cells' numbers are written."""
+    from matplotlib.ticker import PercentFormatter
+
+    bar = figure.colorbar(mappable, label=label, **kwargs)
+    bar.ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
+    return bar
 
 
 def _reaches_past(extent: Mapping[str, Sequence[float]],

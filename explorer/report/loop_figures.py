@@ -20,7 +20,7 @@ import numpy as np
 from explorer.abstraction.model import Abstraction
 from explorer.closedloop.trajectories import Trajectories
 from explorer.report.figures import agg_figure, write_png
-from explorer.report.heatmap import CellPaint, paint_cells
+from explorer.report.heatmap import CellPaint, paint_cells, share_colorbar
 
 COLOURS = {"real": "#1f77b4", "random": "#2ca02c", "adversarial": "#7b3fb5",
            "perfect": "#555555"}
@@ -49,7 +49,7 @@ def write_safety_heatmap(abstraction: Abstraction, summary: dict[str, Any], mode
     ax = fig.add_subplot()
     entry = summary["modes"][mode]
     mappable = draw_safety(ax, abstraction, entry["cells"])
-    fig.colorbar(mappable, ax=ax).set_label("share of trajectories that stay safe")
+    share_colorbar(fig, mappable, "share of trajectories that stay safe", ax=ax)
     overall = entry["overall"]["safe"]
     envs = summary["settings"]["environments"] if mode == "real" else []
     ax.set_title(

@@ -18,7 +18,7 @@ import numpy as np
 
 from explorer.abstraction.model import Abstraction, cell_number
 from explorer.report.figures import agg_figure, write_png
-from explorer.report.heatmap import CellPaint, paint_cells
+from explorer.report.heatmap import CellPaint, paint_cells, share_colorbar
 
 Values = Mapping[tuple[int, ...], float | None] | np.ndarray
 """Per-cell numbers: by cell index, or a grid of the uniform partition's shape."""
@@ -110,7 +110,7 @@ def write_heatmap(document: Mapping[str, Any] | Abstraction, test_set: str,
     fig = agg_figure(6.4, 4.8)
     ax = fig.add_subplot()
     mappable = draw_precision(ax, abstraction, test_set)
-    fig.colorbar(mappable, ax=ax).set_label("precision: share of test percepts inside the safe ball")
+    share_colorbar(fig, mappable, "precision: share of test percepts inside the safe ball", ax=ax)
     ax.set_title(heatmap_title(abstraction, test_set), fontsize=8)
     return write_png(fig, path, dpi)
 
@@ -141,7 +141,7 @@ def precision_grid_figure(
             ax.set_title(f"{abstraction.partition_name} {abstraction.invariant}: {name}",
                          fontsize=9)
     if mappable is not None:
-        figure.colorbar(mappable, ax=axes, shrink=0.7, label="precision")
+        share_colorbar(figure, mappable, "precision", ax=axes, shrink=0.7)
     if title:
         figure.suptitle(title, fontsize=10)
     return figure

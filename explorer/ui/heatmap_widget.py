@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.model import Abstraction
+from explorer.report.heatmap import share_colorbar
 from explorer.report.precision_maps import draw_precision, precision_grid_figure
 
 
@@ -46,7 +47,7 @@ def plot_heatmap(
     if title:
         ax.set_title(title, fontsize=9)
     if colorbar:
-        ax.figure.colorbar(mappable, ax=ax, label=label, fraction=0.05, pad=0.02)
+        share_colorbar(ax.figure, mappable, label, ax=ax, fraction=0.05, pad=0.02)
     return mappable
 
 
@@ -136,11 +137,13 @@ class HeatmapFigure:
             cell_values=self.explorer.precision_by_cell(self.test_set) if refined else None,
         )
         if self._colorbar is None:
-            self._colorbar = fig.colorbar(
-                mesh, ax=self.ax, label="precision", fraction=0.05, pad=0.02
-            )
+            self._colorbar = share_colorbar(fig, mesh, "precision", ax=self.ax, fraction=0.05,
+                                            pad=0.02)
         self._colorbar.ax.set_visible(True)
         fig.set_layout_engine("constrained")
+        if self._highlight is not None:
+            # the snapshot must not hold the outline: it would stay when the outline moves
+            self._highlight.set_visible(False)
         picture = _render_rgba(fig)  # lays out and renders the static picture
         fig.set_layout_engine("none")  # positions stay; later draws skip the layout
         if self.overlay is None:

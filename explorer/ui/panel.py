@@ -13,7 +13,7 @@ that tests inspect directly. Views listening with ``subscribe`` are told of ever
 
 from __future__ import annotations
 
-import math
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -30,6 +30,7 @@ from explorer.abstraction.model import (
     radius_to_json,
 )
 from explorer.errors import ExplorerError
+from explorer.report import units
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
 from explorer.ui.images import ImageSource, annotated_image, default_images
@@ -144,19 +145,13 @@ class CellView:
         b = self.bounds
         rows = [
             ("cell", f"{tuple(self.index)}"),
-            ("y", f"[{b['y'][0]:+.3f}, {b['y'][1]:+.3f}] m"),
-            (
-                "theta",
-                (f"[{math.degrees(b['theta'][0]):+.2f}, {math.degrees(b['theta'][1]):+.2f}] deg"),
-            ),
+            ("y", units.interval(*b["y"], "m")),
+            ("theta", units.interval(*b["theta"], "deg")),
             ("A", _matrix(self.A)),
             ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
             ("invariant / norm", f"{self.invariant}{self.form_text} / {self.norm}"),
-            (
-                "radius (certified)",
-                _radius_text(self.radius) + ("" if self.certified else "  (not rigorous)"),
-            ),
-            ("radius estimate", _radius_text(self.radius_estimate)),
+            ("radius (certified)", units.radius(self.radius, self.certified)),
+            ("radius estimate", units.radius(self.radius_estimate)),
         ]
         invariant_set = self.cell.raw.get("invariant_set")
         if invariant_set:
@@ -164,14 +159,14 @@ class CellView:
         diagnostics = self.cell.diagnostics()
         for key, label in DIAGNOSTICS.items():
             if diagnostics.get(key) is not None:
-                rows.append((label, _value_text(diagnostics[key])))
+                rows.append((label, _diagnostic_text(key, diagnostics[key])))
         cert = self.cell.certificate
         if isinstance(cert, Mapping):
             parts = [str(cert.get("status", cert.get("method", "")))]
             if cert.get("lower_bound") is not None:
                 parts.append(
-                    f"r* in [{_value_text(cert['lower_bound'])}, "
-                    f"{_value_text(cert.get('upper_bound'))}]"
+                    f"r* in [{units.number(cert['lower_bound'])}, "
+                    f"{units.number(cert.get('upper_bound'))}]"
                 )
             if cert.get("boxes") is not None:
                 parts.append(f"{cert['boxes']} boxes")
@@ -183,7 +178,7 @@ class CellView:
                         (
                             f"branch {name}",
                             f"{branch.get('status', '')}, radius "
-                            + _radius_text(branch.get("radius")),
+                            + units.radius(branch.get("radius")),
                         )
                     )
         if self.train_count is not None and self.train_count != diagnostics.get("n_train"):
@@ -193,15 +188,15 @@ class CellView:
         seconds = cbmc.get("seconds")
         rows.append(("CBMC", f"{result}" + (f" in {seconds:.1f} s" if seconds else "")))
         if cbmc.get("counterexample"):
-            rows.append(("counterexample", _value_text(cbmc["counterexample"])))
+            rows.append(("counterexample", state_text(cbmc["counterexample"])))
         for name, s in self.precision.items():
             stored = s.stored or {}
             value = s.value
-            text = "no samples" if value is None else f"{100 * value:.1f} % of {s.n}"
+            text = "no samples" if value is None else f"{units.percent(value)} of {s.n}"
             if s.failed:
                 text += f" ({s.failed} perception failures)"
             if stored.get("value") is not None:
-                text += f"; abstraction.json: {100 * float(stored['value']):.1f} %"
+                text += f"; abstraction.json: {units.percent(float(stored['value']))}"
             rows.append((f"precision {name}", text))
         for mode, t in self.trajectories.items():
             rows.append(
@@ -271,22 +266,36 @@ def _matrix(a: np.ndarray) -> str:
     return "[" + "; ".join(" ".join(f"{v:+.3f}" for v in row) for row in a) + "]"
 
 
-def _radius_text(r: float | None) -> str:
-    if r is None:
-        return "none (no safe ball)"
-    if math.isinf(r):
-        return "inf (every percept is safe)"
-    return f"{r:.4g}"
+def _diagnostic_text(key: str, value: Any) -> str:
+    if key == "reason":
+        return note_text(str(value))
+    if key == "train_coverage" and isinstance(value, float):
+        return units.percent(value)
+    return units.number(value)
 
 
-def _value_text(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_value_text(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{k}: {_value_text(v)}" for k, v in value.items()) + "}"
-    return str(value)
+_THETA_IN_RAD = re.compile(r"theta=([-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)")
+
+
+def note_text(note: str) -> str:
+    """A note of abstraction.json for people: its states' theta in degrees (the engine
+    writes radians)."""
+    return _THETA_IN_RAD.sub(lambda m: f"theta={units.degrees(float(m.group(1)))}", note)
+
+
+def state_text(value: Any) -> str:
+    """A state or counterexample record: y in m, theta in deg, other numbers plain."""
+    if not isinstance(value, Mapping):
+        return units.number(value)
+    parts = []
+    for key, item in value.items():
+        if key == "theta" and isinstance(item, (int, float)):
+            parts.append(f"theta {units.degrees(float(item))}")
+        elif key in ("x", "y") and isinstance(item, (int, float)):
+            parts.append(f"{key} {units.metres(float(item))}")
+        else:
+            parts.append(f"{key} {units.number(item)}")
+    return ", ".join(parts)
 
 
 Listener = Callable[[CellView], None]

@@ -30,6 +30,7 @@ from explorer.errors import ExplorerError
 from explorer.pipeline.cache import StepResult
 from explorer.pipeline.run import CachedSteps, RunLog
 from explorer.pipeline.scales import SCALE_NAMES, Scale, get_scale
+from explorer.report import units
 
 SCALE_VARIABLE = "EXPLORER_NOTEBOOK_SCALE"
 
@@ -187,6 +188,20 @@ class Study:
             out[f"precision_{name}"] = None if value is None else round(value, 2)
         out["cbmc"] = dict(sorted(((doc.get("cbmc") or {}).get("counts") or {}).items()))
         return out
+
+    def summary_text(self, invariants: Sequence[str] | None = None) -> str:
+        """The headline numbers of every partition's abstraction, one line each, for people:
+        "8x5 V1: 24 of 40 cells certified; precision all_roads 55 %, ...; CBMC 1 VERIFIED"."""
+        lines = []
+        for partition in self.config.partitions:
+            for invariant in invariants or self.config.invariants:
+                s = self.summary(partition, invariant)
+                precision = ", ".join(f"{name} {units.percent(s[f'precision_{name}'], 0)}"
+                                      for name in self.test_names)
+                cbmc = ", ".join(f"{n} {result}" for result, n in s["cbmc"].items()) or "not run"
+                lines.append(f"{partition} {s['invariant']}: {s['certified']} of {s['cells']} "
+                             f"cells certified; precision {precision}; CBMC {cbmc}")
+        return "\n".join(lines)
 
     def ran(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
         """What really ran for one abstraction (the notebooks assert on it): the CNN's
