@@ -15,6 +15,7 @@ the same can be run directly::
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -168,3 +169,44 @@ def test_notebook_03_runs_at_every_scale_name():
         namespace = {"SCALE": scale}
         exec(line, namespace)  # noqa: S102
         assert namespace["per_cell"] > 0, scale
+
+
+@pytest.mark.slow
+def test_notebook_03_run_again_reuses_its_steps(monkeypatch, tmp_path):
+    """Restart + Run All: the second run of notebook 03's cells calls no command again (the
+    abstraction and CBMC come from their step folders)."""
+    import contextlib
+    import io
+
+    from explorer.ui.study import SCALE_VARIABLE
+
+    monkeypatch.setenv(SCALE_VARIABLE, "ci")
+    monkeypatch.setenv("EXPLORER_STUDY_DIR", str(tmp_path))
+    nb = nbformat.read(ROOT / "notebooks" / "03_bring_your_own.ipynb", as_version=4)
+    code = [c.source for c in nb.cells if c.cell_type == "code"]
+    last = next(k for k, source in enumerate(code) if '"verify"' in source)
+    commands: list[list[str]] = []
+
+    def counted(command):
+        return lambda args: commands.append(args) or command(args)
+
+    def run_all() -> str:  # a fresh kernel: a new namespace, the same study folder
+        namespace: dict = {}
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            for k, source in enumerate(code[: last + 1]):
+                source = "\n".join(line for line in source.splitlines()
+                                   if not line.startswith("%"))
+                exec(source, namespace)  # noqa: S102 - the notebook's own cells
+                if k == 0:
+                    namespace["explorer"] = counted(namespace["explorer"])
+        return printed.getvalue()
+
+    first = run_all()
+    assert [a[0] for a in commands] == ["import", "abstract", "precision", "verify"], first
+    commands.clear()
+    second = run_all()
+    assert commands == [], second
+    assert "(reused)" in second and "reused abstract-" in second
+    result = re.compile(r"^cell \S+ radius \S+ -> (\w+)", re.MULTILINE)
+    assert result.findall(second) == result.findall(first) != []  # the same CBMC result
