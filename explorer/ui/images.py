@@ -45,6 +45,11 @@ class ImageSource(Protocol):
 
 
 # --------------------------------------------------------------------------- cameras
+def image_label(k: int) -> str:
+    """How image ``k`` (0-based) of a cell is called, in the notebook and the viewer alike."""
+    return f"image {k + 1}"
+
+
 def camera_spec(system: str) -> Any:
     """The system's camera specification (``scenes/SYSTEM.json``)."""
     from explorer.scene import load_spec

@@ -610,15 +610,33 @@ class CellExplorer:
                 listener(self.current)
             return self.current
 
-    def add_cnn_trajectories(self) -> CellView:
-        """Run the perception in the loop from the current cell and show it."""
+    def add_cnn_trajectories(
+        self, progress: Callable[[int, int], None] | None = None
+    ) -> CellView:
+        """Run the perception in the loop from the current cell and show it.
+
+        ``progress(done, total)`` is told after each control step (one perception call of
+        every trajectory together)."""
         if self.perceive is None:
             raise ExplorerError("no perception in the loop: pass perceive= to CellExplorer")
         if self.current is None:
             raise ExplorerError("no cell selected yet: call on_cell(i, j) first")
+        view = self.current
+        perceive = self.perceive
+        if progress is not None:
+            done = [0]
+
+            def perceive_counted(states: np.ndarray) -> np.ndarray:
+                z = self.perceive(states)
+                done[0] += 1
+                progress(done[0], self.steps)
+                return z
+
+            perceive = perceive_counted
+        # outside the lock: clicks stay answered while the loop renders and perceives
+        result = self.trajectories(view.position, ["cnn"], perceive=perceive)
         with self._lock:
-            view = self.current
-            view.trajectories.update(self.trajectories(view.position, ["cnn"]))
+            view.trajectories.update(result)
             self._tell_trajectories(view)
             return view
 
@@ -686,7 +704,8 @@ class CellExplorer:
         self._image_cache.clear()
 
     def trajectories(
-        self, position: int, modes: Sequence[str] | None = None
+        self, position: int, modes: Sequence[str] | None = None,
+        perceive: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> dict[str, traj.Trajectories]:
         """Closed-loop runs from states of the cell (perfect, cnn, worst_case)."""
         if modes is None:
@@ -700,7 +719,8 @@ class CellExplorer:
             self.abstraction, position, self.n_trajectories, x=x_start, seed=self.seed
         )
         return traj.closed_loop(
-            self.system, self.abstraction, x0, self.steps, tuple(modes), self.perceive
+            self.system, self.abstraction, x0, self.steps, tuple(modes),
+            perceive or self.perceive,
         )
 
 

@@ -34,7 +34,9 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 COLOURS = {
     "perfect": (31, 119, 180),
-    "cnn": (255, 127, 14),
+    # a deep orange: viser's lighting brightens line colours, and (255, 127, 14) showed as
+    # pale yellow (231, 198, 98) beside the yellow centre line (235, 200, 40)
+    "cnn": (220, 60, 0),
     "worst_case": (123, 63, 181),
     "unsafe": (214, 39, 40),
     "inside": (44, 160, 44),
@@ -222,6 +224,7 @@ class Viewer3D:
         self._lock = threading.RLock()
         self._closed = False
         self._layers: dict[str, Any] = {}
+        self._heatmaps: dict[str, Any] = {}  # test set -> (picture, cell -> pixel box)
         self._build_scene()
         self._build_gui()
         self._listener = None
@@ -309,8 +312,10 @@ class Viewer3D:
                     cast_shadow=False,
                     receive_shadow=False,
                 )
+            # behind the start line, beside the band: the poses start at x = 0
             scene.add_label(
-                "/unsafe/label", f"unsafe |y| > {unsafe_y:g} m", position=(0.0, unsafe_y + 0.1, 0.2)
+                "/unsafe/label", f"unsafe |y| > {unsafe_y:g} m",
+                position=(x0 + 2.0 * look.scale, unsafe_y + look.unsafe_width, 0.2),
             )
         scene.add_frame("/world/origin", axes_length=look.axes[0], axes_radius=look.axes[1])
         position, look_at = self._camera_home
@@ -355,20 +360,49 @@ class Viewer3D:
             def _(_event: Any) -> None:
                 self._step_cell(+1)
 
-        self._sample = gui.add_slider("image", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self._test_dropdown = gui.add_dropdown(
+                "test set", self.explorer.test_set_names,
+                initial_value=self.explorer.test_set or self.explorer.test_set_names[0])
+
+            @self._test_dropdown.on_update
+            def _(_event: Any) -> None:
+                self.choose_test_set(self._test_dropdown.value)
+
+            self._heatmap = gui.add_image(np.zeros((8, 16, 3), np.uint8),
+                                          label="precision heatmap (outline: the cell)")
+            self._go = gui.add_button("Go to cell")
+
+            @self._go.on_click
+            def _(_event: Any) -> None:
+                self.go_to_cell()
+
+        # numbered as in the notebook (explorer.ui.images.image_label): 1..n
+        self._sample = gui.add_slider("image", min=1, max=2, step=1, initial_value=1,
+                                      disabled=True)
 
         @self._sample.on_update
         def _(_event: Any) -> None:
             if self.view is not None and self.view.images and self.explorer is not None:
-                k = int(self._sample.value)
-                if k != self.view.selected_image and k < len(self.view.images):
+                k = int(self._sample.value) - 1
+                if k != self.view.selected_image and 0 <= k < len(self.view.images):
                     self.explorer.select_image(k)
 
+        horizon = self._horizon_s()
+        self._time = gui.add_slider("time (s)", min=0.0, max=horizon, step=self._dt(),
+                                    initial_value=horizon)
+
+        @self._time.on_update
+        def _(_event: Any) -> None:
+            if self.view is not None:
+                with self._lock, self.server.atomic():
+                    self._show_trajectories(self.view)
+
         self._toggles = {}
+        perceives = self.explorer is not None and getattr(self.explorer, "perceive", None)
         for key, label in (
             ("poses", "sample poses"),
             ("perfect", LABELS["perfect"]),
-            ("cnn", LABELS["cnn"]),
+            *((("cnn", LABELS["cnn"]),) if perceives else ()),  # only when it can be run
             ("worst_case", LABELS["worst_case"]),
         ):
             box = gui.add_checkbox(label, True)
@@ -383,12 +417,70 @@ class Viewer3D:
                 f"Run {getattr(self.explorer, 'perceive_label', LABELS['cnn'])}"
             )
 
+            self._cnn_progress = gui.add_progress_bar(0.0, visible=False)
+
             @self._cnn_button.on_click
             def _(_event: Any) -> None:
-                if self.view is not None:
-                    self.explorer.add_cnn_trajectories()
+                self.run_cnn()
 
         self._image = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="selected image")
+        gui.add_html(legend_html(getattr(self.explorer, "perceive_label", LABELS["cnn"])))
+
+    # ------------------------------------------------------------------ GUI actions
+    def _dt(self) -> float:
+        return float(self.system.constants.get("dT", 0.1))
+
+    def _horizon_s(self) -> float:
+        steps = getattr(self.explorer, "steps", None) or 80
+        return round(steps * self._dt(), 6)
+
+    def run_cnn(self) -> None:
+        """The perception in the loop from the current cell; the button is disabled and the
+        bar fills step by step until the trajectories arrive (viser calls this on its own
+        thread, so the view stays live)."""
+        if self.view is None or self._cnn_button.disabled:
+            return
+        self._cnn_button.disabled = True
+        self._cnn_progress.value, self._cnn_progress.visible = 0.0, True
+
+        def progress(done: int, total: int) -> None:
+            self._cnn_progress.value = 100.0 * done / max(1, total)
+
+        try:
+            self.explorer.add_cnn_trajectories(progress)
+        finally:
+            self._cnn_button.disabled = False
+            self._cnn_progress.visible = False
+
+    def choose_test_set(self, name: str) -> None:
+        """Show the test set ``name``: its heatmap, and the current cell's samples in it."""
+        if self.explorer is None or name == self.explorer.test_set:
+            return
+        self.explorer.test_set = name
+        if self.view is not None:
+            self.explorer.on_cell(*self.view.index)
+
+    def go_to_cell(self) -> None:
+        """Point every client's camera at the current cell's sample poses."""
+        if self.view is None:
+            return
+        position, look_at = self.cell_camera(self.view)
+        for client in self.server.get_clients().values():
+            client.camera.position = position
+            client.camera.look_at = look_at
+
+    def cell_camera(self, view: Any) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+        """(camera position, look-at point): behind and above the cell's poses."""
+        samples = view.precision.get(self.explorer.test_set) if self.explorer else None
+        table = self.explorer.test_sets.get(samples.name) if samples is not None else None
+        if table is not None and samples.n:
+            states = table.states(samples.rows)
+            x, y = float(states[:, 0].mean()), float(states[:, 1].mean())
+        else:
+            x, y = float(self.system.initial_set.get("x", (0.0, 0.0))[0]), \
+                float(np.mean(view.bounds["y"]))
+        k = self.look.scale
+        return (x - 8.0 * k, y, 4.0 * k), (x + 4.0 * k, y, 0.0)
 
     def _step_cell(self, delta: int) -> None:
         cells = self.explorer.abstraction.cells
@@ -418,9 +510,11 @@ class Viewer3D:
                     self._cell_dropdown.value = value
             n = len(view.images)
             self._sample.disabled = n <= 1
-            self._sample.max = max(1, n - 1)
-            if int(self._sample.value) != view.selected_image:
-                self._sample.value = view.selected_image
+            self._sample.max = max(2, n)
+            if int(self._sample.value) != view.selected_image + 1:
+                self._sample.value = view.selected_image + 1
+            if self.explorer is not None:
+                self._show_heatmap(view)
 
     def show_trajectories(self, view: Any) -> None:
         """Redraw only the trajectories (and the numbers) of ``view``."""
@@ -440,10 +534,12 @@ class Viewer3D:
                     self._layers.pop(key).remove()
                 continue
             lift = look.lift
+            upto = 1 + max(1, round(float(self._time.value) / self._dt()))  # the time slider
+            paths = [p[:upto] for p in t.states]
             segments = np.concatenate(
-                [_segments(p, lift + 0.01 * k) for k, p in enumerate(t.states)]
+                [_segments(p, lift + 0.01 * k) for k, p in enumerate(paths)]
             )
-            unsafe = self.system.is_unsafe(np.concatenate([p[1:] for p in t.states]))
+            unsafe = self.system.is_unsafe(np.concatenate([p[1:] for p in paths]))
             colours = np.tile(np.array(COLOURS[mode], np.uint8), (len(segments), 2, 1))
             colours[unsafe] = COLOURS["unsafe"]
             self._layers[key] = scene.add_line_segments(
@@ -451,6 +547,18 @@ class Viewer3D:
             )
         self._md.content = self._markdown(view)
         self._apply_visibility()
+
+    def _show_heatmap(self, view: Any) -> None:
+        """The test set's precision heatmap with the cell outlined (cached per test set)."""
+        name = self.explorer.test_set
+        if name not in self._heatmaps:
+            self._heatmaps[name] = precision_picture(self.explorer, name)
+        picture, locate = self._heatmaps[name]
+        marked = picture.copy()
+        (r0, r1), (c0, c1) = locate(view.cell)
+        marked[r0:r1, [c0, c1 - 1]] = (230, 0, 126)
+        marked[[r0, r1 - 1], c0:c1] = (230, 0, 126)
+        self._heatmap.image = marked
 
     def _markdown(self, view: Any) -> str:
         labels = dict(LABELS)
@@ -577,3 +685,53 @@ class Viewer3D:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def legend_html(cnn_label: str = LABELS["cnn"]) -> str:
+    """What the 3D view's colours mean (a swatch per kind of object)."""
+    def swatch(rgb: tuple[int, int, int]) -> str:
+        return (f"<span style='display:inline-block;width:1.6em;height:0.7em;"
+                f"background:rgb{tuple(rgb)};margin-right:0.4em'></span>")
+
+    rows = [
+        (COLOURS["perfect"], LABELS["perfect"]),
+        (COLOURS["cnn"], cnn_label),
+        (COLOURS["worst_case"], LABELS["worst_case"]),
+        (COLOURS["unsafe"], "unsafe set; trajectory steps inside it"),
+        (COLOURS["inside"], "sample pose, percept in the safe ball"),
+        (COLOURS["outside"], "sample pose, percept outside the ball"),
+        ((230, 0, 126), "camera of the selected image"),
+        ((235, 200, 40), "centre line"),
+    ]
+    body = "".join(f"<div>{swatch(c)}{text}</div>" for c, text in rows)
+    return f"<div class='explorer-legend' style='font-size:0.8em'><b>Legend</b>{body}</div>"
+
+
+def precision_picture(explorer: Any, test_set: str, width_px: int = 320):
+    """(RGB picture of ``test_set``'s precision heatmap, ``cell -> ((row0, row1), (col0,
+    col1))`` pixel box of a cell in it), for the viewer's GUI."""
+    from explorer.report.figures import agg_figure
+    from explorer.report.precision_maps import draw_precision
+
+    abstraction = explorer.abstraction
+    fig = agg_figure(4.0, 3.0)
+    fig.set_dpi(width_px / 4.0)
+    ax = fig.add_subplot()
+    draw_precision(ax, abstraction, test_set, values=explorer.precision_by_cell(test_set),
+                   legend=False)
+    ax.set_title(f"precision, {test_set}", fontsize=8)
+    fig.canvas.draw()
+    picture = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    height = picture.shape[0]
+    transform = ax.transData
+
+    def locate(cell: Any) -> tuple[tuple[int, int], tuple[int, int]]:
+        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+        (x0, y0), (x1, y1) = transform.transform(
+            [(ylo, math.degrees(tlo)), (yhi, math.degrees(thi))])
+        rows = sorted((int(height - y0), int(height - y1)))
+        cols = sorted((int(x0), int(x1)))
+        return (max(0, rows[0]), min(height, rows[1] + 1)), \
+            (max(0, cols[0]), min(picture.shape[1], cols[1] + 1))
+
+    return picture, locate

@@ -21,7 +21,15 @@ from typing import Any
 import numpy as np
 
 from explorer.ui.heatmap_widget import HeatmapFigure
+from explorer.ui.images import image_label
 from explorer.ui.scatter import LEGEND_HTML, PerceptScatter
+
+# The numbers table wraps its long values (matrices, notes) inside the panel's box.
+NUMBERS_CSS = (
+    "<style>.explorer-numbers table{table-layout:fixed;width:100%;border-collapse:collapse}"
+    ".explorer-numbers th{width:38%;vertical-align:top}"
+    ".explorer-numbers td{overflow-wrap:anywhere;white-space:normal}</style>"
+)
 
 
 def _encode(image: np.ndarray, fmt: str = "jpeg") -> bytes:
@@ -111,31 +119,39 @@ class ExplorerApp:
             options=names, value=explorer.test_set, description="test set"
         )
         self.test_dropdown.observe(self._on_test_set, names="value")
+        # The table wraps inside its box (NUMBERS_CSS) rather than running past it.
         self.numbers = widgets.HTML(
             "<i>Click a heatmap cell.</i>",
-            layout=widgets.Layout(min_width="380px", max_height="360px", overflow="auto"),
+            layout=widgets.Layout(width="420px", max_height="360px", overflow="hidden auto"),
         )
         self.numbers.add_class("explorer-numbers")
+        # Each image fills its column and never more: no scrollbar under it.
         self.image_widgets = [
-            widgets.Image(format="jpeg", layout=widgets.Layout(width="256px", height="auto"))
+            widgets.Image(format="jpeg",
+                          layout=widgets.Layout(width="100%", height="auto", max_width="256px"))
             for _ in range(explorer.n_images)
         ]
         self.captions = [widgets.HTML() for _ in range(explorer.n_images)]
         self.image_select = widgets.ToggleButtons(
-            options=[(f"image {k + 1}", k) for k in range(explorer.n_images)],
+            options=[(image_label(k), k) for k in range(explorer.n_images)],
             description="3D camera",
-            style={"button_width": "70px"},
+            style={"button_width": "auto", "description_width": "initial"},
         )
         self.image_select.observe(self._on_image, names="value")
-        self.status = widgets.HTML()
+        self.status = widgets.HTML()  # what is running, for people (never timings)
         self.cnn_button = None
+        self.cnn_progress = None
+        self._cnn_thread: threading.Thread | None = None
         controls = [self.test_dropdown, self.status]
         if getattr(explorer, "perceive", None) is not None:
             self.cnn_button = widgets.Button(
                 description=f"Run {explorer.perceive_label}", layout=widgets.Layout(width="auto")
             )
-            self.cnn_button.on_click(lambda _b: self.explorer.add_cnn_trajectories())
-            controls.insert(1, self.cnn_button)
+            self.cnn_button.on_click(lambda _b: self.run_cnn())
+            self.cnn_progress = widgets.IntProgress(
+                value=0, min=0, max=1, layout=widgets.Layout(width="160px", visibility="hidden")
+            )
+            controls[1:1] = [self.cnn_button, self.cnn_progress]
         self.viewer = None
         if viewer is True:
             from explorer.ui.viewer3d import Viewer3D
@@ -145,10 +161,15 @@ class ExplorerApp:
             self.viewer = viewer
         self.widget = widgets.VBox(
             [
+                widgets.HTML(NUMBERS_CSS),
                 widgets.HBox(controls),
                 widgets.HBox([self._heatmap_view.widget, self.numbers]),
                 widgets.HBox(
-                    [widgets.VBox([im, cap]) for im, cap in zip(self.image_widgets, self.captions)]
+                    [widgets.VBox([im, cap], layout=widgets.Layout(
+                        width=f"{100 / max(1, explorer.n_images):.0f}%", max_width="264px",
+                        overflow="hidden"))
+                     for im, cap in zip(self.image_widgets, self.captions)],
+                    layout=widgets.Layout(width="100%", overflow="hidden"),
                 ),
                 self.image_select,
                 self._scatter_view.widget,
@@ -220,8 +241,8 @@ class ExplorerApp:
                 colour = "#2ca02c" if item.inside else "#d62728"
                 env = html.escape(str(item.record.get("env", "")))
                 cap.value = (
-                    f"<small><span style='color:{colour}'>{mark}</span>, "
-                    f"dist {item.distance:.3g}<br>{env}</small>"
+                    f"<small><b>{image_label(k)}</b>: <span style='color:{colour}'>{mark}</span>"
+                    f", distance {item.distance:.3g}<br>{env}</small>"
                 )
             else:
                 im.layout.visibility = "hidden"
@@ -232,11 +253,42 @@ class ExplorerApp:
         self._scatter_view.refresh()
         self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
-        total = view.timings_ms.get("on_cell", 0.0) + self.last_update_ms
-        self.status.value = (
-            f"<small>cell {tuple(view.index)}: {total:.0f} ms "
-            f"(images {view.timings_ms.get('images', 0):.0f} ms)</small>"
-        )
+
+    # ------------------------------------------------------------------ CNN in the loop
+    def run_cnn(self, wait: bool = False) -> None:
+        """Run the perception in the loop from the current cell in a thread: the button is
+        disabled and the bar counts control steps until the trajectories arrive."""
+        if self.cnn_button is None or self.explorer.current is None:
+            return
+        if self._cnn_thread is not None and self._cnn_thread.is_alive():
+            return
+        self.cnn_button.disabled = True
+        self.cnn_progress.value, self.cnn_progress.max = 0, max(1, self.explorer.steps)
+        self.cnn_progress.layout.visibility = "visible"
+        self.status.value = (f"<small>running {html.escape(self.explorer.perceive_label)} "
+                             f"from cell {tuple(self.explorer.current.index)}...</small>")
+
+        def progress(done: int, total: int) -> None:
+            self.cnn_progress.value = done
+
+        def work() -> None:
+            message = ""
+            try:
+                self.explorer.add_cnn_trajectories(progress)
+            except Exception as error:  # noqa: BLE001 - shown to the user, not lost in a thread
+                message = f"<small>{html.escape(self.explorer.perceive_label)} failed: " \
+                          f"{html.escape(str(error))}</small>"
+            _on_main_thread(lambda: self._cnn_done(message))
+
+        self._cnn_thread = threading.Thread(target=work, daemon=True, name="explorer-cnn")
+        self._cnn_thread.start()
+        if wait:
+            self._cnn_thread.join()
+
+    def _cnn_done(self, message: str) -> None:
+        self.cnn_button.disabled = False
+        self.cnn_progress.layout.visibility = "hidden"
+        self.status.value = message
 
     def _on_trajectories(self, view: Any) -> None:
         # Called on the trajectories thread. Widget messages sent from two threads can reach

@@ -1,0 +1,194 @@
+"""Issue 17's defects of the panel, the viewer and the heatmaps, each pinned by a test.
+
+Synthetic studies (``explorer.ui.synthetic``) stand in for rendered data; no browser here
+(``tests/test_browser.py`` has what only Chromium shows).
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+matplotlib = pytest.importorskip("matplotlib")
+matplotlib.use("Agg")
+
+from explorer.report import units
+from explorer.ui.images import SchematicImages
+from explorer.ui.panel import CellExplorer, note_text
+from explorer.ui.synthetic import synthetic_study
+
+HIGHLIGHT = (230, 0, 126)  # the heatmap outline's colour, #e6007e
+
+
+@pytest.fixture(scope="module")
+def gem_study():
+    return synthetic_study("gem", (8, 5), per_cell_train=30, per_cell_test=16, seed=5)
+
+
+@pytest.fixture()
+def explorer(gem_study):
+    doc, train, tests = gem_study
+    return CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
+                        n_images=3, horizon_s=2.0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ----------------------------------------------------------------------------- wording
+def test_units_module_writes_lengths_angles_shares():
+    assert units.interval(-0.5, 0.25, "m") == "[-0.500, +0.250] m"
+    assert units.interval(-0.1, 0.1, "deg") == "[-5.73, +5.73] deg"
+    assert units.percent(0.553) == "55.3 %" and units.percent(None) == "n/a"
+    assert units.radius(None, rigorous=False) == "none (no safe ball)"
+    assert units.radius(0.123456, rigorous=False) == "0.1235, not rigorous"
+    assert units.percept_error([0.0123, 0.01]) == "d 0.012 m, psi 0.57 deg"
+
+
+def test_panel_rows_have_units_and_no_raw_numbers(explorer):
+    no_ball = next(c for c in explorer.abstraction.cells if c.radius is None)
+    rows = dict(explorer.on_cell(*no_ball.index).summary())
+    assert rows["radius (certified)"] == "none (no safe ball)"  # not "... (not rigorous)"
+    assert rows["theta"].endswith(" deg") and rows["y"].endswith(" m")
+    for cell in explorer.abstraction.cells[:12]:
+        for label, value in explorer.on_cell(*cell.index).summary():
+            assert not re.search(r"\d\.\d{6,}", value), (label, value)  # no 17-digit floats
+            assert "{" not in value and "'" not in value, (label, value)  # no raw dicts
+            if label.startswith("precision"):
+                assert "%" in value or value == "no samples"
+
+
+def test_notes_give_theta_in_degrees():
+    note = "the centre percept itself breaks the invariant at state y=0.25, theta=-0.1 of the cell"
+    assert note_text(note) == ("the centre percept itself breaks the invariant at state "
+                               "y=0.25, theta=-5.73 deg of the cell")
+
+
+# ----------------------------------------------------------------------------- heatmaps
+def test_heatmap_numbers_and_colour_bar_are_percent(explorer):
+    from explorer.ui.heatmap_widget import HeatmapFigure
+
+    heat = HeatmapFigure(explorer)
+    try:
+        ax = heat.ax
+        numbers = [t.get_text() for t in ax.texts if re.fullmatch(r"\d+%", t.get_text())]
+        assert numbers, [t.get_text() for t in ax.texts]
+        bar = heat._colorbar
+        ticks = [bar.ax.yaxis.get_major_formatter()(v) for v in (0.0, 0.5, 1.0)]
+        assert ticks == ["0%", "50%", "100%"]
+    finally:
+        heat.close()
+
+
+def _highlight_pixels(heat, i: int, j: int) -> int:
+    """Pixels of the outline colour on cell (i, j)'s border in the rendered figure."""
+    import math
+
+    fig = heat.figure
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    height = rgba.shape[0]
+    cell = heat.explorer.abstraction.cell(i, j)
+    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+    (x0, y0), (x1, y1) = heat.ax.transData.transform(
+        [(ylo, math.degrees(tlo)), (yhi, math.degrees(thi))])
+    r0, r1 = sorted((int(height - y0), int(height - y1)))
+    c0, c1 = sorted((int(x0), int(x1)))
+    box = rgba[max(0, r0 - 2):r1 + 3, max(0, c0 - 2):c1 + 3, :3].astype(int)
+    return int((np.abs(box - np.array(HIGHLIGHT)).sum(axis=-1) < 60).sum())
+
+
+def test_outline_moves_after_a_test_set_change(explorer):
+    # click (3, 1), switch the test set, click (0, 0): only (0, 0) stays outlined
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer, start=(3, 1))
+    try:
+        assert _highlight_pixels(app.heatmap, 3, 1) > 0
+        app.test_dropdown.value = next(n for n in explorer.test_set_names
+                                       if n != explorer.test_set)
+        app.click(0, 0)
+        assert _highlight_pixels(app.heatmap, 0, 0) > 0
+        assert _highlight_pixels(app.heatmap, 3, 1) == 0
+    finally:
+        app.close()
+
+
+# ----------------------------------------------------------------------------- the panel
+def test_panel_has_no_timing_line_and_numbers_images_from_one(explorer):
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer)
+    try:
+        app.click(2, 2)
+        assert "ms" not in app.status.value
+        assert [label for label, _ in app.image_select.options] == ["image 1", "image 2",
+                                                                   "image 3"]
+        assert "<b>image 1</b>" in app.captions[0].value
+        assert app.image_select.style.button_width == "auto"  # labels are not cut
+        for box in app.widget.children[3].children:  # each image stays inside its column
+            assert box.layout.overflow == "hidden"
+        assert all(im.layout.width == "100%" for im in app.image_widgets)
+    finally:
+        app.close()
+
+
+def test_cnn_button_is_busy_while_the_loop_runs(gem_study):
+    from explorer.ui.widgets import ExplorerApp
+
+    doc, train, tests = gem_study
+    release = threading.Event()
+    calls = []
+
+    def perceive(states):  # perfect perception, held up until the test lets it go
+        release.wait(30)
+        calls.append(len(states))
+        return np.column_stack([-states[:, 1], -states[:, 2]])
+
+    ex = CellExplorer(doc, tests, train=train, images=False, perceive=perceive, horizon_s=0.5)
+    app = ExplorerApp(ex, start=(4, 2))
+    try:
+        app.run_cnn()
+        assert app.cnn_button.disabled and app.cnn_progress.layout.visibility == "visible"
+        assert "running" in app.status.value
+        release.set()
+        app._cnn_thread.join(30)
+        assert not app.cnn_button.disabled and app.cnn_progress.layout.visibility == "hidden"
+        assert app.cnn_progress.value == app.cnn_progress.max == ex.steps == len(calls)
+        assert "cnn" in ex.current.trajectories
+    finally:
+        release.set()
+        app.close()
+
+
+# ----------------------------------------------------------------------------- 3D view
+def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
+    from explorer.ui.viewer3d import COLOURS, Viewer3D, legend_html
+
+    with Viewer3D("gem", explorer=explorer, port=_free_port()) as viewer:
+        view = explorer.on_cell(4, 2)
+        assert "cnn" not in viewer._toggles  # no perception in the loop: no toggle for it
+        assert max(COLOURS["cnn"][1:]) < 100  # orange, not the yellow of the centre line
+        legend = legend_html()
+        for rgb in (COLOURS["perfect"], COLOURS["cnn"], COLOURS["worst_case"]):
+            assert f"rgb{tuple(rgb)}" in legend
+        assert viewer._sample.value == 1  # images numbered from 1, as in the notebook
+        full = len(viewer._layers["perfect:lines"].points)
+        viewer._time.value = viewer._time.max / 2
+        viewer._show_trajectories(view)
+        assert 0 < len(viewer._layers["perfect:lines"].points) < full
+        position, look_at = viewer.cell_camera(view)
+        assert position[2] > 0 and abs(look_at[1] - np.mean(view.bounds["y"])) < 1.0
+        picture = viewer._heatmap.image
+        assert picture.ndim == 3 and (np.abs(picture.astype(int) - HIGHLIGHT).sum(-1) < 30).any()
+        other = next(n for n in explorer.test_set_names if n != explorer.test_set)
+        viewer.choose_test_set(other)
+        assert explorer.test_set == other and explorer.current.index == (4, 2)
+        assert set(viewer._heatmaps) == set(explorer.test_set_names)
