@@ -192,3 +192,32 @@ def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
         viewer.choose_test_set(other)
         assert explorer.test_set == other and explorer.current.index == (4, 2)
         assert set(viewer._heatmaps) == set(explorer.test_set_names)
+
+
+# ----------------------------------------------------------------------------- scatter
+def test_scatter_draws_the_ball_of_the_shown_sample(explorer):
+    from explorer.abstraction.model import norm_of
+    from explorer.ui.scatter import PerceptScatter
+
+    cell = next(c for c in explorer.abstraction.cells
+                if c.radius is not None and np.isfinite(c.radius)
+                and explorer.cell_samples(explorer.test_set,
+                                          explorer.abstraction.position(c.index)).n >= 3)
+    view = explorer.on_cell(*cell.index)
+    scatter = PerceptScatter(test_set=explorer.test_set)
+    samples = view.precision[explorer.test_set]
+    for k in range(len(view.images)):
+        view.selected_image = k
+        scatter.update(view)
+        row = np.flatnonzero(samples.rows == view.images[k].row)[0]
+        ball = np.array(scatter._ball.get_xydata())
+        # the bold ball is the selected sample's: centred on its A z* + b, radius r
+        assert norm_of(ball - samples.centre[row], view.norm) == pytest.approx(cell.radius,
+                                                                              rel=1e-6)
+        inside_bold = norm_of(samples.percept[row] - samples.centre[row], view.norm) <= cell.radius
+        assert inside_bold == view.images[k].inside
+    # every "in ball" percept lies inside one of the drawn balls (its own)
+    centres = np.array([np.mean(seg[:-1], axis=0) for seg in scatter._balls.get_segments()])
+    assert len(centres) == samples.n
+    for p in samples.percept[samples.inside]:
+        assert (norm_of(p - centres, view.norm) <= cell.radius * (1 + 1e-3)).any()

@@ -2,9 +2,11 @@
 
 Two panels over the percept plane z = (d, psi):
 
-* **percepts**: the cell's ground truths z* (blue), the perceived values z (orange inside
-  the safe ball, red crosses outside), the safe ball around the cell's central ground truth
-  (purple), and, dashed, the region the ball's centre A z* + b sweeps over the cell.
+* **percepts**: the cell's ground truths z* (blue), the perceived values z (green inside
+  the safe ball, red crosses outside), every sample's safe ball around its own centre
+  A z* + b (thin purple: an "in ball" percept lies in its own ball, so inside this union),
+  the ball of the selected sample (the selected image's, else the farthest) bold with its
+  percept ringed, and, dashed, the region the ball's centre sweeps over the cell.
 * **residuals**: z - (A z* + b) for every sample with the ball of radius r at the origin.
   A sample is inside exactly when its residual lies in this ball, so this panel is the
   precision measure itself.
@@ -31,7 +33,8 @@ LEGEND_HTML = (
     f"<small><span style='color:{TRUTH}'>&#9679;</span> ground truth z* &nbsp; "
     f"<span style='color:{INSIDE}'>&#9679;</span> perceived, in the ball &nbsp; "
     f"<span style='color:{OUTSIDE}'>&#10005;</span> perceived, outside &nbsp; "
-    f"<span style='color:{BALL}'>&#9711;</span> safe ball at the cell centre &nbsp; "
+    f"<span style='color:{BALL}'>&#9711;</span> safe balls of the samples (bold: the "
+    f"selected sample's) &nbsp; "
     f"<span style='color:{BALL}'>- - -</span> centres A z* + b over the cell</small>"
 )
 
@@ -90,7 +93,13 @@ class PerceptScatter:
         self._outside = ax.scatter(
             *empty.T, s=16, c=OUTSIDE, marker="x", label="perceived, outside", zorder=3
         )
-        (self._ball,) = ax.plot([], [], color=BALL, lw=2, label="safe ball (cell centre)")
+        from matplotlib.collections import LineCollection
+
+        self._balls = ax.add_collection(LineCollection([], colors=BALL, linewidths=0.6,
+                                                       alpha=0.3, zorder=1))
+        (self._ball,) = ax.plot([], [], color=BALL, lw=2, label="safe ball (selected sample)")
+        (self._selected,) = ax.plot([], [], "o", ms=9, mfc="none", mec="black", mew=1.2,
+                                    zorder=4)
         (self._sweep,) = ax.plot(
             [], [], color=BALL, lw=1, ls="--", alpha=0.7, label="centres A z*+b"
         )
@@ -139,12 +148,22 @@ class PerceptScatter:
         self._outside.set_offsets(percept[~inside & ok])
         self._r_inside.set_offsets(residual[inside & ok])
         self._r_outside.set_offsets(residual[~inside & ok])
-        # The ball at the cell's central ground truth and the sweep of centres.
+        # Every sample's ball about its own centre, the selected sample's bold, and the
+        # sweep of centres over the cell.
         (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
         ground_truth = get_system(view.system).ground_truth
         corners = ground_truth(np.array([[0.0, ylo, tlo], [0.0, yhi, tlo], [0.0, yhi, thi],
                                          [0.0, ylo, thi], [0.0, ylo, tlo]]))
-        centre = cell.centres(ground_truth(np.array([[0.0, *cell.centre_state()]])))[0]
+        k = _selected_sample(view, samples)
+        if k is None:
+            centre = cell.centres(ground_truth(np.array([[0.0, *cell.centre_state()]])))[0]
+            self._selected.set_data([], [])
+        else:
+            centre = samples.centre[k]
+            self._selected.set_data([percept[k, 0]], [percept[k, 1]])
+        finite = cell.radius is not None and math.isfinite(cell.radius)
+        centres = samples.centre if samples is not None and finite else np.zeros((0, 2))
+        self._balls.set_segments([ball_outline(c, cell.radius, norm, 49) for c in centres])
         self._ball.set_data(*ball_outline(centre, cell.radius, norm).T)
         self._sweep.set_data(*cell.centres(corners).T)
         self._r_ball.set_data(*ball_outline(np.zeros(2), cell.radius, norm).T)
@@ -156,6 +175,7 @@ class PerceptScatter:
             corners @ cell.A.T + cell.b,
             centre[None, :] + r,
             centre[None, :] - r,
+            *((centres + r, centres - r) if len(centres) else ()),
         ]
         _fit(self.ax_percept, np.vstack([p for p in pts if len(p)]), equal=True)
         _fit(
@@ -174,6 +194,22 @@ class PerceptScatter:
         )
         self.ax_percept.set_title(f"cell {tuple(view.index)}: percepts, r = {radius}", fontsize=9)
         self.figure.canvas.draw_idle()
+
+
+def _selected_sample(view: Any, samples: Any) -> int | None:
+    """Position in ``samples`` of the selected image's sample, else of the farthest one
+    (the first image shows it); None without samples."""
+    if samples is None or samples.n == 0:
+        return None
+    images = getattr(view, "images", None) or []
+    if images:
+        item = images[min(view.selected_image, len(images) - 1)]
+        if item.test_set == samples.name:
+            where = np.flatnonzero(samples.rows == item.row)
+            if len(where):
+                return int(where[0])
+    distance = np.where(np.isfinite(samples.distance), samples.distance, -np.inf)
+    return int(np.argmax(distance))
 
 
 def _fit(ax: Any, points: np.ndarray, symmetric: bool = False, equal: bool = False) -> None:
