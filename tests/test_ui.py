@@ -271,7 +271,7 @@ def test_html_report_is_self_contained(explorer, tmp_path):
     assert explorer.current.index == (4, 3)
     text = out.read_text()
     assert "Cell (2, 1)" in text and "data:image/png;base64," in text
-    assert "<iframe class='scene' srcdoc=" in text and "__VISER_EMBED_DATA__" in text
+    assert "<iframe class='scene' loading='lazy' srcdoc=" in text and "__VISER_EMBED_DATA__" in text
     external = set(re.findall(r"(?:src|href)=['\"](https?://[^'\"]+)", text))
     assert not external, external
 

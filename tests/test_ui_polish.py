@@ -221,3 +221,24 @@ def test_scatter_draws_the_ball_of_the_shown_sample(explorer):
     assert len(centres) == samples.n
     for p in samples.percept[samples.inside]:
         assert (norm_of(p - centres, view.norm) <= cell.radius * (1 + 1e-3)).any()
+
+
+# ----------------------------------------------------------------------------- report
+def test_report_names_its_source_and_has_a_section_per_test_set(gem_study, tmp_path):
+    import json
+
+    from explorer.ui.report_html import write_report
+
+    doc, train, tests = gem_study
+    source = tmp_path / "abstraction.json"
+    source.write_text(json.dumps(doc))
+    ex = CellExplorer(source, tests, train=train, images=SchematicImages("gem", (120, 60)),
+                      n_images=2, horizon_s=1.0)
+    cells = [(1, 1), (4, 2), (6, 3)]
+    page = write_report(ex, tmp_path / "report.html", cells=cells).read_text()
+    assert f"source {source}" in page and "in memory" not in page
+    for name in ex.test_set_names:
+        assert page.count(f"Precision heatmap, test set {name}<") == 1
+    assert page.count("<iframe class='scene'") == len(cells)  # a 3D scene per detailed cell
+    for index in cells:
+        assert f"3D scene of Cell {index}" in page

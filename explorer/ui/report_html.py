@@ -18,6 +18,14 @@ from typing import Any
 import numpy as np
 
 from explorer.report.html import HtmlPage, escape, figure_tag, fmt, jpeg_tag, table
+from explorer.ui.images import image_label
+
+SCENE_NOTE = (
+    "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
+    "(green in the ball, red outside); lines: closed-loop runs from the cell "
+    "(blue perfect perception, orange CNN, purple the abstraction's worst "
+    "case, red where unsafe); red strips: the unsafe set.</p>"
+)
 
 
 def cells_table(explorer: Any) -> str:
@@ -74,7 +82,8 @@ def write_report(
     Args:
         cells: cells shown in detail (numbers, images, scatter); default ``pick_cells``.
         figures: extra figures by caption (e.g. the heatmap grids of Figures 8-10).
-        include_3d: embed the 3D scene of the first detailed cell (viser static export).
+        include_3d: embed the 3D scene of every detailed cell (viser's static export, about
+            0.85 MB each: its viewer code is most of it).
         viewer: a running ``Viewer3D`` to export from; default a temporary one.
     """
     import matplotlib.pyplot as plt
@@ -90,14 +99,13 @@ def write_report(
     synthetic = " (synthetic data: not a real study)" if a.data.get("synthetic") else ""
     page.note(
         f"system {a.system}; partition {a.partition_name}; invariant {a.invariant}; "
-        f"norm {a.norm}; {len(a.cells)} cells; source {a.source or 'in memory'}{synthetic}; "
+        f"norm {a.norm}; {len(a.cells)} cells; source {a.source or 'an abstraction given as data'}{synthetic}; "
         f"written {datetime.now(UTC):%Y-%m-%d %H:%M} UTC."
     )
     if notes:
         page.paragraph(notes)
 
-    # Heatmaps per test set.
-    parts.append("<h2>Precision heatmaps</h2><div>")
+    # One section per test set: its heatmap (extra figures follow under their captions).
     for name in explorer.test_set_names:
         with plt.ioff():
             fig = plt.figure(figsize=(5.0, 3.6), layout="constrained")
@@ -107,35 +115,40 @@ def write_report(
             explorer.precision_grid(name),
             title=f"{a.partition_name} {a.invariant}, {name}",
         )
+        page.heading(f"Precision heatmap, test set {name}")
         parts.append(figure_tag(fig, f"heatmap {name}", dpi=100))
         plt.close(fig)
-    parts.append(
-        "</div><p class='note'>Darker green: a larger share of the test set's "
-        "percepts lie inside the cell's proven-safe ball. Hatched: no safe ball. "
-        "Grey dots: no test samples.</p>"
-    )
+        parts.append(
+            "<p class='note'>Darker green: a larger share of the test set's "
+            "percepts lie inside the cell's proven-safe ball. Hatched: no safe ball. "
+            "Grey dots: no test samples.</p>"
+        )
     for caption, fig in (figures or {}).items():
         page.heading(caption).figure(fig, caption, dpi=100)
 
-    # Cells in detail. Each is selected in turn to gather its view; the user's selection
-    # (the panel, the heatmap mark) is restored afterwards, so writing a report from a
-    # notebook does not move what the user is looking at.
+    # Cells in detail, each with its 3D scene. Each is selected in turn to gather its view;
+    # the user's selection (the panel, the heatmap mark) is restored afterwards, so writing
+    # a report from a notebook does not move what the user is looking at.
     selected = explorer.current.index if explorer.current is not None else None
+    own = include_3d and viewer is None
+    if own:
+        from explorer.ui.viewer3d import Viewer3D
+
+        viewer = Viewer3D(explorer.system, port=_free_port())
     try:
-        first_view = None
         for index in cells:
             view = explorer.on_cell(*index)
-            explorer.wait_trajectories()
-            first_view = first_view or view
+            explorer.wait_trajectories()  # the view gets its trajectories in place
             page.heading(view.title)
             parts.append(view.html_table(title=False))
             if view.images:
                 tags = [
                     jpeg_tag(
                         im.image,
-                        f"{im.test_set} row {im.row}: {'in ball' if im.inside else 'outside'}",
+                        f"{image_label(k)}, {im.test_set} row {im.row}: "
+                        f"{'in ball' if im.inside else 'outside'}",
                     )
-                    for im in view.images
+                    for k, im in enumerate(view.images)
                 ]
                 parts.append("<div class='images'>" + "".join(tags) + "</div>")
                 parts.append(
@@ -145,31 +158,17 @@ def write_report(
             fig = plot_percept_scatter(view, explorer.test_set)
             parts.append(figure_tag(fig, f"percept scatter {view.index}", dpi=100))
             plt.close(fig)
-
-        if include_3d and first_view is not None:
-            own = viewer is None
-            if own:
-                from explorer.ui.viewer3d import Viewer3D
-
-                viewer = Viewer3D(explorer.system, port=_free_port())
-            try:
-                # first_view got its trajectories in place while the loop waited for them
-                viewer.show(first_view)
+            if include_3d:
+                viewer.show(view)
                 scene_html = viewer.as_html()
-            finally:
-                if own:
-                    viewer.close()
-            page.heading(f"3D scene of {first_view.title}")
-            parts.append(
-                "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
-                "(green in the ball, red outside); lines: closed-loop runs from the cell "
-                "(blue perfect perception, orange CNN, purple the abstraction's worst "
-                "case, red where unsafe); red strips: the unsafe set.</p>"
-            )
-            parts.append(
-                f"<iframe class='scene' srcdoc=\"{escape(scene_html, quote=True)}\"></iframe>"
-            )
+                parts.append(f"<h3>3D scene of {escape(view.title)}</h3>{SCENE_NOTE}")
+                parts.append(
+                    f"<iframe class='scene' loading='lazy' "
+                    f"srcdoc=\"{escape(scene_html, quote=True)}\"></iframe>"
+                )
     finally:
+        if own:
+            viewer.close()
         if selected is not None and (explorer.current is None
                                      or explorer.current.index != selected):
             explorer.on_cell(*selected)

@@ -252,7 +252,7 @@ class Study:
         from explorer.perception import LanePipeline
         from explorer.ui.panel import CellExplorer
 
-        doc = self.abstraction(partition, invariant)
+        doc = self.abstraction_path(partition, invariant)  # a path: the report names it
         tests = {name: self.samples_dir(name) for name in self.test_names}
         kwargs.setdefault("train", self.samples_dir("train"))
         if "perceive" not in kwargs:
