@@ -242,3 +242,28 @@ def test_report_names_its_source_and_has_a_section_per_test_set(gem_study, tmp_p
     assert page.count("<iframe class='scene'") == len(cells)  # a 3D scene per detailed cell
     for index in cells:
         assert f"3D scene of Cell {index}" in page
+
+
+# ----------------------------------------------------------------------------- logs
+def test_the_data_manifest_versions_print_no_pybullet_banner():
+    # `explorer data` records the renderer's version in its own process, which renders
+    # nothing itself when workers do: that import printed "pybullet build time" too
+    import subprocess
+    import sys
+
+    code = ("from explorer.data._generate import _versions\n"
+            "print('versions', sorted(_versions()))\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=300, check=True)
+    assert "versions" in result.stdout
+    assert "pybullet build time" not in result.stdout + result.stderr
+
+
+def test_progress_bars_are_tqdm_auto():
+    # one style everywhere: tqdm.auto (notebook bars in Jupyter, text bars in a terminal)
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "explorer"
+    plain = [str(p.relative_to(root)) for p in root.rglob("*.py")
+             if re.search(r"^\s*from tqdm import", p.read_text(), re.MULTILINE)]
+    assert plain == []

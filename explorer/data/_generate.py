@@ -340,9 +340,10 @@ class Dataset:
 
 
 def _versions() -> dict[str, str]:
-    import pybullet  # noqa: F401  (version of the renderer that made the images)
-
     from explorer import __version__
+    from explorer.tools import import_pybullet
+
+    import_pybullet()  # (the renderer that made the images), without its banner
 
     try:
         from importlib.metadata import version
@@ -506,7 +507,7 @@ def generate(
     timings: list[dict[str, Any]] = []
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm.auto import tqdm  # notebook bars in Jupyter, text bars elsewhere
 
         bar = tqdm(
             total=len(partition.cells) * config.per_cell,

@@ -212,7 +212,7 @@ class _Bar:
     """The per-cell progress bar of ``abstract`` (tqdm on stderr; off when not wanted)."""
 
     def __init__(self, total: int, enabled: bool) -> None:
-        from tqdm import tqdm
+        from tqdm.auto import tqdm  # notebook bars in Jupyter, text bars elsewhere
 
         self._bar = tqdm(total=total, desc="cells", unit="cell", file=sys.stderr,
                          disable=None if enabled else True, leave=False)
