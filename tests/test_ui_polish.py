@@ -267,3 +267,31 @@ def test_progress_bars_are_tqdm_auto():
     plain = [str(p.relative_to(root)) for p in root.rglob("*.py")
              if re.search(r"^\s*from tqdm import", p.read_text(), re.MULTILINE)]
     assert plain == []
+
+
+def test_viewer_draws_the_sublevel_level_set_on_the_partition_map(gem_study):
+    from explorer.abstraction.invariant_form import make_form
+    from explorer.systems import get_system
+    from explorer.ui.viewer3d import Viewer3D
+
+    doc, train, tests = gem_study
+    system = get_system("gem")
+    form = make_form(system, "V1", "sublevel", 0.2)  # inside D: a curve across the map
+    sublevel = {**doc, "invariant_form": form.to_json()}
+    ex = CellExplorer(sublevel, tests, train=train, images=False, horizon_s=1.0)
+    with Viewer3D("gem", explorer=ex, port=_free_port()) as viewer:
+        points = viewer._layers["level_set"].points.reshape(-1, 3)
+        assert len(points) > 10
+        # back from the ground to (y, theta): V(m*(x)) there is the level c
+        (tlo, thi), (ylo, yhi) = ex.abstraction.domain["theta"], ex.abstraction.domain["y"]
+        start = viewer.map_point(np.array([0.0]), np.array([tlo]))[0, 0]
+        end = viewer.map_point(np.array([0.0]), np.array([thi]))[0, 0]
+        theta = tlo + (points[:, 0] - start) / (end - start) * (thi - tlo)
+        states = np.column_stack([np.zeros(len(points)), points[:, 1], theta])
+        v = system.tracking_error("V1", system.ground_truth(states))
+        assert np.abs(v - form.level).max() < 0.02 * max(1.0, form.level)
+        assert ((points[:, 1] >= ylo - 1e-6) & (points[:, 1] <= yhi + 1e-6)).all()
+        ex.on_cell(2, 3)
+        assert "map_cell" in viewer._layers
+    with Viewer3D("gem", explorer=CellExplorer(doc, tests, images=False), port=_free_port()) as v:
+        assert "level_set" not in v._layers  # the paper's form has no level set

@@ -20,6 +20,8 @@ from explorer.abstraction.model import Abstraction, cell_number
 from explorer.report.figures import agg_figure, write_png
 from explorer.report.heatmap import CellPaint, paint_cells, share_colorbar
 
+LEVEL_SET_COLOUR = "#1f4e99"  # the level set V(m*(x)) = c, in the maps and the 3D view
+
 Values = Mapping[tuple[int, ...], float | None] | np.ndarray
 """Per-cell numbers: by cell index, or a grid of the uniform partition's shape."""
 
@@ -63,22 +65,32 @@ def draw_precision(ax: Any, abstraction: Abstraction, test_set: str | None, *,
     return mappable
 
 
-def draw_level_set(ax: Any, document: Mapping[str, Any], grid: int = 201) -> None:
-    """The level set V(m*(x)) = c of a sublevel-form document, dashed (nothing otherwise)."""
+def level_set_lines(document: Mapping[str, Any], grid: int = 201) -> list[np.ndarray]:
+    """The level set V(m*(x)) = c of a sublevel-form document over its partition's domain,
+    as polylines of (y, theta) points (theta in rad); [] for the paper's form."""
+    import contourpy
+
     from explorer.abstraction.invariant_form import form_from_json
     from explorer.systems import get_system
 
     form = form_from_json(document)
     if not form.sublevel:
-        return
+        return []
     system = get_system(document["system"])
     (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
         document["partition"]["domain"]["theta"]
     ys, ts = np.meshgrid(np.linspace(ylo, yhi, grid), np.linspace(tlo, thi, grid))
     states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
     v = system.tracking_error(document["invariant"], system.ground_truth(states))
-    ax.contour(ys, np.degrees(ts), v.reshape(ys.shape), levels=[form.level],
-               colors="#1f4e99", linestyles="--", linewidths=1.0, zorder=4)
+    lines = contourpy.contour_generator(ys, ts, v.reshape(ys.shape)).lines(form.level)
+    return [np.asarray(line, float) for line in lines if len(line) > 1]
+
+
+def draw_level_set(ax: Any, document: Mapping[str, Any], grid: int = 201) -> None:
+    """The level set V(m*(x)) = c of a sublevel-form document, dashed (nothing otherwise)."""
+    for line in level_set_lines(document, grid):
+        ax.plot(line[:, 0], np.degrees(line[:, 1]), color=LEVEL_SET_COLOUR, ls="--", lw=1.0,
+                zorder=4)
 
 
 def form_label(document: Mapping[str, Any]) -> str:

@@ -227,6 +227,8 @@ class Viewer3D:
         self._heatmaps: dict[str, Any] = {}  # test set -> (picture, cell -> pixel box)
         self._build_scene()
         self._build_gui()
+        if explorer is not None:
+            self._build_partition_map()
         self._listener = None
         if explorer is not None and follow:
             self._listener = explorer.subscribe(self.show)
@@ -333,6 +335,56 @@ class Viewer3D:
             cast_shadow=False,
             receive_shadow=False,
         )
+
+    # ------------------------------------------------------------------ partition map
+    def map_point(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Ground-plane (x, y) of partition points (y, theta): the map lies before the start
+        line, y at its true lateral place, theta along the road (low theta farthest back)."""
+        (ylo, yhi), (tlo, thi) = self.explorer.abstraction.domain["y"], \
+            self.explorer.abstraction.domain["theta"]
+        length = 3.0 * (yhi - ylo)
+        x_end = -0.5 * (yhi - ylo)
+        x = x_end - length + (np.asarray(theta) - tlo) / (thi - tlo) * length
+        return np.stack([x, np.asarray(y, float)], axis=-1)
+
+    def _flat(self, points: np.ndarray, z: float) -> np.ndarray:
+        """Segments (N - 1, 2, 3) joining ground points (N, 2) at height z."""
+        p = np.column_stack([points, np.full(len(points), z)]).astype(np.float32)
+        return np.stack([p[:-1], p[1:]], axis=1)
+
+    def _cell_outline(self, cell: Any, z: float) -> np.ndarray:
+        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+        ring = self.map_point(np.array([ylo, yhi, yhi, ylo, ylo]),
+                              np.array([tlo, tlo, thi, thi, tlo]))
+        return self._flat(ring, z)
+
+    def _build_partition_map(self) -> None:
+        """The partition laid on the ground (cell outlines), and for a sublevel-form
+        abstraction its level set V(m*(x)) = c as a line over it (issue 14)."""
+        from explorer.report.precision_maps import LEVEL_SET_COLOUR, level_set_lines
+
+        scene = self.server.scene
+        a = self.explorer.abstraction
+        z = 2 * self.look.lift / 3
+        outlines = np.concatenate([self._cell_outline(c, z) for c in a.cells])
+        scene.add_line_segments("/map/cells", outlines, (200, 200, 200),
+                                thickness=self.look.line / 3)
+        lines = level_set_lines(a.data)
+        if lines:
+            segments = np.concatenate([self._flat(self.map_point(line[:, 0], line[:, 1]),
+                                                  z + 0.01) for line in lines])
+            self._layers["level_set"] = scene.add_line_segments(
+                "/map/level_set", segments, _rgb(LEVEL_SET_COLOUR), thickness=self.look.line)
+        (_, yhi), (tlo, thi) = a.domain["y"], a.domain["theta"]
+        corner = self.map_point(np.array([yhi]), np.array([tlo]))[0]
+        scene.add_label("/map/label", "partition: y across, theta along the road "
+                        f"({math.degrees(tlo):+.0f} to {math.degrees(thi):+.0f} deg)",
+                        position=(float(corner[0]), float(corner[1]) + 0.2, 0.3))
+
+    def _show_map_cell(self, view: Any) -> None:
+        self._layers["map_cell"] = self.server.scene.add_line_segments(
+            "/map/cell", self._cell_outline(view.cell, 2 * self.look.lift / 3 + 0.02),
+            (230, 0, 126), thickness=self.look.line)
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -515,6 +567,7 @@ class Viewer3D:
                 self._sample.value = view.selected_image + 1
             if self.explorer is not None:
                 self._show_heatmap(view)
+                self._show_map_cell(view)
 
     def show_trajectories(self, view: Any) -> None:
         """Redraw only the trajectories (and the numbers) of ``view``."""
@@ -687,8 +740,14 @@ class Viewer3D:
         self.close()
 
 
+def _rgb(hex_colour: str) -> tuple[int, int, int]:
+    return tuple(int(hex_colour[k:k + 2], 16) for k in (1, 3, 5))
+
+
 def legend_html(cnn_label: str = LABELS["cnn"]) -> str:
     """What the 3D view's colours mean (a swatch per kind of object)."""
+    from explorer.report.precision_maps import LEVEL_SET_COLOUR
+
     def swatch(rgb: tuple[int, int, int]) -> str:
         return (f"<span style='display:inline-block;width:1.6em;height:0.7em;"
                 f"background:rgb{tuple(rgb)};margin-right:0.4em'></span>")
@@ -702,6 +761,8 @@ def legend_html(cnn_label: str = LABELS["cnn"]) -> str:
         (COLOURS["outside"], "sample pose, percept outside the ball"),
         ((230, 0, 126), "camera of the selected image"),
         ((235, 200, 40), "centre line"),
+        ((200, 200, 200), "partition on the ground before the start (y across, theta along)"),
+        (_rgb(LEVEL_SET_COLOUR), "level set V(m*(x)) = c (sublevel form)"),
     ]
     body = "".join(f"<div>{swatch(c)}{text}</div>" for c, text in rows)
     return f"<div class='explorer-legend' style='font-size:0.8em'><b>Legend</b>{body}</div>"
