@@ -295,3 +295,28 @@ def test_viewer_draws_the_sublevel_level_set_on_the_partition_map(gem_study):
         assert "map_cell" in viewer._layers
     with Viewer3D("gem", explorer=CellExplorer(doc, tests, images=False), port=_free_port()) as v:
         assert "level_set" not in v._layers  # the paper's form has no level set
+
+
+def test_explorer_view_offers_the_cnn_run_and_the_viewer_runs_it(gem_study, tmp_path):
+    import json
+
+    from explorer.ui.app import build_explorer
+    from explorer.ui.viewer3d import Viewer3D
+
+    doc, train, tests = gem_study
+    path = tmp_path / "abstraction.json"
+    path.write_text(json.dumps(doc))
+    served = build_explorer(path, [], images="schematic")
+    assert served.perceive is not None and "CNN in the loop" in served.perceive_label
+    # the viewer's run, with a stand-in for render + CNN (perfect perception)
+    ex = CellExplorer(doc, tests, train=train, images=False, horizon_s=0.5,
+                      perceive=lambda s: np.column_stack([-s[:, 1], -s[:, 2]]))
+    with Viewer3D("gem", explorer=ex, port=_free_port()) as viewer:
+        ex.on_cell(3, 2)
+        assert "cnn" in viewer._toggles
+        seen = []
+        viewer.run_cnn()
+        seen.append(viewer._cnn_progress.value)
+        assert "cnn:lines" in viewer._layers and "cnn" in ex.current.trajectories
+        assert not viewer._cnn_button.disabled and not viewer._cnn_progress.visible
+        assert seen == [100.0]

@@ -2,9 +2,12 @@
 
 Opens the abstraction, loads the test sets it records (``explorer precision`` writes their
 paths into the document) or those given with ``--test NAME=DIR``, starts the viser viewer
-on the loopback interface and prints its URL. Pick cells in the viewer's panel (a dropdown
-and previous/next buttons); the panel shows the cell's numbers, and the scene its samples,
-a camera frustum with a re-rendered image and closed-loop trajectories.
+on the loopback interface and prints its URL. The viewer's panel has what the notebook's
+has: the test-set choice and its precision heatmap, the cell (a dropdown, previous/next,
+"Go to cell" for the camera), the cell's numbers, the selected image, a time slider over
+the closed-loop trajectories, "Run CNN in the loop" (render + the system's CNN, with
+progress) and a legend; the scene shows the partition on the ground, the cell's samples,
+the camera frustum and the trajectories.
 """
 
 from __future__ import annotations

@@ -303,18 +303,9 @@ class Study:
 
     def perceive_in_loop(self, env: str | None = None):
         """(``states -> percepts``, label) for closed-loop runs: render + the CNN."""
-        from explorer.scene import load_scene
+        from explorer.ui.app import perceive_in_loop
 
-        scene = load_scene(self.system)
-        env = env or scene.space.labels()[0]
-        pipe = self.perception_model()
-
-        def perceive(states: np.ndarray) -> np.ndarray:
-            images = np.stack([scene.render(s, env, 0) for s in states])
-            z, _ = pipe.perceive(images)
-            return z
-
-        return perceive, f"CNN in the loop ({env})"
+        return perceive_in_loop(self.system, env=env, model=self.perception_model)
 
     def perception_model(self) -> Any:
         """The study's perception model (``explorer.perception.models``), loaded once."""

@@ -500,6 +500,8 @@ class Viewer3D:
 
         try:
             self.explorer.add_cnn_trajectories(progress)
+        except Exception as error:  # noqa: BLE001 - shown in the panel, not lost in a thread
+            self._md.content = f"**{self._cnn_button.label} failed:** {error}"
         finally:
             self._cnn_button.disabled = False
             self._cnn_progress.visible = False
