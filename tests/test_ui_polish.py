@@ -320,3 +320,25 @@ def test_explorer_view_offers_the_cnn_run_and_the_viewer_runs_it(gem_study, tmp_
         assert "cnn:lines" in viewer._layers and "cnn" in ex.current.trajectories
         assert not viewer._cnn_button.disabled and not viewer._cnn_progress.visible
         assert seen == [100.0]
+
+
+def test_hovering_a_heatmap_cell_shows_its_radius_and_precision(explorer):
+    from matplotlib.backend_bases import MouseEvent
+
+    from explorer.ui.heatmap_widget import HeatmapFigure
+
+    heat = HeatmapFigure(explorer)
+    try:
+        x, y = heat.pixel_of(2, 3)
+        MouseEvent("motion_notify_event", heat.figure.canvas, x, y)._process()
+        assert heat.hovered == (2, 3) and heat._tip.get_visible()
+        text = heat._tip.get_text()
+        cell = explorer.abstraction.cell(2, 3)
+        assert text.startswith("cell (2, 3): radius ") and units.radius(cell.radius) in text
+        value = explorer.cell_samples(explorer.test_set,
+                                      explorer.abstraction.position((2, 3))).value
+        assert f"precision {explorer.test_set}: {units.percent(value)}" in text
+        MouseEvent("motion_notify_event", heat.figure.canvas, 1, 1)._process()
+        assert heat.hovered is None and not heat._tip.get_visible()
+    finally:
+        heat.close()

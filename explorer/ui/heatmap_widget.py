@@ -110,7 +110,10 @@ class HeatmapFigure:
         self._snapshot_key = None
         self.last_click: tuple[int, int] | None = None
         self.redraw()
+        self._tip = None
+        self.hovered: tuple[int, ...] | None = None
         self._cid = figure.canvas.mpl_connect("button_press_event", self._on_press)
+        self._hover_cid = figure.canvas.mpl_connect("motion_notify_event", self._on_move)
         self._listener = explorer.subscribe(self._on_view)
 
     # ------------------------------------------------------------------ drawing
@@ -142,8 +145,9 @@ class HeatmapFigure:
         self._colorbar.ax.set_visible(True)
         fig.set_layout_engine("constrained")
         if self._highlight is not None:
-            # the snapshot must not hold the outline: it would stay when the outline moves
+            # the snapshot must not hold the outline or the tip: they would stay when moved
             self._highlight.set_visible(False)
+            self._tip.set_visible(False)
         picture = _render_rgba(fig)  # lays out and renders the static picture
         fig.set_layout_engine("none")  # positions stay; later draws skip the layout
         if self.overlay is None:
@@ -153,6 +157,10 @@ class HeatmapFigure:
                 0, 0, 0, 0, fill=False, edgecolor="#e6007e", lw=2.5, visible=False
             )
             self.overlay.add_patch(self._highlight)
+            self._tip = self.overlay.text(
+                0.01, 0.99, "", transform=self.overlay.transAxes, ha="left", va="top",
+                fontsize=7, zorder=6, visible=False,
+                bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.9, "lw": 0.5})
         self.overlay.set_position(self.ax.get_position())
         self.overlay.set_xlim(self.ax.get_xlim())
         self.overlay.set_ylim(self.ax.get_ylim())
@@ -214,6 +222,39 @@ class HeatmapFigure:
             test_set=self.test_set if self.test_set in self.explorer.test_set_names else None,
         )
 
+    def hover_text(self, index: tuple[int, ...]) -> str:
+        """What hovering a cell shows: its radius and its precision on the test set."""
+        from explorer.report import units
+
+        explorer = self.explorer
+        position = explorer.abstraction.position(tuple(index))
+        cell = explorer.abstraction.cells[position]
+        if self.test_set in explorer.test_sets:
+            samples = explorer.cell_samples(self.test_set, position)
+            value, n = samples.value, samples.n
+        else:
+            entry = cell.precision.get(self.test_set) or {}
+            value, n = entry.get("value"), entry.get("n", 0)
+        return (f"cell {tuple(index)}: radius {units.radius(cell.radius)}\n"
+                f"precision {self.test_set}: {units.percent(value)} of {n}")
+
+    def _on_move(self, event: Any) -> None:
+        index = None
+        if event.x is not None and self._tip is not None:
+            y, theta_deg = self.ax.transData.inverted().transform((event.x, event.y))
+            (x0, x1), (t0, t1) = self.ax.get_xlim(), self.ax.get_ylim()
+            if min(x0, x1) <= y <= max(x0, x1) and min(t0, t1) <= theta_deg <= max(t0, t1):
+                index = self.cell_at(y, theta_deg)
+        if index == self.hovered:  # redraw only when the hovered cell changes
+            return
+        self.hovered = None if index is None else tuple(index)
+        if index is None:
+            self._tip.set_visible(False)
+        else:
+            self._tip.set_text(self.hover_text(index))
+            self._tip.set_visible(True)
+        self.figure.canvas.draw_idle()
+
     def _on_view(self, view: Any) -> None:
         self._check_snapshot()
         self._mark(view.cell)
@@ -221,6 +262,7 @@ class HeatmapFigure:
 
     def close(self) -> None:
         self.figure.canvas.mpl_disconnect(self._cid)
+        self.figure.canvas.mpl_disconnect(self._hover_cid)
         self.explorer.unsubscribe(self._listener)
 
 
