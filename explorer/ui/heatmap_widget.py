@@ -109,9 +109,9 @@ class HeatmapFigure:
         self._background = None
         self._snapshot_key = None
         self.last_click: tuple[int, int] | None = None
-        self.redraw()
-        self._tip = None
+        self._tip = None  # the hover text, made with the overlay
         self.hovered: tuple[int, ...] | None = None
+        self.redraw()
         self._cid = figure.canvas.mpl_connect("button_press_event", self._on_press)
         self._hover_cid = figure.canvas.mpl_connect("motion_notify_event", self._on_move)
         self._listener = explorer.subscribe(self._on_view)
