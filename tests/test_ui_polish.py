@@ -342,3 +342,22 @@ def test_hovering_a_heatmap_cell_shows_its_radius_and_precision(explorer):
         assert heat.hovered is None and not heat._tip.get_visible()
     finally:
         heat.close()
+
+
+def test_a_revisit_draws_no_scatter_again(explorer, monkeypatch):
+    # the scatter is most of a click's cost: kept per (cell, test set, selected image)
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer, start=(1, 1))
+    try:
+        app.click(2, 2)
+        first = app.scatter_image.value
+        drawn = []
+        monkeypatch.setattr(app.scatter, "update", lambda *a, **k: drawn.append(a))
+        app.click(1, 1)
+        app.click(2, 2)
+        assert drawn == [] and app.scatter_image.value == first
+        app.image_select.value = 1  # another image: its sample's ball, drawn anew
+        assert len(drawn) == 1
+    finally:
+        app.close()

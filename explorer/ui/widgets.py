@@ -113,7 +113,11 @@ class ExplorerApp:
         self.heatmap = HeatmapFigure(explorer)
         self.scatter = PerceptScatter(test_set=explorer.test_set, legend=False)
         self._heatmap_view = _FigureView(self.heatmap.figure)
-        self._scatter_view = _FigureView(self.scatter.figure)
+        # The scatter is a picture, never clicked: drawn once per (cell, test set, selected
+        # image) and kept as PNG, so a revisit costs no drawing (the draw is most of a click).
+        self.scatter_image = widgets.Image(format="png")
+        self._scatter_pngs: dict[tuple, bytes] = {}
+        self._jpegs: dict[tuple, bytes] = {}  # (test set, row) -> the panel image, encoded
         names = explorer.test_set_names
         self.test_dropdown = widgets.Dropdown(
             options=names, value=explorer.test_set, description="test set"
@@ -172,7 +176,7 @@ class ExplorerApp:
                     layout=widgets.Layout(width="100%", overflow="hidden"),
                 ),
                 self.image_select,
-                self._scatter_view.widget,
+                self.scatter_image,
                 widgets.HTML(LEGEND_HTML),
             ]
         )
@@ -235,7 +239,12 @@ class ExplorerApp:
         for k, (im, cap) in enumerate(zip(self.image_widgets, self.captions)):
             if k < len(view.images):
                 item = view.images[k]
-                im.value = _encode(item.image)
+                key = (item.test_set, item.row, id(item.image))
+                if key not in self._jpegs:
+                    if len(self._jpegs) > 512:
+                        self._jpegs.clear()
+                    self._jpegs[key] = _encode(item.image)
+                im.value = self._jpegs[key]
                 im.layout.visibility = "visible"
                 mark = "in ball" if item.inside else "outside"
                 colour = "#2ca02c" if item.inside else "#d62728"
@@ -249,10 +258,19 @@ class ExplorerApp:
                 cap.value = ""
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
-        self.scatter.update(view)
-        self._scatter_view.refresh()
+        self.scatter_image.value = self._scatter_png(view)
         self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
+
+    def _scatter_png(self, view: Any) -> bytes:
+        image = view.images[view.selected_image] if view.images else None
+        key = (view.index, self.scatter.test_set, image.row if image else None)
+        if key not in self._scatter_pngs:
+            if len(self._scatter_pngs) > 256:
+                self._scatter_pngs.clear()
+            self.scatter.update(view)
+            self._scatter_pngs[key] = _figure_png(self.scatter.figure)
+        return self._scatter_pngs[key]
 
     # ------------------------------------------------------------------ CNN in the loop
     def run_cnn(self, wait: bool = False) -> None:
