@@ -1,4 +1,7 @@
-"""Click-to-panel latency of the explorer (a benchmark, not a test). Goal: <= 150 ms.
+"""Click-to-panel latency of the explorer (a benchmark, not a test).
+
+Goals (issue 17): a first visit to a cell <= 600 ms, a revisit <= 300 ms (medians), the
+viewer's "Next cell" <= 500 ms.
 
     .venv/bin/python benchmarks/bench_click.py                      # gem 8x10, scene images
     .venv/bin/python benchmarks/bench_click.py --system agbot --partition 10x10
@@ -7,8 +10,8 @@
 
 One click = a synthetic mouse press on the heatmap's canvas (the ipympl code path, on the
 Agg canvas) -> ``CellExplorer.on_cell`` -> every view updated: the heatmap highlight, the
-panel's numbers, its images (re-rendered from the sample records: the image cache is
-emptied before every click, so each click renders anew), the percept scatter, and the live
+panel's numbers, its images (re-rendered from the sample records on a first visit), the
+percept scatter (drawn on a first visit, kept as PNG for revisits), and the live
 viser viewer (poses, frustum, trajectories). Agg draws on ``draw_idle`` at once, so the
 figure drawing is inside the time; in JupyterLab ipympl draws the same figures right after
 the handler returns. The closed-loop trajectories of the 3D view run after the panel
@@ -121,18 +124,33 @@ def main() -> int:
         warm_ms = 1000 * (time.perf_counter() - t0)
         rng = np.random.default_rng(args.seed)
         cells = [c.index for c in explorer.abstraction.cells]
-        totals, cpu, breakdowns, ready = [], [], [], []
-        for _ in range(args.clicks):
-            i, j = cells[int(rng.integers(len(cells)))][:2]
-            explorer.clear_image_cache()
+        picks = rng.choice(len(cells), size=min(args.clicks, len(cells)), replace=False)
+
+        def click(i: int, j: int) -> dict:
             start, start_cpu = time.perf_counter(), time.thread_time()
             view = app.click(i, j)
-            totals.append(1000 * (time.perf_counter() - start))
-            cpu.append(1000 * (time.thread_time() - start_cpu))
+            out = {"ms": 1000 * (time.perf_counter() - start),
+                   "cpu_ms": 1000 * (time.thread_time() - start_cpu)}
             explorer.wait_trajectories()
-            ready.append(1000 * (time.perf_counter() - start))
+            out["ready_ms"] = 1000 * (time.perf_counter() - start)
             assert view.index[:2] == (i, j)
-            breakdowns.append(dict(view.timings_ms))
+            out["breakdown"] = dict(view.timings_ms)
+            return out
+
+        # First visits (every cache cold for the cell), then the same cells again.
+        first = [click(*cells[int(k)][:2]) for k in picks]
+        again = [click(*cells[int(k)][:2]) for k in picks]
+        totals = [c["ms"] for c in first]
+        cpu = [c["cpu_ms"] for c in first]
+        ready = [c["ready_ms"] for c in first]
+        breakdowns = [c["breakdown"] for c in first]
+        next_ms = []
+        if viewer is not None:  # the viewer's "Next cell" button, from a fresh cell onwards
+            explorer.clear_image_cache()
+            for _ in range(min(10, len(cells))):
+                start = time.perf_counter()
+                viewer._step_cell(+1)
+                next_ms.append(1000 * (time.perf_counter() - start))
         order = np.argsort(totals)
         median = breakdowns[int(order[len(order) // 2])]
         result = {
@@ -152,9 +170,13 @@ def main() -> int:
             "trajectories": explorer.trajectory_mode,
             "click_to_trajectories_median_ms": float(np.median(ready)),
             "median_breakdown_ms": {k: round(v, 1) for k, v in median.items()},
+            "revisit_median_ms": float(np.median([c["ms"] for c in again])),
+            "revisit_p90_ms": float(np.percentile([c["ms"] for c in again], 90)),
+            "revisit_cpu_median_ms": float(np.median([c["cpu_ms"] for c in again])),
+            "viewer_next_cell_median_ms": float(np.median(next_ms)) if next_ms else None,
             "world_warmup_ms": round(warm_ms, 1),
             "loadavg": os.getloadavg(),
-            "goal_ms": 150,
+            "goal_ms": {"first_visit": 600, "revisit": 300, "viewer_next_cell": 500},
         }
     finally:
         app.close()

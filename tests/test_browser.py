@@ -247,7 +247,8 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     page.screenshot(path=str(tmp_path / "ui_lab_ran.png"))
     _keep(tmp_path / "ui_lab_ran.png")
 
-    abstraction = lab["studies"] / "byo-ci" / "abstraction.json"
+    # the notebook keeps its steps in hashed folders; the explorer shows the verified copy
+    abstraction = next((lab["studies"] / "byo-ci" / "steps").glob("verify-*/abstraction.json"))
     _register_notebook_system(ROOT / "notebooks" / "03_bring_your_own.ipynb")
     target = (0, 0)
     fx, fy = _heatmap_fraction(abstraction, target)
@@ -262,6 +263,15 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     assert 'data-cell="0_0"' in numbers.inner_html() or "data-cell='0_0'" in numbers.inner_html()
     page.screenshot(path=str(tmp_path / "ui_lab_clicked.png"))
     _keep(tmp_path / "ui_lab_clicked.png")
+    # Nothing of the panel runs past its box: no scrollbar under the numbers or the images
+    # (a 926 px table in a 360 px box, 242 px images in 238 px boxes before issue 17).
+    overflow = page.evaluate("""() => [...document.querySelectorAll(
+            '.explorer-app .explorer-numbers, .explorer-app .widget-image')]
+        .map(e => [e.className, e.scrollWidth, e.clientWidth, e.parentElement.scrollWidth,
+                   e.parentElement.clientWidth])""")
+    assert overflow
+    for name, scroll, client, parent_scroll, parent_client in overflow:
+        assert scroll <= client + 1 and parent_scroll <= parent_client + 1, (name, overflow)
 
     # The 3D view embedded in the notebook draws with WebGL too.
     iframe = page.locator("iframe[title='explorer 3D view']").first

@@ -135,7 +135,8 @@ def test_panel_has_no_timing_line_and_numbers_images_from_one(explorer):
         assert app.image_select.style.button_width == "auto"  # labels are not cut
         for box in app.widget.children[3].children:  # each image stays inside its column
             assert box.layout.overflow == "hidden"
-        assert all(im.layout.width == "100%" for im in app.image_widgets)
+        assert all(im.layout.width == "100%" and im.layout.margin == "0px"
+                   for im in app.image_widgets)
     finally:
         app.close()
 

@@ -132,7 +132,8 @@ class ExplorerApp:
         # Each image fills its column and never more: no scrollbar under it.
         self.image_widgets = [
             widgets.Image(format="jpeg",
-                          layout=widgets.Layout(width="100%", height="auto", max_width="256px"))
+                          layout=widgets.Layout(width="100%", height="auto", max_width="256px",
+                                                margin="0px"))  # a margin would overflow
             for _ in range(explorer.n_images)
         ]
         self.captions = [widgets.HTML() for _ in range(explorer.n_images)]
