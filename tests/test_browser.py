@@ -63,6 +63,17 @@ def browser():
         b.close()
 
 
+def _debug_screenshot(page, path: Path) -> None:
+    """A screenshot kept for people (not a check): on a loaded machine Chromium may take
+    longer than a minute to paint a frame with WebGL running, which fails nothing here."""
+    try:
+        page.screenshot(path=str(path), timeout=30_000)
+    except playwright_api.TimeoutError:
+        print(f"no screenshot {path.name}: Chromium painted no frame within 30 s")
+        return
+    _keep(path)
+
+
 def _keep(path: Path) -> None:
     target = os.environ.get("EXPLORER_UI_SCREENSHOTS")
     if target:
@@ -244,8 +255,7 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     # The notebook's own programmatic click (cell (2, 3)) ran last; wait for the panel.
     page.locator(".explorer-numbers", has_text="Cell (2, 3)").first.wait_for(timeout=240_000)
     app.scroll_into_view_if_needed()
-    page.screenshot(path=str(tmp_path / "ui_lab_ran.png"))
-    _keep(tmp_path / "ui_lab_ran.png")
+    _debug_screenshot(page, tmp_path / "ui_lab_ran.png")
 
     # the notebook keeps its steps in hashed folders; the explorer shows the verified copy
     abstraction = next((lab["studies"] / "byo-ci" / "steps").glob("verify-*/abstraction.json"))
@@ -261,8 +271,7 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     page.mouse.click(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
     page.locator(".explorer-numbers", has_text="Cell (0, 0)").first.wait_for(timeout=60_000)
     assert 'data-cell="0_0"' in numbers.inner_html() or "data-cell='0_0'" in numbers.inner_html()
-    page.screenshot(path=str(tmp_path / "ui_lab_clicked.png"))
-    _keep(tmp_path / "ui_lab_clicked.png")
+    _debug_screenshot(page, tmp_path / "ui_lab_clicked.png")
     # Nothing of the panel runs past its box: no scrollbar under the numbers or the images
     # (a 926 px table in a 360 px box, 242 px images in 238 px boxes before issue 17).
     overflow = page.evaluate("""() => [...document.querySelectorAll(
