@@ -33,6 +33,7 @@ import numpy.typing as npt
 
 from explorer.errors import ExplorerError
 from explorer.perception import lane_geometry as geo
+from explorer.perception._chunks import ChunkStore
 from explorer.perception.network import PIXEL_MEAN, InputSpec, TorchNetwork, resize_batch
 
 WEIGHTS_SCHEMA = "explorer.weights/1"
@@ -389,6 +390,11 @@ def perceive_dataset(
     samples a job, over ``explorer.executor.get_executor(jobs, scheduler)``: rendering is
     the cost, so it is spread over the workers (each runs torch on one thread). Writes
     ``out`` with ``explorer.samples.write_samples``; returns its manifest.
+
+    Resumable: every finished chunk (a cell, for stored images) is written at once under
+    ``out`` (``explorer.perception._chunks``); a run killed midway and started again with
+    the same inputs recomputes only the chunks that were not finished, and gives the same
+    table, byte for byte.
     """
     from tqdm.auto import tqdm
 
@@ -407,42 +413,64 @@ def perceive_dataset(
     n = len(samples)
     z = np.full((n, 2), np.nan)
     flags = np.zeros(n, dtype=np.int32)
-    bar = tqdm(total=n, desc=f"perceive {system}", unit="img", disable=not progress)
-    if manifest.get("images"):
-        # stored images: cell by cell (one cell's images in memory at a time)
-        from explorer.data import load_cell_images
-
-        for key in dict.fromkeys(samples.cell.tolist()):
-            idx = np.nonzero(samples.cell == key)[0]
-            images = load_cell_images(data, key)
-            if len(images) != len(idx):
-                raise ExplorerError(
-                    f"{data}: cell {key} stores {len(images)} images for {len(idx)} samples"
-                )
-            z[idx], flags[idx] = pipe.perceive(images, batch_size=batch_size)
-            bar.update(len(idx))
+    stored = bool(manifest.get("images"))
+    if stored:  # stored images: cell by cell (one cell's images in memory at a time)
+        parts = [np.nonzero(samples.cell == key)[0]
+                 for key in dict.fromkeys(samples.cell.tolist())]
     else:
         # re-render from the records, in environment order (few worlds per worker). The
         # chunks and their batches do not depend on the number of workers, so neither do
         # the percepts.
+        order = np.argsort(samples.env, kind="stable")
+        step = max(1, int(chunk))
+        parts = [order[k : k + step] for k in range(0, n, step)]
+    store = ChunkStore(out, {
+        "system": system, "model": pipe.record, "source_hash": manifest.get("content_hash"),
+        "image_size": size, "batch_size": int(batch_size), "stored_images": stored,
+        "chunk": None if stored else max(1, int(chunk)),
+    })
+    todo = []
+    for k, idx in enumerate(parts):  # chunks a killed run finished are read back
+        done = store.load(k, idx)
+        if done is None:
+            todo.append(k)
+        else:
+            z[idx], flags[idx] = done
+    bar = tqdm(total=n, initial=n - sum(len(parts[k]) for k in todo),
+               desc=f"perceive {system}", unit="img", disable=not progress)
+
+    def finished(k: int, zk: np.ndarray, fk: np.ndarray) -> None:
+        idx = parts[k]
+        z[idx], flags[idx] = zk, fk
+        store.save(k, idx, zk, fk)
+        bar.update(len(idx))
+
+    if stored:
+        from explorer.data import load_cell_images
+
+        for k in todo:
+            key = str(samples.cell[parts[k][0]])
+            images = load_cell_images(data, key)
+            if len(images) != len(parts[k]):
+                raise ExplorerError(
+                    f"{data}: cell {key} stores {len(images)} images for {len(parts[k])} samples"
+                )
+            finished(k, *pipe.perceive(images, batch_size=batch_size))
+    elif todo:
         from explorer.executor import get_executor
 
-        order = np.argsort(samples.env, kind="stable")
-        size = max(1, int(chunk))
-        parts = [order[k : k + size] for k in range(0, n, size)]
         states = samples.states()
         work = [
             {"system": system, "model": model, "model_config": model_config,
              "weights": None if weights is None else str(weights),
              "image_size": manifest.get("image_size"), "batch_size": int(batch_size),
-             "states": states[idx], "env": samples.env[idx].astype(str),
-             "seed": samples.seed[idx].astype(np.int64)}
-            for idx in parts
+             "states": states[parts[k]], "env": samples.env[parts[k]].astype(str),
+             "seed": samples.seed[parts[k]].astype(np.int64)}
+            for k in todo
         ]
         with get_executor(jobs, scheduler) as executor:
-            for k, (zk, fk) in executor.as_completed(render_and_perceive, work):
-                z[parts[k]], flags[parts[k]] = zk, fk
-                bar.update(len(parts[k]))
+            for j, (zk, fk) in executor.as_completed(render_and_perceive, work):
+                finished(todo[j], zk, fk)
     bar.close()
     result = samples.with_percepts(z[:, 0], z[:, 1], flags)
     new_manifest = dict(manifest)
@@ -459,4 +487,6 @@ def perceive_dataset(
     if out.resolve() != data.resolve():
         new_manifest["images"] = None  # the output folder holds the table only
         new_manifest["images_from"] = str(data)
-    return write_samples(out, result, new_manifest)
+    written = write_samples(out, result, new_manifest)
+    store.clear()  # the table holds every chunk now
+    return written
