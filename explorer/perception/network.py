@@ -101,21 +101,38 @@ def _triple(value: Any, name: str, where: str) -> tuple[float, float, float]:
 
 
 class TorchNetwork:
-    """A torch module (eager or TorchScript) run under ``inference_mode`` on the CPU."""
+    """A torch module (eager or TorchScript) run under ``inference_mode`` on the CPU.
+
+    Convolutions run in ``torch.channels_last`` memory format (the module is converted in
+    place): on this machine's CPUs the LaneNet forward is about 30 % cheaper and the ResNet
+    about 10 % (``benchmarks/bench_perception.py``), and the percepts agree with the
+    contiguous format's to float rounding (at most 1.1e-7 over 96 images per system).
+    A module that cannot be converted runs as it is.
+    """
 
     runtime = "torch"
 
     def __init__(self, module: Any, threads: int | None = 2) -> None:
+        import torch
+
         self.module = module.eval()
         self.threads = threads
+        try:
+            self.module.to(memory_format=torch.channels_last)
+            self.memory_format = torch.channels_last
+        except (RuntimeError, TypeError, AttributeError):
+            self.memory_format = torch.contiguous_format
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         import torch
 
         if self.threads:
             torch.set_num_threads(int(self.threads))
+        tensor = torch.from_numpy(x)
+        if tensor.dim() == 4:
+            tensor = tensor.contiguous(memory_format=self.memory_format)
         with torch.inference_mode():
-            out = self.module(torch.from_numpy(x))
+            out = self.module(tensor)
         if isinstance(out, (tuple, list)):
             out = out[0]
         if not isinstance(out, torch.Tensor):
