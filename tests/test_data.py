@@ -164,3 +164,33 @@ def test_same_bytes_on_a_dask_cluster(gem_train, tmp_path):
     ) as client:
         generate(GEM, tmp_path / "dask", scheduler=client, progress=False)
     assert folder_bytes(tmp_path / "dask") == folder_bytes(gem_train)
+
+
+def test_an_interrupted_folder_finishes_with_other_thumbnail_settings(tmp_path, monkeypatch):
+    """Thumbnails are a view, not data: a folder begun with thumbnails (the test sets of
+    earlier versions) is finished without them; another change of the data is refused."""
+    config = DataConfig("agbot", "2x2", per_cell=1, split="test", seed=2, image_size=(32, 32),
+                        thumbnails=1)
+    out = tmp_path / "t"
+    real = gen.render_cell
+
+    def dying(job):
+        if len(list((out / "cells").glob("*.npz"))) == 2:
+            raise KeyboardInterrupt
+        return real(job)
+
+    monkeypatch.setattr(gen, "render_cell", dying)
+    with pytest.raises(KeyboardInterrupt):
+        generate(config, out, jobs=1, progress=False)
+    monkeypatch.undo()
+    with pytest.raises(Exception, match="another dataset configuration"):
+        generate(DataConfig(**{**config.__dict__, "seed": 3}), out, jobs=1, progress=False)
+    ds = generate(DataConfig(**{**config.__dict__, "thumbnails": 0}), out, jobs=1,
+                  progress=False)
+    assert len(ds.skipped_cells) == 2 and len(ds.rendered_cells) == 2
+    assert ds.manifest["config"]["thumbnails"] == 0 and ds.manifest["thumbnails"] is None
+    fresh = generate(DataConfig(**{**config.__dict__, "thumbnails": 0}), tmp_path / "fresh",
+                     jobs=1, progress=False)
+    assert ds.samples().columns().keys() == fresh.samples().columns().keys()
+    for name, column in ds.samples().columns().items():
+        np.testing.assert_array_equal(column, fresh.samples().columns()[name])

@@ -50,3 +50,24 @@ def test_interrupted_step_resumes_in_its_partial_folder(tmp_path):
     result = run_step(tmp_path, "data", {"n": 2}, [], resumed)
     assert seen == ["cell_0.npz"]  # the earlier work is handed back, not redone
     assert sorted(p.name for p in result.folder.iterdir()) == ["cell_0.npz", "cell_1.npz", "step.json"]
+
+
+def test_test_set_data_steps_render_no_thumbnails(tmp_path):
+    """A test set's images are rendered where they are perceived: its data step renders
+    nothing (no thumbnails) and keeps the key it had when it made thumbnails."""
+    from explorer.pipeline.cache import step_key
+    from explorer.pipeline.run import CachedSteps
+    from explorer.pipeline.scales import get_scale
+    from explorer.samples import read_manifest
+
+    scale = get_scale("agbot", "ci", {"data_partition": "1x1", "test_per_cell": 2})
+    steps = CachedSteps("agbot", scale, tmp_path)
+    test = steps.test_data(scale.test_sets[0])
+    data = test.path("data")
+    assert not (data / "thumbs").exists()
+    manifest = read_manifest(data)
+    assert manifest["config"]["thumbnails"] == 0 and manifest["counts"]["samples"] == 2
+    # the key: the step's configuration, which never named thumbnails
+    config = {"system": "agbot", "partition": "1x1", "split": "test", "per_cell": 2,
+              "seed": scale.seed, "env": [], "image_size": None, "images": False}
+    assert test.key == step_key("data", config, [])

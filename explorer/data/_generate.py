@@ -432,19 +432,38 @@ def _differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     return out or ["configuration hash differs"]
 
 
+def _only_thumbnails_differ(old: Mapping[str, Any], new: Mapping[str, Any]) -> bool:
+    """Whether two manifests describe the same samples and images, thumbnails aside.
+
+    Thumbnails are a view of the data, not data: an interrupted folder made with other
+    thumbnail settings is finished with the new ones (its cells stay valid).
+    """
+    def data_part(manifest: Mapping[str, Any]) -> list[Any]:
+        config = {k: v for k, v in manifest.get("config", {}).items() if k != "thumbnails"}
+        return [manifest.get("format"), config, manifest.get("images"),
+                manifest.get("scene"), manifest.get("versions")]
+
+    return data_part(old) == data_part(new)
+
+
 def _prepare_folder(out: Path, manifest: dict[str, Any]) -> bool:
     """Create or check the folder; returns True when a complete dataset is already there."""
     if out.exists() and not out.is_dir():
         raise ExplorerError(f"--out {out} exists and is not a folder")
     if out.is_dir() and (out / MANIFEST_FILE).exists():
         old = read_manifest(out)
-        if old.get("config_hash") != manifest["config_hash"]:
+        if old.get("config_hash") != manifest["config_hash"] and not _only_thumbnails_differ(
+            old, manifest
+        ):
             raise ExplorerError(
                 f"{out} holds another dataset configuration ("
                 + "; ".join(_differences(old, manifest))
                 + "); nothing was changed. Choose another --out, or delete that folder."
             )
         _remove_temporaries(out)
+        if old.get("config_hash") != manifest["config_hash"]:  # thumbnails only: go on
+            write_json(out / MANIFEST_FILE, manifest)
+            return False
         if old.get("status") == "complete":
             try:
                 read_samples(out)

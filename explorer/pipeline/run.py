@@ -114,6 +114,9 @@ class CachedSteps:
             system=self.system, partition=s.data_partition, per_cell=per_cell, split=split,
             seed=s.seed, env=",".join(env) if env else None,
             image_size=_image_size(s.image_size), images=images,
+            # a test set's images are rendered where they are perceived; nothing reads
+            # thumbnails of them, so none are rendered (not part of the step's key)
+            thumbnails=0 if split == "test" else DataConfig.thumbnails,
         )
 
         def build(folder: Path) -> None:
