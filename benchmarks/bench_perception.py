@@ -1,18 +1,29 @@
-"""Perception throughput on this machine: inference alone (batched) and render + inference.
+"""Where a perceived image's time goes, each stage as a ratio to the bare renderer.
 
-    .venv/bin/python benchmarks/bench_perception.py [--system gem agbot] [-n 128]
-        [--batch-size 32] [--threads 2] [--json OUT.json]
+    .venv/bin/python benchmarks/bench_perception.py [--system gem agbot] [-n 64]
+        [--jobs 2] [--onnx] [--json OUT.json]
 
-For each system: renders ``n`` images of random states and environments (timed: render
-img/s), then runs the shipped pipeline over them in batches (inference alone, img/s; for
-the GEM split into the CNN and the lane geometry), then both together, image batch by
-image batch, as ``explorer perceive`` does on a test set that stores no images.
+Per system, in one run on the same states (the rows of a one-cell training set the data
+generator makes first, so the generator and the bare renderer draw the same pixels):
 
-Two what-ifs, measured on the same states (neither changes what ``explorer`` computes):
-``--half-size`` also times rendering at half the camera's width and height (the network's
-input size for both systems: rendering dominates, and TinyRenderer's cost grows with the
-pixels and with the triangles), and ``--channels-last`` times the CNN alone in
-``torch.channels_last`` memory format over batch sizes 4, 8 and 32.
+* ``getCameraImage`` alone at the camera's size (today), at the network's size (the
+  camera's half width and height: GEM 256x128, AgBot 112x112; other pixels, not used), and
+  for the GEM the rows the network reads only (512x192, an off-centre projection: the same
+  pixels to within the rasteriser's rounding);
+* ``Scene.render`` (``getCameraImage`` + sky fill) and the data generator's cost per image
+  (``render_cell`` of a training cell that stores its images: seeds, states, rendering,
+  compression, files), each against ``getCameraImage`` of the same pixels;
+* the CNN forward on one thread (a perceive worker's setting) in contiguous and
+  ``channels_last`` memory format (``TorchNetwork`` runs the latter), batches of 8 and 32,
+  with ``--onnx`` also ONNX Runtime; the input preparation (crop, area resize) and, for the
+  GEM, the lane geometry;
+* end to end: ``render_and_perceive`` (the perceive step's worker function) over the
+  images in chunks on ``--jobs`` warm worker processes: wall seconds per image, and the
+  workers' CPU seconds per image. Starting the workers (torch, model, worlds) is timed
+  apart: once per step, not per image.
+
+CPU seconds (``time.process_time``) are the fair comparison on a shared machine; the load
+average is printed with the numbers.
 """
 
 from __future__ import annotations
@@ -21,155 +32,239 @@ import argparse
 import json
 import os
 import platform
+import tempfile
 import time
+from typing import Self
 
 import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see explorer/perception/_threads.py
 
 
-def _render_rate(scene, states, envs, order) -> float:
-    t = time.perf_counter()
-    for k in order:
-        scene.render(states[k], envs[k], int(k))
-    return len(order) / (time.perf_counter() - t)
+class Timer:
+    """CPU and wall seconds of a block, per item."""
+
+    def __init__(self, items: int) -> None:
+        self.items = items
+
+    def __enter__(self) -> Self:
+        self.cpu, self.wall = time.process_time(), time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.cpu = (time.process_time() - self.cpu) / self.items
+        self.wall = (time.perf_counter() - self.wall) / self.items
 
 
-def _channels_last_rates(pipe, images: np.ndarray) -> dict[str, float]:
-    """CNN img/s in contiguous and channels_last format, per batch size (what-if)."""
+def getcameraimage(scene, top: int = 0):
+    """A render function (state, env, seed) -> seconds of ``getCameraImage`` alone
+    (TinyRenderer, all lighting arguments; the camera and light are set up untimed), for
+    rows ``top`` and below."""
+    import pybullet as p
+
+    def render(s, e, k) -> tuple[float, float]:
+        camera = scene.camera_spec(e).at(scene.render_state(s))
+        height = camera.height - top
+        proj = camera.projection_matrix((top, camera.height))
+        light, client = scene.light(e, int(k)), scene.world(e).client
+        cpu, wall = time.process_time(), time.perf_counter()
+        p.getCameraImage(camera.width, height, viewMatrix=camera.view_matrix(),
+                         projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
+                         flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client, **light)
+        return time.process_time() - cpu, time.perf_counter() - wall
+
+    return render
+
+
+def scene_render(scene):
+    """A render function timing all of ``Scene.render`` (camera, light, sky fill)."""
+
+    def render(s, e, k) -> tuple[float, float]:
+        cpu, wall = time.process_time(), time.perf_counter()
+        scene.render(s, e, int(k))
+        return time.process_time() - cpu, time.perf_counter() - wall
+
+    return render
+
+
+def interleaved(renderers: dict, rows) -> dict[str, dict[str, float]]:
+    """CPU and wall seconds per image of each renderer, all of them on each sample in turn
+    (so a change of the machine's load hits them alike)."""
+    total = {name: [0.0, 0.0] for name in renderers}
+    n = 0
+    for s, e, k in zip(*rows):
+        n += 1
+        for name, render in renderers.items():
+            cpu, wall = render(s, e, k)
+            total[name][0] += cpu
+            total[name][1] += wall
+    return {name: {"cpu": c / n, "wall": w / n} for name, (c, w) in total.items()}
+
+
+def cnn_rates(pipe, images: np.ndarray, onnx: bool) -> dict[str, Timer]:
+    """The CNN forward per image by memory format / runtime and batch size (1 thread)."""
     import torch
 
-    from explorer.perception.infer import to_tensor
-
-    x = to_tensor(pipe.prepare(images))
-    rates = {}
-    for fmt in ("contiguous", "channels_last"):
-        memory = torch.channels_last if fmt == "channels_last" else torch.contiguous_format
-        model = pipe.model.to(memory_format=memory)
-        xs = x.contiguous(memory_format=memory)
-        for bs in (4, 8, 32):
+    x = pipe.input.prepare(images)
+    module = pipe.model
+    out = {}
+    for fmt, memory in (("contiguous", torch.contiguous_format),
+                        ("channels_last", torch.channels_last)):
+        module.to(memory_format=memory)
+        for bs in (8, 32):
             with torch.inference_mode():
-                model(xs[:bs])  # warm-up
-                t = time.perf_counter()
-                for k in range(0, len(xs), bs):
-                    model(xs[k : k + bs])
-            rates[f"{fmt}_bs{bs}"] = len(xs) / (time.perf_counter() - t)
-    pipe.model.to(memory_format=torch.contiguous_format)
-    return rates
+                module(torch.from_numpy(x[:bs]).contiguous(memory_format=memory))  # warm-up
+                with Timer(len(x)) as t:
+                    for k in range(0, len(x), bs):
+                        module(torch.from_numpy(x[k : k + bs]).contiguous(memory_format=memory))
+            out[f"torch {fmt}, batch {bs}"] = t
+    module.to(memory_format=torch.channels_last)  # as TorchNetwork runs it
+    if onnx:
+        from explorer.perception.export import export_onnx
+        from explorer.perception.network import OnnxNetwork
+
+        with tempfile.TemporaryDirectory() as folder:
+            net = OnnxNetwork(str(export_onnx(pipe.system, f"{folder}/m.onnx")), pipe.input,
+                              threads=1)
+            for bs in (8, 32):
+                net(x[:bs])
+                with Timer(len(x)) as t:
+                    for k in range(0, len(x), bs):
+                        net(x[k : k + bs])
+                out[f"onnxruntime, batch {bs}"] = t
+    return out
 
 
-def bench(
-    system: str, n: int, batch_size: int, threads: int, *, half_size: bool = False,
-    channels_last: bool = False,
-) -> dict:
+def timed_chunk(job: dict) -> tuple[float, float]:
+    """``render_and_perceive`` in a worker; returns its (CPU, wall) seconds."""
+    from explorer.perception.infer import render_and_perceive
+
+    cpu, wall = time.process_time(), time.perf_counter()
+    render_and_perceive(job)
+    return time.process_time() - cpu, time.perf_counter() - wall
+
+
+def end_to_end(system: str, rows, jobs: int, chunk: int, batch_size: int) -> dict[str, float]:
+    """The perceive step's worker function over ``rows`` on ``jobs`` warm processes."""
+    from explorer.executor import get_executor
+
+    states, envs, seeds = rows
+    order = np.argsort(envs, kind="stable")
+    work = [{"system": system, "model": None, "model_config": None, "weights": None,
+             "image_size": None, "batch_size": batch_size, "states": states[idx],
+             "env": envs[idx], "seed": seeds[idx]}
+            for idx in (order[k : k + chunk] for k in range(0, len(order), chunk))]
+    with get_executor(jobs) as executor:
+        start = time.perf_counter()
+        # one warm-up chunk per worker with every environment: torch, the model, the worlds
+        labels = sorted(set(envs.tolist()))
+        warm = [{**work[0], "states": states[:len(labels)], "env": np.array(labels),
+                 "seed": seeds[:len(labels)]} for _ in range(jobs)]
+        list(executor.map(timed_chunk, warm))
+        startup = time.perf_counter() - start
+        start = time.perf_counter()
+        times = list(executor.map(timed_chunk, work))
+        wall = time.perf_counter() - start
+    n = len(states)
+    return {"startup_s": startup, "wall": wall / n, "cpu": sum(c for c, _ in times) / n}
+
+
+def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> dict:
     import torch
 
+    from explorer.data import DataConfig, generate
     from explorer.perception import load_pipeline
+    from explorer.samples import read_samples
     from explorer.scene import load_scene
-    from explorer.systems import get_system
 
-    torch.set_num_threads(threads)
-    sysm = get_system(system)
+    torch.set_num_threads(1)
     scene = load_scene(system)
-    rng = np.random.default_rng(0)
-    labels = scene.space.labels()
-    (ylo, yhi), (tlo, thi) = sysm.domain["y"], sysm.domain["theta"]
-    states = np.column_stack(
-        [rng.uniform(*sysm.x_range, n), rng.uniform(ylo, yhi, n), rng.uniform(tlo, thi, n)]
-    )
-    envs = [labels[k % len(labels)] for k in range(n)]
-    for env in labels:  # build every world first: world building is not rendering
-        scene.render(states[0], env, 0)
-    pipe = load_pipeline(system, threads=threads)
-    order = np.argsort(envs, kind="stable")
+    spec = scene.camera_spec()
+    for env in scene.space.labels():  # worlds and skies first: building is not rendering
+        scene.render((0.0, 0.0, 0.0), env, 0)
+    with tempfile.TemporaryDirectory() as folder:
+        dataset = generate(DataConfig(system, "1x1", per_cell=n, split="train", seed=7,
+                                      images=True), f"{folder}/train", progress=False)
+        table, _ = read_samples(dataset.folder)
+    timing = dataset.timings[0]
+    generator = {"cpu": (timing["cpu_seconds"] - timing["build_cpu_seconds"]) / n,
+                 "wall": (timing["seconds"] - timing["build_seconds"]) / n}
+    rows = (table.states(), table.env.astype(str), table.seed.astype(np.int64))
+    pipe = load_pipeline(system, threads=1)
+    stages: dict[str, dict[str, float]] = {}
 
-    t = time.perf_counter()
-    images = np.stack([scene.render(states[k], envs[k], int(k)) for k in order])
-    render_s = time.perf_counter() - t
+    def add(name: str, t) -> None:
+        stages[name] = t if isinstance(t, dict) else {"cpu": t.cpu, "wall": t.wall}
 
-    pipe.perceive(images[:batch_size], batch_size=batch_size)  # warm-up
-    t = time.perf_counter()
-    pipe.perceive(images, batch_size=batch_size)
-    infer_s = time.perf_counter() - t
-    out = {
-        "system": system,
-        "images": n,
-        "image_size": list(images.shape[1:3][::-1]),
-        "input_size": [pipe.input_width, pipe.input_height],
-        "batch_size": batch_size,
-        "threads": threads,
-        "render_img_s": n / render_s,
-        "inference_img_s": n / infer_s,
-    }
+    today = f"getCameraImage {spec.width}x{spec.height} (today)"
+    half = load_scene(system, (spec.width // 2, spec.height // 2))
+    renderers = {today: getcameraimage(scene),
+                 f"getCameraImage {spec.width // 2}x{spec.height // 2} (network size)":
+                 getcameraimage(half)}
+    if pipe.top:
+        renderers[f"getCameraImage {spec.width}x{spec.height - pipe.top} (rows the network "
+                  "reads)"] = getcameraimage(scene, pipe.top)
+    renderers["Scene.render (getCameraImage + sky fill)"] = scene_render(scene)
+    for name, t in interleaved(renderers, rows).items():
+        add(name, t)
+    # the generator ran before these renders; time the bare renderer once more after them
+    # and compare it with the mean of both
+    after = interleaved({today: getcameraimage(scene)}, rows)[today]
+    bare = {k: (stages[today][k] + after[k]) / 2 for k in ("cpu", "wall")}
+    add("data generator per image (train cell, images stored) *",
+        {**generator, "ref_cpu": bare["cpu"]})
+    images = np.stack([scene.render(s, e, int(k)) for s, e, k in zip(*rows)])
+    with Timer(n) as t:
+        pipe.input.prepare(images)
+    add(f"input: crop + area resize to {pipe.input_width}x{pipe.input_height}", t)
+    for name, t in cnn_rates(pipe, images, onnx).items():
+        add(f"CNN forward, {name}, 1 thread", t)
     if system == "gem":
-        t = time.perf_counter()
-        prob = pipe.segment(images, batch_size=batch_size)
-        cnn_s = time.perf_counter() - t
-        t = time.perf_counter()
-        pipe.fit(prob)
-        geo_s = time.perf_counter() - t
-        out.update(cnn_img_s=n / cnn_s, geometry_img_s=n / geo_s)
-    if half_size:
-        spec = scene.camera_spec()
-        half = load_scene(system, (spec.width // 2, spec.height // 2))
-        for env in labels:
-            half.render(states[0], env, 0)
-        out["half_size"] = [spec.width // 2, spec.height // 2]
-        out["render_half_img_s"] = _render_rate(half, states, envs, order)
-    if channels_last:
-        out["cnn_img_s_by_format"] = _channels_last_rates(pipe, images)
+        prob = pipe.segment(images)
+        with Timer(n) as t:
+            pipe.fit(prob)
+        add("lane geometry (ground projection, line fits)", t)
+    chunk = min(128, max(1, n // (2 * jobs)))  # two chunks per worker at least
+    e2e = end_to_end(system, rows, jobs, chunk, batch_size)
+    add(f"end to end: render + perceive, {jobs} warm workers, chunks of {chunk}", e2e)
+    return {"system": system, "images": n, "jobs": jobs, "stages": stages,
+            "worker_startup_s": e2e["startup_s"]}
 
-    t = time.perf_counter()
-    for k in range(0, n, batch_size):
-        idx = order[k : k + batch_size]
-        batch = np.stack([scene.render(states[j], envs[j], int(j)) for j in idx])
-        pipe.perceive(batch, batch_size=batch_size)
-    out["render_and_inference_img_s"] = n / (time.perf_counter() - t)
-    return out
+
+def print_result(r: dict) -> None:
+    stages = r["stages"]
+    bare = next(iter(stages.values()))["cpu"]
+    print(f"\n{r['system']}: {r['images']} images (ratios: CPU time over the first line's)")
+    print(f"  {'stage':<66} {'CPU ms':>8} {'wall ms':>8} {'x bare':>7}")
+    for name, t in stages.items():
+        print(f"  {name:<66} {1e3 * t['cpu']:8.1f} {1e3 * t['wall']:8.1f} "
+              f"{t['cpu'] / t.get('ref_cpu', bare):7.2f}")
+    print("  * against the bare renderer's mean over the same pixels before and after it "
+          "(the generator runs first, the renders of the table interleaved)")
+    e2e = list(stages.values())[-1]
+    print(f"  end to end: {1e3 * e2e['wall']:.1f} ms wall per image on {r['jobs']} workers "
+          f"({e2e['wall'] / bare:.2f} x one bare render's CPU time); starting the workers "
+          f"took {r['worker_startup_s']:.1f} s (once per step)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--system", nargs="+", default=["gem", "agbot"])
-    parser.add_argument("-n", type=int, default=128, help="images per system")
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--half-size", action="store_true",
-                        help="also time rendering at half the camera's width and height")
-    parser.add_argument("--channels-last", action="store_true",
-                        help="also time the CNN in channels_last format, batch 4/8/32")
+    parser.add_argument("-n", type=int, default=64, help="images per system")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes, end to end")
+    parser.add_argument("--onnx", action="store_true", help="also time ONNX Runtime")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
+    load_before = os.getloadavg()
     results = []
     for system in args.system:
-        r = bench(system, args.n, args.batch_size, args.threads, half_size=args.half_size,
-                  channels_last=args.channels_last)
-        results.append(r)
-        extra = (
-            f" (CNN {r['cnn_img_s']:.1f}, lane geometry {r['geometry_img_s']:.1f})"
-            if "cnn_img_s" in r
-            else ""
-        )
-        print(
-            f"{system:6s} {r['image_size'][0]}x{r['image_size'][1]} -> "
-            f"{r['input_size'][0]}x{r['input_size'][1]}: render {r['render_img_s']:.1f} img/s, "
-            f"inference {r['inference_img_s']:.1f} img/s{extra}, render + inference "
-            f"{r['render_and_inference_img_s']:.1f} img/s"
-        )
-        if "render_half_img_s" in r:
-            w, h = r["half_size"]
-            print(f"       render at {w}x{h}: {r['render_half_img_s']:.1f} img/s")
-        for name, rate in r.get("cnn_img_s_by_format", {}).items():
-            print(f"       CNN {name}: {rate:.1f} img/s")
-    meta = {
-        "cpus": os.cpu_count(),
-        "platform": platform.platform(),
-        "load_average": os.getloadavg(),
-    }
-    print(
-        f"machine: {meta['cpus']} CPUs, load average {meta['load_average'][0]:.2f} "
-        "(other work on the machine slows every number)"
-    )
+        results.append(bench(system, args.n, args.jobs, args.onnx))
+        print_result(results[-1])
+    meta = {"cpus": os.cpu_count(), "platform": platform.platform(),
+            "load_average_before": load_before, "load_average_after": os.getloadavg()}
+    print(f"\nmachine: {meta['cpus']} CPUs, load average {load_before[0]:.2f} before, "
+          f"{meta['load_average_after'][0]:.2f} after (other work slows wall times; CPU "
+          "times less so)")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as handle:
             json.dump({"results": results, "machine": meta}, handle, indent=2)

@@ -254,3 +254,31 @@ def test_rendering_prints_no_pybullet_banner():
                             timeout=300, check=True)
     assert "rendered" in result.stdout
     assert "pybullet build time" not in result.stdout + result.stderr
+
+
+def test_a_projection_of_some_rows_renders_those_rows():
+    """``projection_matrix(rows=(top, bottom))`` renders rows [top, bottom) of the full
+    image: the same pixels to within the rasteriser's rounding."""
+    import pybullet as p
+
+    scene = load_scene("gem", GEM_SIZE)
+    env = scene.space.labels()[0]
+    camera = scene.camera((3.0, 0.4, 0.1), env)
+    client, light = scene.world(env).client, scene.light(env, 5)
+
+    def grab(height, projection):
+        rgba = p.getCameraImage(camera.width, height, viewMatrix=camera.view_matrix(),
+                                projectionMatrix=projection, renderer=p.ER_TINY_RENDERER,
+                                flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client,
+                                **light)[2]
+        return np.asarray(rgba, dtype=np.int16).reshape(height, camera.width, 4)[..., :3]
+
+    full = grab(camera.height, camera.projection_matrix())
+    assert camera.projection_matrix((0, camera.height)) == pytest.approx(
+        camera.projection_matrix())
+    for top, bottom in ((32, 128), (40, 72)):
+        part = grab(bottom - top, camera.projection_matrix((top, bottom)))
+        differ = (np.abs(part - full[top:bottom]).max(axis=2) > 0).mean()
+        assert differ < 0.01, (top, bottom, differ)
+    with pytest.raises(ExplorerError, match="rows"):
+        camera.projection_matrix((100, 200))
