@@ -149,7 +149,7 @@ def study(system: str, n: int, figures: str | None) -> dict:
 
 
 def write_figure(system: str, inputs: dict[str, np.ndarray], envs, folder: str) -> str:
-    """Rows: a few samples; columns: the variants' network inputs, 3x nearest upscaled."""
+    """Rows: a few samples; columns: the variants' network inputs, 2x nearest upscaled."""
     import cv2
 
     firsts = {e: k for k, e in reversed(list(enumerate(envs)))}  # first sample of each
@@ -159,9 +159,9 @@ def write_figure(system: str, inputs: dict[str, np.ndarray], envs, folder: str) 
     for k in picks:
         tiles = []
         for name, images in inputs.items():
-            tile = cv2.resize(images[k], None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
-            cv2.putText(tile, f"{name}: {envs[k]}", (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                        (255, 255, 255), 2, cv2.LINE_AA)
+            tile = cv2.resize(images[k], None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+            cv2.putText(tile, f"{name}: {envs[k]}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (255, 255, 255), 1, cv2.LINE_AA)
             tiles.append(tile)
             tiles.append(np.full((tile.shape[0], 6, 3), 255, np.uint8))
         rows.append(np.concatenate(tiles[:-1], axis=1))

@@ -56,6 +56,30 @@ class Timer:
         self.wall = (time.perf_counter() - self.wall) / self.items
 
 
+class CountRenderer:
+    """Times every ``pybullet.getCameraImage`` call made inside the block (CPU seconds)."""
+
+    def __enter__(self) -> Self:
+        import pybullet
+
+        self.cpu, self._real = 0.0, pybullet.getCameraImage
+
+        def timed(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return self._real(*args, **kwargs)
+            finally:
+                self.cpu += time.process_time() - start
+
+        pybullet.getCameraImage = timed
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import pybullet
+
+        pybullet.getCameraImage = self._real
+
+
 def getcameraimage(scene, top: int = 0):
     """A render function (state, env, seed) -> seconds of ``getCameraImage`` alone
     (TinyRenderer, all lighting arguments; the camera and light are set up untimed), for
@@ -182,13 +206,15 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
     spec = scene.camera_spec()
     for env in scene.space.labels():  # worlds and skies first: building is not rendering
         scene.render((0.0, 0.0, 0.0), env, 0)
-    with tempfile.TemporaryDirectory() as folder:
+    with tempfile.TemporaryDirectory() as folder, CountRenderer() as inside:
         dataset = generate(DataConfig(system, "1x1", per_cell=n, split="train", seed=7,
                                       images=True), f"{folder}/train", progress=False)
         table, _ = read_samples(dataset.folder)
     timing = dataset.timings[0]
     generator = {"cpu": (timing["cpu_seconds"] - timing["build_cpu_seconds"]) / n,
                  "wall": (timing["seconds"] - timing["build_seconds"]) / n}
+    # its own getCameraImage calls, timed in the same window: the overhead free of the load
+    generator["ref_cpu"] = inside.cpu / n
     rows = (table.states(), table.env.astype(str), table.seed.astype(np.int64))
     pipe = load_pipeline(system, threads=1)
     stages: dict[str, dict[str, float]] = {}
@@ -207,12 +233,7 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
     renderers["Scene.render (getCameraImage + sky fill)"] = scene_render(scene)
     for name, t in interleaved(renderers, rows).items():
         add(name, t)
-    # the generator ran before these renders; time the bare renderer once more after them
-    # and compare it with the mean of both
-    after = interleaved({today: getcameraimage(scene)}, rows)[today]
-    bare = {k: (stages[today][k] + after[k]) / 2 for k in ("cpu", "wall")}
-    add("data generator per image (train cell, images stored) *",
-        {**generator, "ref_cpu": bare["cpu"]})
+    add("data generator per image (train cell, images stored) *", generator)
     images = np.stack([scene.render(s, e, int(k)) for s, e, k in zip(*rows)])
     with Timer(n) as t:
         pipe.input.prepare(images)
@@ -239,8 +260,8 @@ def print_result(r: dict) -> None:
     for name, t in stages.items():
         print(f"  {name:<66} {1e3 * t['cpu']:8.1f} {1e3 * t['wall']:8.1f} "
               f"{t['cpu'] / t.get('ref_cpu', bare):7.2f}")
-    print("  * against the bare renderer's mean over the same pixels before and after it "
-          "(the generator runs first, the renders of the table interleaved)")
+    print("  * against the CPU time of its own getCameraImage calls (same pixels, same "
+          "moment)")
     e2e = list(stages.values())[-1]
     print(f"  end to end: {1e3 * e2e['wall']:.1f} ms wall per image on {r['jobs']} workers "
           f"({e2e['wall'] / bare:.2f} x one bare render's CPU time); starting the workers "

@@ -249,6 +249,7 @@ def render_cell(job: Mapping[str, Any]) -> dict[str, Any]:
         if env not in built:  # first use in this process builds the world: time it
             t, c = time.perf_counter(), time.process_time()
             scene.world(env)
+            scene.sky(env)  # the sky image too (a ray per pixel), once per process
             build += time.perf_counter() - t
             build_cpu += time.process_time() - c
             built.add(env)

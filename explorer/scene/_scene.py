@@ -323,10 +323,18 @@ def nuisance_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(1,)))
 
 
-@lru_cache(maxsize=8)
 def load_scene(system: str, image_size: Size | None = None) -> Scene:
-    """The process-wide ``Scene`` of ``system`` (worlds are built once and reused)."""
-    return Scene(system, tuple(image_size) if image_size else None)
+    """The process-wide ``Scene`` of ``system`` (worlds and skies are built once and reused).
+
+    ``load_scene("gem")`` and ``load_scene("gem", None)`` are the same object (the cache
+    keys its normalised arguments), as are a size given as a list and as a tuple.
+    """
+    return _scene(system, tuple(int(v) for v in image_size) if image_size else None)
+
+
+@lru_cache(maxsize=8)
+def _scene(system: str, image_size: Size | None) -> Scene:
+    return Scene(system, image_size)
 
 
 def render_sample(
