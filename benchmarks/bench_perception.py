@@ -10,9 +10,11 @@ generator makes first, so the generator and the bare renderer draw the same pixe
   camera's half width and height: GEM 256x128, AgBot 112x112; other pixels, not used), and
   for the GEM the rows the network reads only (512x192, an off-centre projection: the same
   pixels to within the rasteriser's rounding);
-* ``Scene.render`` (``getCameraImage`` + sky fill) and the data generator's cost per image
-  (``render_cell`` of a training cell that stores its images: seeds, states, rendering,
-  compression, files), each against ``getCameraImage`` of the same pixels;
+* ``Scene.render`` (``getCameraImage`` + sky fill), measured interleaved with the bare
+  renders sample by sample, and the data generator's cost per image (``render_cell`` of a
+  training cell that stores its images: seeds, states, rendering, compression, files)
+  against the CPU time of its own ``getCameraImage`` calls (timed inside it: the same
+  pixels at the same moment, whatever the machine's load does);
 * the CNN forward on one thread (a perceive worker's setting) in contiguous and
   ``channels_last`` memory format (``TorchNetwork`` runs the latter), batches of 8 and 32,
   with ``--onnx`` also ONNX Runtime; the input preparation (crop, area resize) and, for the
