@@ -3,6 +3,8 @@ computes only the chunks that were not finished and writes the same table, byte 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 pytest.importorskip("torch")
@@ -84,3 +86,39 @@ def test_chunks_of_other_inputs_are_not_reused(tmp_path, monkeypatch):
     assert len(calls) == 2
     table, _ = read_samples(out)
     assert len(table) == 4 and table.has_percepts
+
+
+@pytest.mark.slow
+def test_a_killed_perceive_process_resumes(tmp_path):
+    """SIGKILL an `explorer perceive` process once chunks are written; the re-run keeps
+    them and its table is the same bytes as an uninterrupted run's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    config = DataConfig("agbot", "2x2", per_cell=4, split="test", seed=6, thumbnails=0)
+    data = generate(config, tmp_path / "data", progress=False).folder
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+
+    def command(out):
+        return [sys.executable, "-m", "explorer.cli", "perceive", "agbot", "--data",
+                str(data), "--out", str(out), "--chunk", "2", "--jobs", "1", "--quiet"]
+
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    process = subprocess.Popen(command(killed), env=env)
+    chunks = killed / CHUNKS_FOLDER
+    deadline = time.monotonic() + 600
+    while not len(list(chunks.glob("*.npz"))) >= 2 and process.poll() is None:
+        assert time.monotonic() < deadline, "no chunk written in 10 minutes"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    if (killed / SAMPLES_FILE).exists():
+        pytest.skip("the run finished before it was killed (a very fast machine)")
+    assert 2 <= len(list(chunks.glob("*.npz"))) < 8
+    subprocess.run(command(killed), env=env, check=True)
+    subprocess.run(command(whole), env=env, check=True)
+    assert (killed / SAMPLES_FILE).read_bytes() == (whole / SAMPLES_FILE).read_bytes()
