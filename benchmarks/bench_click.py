@@ -20,7 +20,9 @@ until they are drawn is reported too (``--trajectories sync`` puts them inside t
 
 The worlds (one per environment value) are built before timing: the first click of a
 session that meets a new environment pays that once (about 1 s each) and is reported apart.
-Prints the median, 90th percentile and maximum over the clicks (wall time), the same for
+The numbers table is shown before a first visit's images are rendered; the time until
+then is ``numbers_median_ms``. Prints the median, 90th percentile and maximum over the
+clicks (wall time, mouse-down to panel complete), the same for
 the clicking thread's CPU time (what the click costs on an idle core: the 2-core machine
 is shared and wall times depend on the load), the breakdown of the median click and the
 load average.
@@ -130,7 +132,8 @@ def main() -> int:
             start, start_cpu = time.perf_counter(), time.thread_time()
             view = app.click(i, j)
             out = {"ms": 1000 * (time.perf_counter() - start),
-                   "cpu_ms": 1000 * (time.thread_time() - start_cpu)}
+                   "cpu_ms": 1000 * (time.thread_time() - start_cpu),
+                   "numbers_ms": 1000 * (app.numbers_shown_at - start)}
             explorer.wait_trajectories()
             out["ready_ms"] = 1000 * (time.perf_counter() - start)
             assert view.index[:2] == (i, j)
@@ -162,6 +165,7 @@ def main() -> int:
             "n_images": explorer.n_images,
             "viewer": viewer is not None,
             "clicks": args.clicks,
+            "numbers_median_ms": float(np.median([c["numbers_ms"] for c in first])),
             "median_ms": float(np.median(totals)),
             "p90_ms": float(np.percentile(totals, 90)),
             "max_ms": float(np.max(totals)),

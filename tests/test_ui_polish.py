@@ -362,3 +362,31 @@ def test_a_revisit_draws_no_scatter_again(explorer, monkeypatch):
         assert len(drawn) == 1
     finally:
         app.close()
+
+
+def test_a_first_visit_shows_the_numbers_and_outline_before_rendering_images(explorer):
+    # a first visit's images are most of a click: the table and the outline come first
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer, start=(1, 1))
+    seen = []
+    render = explorer._render
+
+    def watching(record):
+        seen.append((app.numbers.value, app.heatmap._highlight.get_x()))
+        return render(record)
+
+    explorer._render = watching
+    try:
+        explorer.clear_image_cache()
+        app.click(3, 2)
+        assert seen, "the click rendered no image"
+        table, outline = seen[0]
+        assert 'data-cell="3_2"' in table or "data-cell='3_2'" in table
+        cell = explorer.abstraction.cell(3, 2)
+        assert outline == pytest.approx(cell.bounds["y"][0])
+        assert app.numbers_shown_at is not None
+        assert app.image_widgets[0].value  # the full update followed with the images
+    finally:
+        explorer._render = render
+        app.close()

@@ -114,7 +114,9 @@ class HeatmapFigure:
         self.redraw()
         self._cid = figure.canvas.mpl_connect("button_press_event", self._on_press)
         self._hover_cid = figure.canvas.mpl_connect("motion_notify_event", self._on_move)
-        self._listener = explorer.subscribe(self._on_view)
+        # The outline moves with the numbers, before a first visit's images are rendered.
+        subscribe = getattr(explorer, "subscribe_numbers", explorer.subscribe)
+        self._listener = subscribe(self._on_view)
 
     # ------------------------------------------------------------------ drawing
     def redraw(self, test_set: str | None = None) -> None:

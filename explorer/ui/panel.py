@@ -389,6 +389,7 @@ class CellExplorer:
         self._listeners: list[Listener] = []
         self._lock = threading.RLock()  # clicks arrive from Jupyter and from viser's thread
         self._trajectory_listeners: list[Listener] = []
+        self._numbers_listeners: list[Listener] = []
         self._generation = 0
         self._thread: threading.Thread | None = None
         self._image_cache: dict[tuple[str, int], tuple[np.ndarray, Any]] = {}
@@ -430,6 +431,16 @@ class CellExplorer:
             self._listeners.remove(listener)
         if listener in self._trajectory_listeners:
             self._trajectory_listeners.remove(listener)
+        if listener in self._numbers_listeners:
+            self._numbers_listeners.remove(listener)
+
+    def subscribe_numbers(self, listener: Listener) -> Listener:
+        """Call ``listener(view)`` on every click as soon as the numbers are known, before
+        the images are rendered (``view.images`` is empty then); the full view follows
+        through ``subscribe``. A first visit's images take most of a click: the table shows
+        at once and the images fill in after."""
+        self._numbers_listeners.append(listener)
+        return listener
 
     def subscribe_trajectories(self, listener: Listener) -> Listener:
         """Call ``listener(view)`` whenever a view's trajectories change (background runs,
@@ -533,6 +544,11 @@ class CellExplorer:
             else cell.n_train
         )
         timings["numbers"] = _ms(started)
+        if self._numbers_listeners:
+            early = self._view(cell, position, precision, train_count, [], {}, {})
+            for listener in list(self._numbers_listeners):
+                listener(early)
+            timings["numbers_shown"] = _ms(started)
 
         t0 = time.perf_counter()
         images = self._images(precision.get(self.test_set)) if self.images else []
@@ -542,21 +558,8 @@ class CellExplorer:
         trajectories = self.trajectories(position) if self.trajectory_mode == "sync" else {}
         timings["trajectories"] = _ms(t0)
 
-        view = CellView(
-            system=self.system.name,
-            index=cell.index,
-            position=position,
-            cell=cell,
-            invariant=self.abstraction.invariant,
-            norm=self.abstraction.norm,
-            precision=precision,
-            train_count=train_count,
-            images=images,
-            trajectories=trajectories,
-            timings_ms=timings,
-            trajectories_ready=self.trajectory_mode != "background",
-            form_text=form_text(self.abstraction.data),
-        )
+        view = self._view(cell, position, precision, train_count, images, trajectories,
+                          timings)
         timings["on_cell"] = _ms(started)
         self.current = view
         self._generation += 1
@@ -574,6 +577,32 @@ class CellExplorer:
             )
             self._thread.start()
         return view
+
+    def _view(
+        self,
+        cell: Any,
+        position: int,
+        precision: dict[str, CellSamples],
+        train_count: int | None,
+        images: list[CellImage],
+        trajectories: dict[str, Any],
+        timings: dict[str, float],
+    ) -> CellView:
+        return CellView(
+            system=self.system.name,
+            index=cell.index,
+            position=position,
+            cell=cell,
+            invariant=self.abstraction.invariant,
+            norm=self.abstraction.norm,
+            precision=precision,
+            train_count=train_count,
+            images=images,
+            trajectories=trajectories,
+            timings_ms=timings,
+            trajectories_ready=self.trajectory_mode != "background",
+            form_text=form_text(self.abstraction.data),
+        )
 
     def _background(self, view: CellView, generation: int) -> None:
         started = time.perf_counter()

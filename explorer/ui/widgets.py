@@ -190,9 +190,13 @@ class ExplorerApp:
                 self.viewer.iframe(iframe_height),
             )
         self.widget.add_class("explorer-app")
+        # The numbers (and the heatmap's outline) show as soon as they are known; a first
+        # visit's images and scatter fill in after (update()).
+        self._numbers_listener = explorer.subscribe_numbers(self.show_numbers)
         self._listener = explorer.subscribe(self.update)
         explorer.subscribe_trajectories(self._on_trajectories)
         self.last_update_ms: float | None = None
+        self.numbers_shown_at: float | None = None  # perf_counter() of the last table shown
         if start is None:
             start = self._worst_cell()
         if start is not None:
@@ -233,8 +237,14 @@ class ExplorerApp:
         if view is not None and k is not None and k < len(view.images) and k != view.selected_image:
             self.explorer.select_image(k)
 
+    def show_numbers(self, view: Any) -> None:
+        """Show ``view``'s numbers table (called before its images are rendered)."""
+        self.numbers.value = view.html_table()
+        self.numbers_shown_at = time.perf_counter()
+
     def update(self, view: Any) -> None:
-        """Show ``view`` in every widget (called by the explorer after each click)."""
+        """Show ``view`` in every widget (called by the explorer after each click): the
+        numbers, then the images, then the scatter, each sent as soon as it is set."""
         started = time.perf_counter()
         self.numbers.value = view.html_table()
         for k, (im, cap) in enumerate(zip(self.image_widgets, self.captions)):
@@ -325,6 +335,7 @@ class ExplorerApp:
         """Stop listening, close the figures and the viewer."""
         import matplotlib.pyplot as plt
 
+        self.explorer.unsubscribe(self._numbers_listener)
         self.explorer.unsubscribe(self._listener)
         self.explorer.unsubscribe(self._on_trajectories)
         self.heatmap.close()
