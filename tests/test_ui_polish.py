@@ -390,3 +390,47 @@ def test_a_first_visit_shows_the_numbers_and_outline_before_rendering_images(exp
     finally:
         explorer._render = render
         app.close()
+
+
+def test_viewer_next_cell_draws_the_cell_before_its_images(explorer):
+    # "Next cell": poses and numbers go out before a first visit's images are rendered,
+    # then the frustum of the selected image is added to the same cell
+    from explorer.ui.viewer3d import Viewer3D
+
+    with Viewer3D("gem", explorer=explorer, port=_free_port()) as viewer:
+        explorer.on_cell(1, 1)
+        explorer.clear_image_cache()
+        seen = []
+        render = explorer._render
+
+        def watching(record):
+            seen.append((viewer.view.index, viewer._md.content, "frustum" in viewer._layers))
+            return render(record)
+
+        explorer._render = watching
+        try:
+            viewer._step_cell(+1)
+        finally:
+            explorer._render = render
+        index = explorer.current.index
+        assert index != (1, 1) and seen
+        shown, markdown, frustum = seen[0]
+        assert shown == index and str(index) in markdown and not frustum
+        assert viewer.view is explorer.current and "frustum" in viewer._layers
+        assert "poses" in viewer._layers
+
+
+def test_the_live_scatter_titles_are_html_and_the_report_figure_keeps_them(explorer):
+    # text is most of a scatter draw: the panel writes the changing titles as HTML
+    from explorer.ui.scatter import plot_percept_scatter
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer, start=(2, 3))
+    try:
+        assert app.scatter.ax_percept.get_title() == app.scatter.ax_residual.get_title() == ""
+        caption = app.scatter_caption.value
+        assert "cell (2, 3): percepts, r = " in caption and "% inside" in caption
+        figure = plot_percept_scatter(explorer.current, explorer.test_set)
+        assert figure.axes[0].get_title().startswith("cell (2, 3): percepts")
+    finally:
+        app.close()

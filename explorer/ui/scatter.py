@@ -68,6 +68,7 @@ class PerceptScatter:
         figsize: tuple[float, float] = (8.0, 3.4),
         dpi: float = 80,
         legend: bool = True,
+        titles: bool = True,
     ) -> None:
         if figure is None:
             import matplotlib.pyplot as plt
@@ -76,6 +77,10 @@ class PerceptScatter:
                 figure = plt.figure(figsize=figsize, dpi=dpi, layout="constrained")
         self.figure = figure
         self.test_set = test_set
+        # The live panel writes the titles as HTML (``scatter_titles``) instead: text is most
+        # of a draw, and the titles change with every cell.
+        self.titles = titles
+        self.last_titles: tuple[str, str] = ("", "")
         self.ax_percept, self.ax_residual = figure.subplots(1, 2)
         from matplotlib.ticker import MaxNLocator
 
@@ -117,8 +122,9 @@ class PerceptScatter:
         self._r_inside = ax.scatter(*empty.T, s=12, c=INSIDE, zorder=3)
         self._r_outside = ax.scatter(*empty.T, s=16, c=OUTSIDE, marker="x", zorder=3)
         (self._r_ball,) = ax.plot([], [], color=BALL, lw=2)
-        self.ax_percept.set_title("percepts", fontsize=9)
-        self.ax_residual.set_title("z - (A z* + b)", fontsize=9)
+        if titles:
+            self.ax_percept.set_title("percepts", fontsize=9)
+            self.ax_residual.set_title("z - (A z* + b)", fontsize=9)
         self._layout_frozen = False
 
     def update(self, view: Any, test_set: str | None = None) -> None:
@@ -184,16 +190,26 @@ class PerceptScatter:
             symmetric=True,
             equal=True,
         )
-        value = samples.value if samples is not None else None
-        text = "no samples" if value is None else f"{100 * value:.0f} % inside ({samples.n})"
-        self.ax_residual.set_title(f"z - (A z* + b): {name}, {text}", fontsize=9)
-        radius = (
-            "none"
-            if cell.radius is None
-            else ("inf" if math.isinf(cell.radius) else f"{cell.radius:.3g}")
-        )
-        self.ax_percept.set_title(f"cell {tuple(view.index)}: percepts, r = {radius}", fontsize=9)
+        self.last_titles = scatter_titles(view, name, samples)
+        if self.titles:
+            self.ax_percept.set_title(self.last_titles[0], fontsize=9)
+            self.ax_residual.set_title(self.last_titles[1], fontsize=9)
         self.figure.canvas.draw_idle()
+
+
+def scatter_titles(view: Any, name: str | None, samples: Any) -> tuple[str, str]:
+    """(percept panel's title, residual panel's title) for ``view``'s ``samples`` of test
+    set ``name``."""
+    cell = view.cell
+    value = samples.value if samples is not None else None
+    text = "no samples" if value is None else f"{100 * value:.0f} % inside ({samples.n})"
+    radius = (
+        "none"
+        if cell.radius is None
+        else ("inf" if math.isinf(cell.radius) else f"{cell.radius:.3g}")
+    )
+    return (f"cell {tuple(view.index)}: percepts, r = {radius}",
+            f"z - (A z* + b): {name}, {text}")
 
 
 def _selected_sample(view: Any, samples: Any) -> int | None:

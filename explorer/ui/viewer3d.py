@@ -230,7 +230,12 @@ class Viewer3D:
         if explorer is not None:
             self._build_partition_map()
         self._listener = None
+        self._early: Any = None  # the numbers-only view shown before its images
         if explorer is not None and follow:
+            # Poses, numbers and the heatmap go out before a first visit's images are
+            # rendered; the camera image and frustum follow (show()).
+            if hasattr(explorer, "subscribe_numbers"):
+                explorer.subscribe_numbers(self.show_numbers)
             self._listener = explorer.subscribe(self.show)
             explorer.subscribe_trajectories(self.show_trajectories)
 
@@ -549,27 +554,46 @@ class Viewer3D:
                 handle.visible = bool(toggle.value)
 
     # ------------------------------------------------------------------ per cell
+    def show_numbers(self, view: Any) -> None:
+        """Draw what ``view`` has before its images: poses, numbers, heatmap, partition map
+        (the previous cell's frustum goes)."""
+        if self._closed:
+            return
+        with self._lock, self.server.atomic():
+            self._show_cell(view)
+            self._show_frustum(view)
+            self._early = view
+
     def show(self, view: Any) -> None:
         """Draw ``view`` (a ``CellView``): poses, frustum, trajectories, the numbers."""
         if self._closed:
             return
         with self._lock, self.server.atomic():
-            self.view = view
-            self._show_poses(view)
+            early, self._early = self._early, None
+            if early is not None and early is self.view and early.index == view.index:
+                self.view = view  # the cell is drawn: add its images (and sync trajectories)
+                self._show_trajectories(view)
+            else:
+                self._show_cell(view)
             self._show_frustum(view)
-            self._show_trajectories(view)
-            if self._cell_dropdown is not None:
-                value = ",".join(str(k) for k in view.index)
-                if self._cell_dropdown.value != value:
-                    self._cell_dropdown.value = value
             n = len(view.images)
             self._sample.disabled = n <= 1
             self._sample.max = max(2, n)
             if int(self._sample.value) != view.selected_image + 1:
                 self._sample.value = view.selected_image + 1
-            if self.explorer is not None:
-                self._show_heatmap(view)
-                self._show_map_cell(view)
+
+    def _show_cell(self, view: Any) -> None:
+        """Everything of ``view`` but its images (caller holds the lock)."""
+        self.view = view
+        self._show_poses(view)
+        self._show_trajectories(view)
+        if self._cell_dropdown is not None:
+            value = ",".join(str(k) for k in view.index)
+            if self._cell_dropdown.value != value:
+                self._cell_dropdown.value = value
+        if self.explorer is not None:
+            self._show_heatmap(view)
+            self._show_map_cell(view)
 
     def show_trajectories(self, view: Any) -> None:
         """Redraw only the trajectories (and the numbers) of ``view``."""
@@ -732,6 +756,7 @@ class Viewer3D:
         if self._listener is not None and self.explorer is not None:
             self.explorer.unsubscribe(self._listener)
             self.explorer.unsubscribe(self.show_trajectories)
+            self.explorer.unsubscribe(self.show_numbers)
         with _quiet(True):
             self.server.stop()
 

@@ -36,7 +36,8 @@ def _encode(image: np.ndarray, fmt: str = "jpeg") -> bytes:
     import cv2
 
     ext = ".jpg" if fmt == "jpeg" else ".png"
-    params = [cv2.IMWRITE_JPEG_QUALITY, 88] if fmt == "jpeg" else []
+    # PNG level 1: a third of the default's time for a plot, a few kB larger
+    params = [cv2.IMWRITE_JPEG_QUALITY, 88] if fmt == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
     ok, data = cv2.imencode(ext, np.ascontiguousarray(image[..., ::-1]), params)
     if not ok:  # pragma: no cover - OpenCV always encodes uint8 RGB
         raise RuntimeError("image encoding failed")
@@ -111,12 +112,13 @@ class ExplorerApp:
 
         self.explorer = explorer
         self.heatmap = HeatmapFigure(explorer)
-        self.scatter = PerceptScatter(test_set=explorer.test_set, legend=False)
+        self.scatter = PerceptScatter(test_set=explorer.test_set, legend=False, titles=False)
         self._heatmap_view = _FigureView(self.heatmap.figure)
         # The scatter is a picture, never clicked: drawn once per (cell, test set, selected
         # image) and kept as PNG, so a revisit costs no drawing (the draw is most of a click).
         self.scatter_image = widgets.Image(format="png")
-        self._scatter_pngs: dict[tuple, bytes] = {}
+        self.scatter_caption = widgets.HTML()  # the scatter's titles, as text
+        self._scatter_pngs: dict[tuple, tuple[bytes, str]] = {}
         self._jpegs: dict[tuple, bytes] = {}  # (test set, row) -> the panel image, encoded
         names = explorer.test_set_names
         self.test_dropdown = widgets.Dropdown(
@@ -157,6 +159,10 @@ class ExplorerApp:
                 value=0, min=0, max=1, layout=widgets.Layout(width="160px", visibility="hidden")
             )
             controls[1:1] = [self.cnn_button, self.cnn_progress]
+        self.numbers_shown_at: float | None = None  # perf_counter() of the last table shown
+        # The numbers (and the heatmap's outline) show as soon as they are known, before the
+        # 3D view's and a first visit's images; images and scatter fill in after (update()).
+        self._numbers_listener = explorer.subscribe_numbers(self.show_numbers)
         self.viewer = None
         if viewer is True:
             from explorer.ui.viewer3d import Viewer3D
@@ -177,6 +183,7 @@ class ExplorerApp:
                     layout=widgets.Layout(width="100%", overflow="hidden"),
                 ),
                 self.image_select,
+                self.scatter_caption,
                 self.scatter_image,
                 widgets.HTML(LEGEND_HTML),
             ]
@@ -190,13 +197,9 @@ class ExplorerApp:
                 self.viewer.iframe(iframe_height),
             )
         self.widget.add_class("explorer-app")
-        # The numbers (and the heatmap's outline) show as soon as they are known; a first
-        # visit's images and scatter fill in after (update()).
-        self._numbers_listener = explorer.subscribe_numbers(self.show_numbers)
         self._listener = explorer.subscribe(self.update)
         explorer.subscribe_trajectories(self._on_trajectories)
         self.last_update_ms: float | None = None
-        self.numbers_shown_at: float | None = None  # perf_counter() of the last table shown
         if start is None:
             start = self._worst_cell()
         if start is not None:
@@ -269,18 +272,23 @@ class ExplorerApp:
                 cap.value = ""
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
-        self.scatter_image.value = self._scatter_png(view)
+        self.scatter_image.value, self.scatter_caption.value = self._scatter_png(view)
         self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
 
-    def _scatter_png(self, view: Any) -> bytes:
+    def _scatter_png(self, view: Any) -> tuple[bytes, str]:
         image = view.images[view.selected_image] if view.images else None
         key = (view.index, self.scatter.test_set, image.row if image else None)
         if key not in self._scatter_pngs:
             if len(self._scatter_pngs) > 256:
                 self._scatter_pngs.clear()
             self.scatter.update(view)
-            self._scatter_pngs[key] = _figure_png(self.scatter.figure)
+            left, right = (html.escape(t) for t in self.scatter.last_titles)
+            width = int(self.scatter.figure.get_figwidth() * self.scatter.figure.dpi)
+            caption = (f"<div style='display:flex;width:{width}px;font-size:small'><b "
+                       f"style='flex:1;text-align:center'>{left}</b><b style='flex:1;"
+                       f"text-align:center'>{right}</b></div>")
+            self._scatter_pngs[key] = (_figure_png(self.scatter.figure), caption)
         return self._scatter_pngs[key]
 
     # ------------------------------------------------------------------ CNN in the loop
