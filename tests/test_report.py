@@ -56,7 +56,7 @@ def test_precision_map_states(abstraction):
     assert hatches(ax) == {STYLES["no_ball"].hatch: 1, STYLES["no_data"].hatch: 1}
     assert legend_labels(ax) == [STYLES["no_ball"].label, STYLES["no_data"].label]
     texts = sorted(t.get_text() for t in ax.texts)
-    assert texts == ["0", "50", "90"]
+    assert texts == ["0%", "50%", "90%"]  # issue 17: heatmap numbers carry their unit
     assert ax.get_xlim() == pytest.approx(abstraction.domain["y"])
 
 
@@ -70,7 +70,7 @@ def test_loop_map_and_widget_use_the_same_convention(abstraction):
     draw_safety(ax, abstraction, entries)
     assert hatches(ax) == {STYLES["no_ball"].hatch: 1}
     assert legend_labels(ax) == [STYLES["no_ball"].label]
-    assert "25" in [t.get_text() for t in ax.texts]
+    assert "25%" in [t.get_text() for t in ax.texts]
     # the notebook widget: precision from a grid, NaN where no samples
     ax = agg_figure(4, 3).add_subplot()
     grid = np.array([[0.0, 0.5], [0.9, np.nan]])
