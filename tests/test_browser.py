@@ -152,6 +152,11 @@ def lab(tmp_path):
     work = tmp_path / "lab"
     work.mkdir()
     shutil.copy(ROOT / "notebooks" / "03_bring_your_own.ipynb", work / "byo.ipynb")
+    yield from _serve_lab(tmp_path, work, "byo.ipynb")
+
+
+def _serve_lab(tmp_path: Path, work: Path, notebook: str):
+    """Run JupyterLab on ``work`` until the generator is closed; yields its URLs."""
     settings = tmp_path / "settings"
     shutil.copytree(ROOT / "nbconfig" / "lab" / "user-settings", settings)
     port, token = _free_port(), "explorer-test-token"
@@ -197,7 +202,7 @@ def lab(tmp_path):
         else:
             raise RuntimeError("jupyter lab did not start in 90 s")
         yield {
-            "url": f"http://127.0.0.1:{port}/lab/tree/byo.ipynb?token={token}",
+            "url": f"http://127.0.0.1:{port}/lab/tree/{notebook}?token={token}",
             "studies": tmp_path / "studies",
             "log": tmp_path / "lab.log",
         }
@@ -290,6 +295,110 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     fraction = _wait_drawn(page, iframe, tmp_path / "ui_lab_viewer.png")
     assert fraction > 0.05, f"the embedded 3D view looks blank ({fraction:.3f} drawn)"
     frame.get_by_text("Cell (0, 0)").first.wait_for(timeout=60_000)
+    page.close()
+
+
+# A synthetic study with two test sets, no images (the outline is what is checked).
+SYNTHETIC_CELLS = [
+    "%matplotlib widget",
+    ("from explorer.ui import CellExplorer, ExplorerApp\n"
+    "from explorer.ui.synthetic import synthetic_study\n"
+    "doc, train, tests = synthetic_study('gem', (8, 5), per_cell_train=30, per_cell_test=16, "
+    "seed=5)\n"
+    "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off')\n"
+    "app = ExplorerApp(explorer, start=(3, 1))\n"
+    "app"),
+]
+
+
+@pytest.fixture()
+def synthetic_lab(tmp_path):
+    import nbformat
+
+    work = tmp_path / "lab"
+    work.mkdir()
+    notebook = nbformat.v4.new_notebook(
+        cells=[nbformat.v4.new_code_cell(c) for c in SYNTHETIC_CELLS],
+        # without a kernelspec JupyterLab asks for a kernel in a dialog
+        metadata={"kernelspec": {"display_name": "Python 3 (ipykernel)", "language": "python",
+                                 "name": "python3"}})
+    nbformat.write(notebook, work / "synthetic.ipynb")
+    yield from _serve_lab(tmp_path, work, "synthetic.ipynb")
+
+
+def _outline_pixels(image: np.ndarray, box: tuple[float, float, float, float]) -> int:
+    """Pixels of the outline colour (#e6007e) on the border of ``box`` (fractions of the
+    image: left, top, right, bottom) in an (H, W, 3) RGB screenshot."""
+    h, w = image.shape[:2]
+    c0, r0, c1, r1 = (int(box[0] * w), int(box[1] * h), int(box[2] * w), int(box[3] * h))
+    patch = image[max(0, r0 - 3):r1 + 4, max(0, c0 - 3):c1 + 4].astype(int)
+    return int((np.abs(patch - np.array([230, 0, 126])).sum(axis=-1) < 80).sum())
+
+
+def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
+    browser, synthetic_lab, tmp_path
+):
+    # click (3, 1), change the test set, click (0, 0): only (0, 0) stays outlined
+    import math
+
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.panel import CellExplorer
+    from explorer.ui.synthetic import synthetic_study
+
+    doc, train, tests = synthetic_study("gem", (8, 5), per_cell_train=30, per_cell_test=16,
+                                        seed=5)
+    local = CellExplorer(doc, tests, train=train, images=False, trajectory_mode="off")
+    heat = HeatmapFigure(local)
+    width, height = heat.figure.canvas.get_width_height()
+
+    def fractions(i: int, j: int) -> tuple[float, float, float, float]:
+        cell = local.abstraction.cell(i, j)
+        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+        (x0, y0), (x1, y1) = heat.ax.transData.transform(
+            [(ylo, math.degrees(tlo)), (yhi, math.degrees(thi))])
+        return x0 / width, 1 - max(y0, y1) / height, x1 / width, 1 - min(y0, y1) / height
+
+    other = next(n for n in local.test_set_names if n != local.test_set)
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(60_000)
+    page.goto(synthetic_lab["url"])
+    page.locator(".jp-Notebook").first.wait_for(timeout=120_000)
+    page.get_by_text("| Idle").first.wait_for(timeout=120_000)
+    page.get_by_role("menuitem", name="Run").first.click()
+    page.locator(".lm-Menu-item", has_text="Run All Cells").first.click()
+    app = page.locator(".explorer-app").first
+    app.wait_for(timeout=300_000, state="attached")
+    page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
+    app.locator("select").first.select_option(label=other)
+    figure = app.locator(".jupyter-matplotlib-canvas-div").first
+    figure.scroll_into_view_if_needed()
+    deadline = time.monotonic() + 60
+    while (figure.bounding_box() or {}).get("width", 0) < 100 and time.monotonic() < deadline:
+        time.sleep(0.5)
+    box = figure.bounding_box()
+    assert box and box["width"] > 100, box
+    x, y = heat.pixel_of(0, 0)
+    page.mouse.click(box["x"] + x / width * box["width"],
+                     box["y"] + (1 - y / height) * box["height"])
+    _debug_screenshot(page, tmp_path / "ui_lab_outline_clicked.png")
+    page.locator(".explorer-numbers", has_text="Cell (0, 0)").first.wait_for(timeout=90_000)
+    # ipympl paints the new frame after a round trip: wait for the (0, 0) outline
+    deadline = time.monotonic() + 90
+    while True:
+        png = page.screenshot(path=str(tmp_path / "ui_lab_outline.png"),
+                              clip=figure.bounding_box(), timeout=60_000)
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+        if _outline_pixels(image, fractions(0, 0)) > 20 or time.monotonic() > deadline:
+            break
+        time.sleep(1.0)
+    _keep(tmp_path / "ui_lab_outline.png")
+    assert _outline_pixels(image, fractions(0, 0)) > 20
+    assert _outline_pixels(image, fractions(3, 1)) == 0
+    heat.close()
     page.close()
 
 
