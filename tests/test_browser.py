@@ -244,10 +244,11 @@ def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, 
     return x / width, 1.0 - y / height
 
 
-def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
+def _run_all(browser, url: str):
+    """Open the notebook at ``url``, Run All Cells; (page, the explorer app's element)."""
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.set_default_timeout(60_000)
-    page.goto(lab["url"])
+    page.goto(url)
     page.locator(".jp-Notebook").first.wait_for(timeout=120_000)
     # The kernel must be up before "Run All Cells" (the status bar says so).
     page.get_by_text("| Idle").first.wait_for(timeout=120_000)
@@ -255,6 +256,11 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     page.locator(".lm-Menu-item", has_text="Run All Cells").first.click()
     app = page.locator(".explorer-app").first
     app.wait_for(timeout=300_000, state="attached")
+    return page, app
+
+
+def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
+    page, app = _run_all(browser, lab["url"])
     figure = app.locator(".jupyter-matplotlib-canvas-div").first
     numbers = app.locator(".explorer-numbers").first
     # The notebook's own programmatic click (cell (2, 3)) ran last; wait for the panel.
@@ -363,15 +369,7 @@ def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
         return x0 / width, 1 - max(y0, y1) / height, x1 / width, 1 - min(y0, y1) / height
 
     other = next(n for n in local.test_set_names if n != local.test_set)
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
-    page.set_default_timeout(60_000)
-    page.goto(synthetic_lab["url"])
-    page.locator(".jp-Notebook").first.wait_for(timeout=120_000)
-    page.get_by_text("| Idle").first.wait_for(timeout=120_000)
-    page.get_by_role("menuitem", name="Run").first.click()
-    page.locator(".lm-Menu-item", has_text="Run All Cells").first.click()
-    app = page.locator(".explorer-app").first
-    app.wait_for(timeout=300_000, state="attached")
+    page, app = _run_all(browser, synthetic_lab["url"])
     page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
     app.locator("select").first.select_option(label=other)
     figure = app.locator(".jupyter-matplotlib-canvas-div").first
