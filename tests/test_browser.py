@@ -317,14 +317,39 @@ SYNTHETIC_CELLS = [
 ]
 
 
+# The same with a slow perception in the loop (a second a run at least): its button's busy state.
+CNN_CELLS = [
+    SYNTHETIC_CELLS[0],
+    SYNTHETIC_CELLS[1].replace(
+        "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off')",
+        "import time\n"
+        "def perceive(states):\n"
+        "    time.sleep(0.1)\n"
+        "    return np.column_stack([-states[:, 1], -states[:, 2]])\n"
+        "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off',"
+        " perceive=perceive, horizon_s=1.0)",
+    ).replace("from explorer.ui import", "import numpy as np\nfrom explorer.ui import"),
+]
+
+
 @pytest.fixture()
 def synthetic_lab(tmp_path):
+    yield from _notebook_lab(tmp_path, SYNTHETIC_CELLS)
+
+
+@pytest.fixture()
+def cnn_lab(tmp_path):
+    yield from _notebook_lab(tmp_path, CNN_CELLS)
+
+
+def _notebook_lab(tmp_path: Path, cells: list[str]):
     import nbformat
 
+    assert "perceive=" in CNN_CELLS[1]  # the replacement above found its text
     work = tmp_path / "lab"
     work.mkdir()
     notebook = nbformat.v4.new_notebook(
-        cells=[nbformat.v4.new_code_cell(c) for c in SYNTHETIC_CELLS],
+        cells=[nbformat.v4.new_code_cell(c) for c in cells],
         # without a kernelspec JupyterLab asks for a kernel in a dialog
         metadata={"kernelspec": {"display_name": "Python 3 (ipykernel)", "language": "python",
                                  "name": "python3"}})
@@ -397,6 +422,24 @@ def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
     assert _outline_pixels(image, fractions(0, 0)) > 20
     assert _outline_pixels(image, fractions(3, 1)) == 0
     heat.close()
+    page.close()
+
+
+def test_jupyterlab_cnn_button_is_disabled_while_the_loop_runs(browser, cnn_lab):
+    page, app = _run_all(browser, cnn_lab["url"])
+    page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
+    button = app.get_by_role("button", name="Run CNN in the loop")
+    assert button.is_enabled()
+    button.click()
+    deadline = time.monotonic() + 60
+    while button.is_enabled() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert button.is_disabled(), "the button stayed enabled while the loop ran"
+    app.get_by_text("running CNN in the loop").first.wait_for(timeout=60_000)
+    deadline = time.monotonic() + 180
+    while button.is_disabled() and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert button.is_enabled(), "the button stayed disabled after the loop"
     page.close()
 
 
