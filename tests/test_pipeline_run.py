@@ -313,3 +313,75 @@ def test_another_model_recomputes_perception_and_later_steps_only(tiny_run, tmp_
     assert max(np.abs(np.subtract(a["b"], b["b"])).max() for a, b in pairs) > 0.01
     assert any(shipped["precision"][name]["value"] != biased["precision"][name]["value"]
                for name in shipped["precision"])
+
+
+def test_run_form_and_level_reach_the_abstract_steps_and_bad_ones_fail_first(monkeypatch,
+                                                                             tmp_path):
+    """``explorer run --form sublevel --level C``: every abstract step gets the form and
+    level (in its key; the paper form's keys stay as they were); a bad --level or --form
+    fails before any step runs."""
+    import argparse
+
+    from explorer.cli import run as cli
+    from explorer.pipeline import run
+    from explorer.pipeline.run import CachedSteps
+
+    tiny = get_scale("gem", "tiny")
+    paper = CachedSteps("gem", tiny, tmp_path / "steps").abstract_settings("8x5", "V1")
+    sub = CachedSteps("gem", tiny, tmp_path / "steps", form="sublevel",
+                      level="0.2").abstract_settings("8x5", "V1")
+    assert (paper.form, paper.level) == ("decrease", None)
+    assert "form" not in paper.cache_config() and "level" not in paper.cache_config()
+    assert sub.cache_config()["form"] == "sublevel" and sub.cache_config()["level"] == 0.2
+    auto = CachedSteps("gem", tiny, tmp_path / "steps", form="sublevel")
+    assert auto.abstract_settings("8x5", "V1").cache_config()["level"] == "auto"
+    for form, level, message in (("sublevel", "-1", "positive"),
+                                 ("sublevel", "9", "above the maximum of V1 over the domain"),
+                                 ("ring", None, "unknown invariant form 'ring'"),
+                                 ("decrease", "0.2", "--form sublevel only")):
+        with pytest.raises(ExplorerError, match=message):
+            run.run_pipeline("gem", "tiny", root=tmp_path, form=form, level=level)
+    assert not (tmp_path / "gem-tiny").exists()  # nothing ran
+
+    seen = {}
+
+    def fake_run_pipeline(system, scale, **kwargs):
+        seen.update(form=kwargs["form"], level=kwargs["level"])
+        return {"steps": [], "wall_seconds": 0.0, "report": "report.html"}
+
+    monkeypatch.setattr(run, "run_pipeline", fake_run_pipeline)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert cli.main(parser.parse_args(["gem", "--form", "sublevel", "--level", "auto"])) == 0
+    assert seen == {"form": "sublevel", "level": "auto"}
+    assert cli.main(parser.parse_args(["gem"])) == 0
+    assert seen == {"form": "decrease", "level": None}
+
+
+def test_sublevel_run_shares_data_and_perception_with_the_paper_form(tiny_run, tmp_path):
+    """``explorer run --form sublevel`` on the tiny run's data and percepts: those steps are
+    cache hits, the abstraction, precision, closed loop and report are the sublevel form's
+    (``run-sublevel.json``, ``report-sublevel.html``), and the paper form's files stay."""
+    import shutil
+
+    root = tiny_run[0]
+    for folder in [*(root / "steps").glob("data-*"), *(root / "steps").glob("perceive-*")]:
+        shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
+    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
+                     "--form", "sublevel", "--cbmc-cells", "0")
+    assert result.returncode == 0, result.stderr[-3000:]
+    folder = tmp_path / "gem-tiny"
+    assert not (folder / "run.json").exists() and (folder / "report-sublevel.html").is_file()
+    summary = json.loads((folder / "run-sublevel.json").read_text())
+    assert summary["invariant_form"] == {"form": "sublevel", "level": None}
+    cached = {step["step"]: step["cached"] for step in summary["steps"]}
+    assert all(hit == name.startswith(("data", "perceive")) for name, hit in cached.items())
+    (entry,) = summary["abstractions"]
+    document = json.loads(Path(entry["abstraction"]).read_text())
+    assert document["invariant_form"]["form"] == "sublevel"
+    assert document["invariant_form"]["level_rule"].startswith("auto:")
+    assert all("invariant_set" in cell for cell in document["cells"])
+    loop = json.loads((Path(entry["closed_loop"]) / "summary.json").read_text())
+    assert "invariant_set" in loop["modes"]["real"], loop["modes"]["real"].keys()
+    report = (folder / "report-sublevel.html").read_text()
+    assert "sublevel, c = " in report and "runs start in Inv_c" in report

@@ -168,6 +168,10 @@ class InvariantForm:
                                np.inf, out)
         return out
 
+    def label(self) -> str:
+        """How reports name the form: "sublevel, c = 0.4523" or "decrease"."""
+        return f"sublevel, c = {self.level:.4g}" if self.sublevel else "decrease"
+
     def to_json(self) -> dict[str, Any]:
         """The ``invariant_form`` entry of abstraction.json."""
         out: dict[str, Any] = {"form": self.name}

@@ -48,6 +48,17 @@ def perception_system(spec: str, command: str) -> str:
 
 
 
+def add_form_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--form`` and ``--level``: the invariant form (``explorer.abstraction.invariant_form``)."""
+    parser.add_argument("--form", default="decrease",
+                        help="invariant form: decrease (the paper's one-step non-increase of V, "
+                             "default) or sublevel (the set Inv_c = {x in D : V(m*(x)) <= c} "
+                             "inside the safe set)")
+    parser.add_argument("--level", default=None,
+                        help="c of the sublevel form: a number in (0, max of V over D], or "
+                             "auto (default; the rule in explorer.abstraction.invariant_form)")
+
+
 def add_model_arguments(parser: Any, *, weights: bool = True) -> None:
     """``--model SPEC`` and ``--model-config`` (and ``--weights``), as every command takes them."""
     parser.add_argument("--model", default=None, metavar="SPEC",

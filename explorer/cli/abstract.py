@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from explorer.cli._common import add_system_argument
+from explorer.cli._common import add_form_arguments, add_system_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,13 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "of the system's partitions, e.g. gem 8x20, agbot 20x20)")
     parser.add_argument("--invariant", default=None,
                         help="tracking error V1, V2 or V3 (default V1)")
-    parser.add_argument("--form", default="decrease",
-                        help="invariant form: decrease (the paper's one-step non-increase of V, "
-                             "default) or sublevel (the set Inv_c = {x in D : V(m*(x)) <= c} "
-                             "inside the safe set)")
-    parser.add_argument("--level", default=None,
-                        help="c of the sublevel form: a number in (0, max of V over D], or "
-                             "auto (default; the rule in explorer.abstraction.invariant_form)")
+    add_form_arguments(parser)
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
     parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
                         help=f"Ipopt starts per controller branch (default {DEFAULT_STARTS})")
@@ -93,7 +87,7 @@ def _summary(document: dict[str, Any], out: Path) -> None:
 
 
 def _form_text(document: dict[str, Any]) -> str:
-    form = document.get("invariant_form") or {"form": "decrease"}
-    if form["form"] == "decrease":
-        return ""
-    return f" sublevel c={form['level']:.6g}"
+    from explorer.abstraction.invariant_form import form_from_json
+
+    form = form_from_json(document)
+    return f" {form.label()}" if form.sublevel else ""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from explorer.cli._common import add_model_arguments, add_system_argument
+from explorer.cli._common import add_form_arguments, add_model_arguments, add_system_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run per-cell work on this Dask distributed scheduler")
     parser.add_argument("--train", action="store_true",
                         help="train the CNN on the run's data instead of the shipped weights")
+    add_form_arguments(parser)
     add_model_arguments(parser, weights=False)
 
 
@@ -52,7 +53,8 @@ def main(args: argparse.Namespace) -> int:
         overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
     summary = run_pipeline(system.name, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides,
-                           model=args.model, model_config=args.model_config)
+                           model=args.model, model_config=args.model_config,
+                           form=args.form, level=args.level)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")

@@ -10,6 +10,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from explorer.abstraction.invariant_form import form_from_json
 from explorer.abstraction.model import Abstraction
 from explorer.report.html import HtmlPage, escape, fmt, png_file_tag, table
 from explorer.report.precision_maps import precision_grid_figure
@@ -50,12 +51,13 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
             f"{k}: {'n/a' if v is None else f'{100 * v:.1f} %'}" for k, v in s["precision"].items()
         )
         cbmc = ", ".join(f"{k} {v}" for k, v in s["cbmc"].items()) or "not run"
-        rows.append([a.partition_name, escape(a.invariant), str(s["cells"]), str(s["positive"]),
+        rows.append([a.partition_name, escape(a.invariant), escape(form_from_json(a.data).label()),
+                     str(s["cells"]), str(s["positive"]),
                      str(s["zero"]), str(s["inf"]), str(s["null"]), fmt(s["median_radius"], ".4f"),
                      fmt(s["median_estimate"], ".4f"), escape(precision), escape(cbmc)])
     page.heading("Abstractions").raw(table(
-        ["partition", "invariant", "cells", "r &gt; 0", "r = 0", "inf", "none", "median r",
-         "median r&#770;", "precision", "CBMC"], rows, left=(9, 10)))
+        ["partition", "invariant", "form", "cells", "r &gt; 0", "r = 0", "inf", "none",
+         "median r", "median r&#770;", "precision", "CBMC"], rows, left=(2, 10, 11)))
     for invariant in sorted({a.invariant for a in models}):
         chosen = [a for a in models if a.invariant == invariant]
         tests = sorted({k for a in chosen for k in a.data.get("precision", {})})
@@ -110,6 +112,15 @@ def closed_loop_section(folder: Path) -> list[str]:
                 f"<td>{flagged if mode == 'real' else '–'}</td></tr>"
             )
     parts.append("</table>")
+    for mode in settings["modes"]:
+        inv = summary["modes"][mode].get("invariant_set")
+        if inv:  # sublevel form: the claim is about runs that start in Inv_c
+            parts.append(
+                f"<p>{mode}: {inv['start_in_invariant']} runs start in Inv_c (c = "
+                f"{inv['level']:.4g}); of those, stay in Inv_c and safe {_rate(inv['stay_safe'])}, "
+                f"every percept in its ball {_rate(inv['in_balls'])}, covered end to end "
+                f"{_rate(inv['covered'])}; covered runs that stay in Inv_c and safe "
+                f"{_rate(inv['covered_stay_safe'])}.</p>")
     failures = summary.get("real_failures") or []
     if "real" in summary["modes"]:
         reasons: dict[str, int] = {}

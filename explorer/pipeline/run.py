@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from explorer.abstraction.invariant_form import DEFAULT_FORM, check_form
 from explorer.errors import ExplorerError
 from explorer.pipeline import steps
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
@@ -70,6 +71,9 @@ class CachedSteps:
             None: the shipped CNN). Its record (kind, source, sha256, input) is part of the
             perceive steps' keys: another model recomputes perception and every step after
             it, and nothing else.
+        form, level: the invariant form of every abstraction (``explorer abstract --form
+            --level``); part of the abstract steps' keys only when not the paper's form, so
+            the data and perception steps (and the paper form's steps) are shared.
     """
 
     system: str
@@ -81,10 +85,13 @@ class CachedSteps:
     log: RunLog = field(default_factory=RunLog)
     model: str | None = None
     model_config: Any = None
+    form: str = DEFAULT_FORM
+    level: str | float | None = None
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
             raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
+        self.level = self._checked_level()
         self.root = Path(self.root)
         self.model_record: dict[str, Any] | None = None
         if self.model is None:
@@ -99,6 +106,26 @@ class CachedSteps:
         self.model = source.spec
         self.model_config = None if source.config is None else \
             json.dumps(source.config, sort_keys=True)
+
+    def _checked_level(self) -> str | float | None:
+        """The level as the abstract steps' keys hold it ("auto" or a float), checked for
+        every invariant of the scale before any step runs (a bad --level fails in seconds,
+        not after hours of perception)."""
+        from explorer.abstraction.invariant_form import make_form
+        from explorer.systems import get_system
+
+        check_form(self.form)
+        if self.form == DEFAULT_FORM:
+            if self.level is not None:
+                raise ExplorerError("--level applies to --form sublevel only")
+            return None
+        level = "auto" if self.level in (None, "auto") else self.level
+        system = get_system(self.system)
+        for invariant in self.settings.invariants:
+            checked = make_form(system, invariant, self.form, level)
+            if level != "auto":
+                level = checked.level  # a float, as the document records it
+        return level
 
     # ------------------------------------------------------------------ data
     def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
@@ -174,7 +201,8 @@ class CachedSteps:
     def abstract_settings(self, partition: str, invariant: str) -> steps.AbstractSettings:
         s = self.settings
         return steps.AbstractSettings(partition=partition, invariant=invariant,
-                                      starts=s.starts, seed=s.seed, max_boxes=s.max_boxes)
+                                      starts=s.starts, seed=s.seed, max_boxes=s.max_boxes,
+                                      form=self.form, level=self.level)
 
     def abstract(self, samples: StepResult, settings: steps.AbstractSettings) -> StepResult:
         """One abstraction of the training samples (``steps.abstract``)."""
@@ -265,11 +293,15 @@ def run_pipeline(
     overrides: dict[str, Any] | None = None,
     model: str | None = None,
     model_config: str | None = None,
+    form: str = DEFAULT_FORM,
+    level: str | float | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``).
 
     ``model``, ``model_config``: your perception model (``CachedSteps``; None: the shipped
-    CNN).
+    CNN). ``form``, ``level``: the invariant form of every abstraction (``CachedSteps``);
+    the sublevel form's summary and report are ``run-sublevel.json`` and
+    ``report-sublevel.html`` beside the paper form's, sharing the steps folder.
     """
     settings = get_scale(system, scale, overrides)
     if train and model is not None:
@@ -282,7 +314,8 @@ def run_pipeline(
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
     root = Path(root) / f"{system}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
-                      model=model, model_config=model_config)
+                      model=model, model_config=model_config, form=form, level=level)
+    suffix = "" if form == DEFAULT_FORM else f"-{form}"
     start = time.perf_counter()
 
     train_data = run.train_data(images=train)
@@ -305,21 +338,22 @@ def run_pipeline(
             abstractions.append(entry)
 
     report = run.report(scale, abstractions)
-    final = root / "report.html"
+    final = root / f"report{suffix}.html"
     shutil.copyfile(report.path("report.html"), final)
     summary = {
         "system": system,
         "scale": scale,
         "settings": asdict(settings),
+        "invariant_form": {"form": form, "level": level},
         "wall_seconds": round(time.perf_counter() - start, 2),
         "steps": run.log.steps,
         "abstractions": abstractions,
         "report": str(final),
     }
     root.mkdir(parents=True, exist_ok=True)
-    tmp = root / "run.json.tmp"
+    tmp = root / f"run{suffix}.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(root / "run.json")
+    tmp.replace(root / f"run{suffix}.json")
     return summary
 
 
