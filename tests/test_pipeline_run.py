@@ -385,3 +385,24 @@ def test_sublevel_run_shares_data_and_perception_with_the_paper_form(tiny_run, t
     assert "invariant_set" in loop["modes"]["real"], loop["modes"]["real"].keys()
     report = (folder / "report-sublevel.html").read_text()
     assert "sublevel, c = " in report and "runs start in Inv_c" in report
+
+
+def test_samples_of_older_manifests_give_an_abstraction_that_validates():
+    """Manifests written before model records hold the CNN's architecture under "model"
+    (kind "lanenet" / "resnet18"); the abstraction records the shipped model instead of
+    failing the schema after all its cells were computed."""
+    from explorer.abstraction.model import validation_errors
+    from explorer.pipeline.steps import perception_record
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    old = {"perception": {"system": "agbot", "input": {"height": 112, "top": 0, "width": 112},
+                          "model": {"kind": "resnet18", "blocks": [2, 2, 2, 2]},
+                          "weights_sha256": "b9" * 32}}
+    record = perception_record(old)
+    assert record["kind"] == "shipped" and record["source"] == "resnet"
+    assert record["sha256"] == "b9" * 32 and record["architecture"]["kind"] == "resnet18"
+    document = synthetic_abstraction("agbot", "3x3", cells=[(0, 0)])
+    assert validation_errors({**document, "perception": record}) == []
+    new = {"perception": {"model": {"kind": "onnx", "source": "m.onnx", "sha256": None}}}
+    assert perception_record(new) == new["perception"]["model"]
+    assert perception_record({}) is None

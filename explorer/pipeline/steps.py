@@ -115,11 +115,31 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
         "n_train": int(states.shape[0]),
         "excluded": excluded,
     }
-    if isinstance(manifest.get("perception"), dict) and manifest["perception"].get("model"):
-        document["perception"] = manifest["perception"]["model"]  # what made the percepts
+    record = perception_record(manifest)
+    if record is not None:
+        document["perception"] = record  # what made the percepts
     document["versions"] = _versions()
     write_abstraction(out, document)
     return document
+
+
+def perception_record(manifest: dict[str, Any]) -> dict[str, Any] | None:
+    """The model record (``explorer.perception.models.ModelSource.record``) of a samples
+    manifest, None when it names none. Manifests written before model records (before
+    2026-12-17 03:09) hold the shipped CNN's architecture under "model" and its weights'
+    sha256 beside it: they become the shipped model's record."""
+    from explorer.perception.models import DEFAULT_MODEL
+
+    perception = manifest.get("perception")
+    if not isinstance(perception, dict) or not perception.get("model"):
+        return None
+    model = perception["model"]
+    if model.get("kind") in ("shipped", "onnx", "torchscript", "python", "stand-in"):
+        return model
+    system = perception.get("system")
+    return {"kind": "shipped", "source": DEFAULT_MODEL.get(system, str(system)),
+            "sha256": perception.get("weights_sha256"), "architecture": model,
+            "input": perception.get("input")}
 
 
 def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: str | Path,
