@@ -118,5 +118,6 @@ def test_run_report_reads_the_abstractions_through_the_model(abstraction, tmp_pa
     text = out.read_text()
     assert "<title>explorer: " in text and "(tiny)</title>" in text
     # cells 4: r > 0 two (0.1, 0.2), inf one, none one
-    assert "<td>2x2</td><td>V1</td><td>4</td><td>2</td><td>0</td><td>1</td><td>1</td>" in text
+    assert ("<td>2x2</td><td>V1</td><td class='l'>decrease</td><td>4</td><td>2</td><td>0</td>"
+            "<td>1</td><td>1</td>") in text
     assert "Precision heatmaps, V1" in text and text.count("data:image/png") == 1
