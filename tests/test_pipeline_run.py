@@ -380,7 +380,8 @@ def test_sublevel_run_shares_data_and_perception_with_the_paper_form(tiny_run, t
     document = json.loads(Path(entry["abstraction"]).read_text())
     assert document["invariant_form"]["form"] == "sublevel"
     assert document["invariant_form"]["level_rule"].startswith("auto:")
-    assert all("invariant_set" in cell for cell in document["cells"])
+    fitted = [cell for cell in document["cells"] if cell.get("A")]  # too few samples: no fit
+    assert fitted and all("invariant_set" in cell for cell in fitted)
     loop = json.loads((Path(entry["closed_loop"]) / "summary.json").read_text())
     assert "invariant_set" in loop["modes"]["real"], loop["modes"]["real"].keys()
     report = (folder / "report-sublevel.html").read_text()
