@@ -19,6 +19,14 @@ same load. No splitting after a time-out there. It prints one line per cell and 
 
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 \
         --cells 0,0 4,6 --compare --sat minisat --new-sat cadical --jobs 2
+
+``--breakdown`` measures where a cell's time goes, one CBMC run after the other: the CNF's
+size (variables, clauses) and CBMC's own timers (formula build = symex + convert SSA, SAT
+solve) with all assertions, then with each of ``main``'s assertions alone (``--property``:
+invariant, unsafe, ...). It writes ``benchmarks/out/bench-cbmc-breakdown-SYSTEM-PARTITION.json``.
+
+    nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py \
+        --abstraction /work/wt/cbmc-runs/abs/gem-8x5.json --cells 1,1 --breakdown
 """
 
 from __future__ import annotations
@@ -48,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", default="assume", choices=("assume", "contract"))
     parser.add_argument("--compare", action="store_true",
                         help="each cell with today's encoding and the --new one, side by side")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="each cell's CNF size and build / solve time, all assertions "
+                             "and each of main's alone")
     parser.add_argument("--new", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="--compare: the candidate's HarnessOptions changes, e.g. "
                              "max_degree=2 fraction_bits=20 fixed_width=24")
@@ -89,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
                              tolerance=args.tolerance, max_degree=args.max_degree, **extra)
     if args.compare:
         return compare(path, args, options, out)
+    if args.breakdown:
+        return breakdown(path, args, options, out)
 
     def progress(record):
         cell = record["cell"]
@@ -242,6 +255,58 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
         "cells": [{"key": k, **records[k]} for k in sorted(records)],
     }
     summary_path = out / f"bench-cbmc-compare-{doc['system']}-{doc['partition']['name']}.json"
+    summary_path.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"numbers: {summary_path}")
+    return 0
+
+
+def breakdown(path: Path, args: argparse.Namespace, options, out: Path) -> int:
+    """Per cell: CNF size and CBMC's build and solve time, all assertions and each alone."""
+    from explorer.abstraction.model import parse_radius, read_abstraction
+    from explorer.systems import get_system
+    from explorer.verify import _cbmc
+    from explorer.verify._harness import build_harness
+    from explorer.verify._verify import cell_key, select_cells
+
+    doc = read_abstraction(path)
+    system = get_system(doc["system"])
+    sat = _cbmc.backend(args.sat, options.arithmetic)
+    folder = out / f"breakdown-{doc['system']}-{doc['partition']['name']}"
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for cell in [c for c in select_cells(doc, args.cells) if parse_radius(c.get("radius"))]:
+        harness = build_harness(
+            system, invariant=doc["invariant"], norm=doc["norm"], bounds=cell["bounds"],
+            A=cell["A"], b=cell["b"], radius=parse_radius(cell["radius"]),
+            percept_domain=doc.get("percept_domain"), options=options,
+        )
+        c_path = folder / f"cell_{cell_key(cell)}.c"
+        c_path.write_text(harness.source)
+        names = _cbmc.property_names(c_path)
+        alone = [(name, harness.properties[text]) for name, text in names.items()
+                 if text in harness.properties]  # main's assertions, not the encodings'
+        for name, kind in [(None, "all"), *alone]:
+            chosen = ["--property", name] if name else []
+            variables, clauses = _cbmc.formula_size(c_path, chosen, args.timeout)
+            outcome = _cbmc.run(c_path, mode=options.mode, timeout=args.timeout, sat=sat,
+                                extra_options=[*chosen, *_cbmc.PHASE_OPTIONS])
+            phases = outcome.phases
+            build = (phases.get("symex", 0.0) + phases.get("convert ssa", 0.0)
+                     if phases else None)
+            row = {"cell": cell_key(cell), "property": kind, "name": name,
+                   "variables": variables, "clauses": clauses, "result": outcome.result,
+                   "seconds": round(outcome.seconds, 3),
+                   "cpu_seconds": round(outcome.cpu_seconds, 3),
+                   "build_seconds": build, "solver_seconds": phases.get("solver")}
+            rows.append(row)
+            print(f"cell {row['cell']:>6} {kind:<9} {variables:>8} vars {clauses:>9} clauses "
+                  f"{outcome.result:<8} {outcome.cpu_seconds:7.1f} CPU s (build "
+                  f"{build if build is not None else float('nan'):.1f} s, solve "
+                  f"{phases.get('solver', float('nan')):.1f} s wall)", flush=True)
+    result = {"command": " ".join(["benchmarks/bench_cbmc.py", *sys.argv[1:]]),
+              "system": doc["system"], "partition": doc["partition"]["name"],
+              "encoding": options.name, "sat": sat.description, "runs": rows}
+    summary_path = out / f"bench-cbmc-breakdown-{doc['system']}-{doc['partition']['name']}.json"
     summary_path.write_text(json.dumps(result, indent=1) + "\n")
     print(f"numbers: {summary_path}")
     return 0

@@ -197,3 +197,45 @@ def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
     outcome = _cbmc.run(planted, timeout=240, sat=sat)
     assert outcome.result == "FAILED", outcome
     assert outcome.failed_description.startswith("invariant")
+
+
+def test_phase_seconds_reads_cbmc_timers():
+    from explorer.verify import _cbmc
+
+    messages = [{"messageText": "Runtime Symex: 0.0952s"}, {"messageText": "converting SSA"},
+                {"messageText": "Runtime Convert SSA: 0.25s"},
+                {"messageText": "Runtime Solver: 5.5e+01s"}, {"result": []}, "not a message"]
+    assert _cbmc.phase_seconds(messages) == {"symex": 0.0952, "convert ssa": 0.25,
+                                             "solver": 55.0}
+    assert _cbmc.phase_seconds([{"messageText": "Runtime Solver: 1s extra"}]) == {}
+
+
+@pytest.mark.cbmc
+def test_breakdown_sizes_and_times_each_assertion_alone(tmp_path, capsys):
+    """``--breakdown`` on one AgBot cell: the run with all assertions and one run per main
+    assertion (invariant and the two unsafe bounds), each with its CNF size and timers; an
+    assertion alone gives a formula no larger than all of them together."""
+    from explorer.partition import uniform_grid
+    from explorer.systems import get_system
+    from explorer.verify._synthetic import certified_radius, synthetic_abstraction
+
+    _require_cadical()
+    cell = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
+    bounds = {a: [float(v) for v in cell.bounds[a]] for a in ("y", "theta")}
+    radius = 0.7 * certified_radius("agbot", "V1", "l2", bounds)
+    doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)], radii={(2, 2): radius})
+    path = tmp_path / "agbot.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "out"
+    assert _bench().main(["--abstraction", str(path), "--breakdown", "--timeout", "240",
+                          "--out", str(out)]) == 0
+    runs = json.loads((out / "bench-cbmc-breakdown-agbot-10x10.json").read_text())["runs"]
+    assert [r["property"] for r in runs] == ["all", "invariant", "unsafe", "unsafe"]
+    assert all(r["result"] == "VERIFIED" for r in runs), runs
+    assert len({r["name"] for r in runs}) == 4 and runs[0]["name"] is None
+    every = runs[0]
+    for run in runs:
+        assert 0 < run["variables"] <= every["variables"]
+        assert 0 < run["clauses"] <= every["clauses"]
+        assert run["solver_seconds"] is not None and run["build_seconds"] > 0
+    assert "invariant" in capsys.readouterr().out

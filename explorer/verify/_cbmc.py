@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -113,6 +114,7 @@ class Outcome:
     values: dict[str, float] = field(default_factory=dict)  # main's nondet choices
     message: str = ""
     cpu_seconds: float = 0.0  # CBMC, goto tools and the SAT solver together
+    phases: dict[str, float] = field(default_factory=dict)  # PHASE_OPTIONS: CBMC's own timers
 
 
 def _run(
@@ -216,6 +218,58 @@ def run(
     return outcome
 
 
+PHASE_OPTIONS = ["--verbosity", "8"]
+"""CBMC options that make ``--json-ui`` report its phase times (``Outcome.phases``)."""
+_PHASE = re.compile(r"^Runtime (Symex|Convert SSA|Solver|decision procedure): ([0-9.eE+-]+)s$")
+
+
+def phase_seconds(messages: list) -> dict[str, float]:
+    """CBMC's ``Runtime PHASE: Ts`` messages (with PHASE_OPTIONS) as {phase: seconds}:
+    ``symex`` and ``convert ssa`` build the formula, ``solver`` solves it."""
+    phases: dict[str, float] = {}
+    for m in messages:
+        match = _PHASE.match(str(m.get("messageText", ""))) if isinstance(m, dict) else None
+        if match:
+            phases[match.group(1).lower()] = float(match.group(2))
+    return phases
+
+
+def _cbmc_json(harness: Path, options: list[str], timeout: float) -> list:
+    """CBMC's ``--json-ui`` messages for ``harness`` with ``options`` (ERROR if it fails)."""
+    harness = Path(harness).resolve()
+    command = [str(tools.cbmc_path()), "-I", str(C_DIR), str(harness), *BASE_OPTIONS,
+               *options, "--json-ui"]
+    with open(os.devnull, "w") as log:
+        code, out, err, _ = _run(command, timeout, harness.parent, log)
+    if code not in (0, 10):
+        raise RuntimeError(f"cbmc {' '.join(options)} on {harness.name}: exit {code}: "
+                           + ((err or out).strip().splitlines() or [""])[-1])
+    return json.loads(out) if out.strip() else []
+
+
+def property_names(harness: Path, timeout: float = 120.0) -> dict[str, str]:
+    """The harness's assertions as {CBMC property name: description} (``--property NAME``
+    checks one alone)."""
+    messages = _cbmc_json(harness, ["--show-properties"], timeout)
+    return {p["name"]: p.get("description", "") for m in messages if isinstance(m, dict)
+            for p in m.get("properties", [])}
+
+
+def formula_size(harness: Path, options: list[str] | None = None,
+                 timeout: float = 300.0) -> tuple[int, int]:
+    """(variables, clauses) of the CNF CBMC hands the SAT solver for ``harness`` (with
+    ``options``, e.g. ``--property NAME``): the ``p cnf`` line of its ``--dimacs`` output."""
+    with tempfile.TemporaryDirectory() as folder:
+        cnf = Path(folder) / "formula.cnf"
+        _cbmc_json(harness, [*(options or []), "--dimacs", "--outfile", str(cnf)], timeout)
+        with open(cnf) as text:
+            for line in text:
+                if line.startswith("p cnf "):
+                    variables, clauses = line.split()[2:4]
+                    return int(variables), int(clauses)
+    raise RuntimeError(f"no 'p cnf' line in CBMC's DIMACS output for {harness}")
+
+
 IGNORED_CAST = "ignoring typecast"
 IGNORED_CAST_MESSAGE = (
     "CBMC ignored a type conversion it cannot encode (e.g. between fixed point and floating "
@@ -244,13 +298,14 @@ def parse(out: str, code: int, seconds: float, err: str = "") -> Outcome:
     failed = [p for p in results if str(p.get("status")).lower() in ("failure", "failed")]
     status = next((m["cProverStatus"] for m in messages
                    if isinstance(m, dict) and "cProverStatus" in m), None)
+    phases = phase_seconds(messages)
     if code == 0 and status == "success" and not failed:
-        return Outcome("VERIFIED", seconds)
+        return Outcome("VERIFIED", seconds, phases=phases)
     if code == 10 and failed:
         prop = failed[0]
         return Outcome(
             "FAILED", seconds, prop.get("property"), prop.get("description"),
-            trace_values(prop.get("trace", [])),
+            trace_values(prop.get("trace", [])), phases=phases,
         )
     detail = "; ".join(errors) or (err.strip().splitlines() or [f"exit {code}"])[-1]
     return Outcome("ERROR", seconds, message=f"exit {code}: {detail}")
