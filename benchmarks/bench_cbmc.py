@@ -39,6 +39,8 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
+    from explorer.verify._cbmc import BACKENDS
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--system", default="gem")
     parser.add_argument("--partition", default="8x10")
@@ -65,8 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
                         help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
                              "cell (the verdict their conjunction)")
-    parser.add_argument("--sat", default="auto", choices=("auto", "cadical", "kissat", "minisat"))
-    parser.add_argument("--new-sat", default=None, choices=("auto", "cadical", "kissat", "minisat"),
+    parser.add_argument("--sat", default="auto", choices=BACKENDS)
+    parser.add_argument("--new-sat", default=None, choices=BACKENDS,
                         help="--compare: the candidate's SAT back end (default: --sat)")
     parser.add_argument("--split", type=int, default=None,
                         help="2x2 splitting levels after a TIMEOUT (default: explorer verify's)")

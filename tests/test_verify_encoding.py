@@ -113,10 +113,32 @@ def test_auto_picks_cadical_for_fixed_point_and_kissat_for_double(tmp_path, monk
     monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: cadical)
     monkeypatch.setitem(_cbmc.EXTERNAL, "kissat", lambda: kissat)
     fixed = _cbmc.backend("auto", "fixed")
-    assert (fixed.name, fixed.version) == ("cadical", "1.7.3")
-    assert fixed.options == ("--external-sat-solver", str(cadical))
+    assert (fixed.name, fixed.version) == ("cadical-unsat", "1.7.3")
+    plain = _cbmc.backend("cadical", "fixed")
+    assert plain.options == ("--external-sat-solver", str(cadical))
     assert _cbmc.backend("auto", "double").name == "kissat"
     assert _cbmc.backend("minisat", "fixed").options == ()
+
+
+def test_cadical_unsat_preset_runs_cadical_with_its_option(tmp_path, monkeypatch):
+    """CBMC takes one program name for --external-sat-solver: the preset's script runs the
+    installed CaDiCaL with --unsat before the CNF file CBMC passes."""
+    import subprocess
+
+    from explorer.verify import _cbmc
+
+    cadical = tmp_path / "cadical"
+    cadical.write_text('#!/bin/sh\nif [ "$1" = --version ]; then echo 1.7.3; '
+                       'else echo "args: $*"; fi\n')
+    cadical.chmod(0o755)
+    monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: cadical)
+    preset = _cbmc.backend("cadical-unsat", "fixed")
+    flag, script = preset.options
+    assert flag == "--external-sat-solver" and script != str(cadical)
+    done = subprocess.run([script, "/tmp/formula.cnf"], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "args: --unsat /tmp/formula.cnf"
+    assert _cbmc.backend("cadical-unsat", "fixed").options == preset.options  # written once
 
 
 def test_missing_cadical_falls_back_to_minisat_unless_named(tmp_path, monkeypatch):
@@ -128,8 +150,9 @@ def test_missing_cadical_falls_back_to_minisat_unless_named(tmp_path, monkeypatc
 
     monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", missing)
     assert _cbmc.backend("auto", "fixed").name == "minisat"
-    with pytest.raises(MissingToolError, match="cadical"):
-        _cbmc.backend("cadical", "fixed")
+    for name in ("cadical", "cadical-unsat"):
+        with pytest.raises(MissingToolError, match="cadical"):
+            _cbmc.backend(name, "fixed")
     broken = tmp_path / "cadical"
     broken.write_text("#!/bin/sh\nexit 3\n")
     broken.chmod(0o755)

@@ -11,6 +11,7 @@ import argparse
 
 from explorer.cli._common import add_system_argument
 from explorer.verify import SPLIT_LEVELS
+from explorer.verify._cbmc import BACKENDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,10 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="target error bound of each sin/cos/atan2 encoding")
     parser.add_argument("--max-degree", type=int, default=None,
                         help="highest polynomial degree of the encodings")
-    parser.add_argument("--sat", choices=("auto", "cadical", "kissat", "minisat"),
-                        default="auto",
-                        help="SAT back end (auto: CaDiCaL for fixed point, kissat for double, "
-                             "each when installed, else the built-in MiniSat)")
+    parser.add_argument("--sat", choices=BACKENDS, default="auto",
+                        help="SAT back end (auto: CaDiCaL with its --unsat preset for fixed "
+                             "point, kissat for double, each when installed, else the "
+                             "built-in MiniSat; cadical: CaDiCaL's default preset)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="folder for the generated C files (default: ABSTRACTION.cbmc/)")
     parser.add_argument("--report", default=None, metavar="FILE",

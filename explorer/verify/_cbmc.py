@@ -1,11 +1,12 @@
 """Running CBMC on one harness: command line, time limit, verdict and counterexample values.
 
 The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
-CaDiCaL (``--external-sat-solver``, installed by the set-up script) for the fixed-point
-program, where it proves a GEM cell in 0.5-0.8 of MiniSat's CPU time on the same CNF
-(AgBot's easy cells take it 1-5 s more: the CNF file; docs/results.md), else CBMC's
-built-in MiniSat (1.3-1.7x faster than kissat there); and kissat for the double program
-(where MiniSat timed out and kissat did not). A run gets its own process group, so a
+CaDiCaL (``--external-sat-solver``, installed by the set-up script) with its ``--unsat``
+preset for the fixed-point program (``cadical-unsat``; a VERIFIED cell is an unsatisfiable
+formula, and on GEM cells the preset needs less CPU than CaDiCaL's default, which needs
+0.5-0.8 of MiniSat's; docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster than
+kissat there); and kissat for the double program (where MiniSat timed out and kissat did
+not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable. A run gets its own process group, so a
 time-out kills CBMC and the SAT solver it started. Verdicts come from ``--json-ui``: CBMC's
 exit status 0 (all properties hold) or 10 (one fails) together with the properties'
 statuses; anything else is ERROR, and so is a run in which CBMC warned that it ignored a
@@ -14,9 +15,11 @@ typecast (it leaves that value free, so neither verdict would mean anything).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
+import shlex
 import signal
 import struct
 import subprocess
@@ -70,36 +73,69 @@ def cbmc_version() -> str:
     return version
 
 
-BACKENDS = ("auto", "cadical", "kissat", "minisat")
+BACKENDS = ("auto", "cadical-unsat", "cadical", "kissat", "minisat")
 EXTERNAL = {"cadical": tools.cadical_path, "kissat": tools.kissat_path}
 """External SAT solvers CBMC runs on a DIMACS file, and where to find each."""
+PRESETS = {"cadical-unsat": ("cadical", ("--unsat",))}
+"""Back ends that are an external solver with options: name -> (solver, its options).
+``--unsat`` is CaDiCaL's preset of its search heuristics for unsatisfiable formulas (a
+VERIFIED cell is one); the solver stays complete, so the verdicts mean what they mean."""
+
+
+def _with_arguments(path: Path, arguments: tuple[str, ...]) -> Path:
+    """An executable that runs ``path`` with ``arguments`` before CBMC's file argument.
+
+    CBMC runs its ``--external-sat-solver`` value as one program name (no arguments), so a
+    preset needs a two-line shell script; it is written once per content (its name is the
+    hash of its text) into a folder of the temporary directory, atomically."""
+    text = "#!/bin/sh\nexec " + " ".join(shlex.quote(a) for a in (str(path), *arguments)) + ' "$@"\n'
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / f"explorer-sat-{os.getuid()}"
+    folder.mkdir(exist_ok=True)
+    script = folder / f"{path.name}-{digest}.sh"
+    if not script.is_file():
+        partial = folder / f".{script.name}.{os.getpid()}"
+        partial.write_text(text)
+        partial.chmod(0o755)
+        os.replace(partial, script)
+    return script
 
 
 def _external(name: str) -> Backend | None:
-    """The external solver ``name`` if it is installed and runs, else None."""
+    """The external solver ``name`` (or preset) if it is installed and runs, else None."""
+    solver, arguments = PRESETS.get(name, (name, ()))
     try:
-        path = EXTERNAL[name]()
+        path = EXTERNAL[solver]()
     except MissingToolError:
         return None
     version = _first_line(path, "--version")
-    return Backend(name, version, ("--external-sat-solver", str(path))) if version else None
+    if not version:
+        return None
+    command = _with_arguments(path, arguments) if arguments else path
+    return Backend(name, version, ("--external-sat-solver", str(command)))
+
+
+AUTO = {"fixed": "cadical-unsat", "double": "kissat"}
+"""What ``auto`` picks for each arithmetic (when installed; MiniSat otherwise)."""
 
 
 def backend(name: str = "auto", arithmetic: str = "fixed") -> Backend:
-    """The SAT back end: ``cadical`` or ``kissat`` (external), ``minisat`` (built in) or
-    ``auto``: CaDiCaL for the fixed-point program, kissat for the double program, each when
-    installed (MiniSat otherwise). A solver named explicitly must be installed."""
+    """The SAT back end: ``cadical-unsat``, ``cadical`` or ``kissat`` (external), ``minisat``
+    (built in) or ``auto`` (``AUTO``: CaDiCaL with its ``--unsat`` preset for the
+    fixed-point program, kissat for the double program, each when installed, MiniSat
+    otherwise). A solver named explicitly must be installed."""
     if name not in BACKENDS:
         raise ValueError(f"unknown SAT back end {name!r}; choose {', '.join(BACKENDS)}")
     if name == "minisat":
         return Backend("minisat", "(built in)", ())
-    wanted = name if name != "auto" else ("kissat" if arithmetic == "double" else "cadical")
+    wanted = name if name != "auto" else AUTO.get(arithmetic, "cadical-unsat")
     found = _external(wanted)
     if found is not None:
         return found
     if name != "auto":
-        EXTERNAL[name]()  # raises MissingToolError (with the set-up command) when absent
-        raise MissingToolError(name, fix=SETUP_COMMAND, detail="does not run")
+        solver = PRESETS.get(name, (name, ()))[0]
+        EXTERNAL[solver]()  # raises MissingToolError (with the set-up command) when absent
+        raise MissingToolError(solver, fix=SETUP_COMMAND, detail="does not run")
     return Backend("minisat", "(built in)", ())
 
 
