@@ -30,6 +30,7 @@ from explorer.errors import ExplorerError
 from explorer.pipeline.cache import StepResult
 from explorer.pipeline.run import CachedSteps, RunLog
 from explorer.pipeline.scales import SCALE_NAMES, Scale, get_scale
+from explorer.report import units
 
 SCALE_VARIABLE = "EXPLORER_NOTEBOOK_SCALE"
 
@@ -188,6 +189,20 @@ class Study:
         out["cbmc"] = dict(sorted(((doc.get("cbmc") or {}).get("counts") or {}).items()))
         return out
 
+    def summary_text(self, invariants: Sequence[str] | None = None) -> str:
+        """The headline numbers of every partition's abstraction, one line each, for people:
+        "8x5 V1: 24 of 40 cells certified; precision all_roads 55 %, ...; CBMC 1 VERIFIED"."""
+        lines = []
+        for partition in self.config.partitions:
+            for invariant in invariants or self.config.invariants:
+                s = self.summary(partition, invariant)
+                precision = ", ".join(f"{name} {units.percent(s[f'precision_{name}'], 0)}"
+                                      for name in self.test_names)
+                cbmc = ", ".join(f"{n} {result}" for result, n in s["cbmc"].items()) or "not run"
+                lines.append(f"{partition} {s['invariant']}: {s['certified']} of {s['cells']} "
+                             f"cells certified; precision {precision}; CBMC {cbmc}")
+        return "\n".join(lines)
+
     def ran(self, partition: str, invariant: str | None = None) -> dict[str, Any]:
         """What really ran for one abstraction (the notebooks assert on it): the CNN's
         weights, how many cells Ipopt gave an estimate, CBMC's version and counts."""
@@ -237,7 +252,7 @@ class Study:
         from explorer.perception import LanePipeline
         from explorer.ui.panel import CellExplorer
 
-        doc = self.abstraction(partition, invariant)
+        doc = self.abstraction_path(partition, invariant)  # a path: the report names it
         tests = {name: self.samples_dir(name) for name in self.test_names}
         kwargs.setdefault("train", self.samples_dir("train"))
         if "perceive" not in kwargs:
@@ -288,18 +303,9 @@ class Study:
 
     def perceive_in_loop(self, env: str | None = None):
         """(``states -> percepts``, label) for closed-loop runs: render + the CNN."""
-        from explorer.scene import load_scene
+        from explorer.ui.app import perceive_in_loop
 
-        scene = load_scene(self.system)
-        env = env or scene.space.labels()[0]
-        pipe = self.perception_model()
-
-        def perceive(states: np.ndarray) -> np.ndarray:
-            images = np.stack([scene.render(s, env, 0) for s in states])
-            z, _ = pipe.perceive(images)
-            return z
-
-        return perceive, f"CNN in the loop ({env})"
+        return perceive_in_loop(self.system, env=env, model=self.perception_model)
 
     def perception_model(self) -> Any:
         """The study's perception model (``explorer.perception.models``), loaded once."""
