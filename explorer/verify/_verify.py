@@ -185,7 +185,7 @@ def verify_abstraction(
         timeout: seconds per CBMC run (the CBMC process group is killed after it).
         jobs: CBMC runs at once (local process pool; ignored with a scheduler).
         options: the harness encoding (default ``HarnessOptions()``).
-        sat: SAT back end, "auto", "kissat" or "minisat" (``_cbmc.backend``).
+        sat: SAT back end, one of ``_cbmc.BACKENDS`` (``_cbmc.backend``; "auto" by default).
         folder: where the C files go (default: ``<path without .json>.cbmc/``).
         force: re-run cells whose stored result matches the harness.
         progress: called with each cell's record as it is decided.
