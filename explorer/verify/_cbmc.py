@@ -3,11 +3,12 @@
 The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
 CaDiCaL (``--external-sat-solver``, installed by the set-up script) with its ``--unsat``
 preset for the fixed-point program (``cadical-unsat``; a VERIFIED cell is an unsatisfiable
-formula, and on GEM cells the preset needs less CPU than CaDiCaL's default, which needs
-0.5-0.8 of MiniSat's; docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster than
-kissat there); and kissat for the double program (where MiniSat timed out and kissat did
-not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable. A run gets its own process group, so a
-time-out kills CBMC and the SAT solver it started. Verdicts come from ``--json-ui``: CBMC's
+formula; on four GEM cells the preset needs 0.56-0.78 of CaDiCaL's default CPU, which needs
+0.5-0.8 of MiniSat's; docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster
+than kissat there); and kissat for the double program (where MiniSat timed out and kissat
+did not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable.
+A run gets its own process group, so a time-out kills CBMC and the SAT solver it started.
+Verdicts come from ``--json-ui``: CBMC's
 exit status 0 (all properties hold) or 10 (one fails) together with the properties'
 statuses; anything else is ERROR, and so is a run in which CBMC warned that it ignored a
 typecast (it leaves that value free, so neither verdict would mean anything).
