@@ -113,10 +113,32 @@ def test_auto_picks_cadical_for_fixed_point_and_kissat_for_double(tmp_path, monk
     monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: cadical)
     monkeypatch.setitem(_cbmc.EXTERNAL, "kissat", lambda: kissat)
     fixed = _cbmc.backend("auto", "fixed")
-    assert (fixed.name, fixed.version) == ("cadical", "1.7.3")
-    assert fixed.options == ("--external-sat-solver", str(cadical))
+    assert (fixed.name, fixed.version) == ("cadical-unsat", "1.7.3")
+    plain = _cbmc.backend("cadical", "fixed")
+    assert plain.options == ("--external-sat-solver", str(cadical))
     assert _cbmc.backend("auto", "double").name == "kissat"
     assert _cbmc.backend("minisat", "fixed").options == ()
+
+
+def test_cadical_unsat_preset_runs_cadical_with_its_option(tmp_path, monkeypatch):
+    """CBMC takes one program name for --external-sat-solver: the preset's script runs the
+    installed CaDiCaL with --unsat before the CNF file CBMC passes."""
+    import subprocess
+
+    from explorer.verify import _cbmc
+
+    cadical = tmp_path / "cadical"
+    cadical.write_text('#!/bin/sh\nif [ "$1" = --version ]; then echo 1.7.3; '
+                       'else echo "args: $*"; fi\n')
+    cadical.chmod(0o755)
+    monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", lambda: cadical)
+    preset = _cbmc.backend("cadical-unsat", "fixed")
+    flag, script = preset.options
+    assert flag == "--external-sat-solver" and script != str(cadical)
+    done = subprocess.run([script, "/tmp/formula.cnf"], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "args: --unsat /tmp/formula.cnf"
+    assert _cbmc.backend("cadical-unsat", "fixed").options == preset.options  # written once
 
 
 def test_missing_cadical_falls_back_to_minisat_unless_named(tmp_path, monkeypatch):
@@ -128,8 +150,9 @@ def test_missing_cadical_falls_back_to_minisat_unless_named(tmp_path, monkeypatc
 
     monkeypatch.setitem(_cbmc.EXTERNAL, "cadical", missing)
     assert _cbmc.backend("auto", "fixed").name == "minisat"
-    with pytest.raises(MissingToolError, match="cadical"):
-        _cbmc.backend("cadical", "fixed")
+    for name in ("cadical", "cadical-unsat"):
+        with pytest.raises(MissingToolError, match="cadical"):
+            _cbmc.backend(name, "fixed")
     broken = tmp_path / "cadical"
     broken.write_text("#!/bin/sh\nexit 3\n")
     broken.chmod(0o755)
@@ -197,3 +220,45 @@ def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
     outcome = _cbmc.run(planted, timeout=240, sat=sat)
     assert outcome.result == "FAILED", outcome
     assert outcome.failed_description.startswith("invariant")
+
+
+def test_phase_seconds_reads_cbmc_timers():
+    from explorer.verify import _cbmc
+
+    messages = [{"messageText": "Runtime Symex: 0.0952s"}, {"messageText": "converting SSA"},
+                {"messageText": "Runtime Convert SSA: 0.25s"},
+                {"messageText": "Runtime Solver: 5.5e+01s"}, {"result": []}, "not a message"]
+    assert _cbmc.phase_seconds(messages) == {"symex": 0.0952, "convert ssa": 0.25,
+                                             "solver": 55.0}
+    assert _cbmc.phase_seconds([{"messageText": "Runtime Solver: 1s extra"}]) == {}
+
+
+@pytest.mark.cbmc
+def test_breakdown_sizes_and_times_each_assertion_alone(tmp_path, capsys):
+    """``--breakdown`` on one AgBot cell: the run with all assertions and one run per main
+    assertion (invariant and the two unsafe bounds), each with its CNF size and timers; an
+    assertion alone gives a formula no larger than all of them together."""
+    from explorer.partition import uniform_grid
+    from explorer.systems import get_system
+    from explorer.verify._synthetic import certified_radius, synthetic_abstraction
+
+    _require_cadical()
+    cell = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
+    bounds = {a: [float(v) for v in cell.bounds[a]] for a in ("y", "theta")}
+    radius = 0.7 * certified_radius("agbot", "V1", "l2", bounds)
+    doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)], radii={(2, 2): radius})
+    path = tmp_path / "agbot.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "out"
+    assert _bench().main(["--abstraction", str(path), "--breakdown", "--timeout", "240",
+                          "--out", str(out)]) == 0
+    runs = json.loads((out / "bench-cbmc-breakdown-agbot-10x10.json").read_text())["runs"]
+    assert [r["property"] for r in runs] == ["all", "invariant", "unsafe", "unsafe"]
+    assert all(r["result"] == "VERIFIED" for r in runs), runs
+    assert len({r["name"] for r in runs}) == 4 and runs[0]["name"] is None
+    every = runs[0]
+    for run in runs:
+        assert 0 < run["variables"] <= every["variables"]
+        assert 0 < run["clauses"] <= every["clauses"]
+        assert run["solver_seconds"] is not None and run["build_seconds"] > 0
+    assert "invariant" in capsys.readouterr().out

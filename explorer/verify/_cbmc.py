@@ -1,12 +1,14 @@
 """Running CBMC on one harness: command line, time limit, verdict and counterexample values.
 
 The SAT back end (``backend()``, also for ``explorer doctor`` and the report): ``auto`` picks
-CaDiCaL (``--external-sat-solver``, installed by the set-up script) for the fixed-point
-program, where it proves a GEM cell in 0.5-0.8 of MiniSat's CPU time on the same CNF
-(AgBot's easy cells take it 1-5 s more: the CNF file; docs/results.md), else CBMC's
-built-in MiniSat (1.3-1.7x faster than kissat there); and kissat for the double program
-(where MiniSat timed out and kissat did not). A run gets its own process group, so a
-time-out kills CBMC and the SAT solver it started. Verdicts come from ``--json-ui``: CBMC's
+CaDiCaL (``--external-sat-solver``, installed by the set-up script) with its ``--unsat``
+preset for the fixed-point program (``cadical-unsat``; a VERIFIED cell is an unsatisfiable
+formula; on four GEM cells the preset needs 0.56-0.78 of CaDiCaL's default CPU, which needs
+0.5-0.8 of MiniSat's; docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster
+than kissat there); and kissat for the double program (where MiniSat timed out and kissat
+did not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable.
+A run gets its own process group, so a time-out kills CBMC and the SAT solver it started.
+Verdicts come from ``--json-ui``: CBMC's
 exit status 0 (all properties hold) or 10 (one fails) together with the properties'
 statuses; anything else is ERROR, and so is a run in which CBMC warned that it ignored a
 typecast (it leaves that value free, so neither verdict would mean anything).
@@ -14,8 +16,11 @@ typecast (it leaves that value free, so neither verdict would mean anything).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
+import shlex
 import signal
 import struct
 import subprocess
@@ -69,36 +74,69 @@ def cbmc_version() -> str:
     return version
 
 
-BACKENDS = ("auto", "cadical", "kissat", "minisat")
+BACKENDS = ("auto", "cadical-unsat", "cadical", "kissat", "minisat")
 EXTERNAL = {"cadical": tools.cadical_path, "kissat": tools.kissat_path}
 """External SAT solvers CBMC runs on a DIMACS file, and where to find each."""
+PRESETS = {"cadical-unsat": ("cadical", ("--unsat",))}
+"""Back ends that are an external solver with options: name -> (solver, its options).
+``--unsat`` is CaDiCaL's preset of its search heuristics for unsatisfiable formulas (a
+VERIFIED cell is one); the solver stays complete, so the verdicts mean what they mean."""
+
+
+def _with_arguments(path: Path, arguments: tuple[str, ...]) -> Path:
+    """An executable that runs ``path`` with ``arguments`` before CBMC's file argument.
+
+    CBMC runs its ``--external-sat-solver`` value as one program name (no arguments), so a
+    preset needs a two-line shell script; it is written once per content (its name is the
+    hash of its text) into a folder of the temporary directory, atomically."""
+    text = "#!/bin/sh\nexec " + " ".join(shlex.quote(a) for a in (str(path), *arguments)) + ' "$@"\n'
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / f"explorer-sat-{os.getuid()}"
+    folder.mkdir(exist_ok=True)
+    script = folder / f"{path.name}-{digest}.sh"
+    if not script.is_file():
+        partial = folder / f".{script.name}.{os.getpid()}"
+        partial.write_text(text)
+        partial.chmod(0o755)
+        os.replace(partial, script)
+    return script
 
 
 def _external(name: str) -> Backend | None:
-    """The external solver ``name`` if it is installed and runs, else None."""
+    """The external solver ``name`` (or preset) if it is installed and runs, else None."""
+    solver, arguments = PRESETS.get(name, (name, ()))
     try:
-        path = EXTERNAL[name]()
+        path = EXTERNAL[solver]()
     except MissingToolError:
         return None
     version = _first_line(path, "--version")
-    return Backend(name, version, ("--external-sat-solver", str(path))) if version else None
+    if not version:
+        return None
+    command = _with_arguments(path, arguments) if arguments else path
+    return Backend(name, version, ("--external-sat-solver", str(command)))
+
+
+AUTO = {"fixed": "cadical-unsat", "double": "kissat"}
+"""What ``auto`` picks for each arithmetic (when installed; MiniSat otherwise)."""
 
 
 def backend(name: str = "auto", arithmetic: str = "fixed") -> Backend:
-    """The SAT back end: ``cadical`` or ``kissat`` (external), ``minisat`` (built in) or
-    ``auto``: CaDiCaL for the fixed-point program, kissat for the double program, each when
-    installed (MiniSat otherwise). A solver named explicitly must be installed."""
+    """The SAT back end: ``cadical-unsat``, ``cadical`` or ``kissat`` (external), ``minisat``
+    (built in) or ``auto`` (``AUTO``: CaDiCaL with its ``--unsat`` preset for the
+    fixed-point program, kissat for the double program, each when installed, MiniSat
+    otherwise). A solver named explicitly must be installed."""
     if name not in BACKENDS:
         raise ValueError(f"unknown SAT back end {name!r}; choose {', '.join(BACKENDS)}")
     if name == "minisat":
         return Backend("minisat", "(built in)", ())
-    wanted = name if name != "auto" else ("kissat" if arithmetic == "double" else "cadical")
+    wanted = name if name != "auto" else AUTO.get(arithmetic, "cadical-unsat")
     found = _external(wanted)
     if found is not None:
         return found
     if name != "auto":
-        EXTERNAL[name]()  # raises MissingToolError (with the set-up command) when absent
-        raise MissingToolError(name, fix=SETUP_COMMAND, detail="does not run")
+        solver = PRESETS.get(name, (name, ()))[0]
+        EXTERNAL[solver]()  # raises MissingToolError (with the set-up command) when absent
+        raise MissingToolError(solver, fix=SETUP_COMMAND, detail="does not run")
     return Backend("minisat", "(built in)", ())
 
 
@@ -113,6 +151,7 @@ class Outcome:
     values: dict[str, float] = field(default_factory=dict)  # main's nondet choices
     message: str = ""
     cpu_seconds: float = 0.0  # CBMC, goto tools and the SAT solver together
+    phases: dict[str, float] = field(default_factory=dict)  # PHASE_OPTIONS: CBMC's own timers
 
 
 def _run(
@@ -216,6 +255,58 @@ def run(
     return outcome
 
 
+PHASE_OPTIONS = ["--verbosity", "8"]
+"""CBMC options that make ``--json-ui`` report its phase times (``Outcome.phases``)."""
+_PHASE = re.compile(r"^Runtime (Symex|Convert SSA|Solver|decision procedure): ([0-9.eE+-]+)s$")
+
+
+def phase_seconds(messages: list) -> dict[str, float]:
+    """CBMC's ``Runtime PHASE: Ts`` messages (with PHASE_OPTIONS) as {phase: seconds}:
+    ``symex`` and ``convert ssa`` build the formula, ``solver`` solves it."""
+    phases: dict[str, float] = {}
+    for m in messages:
+        match = _PHASE.match(str(m.get("messageText", ""))) if isinstance(m, dict) else None
+        if match:
+            phases[match.group(1).lower()] = float(match.group(2))
+    return phases
+
+
+def _cbmc_json(harness: Path, options: list[str], timeout: float) -> list:
+    """CBMC's ``--json-ui`` messages for ``harness`` with ``options`` (ERROR if it fails)."""
+    harness = Path(harness).resolve()
+    command = [str(tools.cbmc_path()), "-I", str(C_DIR), str(harness), *BASE_OPTIONS,
+               *options, "--json-ui"]
+    with open(os.devnull, "w") as log:
+        code, out, err, _ = _run(command, timeout, harness.parent, log)
+    if code not in (0, 10):
+        raise RuntimeError(f"cbmc {' '.join(options)} on {harness.name}: exit {code}: "
+                           + ((err or out).strip().splitlines() or [""])[-1])
+    return json.loads(out) if out.strip() else []
+
+
+def property_names(harness: Path, timeout: float = 120.0) -> dict[str, str]:
+    """The harness's assertions as {CBMC property name: description} (``--property NAME``
+    checks one alone)."""
+    messages = _cbmc_json(harness, ["--show-properties"], timeout)
+    return {p["name"]: p.get("description", "") for m in messages if isinstance(m, dict)
+            for p in m.get("properties", [])}
+
+
+def formula_size(harness: Path, options: list[str] | None = None,
+                 timeout: float = 300.0) -> tuple[int, int]:
+    """(variables, clauses) of the CNF CBMC hands the SAT solver for ``harness`` (with
+    ``options``, e.g. ``--property NAME``): the ``p cnf`` line of its ``--dimacs`` output."""
+    with tempfile.TemporaryDirectory() as folder:
+        cnf = Path(folder) / "formula.cnf"
+        _cbmc_json(harness, [*(options or []), "--dimacs", "--outfile", str(cnf)], timeout)
+        with open(cnf) as text:
+            for line in text:
+                if line.startswith("p cnf "):
+                    variables, clauses = line.split()[2:4]
+                    return int(variables), int(clauses)
+    raise RuntimeError(f"no 'p cnf' line in CBMC's DIMACS output for {harness}")
+
+
 IGNORED_CAST = "ignoring typecast"
 IGNORED_CAST_MESSAGE = (
     "CBMC ignored a type conversion it cannot encode (e.g. between fixed point and floating "
@@ -244,13 +335,14 @@ def parse(out: str, code: int, seconds: float, err: str = "") -> Outcome:
     failed = [p for p in results if str(p.get("status")).lower() in ("failure", "failed")]
     status = next((m["cProverStatus"] for m in messages
                    if isinstance(m, dict) and "cProverStatus" in m), None)
+    phases = phase_seconds(messages)
     if code == 0 and status == "success" and not failed:
-        return Outcome("VERIFIED", seconds)
+        return Outcome("VERIFIED", seconds, phases=phases)
     if code == 10 and failed:
         prop = failed[0]
         return Outcome(
             "FAILED", seconds, prop.get("property"), prop.get("description"),
-            trace_values(prop.get("trace", [])),
+            trace_values(prop.get("trace", [])), phases=phases,
         )
     detail = "; ".join(errors) or (err.strip().splitlines() or [f"exit {code}"])[-1]
     return Outcome("ERROR", seconds, message=f"exit {code}: {detail}")
