@@ -39,7 +39,7 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    from explorer.verify._cbmc import BACKENDS
+    from explorer.verify import BACKENDS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--system", default="gem")

@@ -10,8 +10,7 @@ from __future__ import annotations
 import argparse
 
 from explorer.cli._common import add_system_argument
-from explorer.verify import SPLIT_LEVELS
-from explorer.verify._cbmc import BACKENDS
+from explorer.verify import BACKENDS, SPLIT_LEVELS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -48,6 +48,7 @@ abstraction documents for tests and benchmarks), ``cli`` (``explorer verify``).
 
 from __future__ import annotations
 
+from explorer.verify._cbmc import BACKENDS as BACKENDS
 from explorer.verify._cbmc import Backend as Backend
 from explorer.verify._cbmc import backend as backend
 from explorer.verify._cbmc import backend_summary as backend_summary
