@@ -227,6 +227,7 @@ def test_a_cnn_that_does_not_load_is_an_error_not_a_stand_in(tmp_path, monkeypat
     """No silent fallback: the study's perception step raises the CNN's error (it once
     switched to a synthetic stand-in), and records no finished step."""
     from explorer.perception import infer
+    from explorer.pipeline.run import CachedSteps
     from explorer.ui.study import Study
 
     study = Study("agbot", "ci", root=tmp_path, jobs=1, progress=False,
@@ -249,6 +250,7 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(tmp_path):
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
     it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED)."""
     from explorer.pipeline.run import run_pipeline
+    from explorer.pipeline.run import CachedSteps
     from explorer.ui.study import Study
 
     study = Study("agbot", "ci", root=tmp_path, jobs=2, progress=False)
@@ -407,3 +409,23 @@ def test_samples_of_older_manifests_give_an_abstraction_that_validates():
     new = {"perception": {"model": {"kind": "onnx", "source": "m.onnx", "sha256": None}}}
     assert perception_record(new) == new["perception"]["model"]
     assert perception_record({}) is None
+
+
+def test_the_notebook_study_takes_the_invariant_form_as_explorer_run_does(tmp_path):
+    """``Study(form=, level=)`` hands the form to the same cached steps as ``explorer run
+    --form --level``: the same abstract settings, the form in ``describe()``, and a bad level
+    fails when the study is made."""
+    from explorer.pipeline.run import CachedSteps
+    from explorer.ui.study import Study
+
+    study = Study("agbot", scale="ci", root=tmp_path, form="sublevel", level="0.3",
+                  progress=False)
+    steps = CachedSteps("agbot", get_scale("agbot", "ci"), tmp_path / "agbot-ci" / "steps",
+                        form="sublevel", level="0.3")
+    partition = study.config.partitions[0]
+    assert study.steps.abstract_settings(partition, "V1") == \
+        steps.abstract_settings(partition, "V1")
+    assert "sublevel form, level 0.3" in study.describe()
+    assert "decrease form" in Study("agbot", scale="ci", root=tmp_path).describe()
+    with pytest.raises(ExplorerError, match="positive"):
+        Study("agbot", scale="ci", root=tmp_path, form="sublevel", level="-1")

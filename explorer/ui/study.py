@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import DEFAULT_FORM
 from explorer.errors import ExplorerError
 from explorer.pipeline.cache import StepResult
 from explorer.pipeline.run import CachedSteps, RunLog
@@ -69,6 +70,9 @@ class Study:
             --model``: the data steps are shared with every other model's study, perception
             and what follows are the model's own.
         model_config: the description of an ONNX / TorchScript ``model`` (file, JSON, dict).
+        form, level: the invariant form of every abstraction, as ``explorer run --form
+            --level`` (``"decrease"``: the paper's; ``"sublevel"`` with a level or
+            ``"auto"``); the data and perception steps are shared between the forms.
     """
 
     system: str
@@ -79,6 +83,8 @@ class Study:
     progress: bool = True
     model: str | None = None
     model_config: Any = None
+    form: str = DEFAULT_FORM
+    level: str | float | None = None
     config: Scale = field(init=False)
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
@@ -89,7 +95,8 @@ class Study:
         self.folder = self.root / f"{self.system}-{self.scale}"
         self.steps = CachedSteps(self.system, self.config, self.folder / "steps",
                                  jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True),
-                                 model=self.model, model_config=self.model_config)
+                                 model=self.model, model_config=self.model_config,
+                                 form=self.form, level=self.level)
         self._model: Any = None
 
     # ------------------------------------------------------------------ what it holds
@@ -109,9 +116,15 @@ class Study:
             f"{self.system} at scale {self.scale}: partitions {', '.join(c.partitions)}; "
             f"samples drawn per cell of {c.data_partition} ({c.train_per_cell} train, "
             f"{c.test_per_cell} per test set); test sets {tests}; "
-            f"invariants {', '.join(c.invariants)}; CBMC on {_cbmc_cells(c.cbmc_cells)} of "
+            f"invariants {', '.join(c.invariants)} ({self._form_text()}); CBMC on {_cbmc_cells(c.cbmc_cells)} of "
             f"each V1 abstraction; folder {self.folder}"
         )
+
+    def _form_text(self) -> str:
+        if self.steps.form == DEFAULT_FORM:
+            return "the paper's decrease form"
+        level = self.steps.level
+        return f"sublevel form, level {level if level == 'auto' else units.number(level)}"
 
     # ------------------------------------------------------------------ steps (cached)
     def _step(self, label: str, make) -> StepResult:
