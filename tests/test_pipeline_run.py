@@ -227,7 +227,6 @@ def test_a_cnn_that_does_not_load_is_an_error_not_a_stand_in(tmp_path, monkeypat
     """No silent fallback: the study's perception step raises the CNN's error (it once
     switched to a synthetic stand-in), and records no finished step."""
     from explorer.perception import infer
-    from explorer.pipeline.run import CachedSteps
     from explorer.ui.study import Study
 
     study = Study("agbot", "ci", root=tmp_path, jobs=1, progress=False,
@@ -250,7 +249,6 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(tmp_path):
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
     it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED)."""
     from explorer.pipeline.run import run_pipeline
-    from explorer.pipeline.run import CachedSteps
     from explorer.ui.study import Study
 
     study = Study("agbot", "ci", root=tmp_path, jobs=2, progress=False)
