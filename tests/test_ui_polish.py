@@ -434,3 +434,66 @@ def test_the_live_scatter_titles_are_html_and_the_report_figure_keeps_them(explo
         assert figure.axes[0].get_title().startswith("cell (2, 3): percepts")
     finally:
         app.close()
+
+
+def test_likely_next_cells_are_the_viewer_steps_then_the_neighbours(explorer):
+    at = explorer.abstraction.position((3, 2))
+    near = [explorer.abstraction.cells[p].index for p in explorer.likely_next(at)]
+    cells = explorer.abstraction.cells
+    assert near[:2] == [cells[at + 1].index, cells[at - 1].index]
+    assert {(4, 2), (2, 2), (3, 3), (3, 1)} <= set(near) and (3, 2) not in near
+    corner = explorer.likely_next(0)  # off-grid neighbours are left out, the wrap stays
+    assert cells[-1].index == explorer.abstraction.cells[corner[1]].index
+
+
+def test_prefetch_renders_the_next_cells_so_their_first_visit_renders_nothing(gem_study):
+    doc, train, tests = gem_study
+    ex = CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
+                      n_images=3, horizon_s=2.0, prefetch=4)
+    rendered = []
+    render = ex._render
+
+    def counting(record):
+        rendered.append(threading.current_thread().name)
+        return render(record)
+
+    ex._render = counting
+    view = ex.on_cell(3, 2)
+    ex.wait_prefetch()
+    assert "explorer-prefetch" in rendered  # the neighbours were rendered in the thread
+    rendered.clear()
+    for position in ex.likely_next(view.position)[:4]:
+        ex.on_cell(*ex.abstraction.cells[position].index)
+        ex.wait_prefetch()
+    # the four cells found their images; only their own neighbours were rendered, in the thread
+    assert set(rendered) <= {"explorer-prefetch"}
+    # the prefetched images are the ones a click shows
+    again = ex.on_cell(*ex.abstraction.cells[view.position + 1].index)
+    assert [im.row for im in again.images] == [
+        int(again.precision[ex.test_set].rows[k])
+        for k in ex._image_rows(again.precision[ex.test_set])
+    ]
+
+
+def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
+    doc, train, tests = gem_study
+    ex = CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
+                      n_images=3, horizon_s=2.0, prefetch=6)
+    started, release = threading.Event(), threading.Event()
+    rendered = []
+    render = ex._render
+
+    def slow(record):
+        if threading.current_thread().name == "explorer-prefetch":
+            started.set()
+            release.wait(5)
+        rendered.append(threading.current_thread().name)
+        return render(record)
+
+    ex._render = slow
+    ex.on_cell(3, 2)
+    assert started.wait(5)
+    ex._generation += 1  # what a new click does first
+    release.set()
+    ex.wait_prefetch()
+    assert rendered.count("explorer-prefetch") == 1  # the image under way, then it stopped

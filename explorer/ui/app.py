@@ -9,6 +9,11 @@ from typing import Any
 import numpy as np
 
 
+# Cells whose images are rendered ahead after a click ("Next cell", "Previous cell" and the
+# heatmap neighbours): a first visit there costs no rendering.
+PREFETCH_CELLS = 4
+
+
 def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images: str = "scene",
                    system: str | None = None):
     """The CellExplorer ``explorer view`` serves (also used by tests).
@@ -36,6 +41,7 @@ def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images
     return CellExplorer(
         abstraction, test_sets, train=train, system=resolved, images=source,
         trajectory_mode="background", perceive=perceive, perceive_label=label,
+        prefetch=PREFETCH_CELLS,
     )
 
 

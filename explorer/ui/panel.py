@@ -322,6 +322,9 @@ class CellExplorer:
             ``"background"`` (the views are told first, the trajectories follow from a
             thread: ``subscribe_trajectories``, ``wait_trajectories``) or ``"off"``.
         n_images: images re-rendered per click.
+        prefetch: after a click, render the images of this many likely next cells in a
+            thread (the viewer's next and previous cell, then the heatmap neighbours), so a
+            first visit there finds them rendered; 0 for none. A new click stops it.
         n_trajectories: initial states per trajectory kind.
         horizon_s: simulated seconds per trajectory.
     """
@@ -340,6 +343,7 @@ class CellExplorer:
         cnn_on_click: bool = False,
         trajectory_mode: str = "sync",
         n_images: int = 4,
+        prefetch: int = 0,
         n_trajectories: int = 3,
         horizon_s: float = 8.0,
         seed: int = 0,
@@ -380,6 +384,7 @@ class CellExplorer:
             )
         self.trajectory_mode = trajectory_mode
         self.n_images = int(n_images)
+        self.prefetch = int(prefetch)
         self.n_trajectories = int(n_trajectories)
         self.steps = traj.default_steps(self.system, horizon_s)
         self.seed = seed
@@ -393,6 +398,16 @@ class CellExplorer:
         self._generation = 0
         self._thread: threading.Thread | None = None
         self._image_cache: dict[tuple[str, int], tuple[np.ndarray, Any]] = {}
+        # One render at a time: a click waits for at most the image being prefetched and
+        # never renders one twice.
+        self._render_lock = threading.Lock()
+        # One long-lived prefetch thread (the scene builds its worlds once per thread):
+        # each click replaces its request; _prefetch_idle is set while it has none.
+        self._prefetch_request: tuple[int, int, threading.Thread | None] | None = None
+        self._prefetch_wake = threading.Condition()
+        self._prefetch_idle = threading.Event()
+        self._prefetch_idle.set()
+        self._prefetch_worker: threading.Thread | None = None
         self._fallback_images: ImageSource | None = None
         self.image_errors: list[str] = []
         # Cell membership of every test sample, once (positions into abstraction.cells).
@@ -576,6 +591,8 @@ class CellExplorer:
                 name="explorer-trajectories",
             )
             self._thread.start()
+        if self.prefetch > 0 and self.images is not None:
+            self._request_prefetch(position, self._generation, self._thread)
         return view
 
     def _view(
@@ -676,27 +693,99 @@ class CellExplorer:
             return None
         return self.on_cell(*self.abstraction.cells[position].index)
 
+    # ------------------------------------------------------------------ prefetch
+    def likely_next(self, position: int) -> list[int]:
+        """Positions of the cells a user likely visits after ``position``, most likely
+        first: the viewer's "Next cell" and "Previous cell", then the heatmap neighbours."""
+        cells = self.abstraction.cells
+        out = [(position + 1) % len(cells), (position - 1) % len(cells)]
+        index = cells[position].index
+        for axis, step in ((0, 1), (0, -1), (1, 1), (1, -1)):
+            near = list(index)
+            near[axis] += step
+            try:
+                out.append(self.abstraction.position(near))
+            except ExplorerError:  # off the grid, or a refined neighbour
+                pass
+        return list(dict.fromkeys(p for p in out if p != position))
+
+    def _request_prefetch(
+        self, position: int, generation: int, after: threading.Thread | None
+    ) -> None:
+        with self._prefetch_wake:
+            self._prefetch_request = (position, generation, after)
+            self._prefetch_idle.clear()
+            if self._prefetch_worker is None:
+                self._prefetch_worker = threading.Thread(
+                    target=self._prefetch_loop, daemon=True, name="explorer-prefetch"
+                )
+                self._prefetch_worker.start()
+            self._prefetch_wake.notify()
+
+    def _prefetch_loop(self) -> None:
+        while True:
+            with self._prefetch_wake:
+                while self._prefetch_request is None:
+                    self._prefetch_idle.set()
+                    self._prefetch_wake.wait()
+                request, self._prefetch_request = self._prefetch_request, None
+            self._prefetch(*request)
+
+    def _prefetch(self, position: int, generation: int, after: threading.Thread | None) -> None:
+        """Render the images of ``likely_next(position)`` until a new click comes."""
+        if after is not None:
+            after.join()  # the trajectories first: the user sees them
+        try:
+            for near in self.likely_next(position)[: self.prefetch]:
+                if generation != self._generation:
+                    return
+                name = self.test_set
+                if name not in self.test_sets:
+                    return
+                samples = self.cell_samples(name, near)
+                for row in self._image_rows(samples):
+                    if generation != self._generation:
+                        return
+                    self._cached_render(name, int(samples.rows[row]))
+        except Exception as error:  # noqa: BLE001 - a thread must not die silently
+            print(f"explorer: prefetching images near cell {position} failed: {error}")
+
+    def wait_prefetch(self, timeout: float | None = 60.0) -> None:
+        """Wait for the images being rendered for the likely next cells."""
+        self._prefetch_idle.wait(timeout)
+
     # ------------------------------------------------------------------ parts
-    def _images(self, samples: CellSamples | None) -> list[CellImage]:
+    def _image_rows(self, samples: CellSamples | None) -> list[int]:
+        """Indices into ``samples`` of the images shown, worst first (the panel explains
+        failures), spread over the distances."""
         if samples is None or samples.n == 0 or self.n_images <= 0:
             return []
-        table = self.test_sets[samples.name]
         order = np.argsort(np.where(np.isfinite(samples.distance), samples.distance, np.inf))
         picks = np.unique(
             np.round(np.linspace(0, order.size - 1, min(self.n_images, order.size))).astype(int)
         )
+        return [int(order[p]) for p in picks[::-1]]
+
+    def _cached_render(self, name: str, row: int) -> tuple[np.ndarray, Any]:
+        """The (image, camera) of test set ``name``'s row, rendered once."""
+        key = (name, row)
+        cached = self._image_cache.get(key)
+        if cached is None:
+            with self._render_lock:
+                cached = self._image_cache.get(key)  # the prefetch may have just made it
+                if cached is None:
+                    cached = self._render(self.test_sets[name].record(row))
+                    if len(self._image_cache) > 512:
+                        self._image_cache.clear()
+                    self._image_cache[key] = cached
+        return cached
+
+    def _images(self, samples: CellSamples | None) -> list[CellImage]:
         out = []
-        for p in picks[::-1]:  # worst first: the panel explains failures
-            k = int(order[p])
+        for k in self._image_rows(samples):
             row = int(samples.rows[k])
-            record = table.record(row)
-            key = (samples.name, row)
-            cached = self._image_cache.get(key)
-            if cached is None:
-                cached = self._render(record)
-                if len(self._image_cache) > 512:
-                    self._image_cache.clear()
-                self._image_cache[key] = cached
+            record = self.test_sets[samples.name].record(row)
+            cached = self._cached_render(samples.name, row)
             out.append(
                 CellImage(
                     samples.name,

@@ -263,6 +263,7 @@ class Study:
     def explorer(self, partition: str, invariant: str | None = None, **kwargs: Any):
         """A ``CellExplorer`` on this study's abstraction with its test sets."""
         from explorer.perception import LanePipeline
+        from explorer.ui.app import PREFETCH_CELLS
         from explorer.ui.panel import CellExplorer
 
         doc = self.abstraction_path(partition, invariant)  # a path: the report names it
@@ -278,6 +279,7 @@ class Study:
             kwargs["images"] = DetectedLinesImages(self.system, pipe,
                                                    thumbnail_size(self.system))
         kwargs.setdefault("trajectory_mode", "background")  # the panel first, runs after
+        kwargs.setdefault("prefetch", PREFETCH_CELLS)
         return CellExplorer(doc, tests, **kwargs)
 
     def heatmaps(
