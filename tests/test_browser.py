@@ -16,27 +16,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path(os.environ.get("EXPLORER_CHROMIUM", "/usr/bin/chromium"))
-ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from explorer.ui.lab import CHROMIUM, ROOT, run_all, serve_lab, sized_canvas, write_notebook
+from explorer.ui.lab import CHROMIUM_ARGS as ARGS
+from explorer.ui.lab import free_port as _free_port
 
 playwright_api = pytest.importorskip(
     "playwright.sync_api",
@@ -47,12 +35,6 @@ if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} not found (apt-get install chromium)", allow_module_level=True)
 
 pytestmark = pytest.mark.timeout(420)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -152,68 +134,7 @@ def lab(tmp_path):
     work = tmp_path / "lab"
     work.mkdir()
     shutil.copy(ROOT / "notebooks" / "03_bring_your_own.ipynb", work / "byo.ipynb")
-    yield from _serve_lab(tmp_path, work, "byo.ipynb")
-
-
-def _serve_lab(tmp_path: Path, work: Path, notebook: str):
-    """Run JupyterLab on ``work`` until the generator is closed; yields its URLs."""
-    settings = tmp_path / "settings"
-    shutil.copytree(ROOT / "nbconfig" / "lab" / "user-settings", settings)
-    port, token = _free_port(), "explorer-test-token"
-    env = {
-        **os.environ,
-        "EXPLORER_NOTEBOOK_SCALE": "ci",
-        "EXPLORER_STUDY_DIR": str(tmp_path / "studies"),
-        "JUPYTERLAB_SETTINGS_DIR": str(settings),
-        "JUPYTERLAB_WORKSPACES_DIR": str(tmp_path / "workspaces"),
-        "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"),
-    }
-    log = (tmp_path / "lab.log").open("w")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "jupyterlab",
-            "--no-browser",
-            "--allow-root",
-            "--ServerApp.ip=127.0.0.1",
-            f"--ServerApp.port={port}",
-            "--ServerApp.port_retries=0",
-            f"--ServerApp.token={token}",
-            f"--ServerApp.root_dir={work}",
-            "--LabApp.news_url=",
-            "--ContentsManager.allow_hidden=False",
-        ],
-        cwd=work,
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=1):
-                    break
-            except OSError:
-                if proc.poll() is not None:
-                    raise RuntimeError("jupyter lab exited: " + (tmp_path / "lab.log").read_text())
-                time.sleep(0.5)
-        else:
-            raise RuntimeError("jupyter lab did not start in 90 s")
-        yield {
-            "url": f"http://127.0.0.1:{port}/lab/tree/{notebook}?token={token}",
-            "studies": tmp_path / "studies",
-            "log": tmp_path / "lab.log",
-        }
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        log.close()
+    yield from serve_lab(tmp_path, work, "byo.ipynb")
 
 
 def _register_notebook_system(notebook: Path) -> None:
@@ -244,24 +165,8 @@ def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, 
     return x / width, 1.0 - y / height
 
 
-def _run_all(browser, url: str):
-    """Open the notebook at ``url``, Run All Cells; (page, the explorer app's element)."""
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
-    page.set_default_timeout(60_000)
-    page.goto(url)
-    page.locator(".jp-Notebook").first.wait_for(timeout=120_000)
-    # The kernel must be up before "Run All Cells" (the status bar says so).
-    page.get_by_text("| Idle").first.wait_for(timeout=120_000)
-    page.get_by_role("menuitem", name="Run").first.click()
-    page.locator(".lm-Menu-item", has_text="Run All Cells").first.click()
-    app = page.locator(".explorer-app").first
-    app.wait_for(timeout=300_000, state="attached")
-    return page, app
-
-
 def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
-    page, app = _run_all(browser, lab["url"])
-    figure = app.locator(".jupyter-matplotlib-canvas-div").first
+    page, app = run_all(browser, lab["url"])
     numbers = app.locator(".explorer-numbers").first
     # The notebook's own programmatic click (cell (2, 3)) ran last; wait for the panel.
     page.locator(".explorer-numbers", has_text="Cell (2, 3)").first.wait_for(timeout=240_000)
@@ -273,12 +178,7 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     _register_notebook_system(ROOT / "notebooks" / "03_bring_your_own.ipynb")
     target = (0, 0)
     fx, fy = _heatmap_fraction(abstraction, target)
-    figure.scroll_into_view_if_needed()
-    deadline = time.monotonic() + 60
-    while (figure.bounding_box() or {}).get("width", 0) < 100 and time.monotonic() < deadline:
-        time.sleep(0.5)  # ipympl sizes its canvas once the kernel answers
-    box = figure.bounding_box()
-    assert box and box["width"] > 100, box
+    box = sized_canvas(app)
     page.mouse.click(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
     page.locator(".explorer-numbers", has_text="Cell (0, 0)").first.wait_for(timeout=60_000)
     assert 'data-cell="0_0"' in numbers.inner_html() or "data-cell='0_0'" in numbers.inner_html()
@@ -343,18 +243,11 @@ def cnn_lab(tmp_path):
 
 
 def _notebook_lab(tmp_path: Path, cells: list[str]):
-    import nbformat
-
     assert "perceive=" in CNN_CELLS[1]  # the replacement above found its text
     work = tmp_path / "lab"
     work.mkdir()
-    notebook = nbformat.v4.new_notebook(
-        cells=[nbformat.v4.new_code_cell(c) for c in cells],
-        # without a kernelspec JupyterLab asks for a kernel in a dialog
-        metadata={"kernelspec": {"display_name": "Python 3 (ipykernel)", "language": "python",
-                                 "name": "python3"}})
-    nbformat.write(notebook, work / "synthetic.ipynb")
-    yield from _serve_lab(tmp_path, work, "synthetic.ipynb")
+    write_notebook(work / "synthetic.ipynb", cells)
+    yield from serve_lab(tmp_path, work, "synthetic.ipynb")
 
 
 def _outline_pixels(image: np.ndarray, box: tuple[float, float, float, float]) -> int:
@@ -394,16 +287,11 @@ def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
         return x0 / width, 1 - max(y0, y1) / height, x1 / width, 1 - min(y0, y1) / height
 
     other = next(n for n in local.test_set_names if n != local.test_set)
-    page, app = _run_all(browser, synthetic_lab["url"])
+    page, app = run_all(browser, synthetic_lab["url"])
     page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
     app.locator("select").first.select_option(label=other)
     figure = app.locator(".jupyter-matplotlib-canvas-div").first
-    figure.scroll_into_view_if_needed()
-    deadline = time.monotonic() + 60
-    while (figure.bounding_box() or {}).get("width", 0) < 100 and time.monotonic() < deadline:
-        time.sleep(0.5)
-    box = figure.bounding_box()
-    assert box and box["width"] > 100, box
+    box = sized_canvas(app)
     x, y = heat.pixel_of(0, 0)
     page.mouse.click(box["x"] + x / width * box["width"],
                      box["y"] + (1 - y / height) * box["height"])
@@ -426,7 +314,7 @@ def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
 
 
 def test_jupyterlab_cnn_button_is_disabled_while_the_loop_runs(browser, cnn_lab):
-    page, app = _run_all(browser, cnn_lab["url"])
+    page, app = run_all(browser, cnn_lab["url"])
     page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
     button = app.get_by_role("button", name="Run CNN in the loop")
     assert button.is_enabled()
