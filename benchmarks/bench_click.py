@@ -4,6 +4,8 @@ Goals (issue 17): a first visit to a cell <= 600 ms, a revisit <= 300 ms (median
 viewer's "Next cell" <= 500 ms.
 
     .venv/bin/python benchmarks/bench_click.py                      # gem 8x10, scene images
+    .venv/bin/python benchmarks/bench_click.py --prefetch 0         # without prefetching
+    .venv/bin/python benchmarks/bench_click.py --browser            # in JupyterLab, Chromium
     .venv/bin/python benchmarks/bench_click.py --system agbot --partition 10x10
     .venv/bin/python benchmarks/bench_click.py --images schematic --size full
     .venv/bin/python benchmarks/bench_click.py --abstraction A.json --test NAME=DIR
@@ -18,6 +20,13 @@ the handler returns. The closed-loop trajectories of the 3D view run after the p
 (``trajectory_mode="background"``, as in the notebooks and ``explorer view``); the time
 until they are drawn is reported too (``--trajectories sync`` puts them inside the click).
 
+Clicks come in three orders: first visits of random cells, revisits of the same cells, and
+first visits along a walk through neighbouring cells (what a user exploring a region does).
+Between clicks the user reads the panel for ``--think-ms`` (1 s): the trajectories and the
+prefetch (``--prefetch N``: the images of the N likely next cells rendered in a thread,
+as ``explorer view`` and the notebooks do) run then. "Next cell" is timed with the viewer
+alone (what ``explorer view`` serves), from cells never visited before.
+
 The worlds (one per environment value) are built before timing: the first click of a
 session that meets a new environment pays that once (about 1 s each) and is reported apart.
 The numbers table is shown before a first visit's images are rendered; the time until
@@ -26,6 +35,12 @@ clicks (wall time, mouse-down to panel complete), the same for
 the clicking thread's CPU time (what the click costs on an idle core: the 2-core machine
 is shared and wall times depend on the load), the breakdown of the median click and the
 load average.
+
+``--browser`` times the same clicks in real headless Chromium: a notebook built in a
+temporary folder (the synthetic study, the same images and prefetch) runs in JupyterLab;
+each click is a Playwright mouse press on the heatmap cell's pixel, timed in the page from
+the ``mousedown`` event to the numbers table showing the cell and to the panel complete
+(the kernel's last update of the click arrived, every image of the panel decoded).
 """
 
 from __future__ import annotations
@@ -34,9 +49,13 @@ import argparse
 import json
 import os
 import socket
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+
+from explorer.ui.app import PREFETCH_CELLS
 
 
 def _free_port() -> int:
@@ -45,7 +64,36 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def main() -> int:
+def _stats(values: list[float]) -> dict[str, float | int | None]:
+    if not values:
+        return {"median": None, "p90": None, "max": None, "n": 0}
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90)),
+            "max": float(np.max(values)), "n": len(values)}
+
+
+def _table(rows: dict[str, list[float]], title: str) -> str:
+    """One table: a row per measure, median / p90 / max in ms and the number of clicks."""
+    lines = [title, f"{'measure':<44} {'median':>8} {'p90':>8} {'max':>8} {'n':>4}"]
+    for name, values in rows.items():
+        st = _stats(values)
+        if not st["n"]:
+            lines.append(f"{name:<44} {'-':>8} {'-':>8} {'-':>8} {0:>4}")
+            continue
+        lines.append(f"{name:<44} {st['median']:>8.0f} {st['p90']:>8.0f} {st['max']:>8.0f} "
+                     f"{st['n']:>4}")
+    return "\n".join(lines)
+
+
+def walk(shape: tuple[int, int], n: int) -> list[tuple[int, int]]:
+    """``n`` cells, each a neighbour of the one before (rows back and forth)."""
+    cells = []
+    for i in range(shape[0]):
+        cols = range(shape[1]) if i % 2 == 0 else range(shape[1] - 1, -1, -1)
+        cells += [(i, j) for j in cols]
+    return cells[:n]
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--system", default="gem")
     parser.add_argument("--partition", default=None, help="default gem 8x10, agbot 10x10")
@@ -58,6 +106,11 @@ def main() -> int:
     )
     parser.add_argument("--n-images", type=int, default=4)
     parser.add_argument("--clicks", type=int, default=25)
+    parser.add_argument("--prefetch", type=int, default=PREFETCH_CELLS,
+                        help=f"likely next cells whose images are rendered ahead "
+                        f"(default {PREFETCH_CELLS}, as explorer view; 0: none)")
+    parser.add_argument("--think-ms", type=float, default=1000.0,
+                        help="pause after each click (the user reads the panel)")
     parser.add_argument("--no-viewer", action="store_true")
     parser.add_argument(
         "--trajectories",
@@ -68,28 +121,50 @@ def main() -> int:
     )
     parser.add_argument("--abstraction", default=None, help="a real abstraction.json")
     parser.add_argument("--test", action="append", default=[], metavar="NAME=DIR")
+    parser.add_argument("--browser", action="store_true",
+                        help="time the clicks in JupyterLab in headless Chromium")
     parser.add_argument("--json", default=None, help="write the numbers here")
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    return parser
 
+
+def _images(args: argparse.Namespace):
+    from explorer.ui.images import default_images
+
+    if args.images == "none":
+        return False
+    return default_images(
+        args.system,
+        prefer=args.images,
+        image_size="thumbnail" if args.size == "thumbnail" else None,
+    )
+
+
+def main() -> int:
+    args = _parser().parse_args()
+    args.partition = args.partition or {"gem": "8x10", "agbot": "10x10"}[args.system]
+    result = browser_clicks(args) if args.browser else in_process_clicks(args)
+    result.update({"loadavg": os.getloadavg(), "prefetch": args.prefetch,
+                   "think_ms": args.think_ms,
+                   "goal_ms": {"first_visit": 600, "revisit": 300, "viewer_next_cell": 500}})
+    print(json.dumps(result, indent=1))
+    print(result.pop("table"))
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(result, handle, indent=1)
+    return 0
+
+
+def in_process_clicks(args: argparse.Namespace) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
-    from explorer.ui.images import default_images
     from explorer.ui.panel import CellExplorer
     from explorer.ui.synthetic import synthetic_study
     from explorer.ui.viewer3d import Viewer3D
     from explorer.ui.widgets import ExplorerApp
 
-    partition = args.partition or {"gem": "8x10", "agbot": "10x10"}[args.system]
-    if args.images == "none":
-        images = False
-    else:
-        images = default_images(
-            args.system,
-            prefer=args.images,
-            image_size="thumbnail" if args.size == "thumbnail" else None,
-        )
+    images = _images(args)
     if args.abstraction:
         from explorer.ui.app import build_explorer
 
@@ -97,10 +172,11 @@ def main() -> int:
         explorer = build_explorer(args.abstraction, tests, "none")
         explorer.images, explorer.n_images = (images or None), args.n_images
         explorer.trajectory_mode = args.trajectories
+        explorer.prefetch = args.prefetch
         source = args.abstraction
     else:
         doc, train, tests = synthetic_study(
-            args.system, partition, per_cell_train=60, per_cell_test=40
+            args.system, args.partition, per_cell_train=60, per_cell_test=40
         )
         explorer = CellExplorer(
             doc,
@@ -109,24 +185,29 @@ def main() -> int:
             images=images,
             n_images=args.n_images,
             trajectory_mode=args.trajectories,
+            prefetch=args.prefetch,
         )
-        source = f"synthetic {args.system} {partition}"
+        source = f"synthetic {args.system} {args.partition}"
     viewer = (
         None if args.no_viewer else Viewer3D(explorer.system, explorer=explorer, port=_free_port())
     )
     app = ExplorerApp(explorer, viewer=viewer or False)
     try:
-        # Build every world once (what the first click of a session would pay).
+        # Build every world once (what the first click of a session would pay); the app's
+        # start click built the prefetch thread's.
         t0 = time.perf_counter()
-        if explorer.images is not None:
-            for table in explorer.test_sets.values():
-                for env in sorted(set(table["env"].tolist())):
-                    row = int(np.flatnonzero(table["env"] == env)[0])
-                    explorer.images.render(table.record(row))
+        explorer.warm_images()
+        explorer.wait_prefetch()
         warm_ms = 1000 * (time.perf_counter() - t0)
         rng = np.random.default_rng(args.seed)
         cells = [c.index for c in explorer.abstraction.cells]
         picks = rng.choice(len(cells), size=min(args.clicks, len(cells)), replace=False)
+
+        def cold() -> None:  # every cache of the panel emptied: the next clicks are first visits
+            explorer.wait_prefetch()
+            explorer.clear_image_cache()
+            app._scatter_pngs.clear()
+            app._jpegs.clear()
 
         def click(i: int, j: int) -> dict:
             start, start_cpu = time.perf_counter(), time.thread_time()
@@ -136,27 +217,49 @@ def main() -> int:
                    "numbers_ms": 1000 * (app.numbers_shown_at - start)}
             explorer.wait_trajectories()
             out["ready_ms"] = 1000 * (time.perf_counter() - start)
-            assert view.index[:2] == (i, j)
+            if view.index[:2] != (i, j):
+                raise RuntimeError(f"clicked {(i, j)}, the panel shows {view.index}")
             out["breakdown"] = dict(view.timings_ms)
+            time.sleep(max(0.0, args.think_ms / 1000 - (time.perf_counter() - start)))
             return out
 
         # First visits (every cache cold for the cell), then the same cells again.
+        cold()
         first = [click(*cells[int(k)][:2]) for k in picks]
         again = [click(*cells[int(k)][:2]) for k in picks]
+        cold()
+        walked = [click(*c) for c in walk(explorer.shape, args.clicks)]
         totals = [c["ms"] for c in first]
-        cpu = [c["cpu_ms"] for c in first]
-        ready = [c["ready_ms"] for c in first]
         breakdowns = [c["breakdown"] for c in first]
-        next_ms = []
-        if viewer is not None:  # the viewer's "Next cell" button, from a fresh cell onwards
-            explorer.clear_image_cache()
+        next_ms, next_cpu = [], []
+        if viewer is not None:
+            # "Next cell" as explorer view serves it: the viewer alone follows the explorer.
+            for listener in (app._numbers_listener, app._listener, app._on_trajectories):
+                explorer.unsubscribe(listener)
+            cold()
+            explorer.on_cell(*cells[len(cells) // 2][:2])  # from cells never visited before
+            time.sleep(args.think_ms / 1000)
             for _ in range(min(10, len(cells))):
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.thread_time()
                 viewer._step_cell(+1)
                 next_ms.append(1000 * (time.perf_counter() - start))
+                next_cpu.append(1000 * (time.thread_time() - start_cpu))
+                time.sleep(max(0.0, args.think_ms / 1000 - (time.perf_counter() - start)))
         order = np.argsort(totals)
         median = breakdowns[int(order[len(order) // 2])]
-        result = {
+        rows = {
+            "first visit, random cell: numbers": [c["numbers_ms"] for c in first],
+            "first visit, random cell: panel complete": totals,
+            "first visit, random cell: CPU": [c["cpu_ms"] for c in first],
+            "first visit, neighbour walk: panel complete": [c["ms"] for c in walked],
+            "first visit, neighbour walk: CPU": [c["cpu_ms"] for c in walked],
+            "revisit: panel complete": [c["ms"] for c in again],
+            "revisit: CPU": [c["cpu_ms"] for c in again],
+            "viewer Next cell": next_ms,
+            "viewer Next cell: CPU": next_cpu,
+        }
+        return {
+            "mode": "in-process (Agg)",
             "source": source,
             "images": getattr(explorer.images, "name", "none"),
             "image_size": None
@@ -165,30 +268,184 @@ def main() -> int:
             "n_images": explorer.n_images,
             "viewer": viewer is not None,
             "clicks": args.clicks,
-            "numbers_median_ms": float(np.median([c["numbers_ms"] for c in first])),
+            "numbers_median_ms": _stats(rows["first visit, random cell: numbers"])["median"],
             "median_ms": float(np.median(totals)),
             "p90_ms": float(np.percentile(totals, 90)),
             "max_ms": float(np.max(totals)),
-            "cpu_median_ms": float(np.median(cpu)),
-            "cpu_p90_ms": float(np.percentile(cpu, 90)),
+            "cpu_median_ms": _stats(rows["first visit, random cell: CPU"])["median"],
+            "cpu_p90_ms": _stats(rows["first visit, random cell: CPU"])["p90"],
+            "walk_median_ms": _stats(rows["first visit, neighbour walk: panel complete"])[
+                "median"],
+            "walk_p90_ms": _stats(rows["first visit, neighbour walk: panel complete"])["p90"],
             "trajectories": explorer.trajectory_mode,
-            "click_to_trajectories_median_ms": float(np.median(ready)),
+            "click_to_trajectories_median_ms": float(np.median([c["ready_ms"] for c in first])),
             "median_breakdown_ms": {k: round(v, 1) for k, v in median.items()},
             "revisit_median_ms": float(np.median([c["ms"] for c in again])),
             "revisit_p90_ms": float(np.percentile([c["ms"] for c in again], 90)),
             "revisit_cpu_median_ms": float(np.median([c["cpu_ms"] for c in again])),
-            "viewer_next_cell_median_ms": float(np.median(next_ms)) if next_ms else None,
+            "viewer_next_cell_median_ms": _stats(next_ms)["median"],
+            "viewer_next_cell_p90_ms": _stats(next_ms)["p90"],
+            "viewer_next_cell_cpu_median_ms": _stats(next_cpu)["median"],
             "world_warmup_ms": round(warm_ms, 1),
-            "loadavg": os.getloadavg(),
-            "goal_ms": {"first_visit": 600, "revisit": 300, "viewer_next_cell": 500},
+            "table": _table(rows, f"in-process (Agg), {source}, prefetch {args.prefetch}, "
+                                  f"load {os.getloadavg()[0]:.1f}"),
         }
     finally:
         app.close()
-    print(json.dumps(result, indent=1))
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(result, handle, indent=1)
-    return 0
+
+
+# ----------------------------------------------------------------------------- the browser
+# The notebook the browser runs: the synthetic study, the panel, and a marker widget that
+# the kernel sets after each click's last update (ExplorerApp.update runs before it).
+NOTEBOOK_SETUP = """\
+import itertools
+import ipywidgets as widgets
+from explorer.ui import CellExplorer, ExplorerApp
+from explorer.ui.images import default_images
+from explorer.ui.synthetic import synthetic_study
+doc, train, tests = synthetic_study({system!r}, {partition!r}, per_cell_train=60,
+                                    per_cell_test=40)
+images = {images}
+explorer = CellExplorer(doc, tests, train=train, images=images, n_images={n_images},
+                        trajectory_mode={trajectories!r}, prefetch={prefetch})
+explorer.warm_images()  # every world built before timing
+app = ExplorerApp(explorer, start={start!r})
+explorer.wait_prefetch()
+done = widgets.HTML()
+done.add_class('bench-done')
+count = itertools.count()
+explorer.subscribe(lambda view: setattr(
+    done, 'value', '_'.join(map(str, view.index)) + '#' + str(next(count))))
+widgets.VBox([app.widget, done])
+"""
+
+# In the page: from the next mousedown, when the numbers table shows the cell, and when the
+# click's last update (the marker) arrived with every image of the panel decoded.
+WATCH_CLICK = """(target) => {
+  const b = window.__bench = {t0: null, numbers: null, done: null};
+  const marker = () => document.querySelector('.bench-done').textContent.trim();
+  const before = marker();
+  document.addEventListener('mousedown', () => { b.t0 = performance.now(); },
+                            {capture: true, once: true});
+  const check = () => {
+    if (b.t0 === null || b.done !== null) return;
+    const table = document.querySelector('.explorer-app .explorer-numbers');
+    if (b.numbers === null && table && table.querySelector(`[data-cell="${target}"]`))
+      b.numbers = performance.now() - b.t0;
+    const mark = marker();
+    if (b.numbers === null || mark === before || !mark.startsWith(target + '#')) return;
+    if ([...document.querySelectorAll('.explorer-app img')].every(im => im.complete)) {
+      b.done = performance.now() - b.t0;
+      clearInterval(b.timer);
+      b.observer.disconnect();
+    }
+  };
+  b.observer = new MutationObserver(check);
+  b.observer.observe(document.body, {subtree: true, childList: true, characterData: true,
+                                     attributes: true});
+  b.timer = setInterval(check, 4);
+}"""
+
+
+def browser_clicks(args: argparse.Namespace) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from playwright.sync_api import sync_playwright
+
+    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.lab import (
+        CHROMIUM,
+        CHROMIUM_ARGS,
+        run_all,
+        serve_lab,
+        sized_canvas,
+        write_notebook,
+    )
+    from explorer.ui.panel import CellExplorer
+    from explorer.ui.synthetic import synthetic_study
+
+    if args.abstraction:
+        raise SystemExit("--browser times the synthetic study only (no --abstraction)")
+    if not CHROMIUM.exists():
+        raise SystemExit(f"{CHROMIUM} not found (apt-get install chromium)")
+    # The same study here, to find each cell's pixel on the notebook's heatmap.
+    doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
+                                        per_cell_test=40)
+    local = CellExplorer(doc, tests, train=train, images=False, trajectory_mode="off")
+    heat = HeatmapFigure(local)
+    width, height = heat.figure.canvas.get_width_height()
+    cells = [c.index for c in local.abstraction.cells]
+    rng = np.random.default_rng(args.seed)
+    picks = [cells[int(k)][:2] for k in
+             rng.choice(len(cells), size=min(args.clicks, len(cells)), replace=False)]
+    walked = walk(local.shape, args.clicks)
+    start = walked[-1]  # the shown cell before timing, visited last on the walk
+    images = {"none": "False"}.get(
+        args.images, f"default_images({args.system!r}, prefer={args.images!r}, image_size="
+                     f"{'thumbnail' if args.size == 'thumbnail' else None!r})")
+    setup = NOTEBOOK_SETUP.format(system=args.system, partition=args.partition, images=images,
+                                  n_images=args.n_images, trajectories=args.trajectories,
+                                  prefetch=args.prefetch, start=tuple(start))
+    with tempfile.TemporaryDirectory(prefix="bench-click-") as tmp:
+        tmp_path = Path(tmp)
+        work = tmp_path / "lab"
+        work.mkdir()
+        write_notebook(work / "bench.ipynb", ["%matplotlib widget", setup])
+        lab = serve_lab(tmp_path, work, "bench.ipynb")
+        url = next(lab)["url"]
+        try:
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+                try:
+                    page, app = run_all(browser, url)
+                    page.locator(".bench-done").first.wait_for(timeout=300_000,
+                                                               state="attached")
+                    page.locator(".explorer-numbers",
+                                 has_text=f"Cell {tuple(start)}").first.wait_for(
+                                     timeout=300_000)
+                    box = sized_canvas(app)
+
+                    def click(i: int, j: int) -> dict:
+                        x, y = heat.pixel_of(i, j)
+                        page.evaluate(WATCH_CLICK, f"{i}_{j}")
+                        began = time.perf_counter()
+                        page.mouse.click(box["x"] + x / width * box["width"],
+                                         box["y"] + (1 - y / height) * box["height"])
+                        page.wait_for_function("() => window.__bench.done !== null",
+                                               timeout=120_000)
+                        out = page.evaluate("() => window.__bench")
+                        time.sleep(max(0.0, args.think_ms / 1000
+                                       - (time.perf_counter() - began)))
+                        return out
+
+                    # The caches of the kernel's panel are cold for every cell but the start.
+                    first = [click(*c) for c in picks if c != tuple(start)]
+                    again = [click(*c) for c in picks if c != tuple(start)]
+                    walk_first = [click(*c) for c in walked[:-1] if c not in picks]
+                finally:
+                    browser.close()
+        finally:
+            lab.close()
+    heat.close()
+    rows = {
+        "first visit, random cell: numbers": [c["numbers"] for c in first],
+        "first visit, random cell: panel complete": [c["done"] for c in first],
+        "first visit, neighbour walk: numbers": [c["numbers"] for c in walk_first],
+        "first visit, neighbour walk: panel complete": [c["done"] for c in walk_first],
+        "revisit: numbers": [c["numbers"] for c in again],
+        "revisit: panel complete": [c["done"] for c in again],
+    }
+    source = f"synthetic {args.system} {args.partition}"
+    return {
+        "mode": "browser (JupyterLab, headless Chromium)",
+        "source": source,
+        "clicks": args.clicks,
+        **{name: _stats(values) for name, values in rows.items()},
+        "table": _table(rows, f"browser (JupyterLab, Chromium), {source}, images "
+                              f"{args.images}, prefetch {args.prefetch}, "
+                              f"load {os.getloadavg()[0]:.1f}"),
+    }
 
 
 if __name__ == "__main__":

@@ -497,3 +497,16 @@ def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
     release.set()
     ex.wait_prefetch()
     assert rendered.count("explorer-prefetch") == 1  # the image under way, then it stopped
+
+
+def test_warm_images_renders_one_image_per_environment(explorer):
+    seen = []
+    render = explorer.images.render
+    explorer.images.render = lambda record: seen.append(record["env"]) or render(record)
+    try:
+        explorer.warm_images()
+    finally:
+        explorer.images.render = render
+    per_set = [set(t["env"].tolist()) for t in explorer.test_sets.values()]
+    assert len(seen) == sum(len(envs) for envs in per_set)  # one each, every test set
+    assert set(seen) == set().union(*per_set)

@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-
 # Cells whose images are rendered ahead after a click ("Next cell", "Previous cell" and the
 # heatmap neighbours): a first visit there costs no rendering.
 PREFETCH_CELLS = 4

@@ -818,6 +818,19 @@ class CellExplorer:
             source = self._fallback_images
             return annotated_image(source, self.system.scene, record), source.camera(record)
 
+    def warm_images(self) -> None:
+        """Render one image per environment of every test set: each world of the scene is
+        built on its first render (about a second), which a session's first click would
+        otherwise pay."""
+        if self.images is None:
+            return
+        for table in self.test_sets.values():
+            if "env" not in table or len(table["env"]) == 0:
+                continue
+            envs = table["env"]
+            for env in sorted(set(envs.tolist())):
+                self.images.render(table.record(int(np.flatnonzero(envs == env)[0])))
+
     def clear_image_cache(self) -> None:
         self._image_cache.clear()
 
