@@ -347,6 +347,58 @@ WATCH_CLICK = """(target) => {
 }"""
 
 
+# In the viewer's page: from the next mousedown until its panel names the cell.
+WATCH_TEXT = """(target) => {
+  const b = window.__bench = {t0: null, done: null};
+  document.addEventListener('mousedown', () => { b.t0 = performance.now(); },
+                            {capture: true, once: true});
+  const check = () => {
+    if (b.t0 === null || b.done !== null) return;
+    if (document.body.textContent.includes(target)) {
+      b.done = performance.now() - b.t0;
+      clearInterval(b.timer);
+    }
+  };
+  b.timer = setInterval(check, 4);
+}"""
+
+
+def browser_next_cell(args: argparse.Namespace, browser, presses: int = 6) -> list[float]:
+    """Mousedown on the viewer's "Next cell" to its panel showing the next cell, in ms
+    (the viewer alone, as ``explorer view`` serves it)."""
+    from explorer.ui.panel import CellExplorer
+    from explorer.ui.synthetic import synthetic_study
+    from explorer.ui.viewer3d import Viewer3D
+
+    doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
+                                        per_cell_test=40)
+    explorer = CellExplorer(doc, tests, train=train, images=_images(args),
+                            n_images=args.n_images, trajectory_mode=args.trajectories,
+                            prefetch=args.prefetch)
+    explorer.warm_images()
+    cells = explorer.abstraction.cells
+    out = []
+    with Viewer3D(explorer.system, explorer=explorer, port=_free_port()) as viewer:
+        position = len(cells) // 2
+        explorer.on_cell(*cells[position].index)
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.set_default_timeout(120_000)
+        page.goto(viewer.url)
+        page.get_by_text(f"Cell {tuple(cells[position].index)}").first.wait_for()
+        time.sleep(args.think_ms / 1000)
+        button = page.get_by_role("button", name="Next cell")
+        for _ in range(presses):
+            position = (position + 1) % len(cells)
+            page.evaluate(WATCH_TEXT, f"Cell {tuple(cells[position].index)}")
+            began = time.perf_counter()
+            button.click()
+            page.wait_for_function("() => window.__bench.done !== null")
+            out.append(page.evaluate("() => window.__bench.done"))
+            time.sleep(max(0.0, args.think_ms / 1000 - (time.perf_counter() - began)))
+        page.close()
+    return out
+
+
 def browser_clicks(args: argparse.Namespace) -> dict:
     import matplotlib
 
@@ -423,6 +475,8 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                     first = [click(*c) for c in picks if c != tuple(start)]
                     again = [click(*c) for c in picks if c != tuple(start)]
                     walk_first = [click(*c) for c in walked[:-1] if c not in picks]
+                    page.close()
+                    next_ms = browser_next_cell(args, browser)
                 finally:
                     browser.close()
         finally:
@@ -435,6 +489,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         "first visit, neighbour walk: panel complete": [c["done"] for c in walk_first],
         "revisit: numbers": [c["numbers"] for c in again],
         "revisit: panel complete": [c["done"] for c in again],
+        "viewer Next cell: numbers": next_ms,
     }
     source = f"synthetic {args.system} {args.partition}"
     return {
