@@ -499,6 +499,33 @@ def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
     assert rendered.count("explorer-prefetch") == 1  # the image under way, then it stopped
 
 
+def test_close_waits_for_the_image_under_way_and_ends_the_prefetch_thread(gem_study):
+    """``close`` (``explorer view`` on exit, and at interpreter exit) stops the prefetch
+    after the image being rendered and joins its thread: a process that exits while a
+    thread is inside the renderer is aborted by the C++ runtime."""
+    doc, train, tests = gem_study
+    ex = CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
+                      n_images=3, horizon_s=2.0, prefetch=6)
+    started, release = threading.Event(), threading.Event()
+    rendered = []
+    render = ex._render
+
+    def slow(record):
+        if threading.current_thread().name == "explorer-prefetch":
+            started.set()
+            release.wait(5)
+        rendered.append(threading.current_thread().name)
+        return render(record)
+
+    ex._render = slow
+    ex.on_cell(3, 2)
+    assert started.wait(5)
+    threading.Timer(0.2, release.set).start()
+    ex.close()
+    assert not ex._prefetch_worker.is_alive()
+    assert rendered.count("explorer-prefetch") == 1  # the image under way, then it ended
+
+
 def test_warm_images_renders_one_image_per_environment(explorer):
     seen = []
     render = explorer.images.render

@@ -121,4 +121,5 @@ def main(args: argparse.Namespace) -> int:
             time.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic())))
     finally:
         viewer.close()
+        explorer.close()  # no render thread may outlive the process's exit
     return 0

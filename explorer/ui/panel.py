@@ -13,9 +13,11 @@ that tests inspect directly. Views listening with ``subscribe`` are told of ever
 
 from __future__ import annotations
 
+import atexit
 import re
 import threading
 import time
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -301,6 +303,18 @@ def state_text(value: Any) -> str:
 Listener = Callable[[CellView], None]
 
 
+
+# Explorers with a prefetch thread: closed when the interpreter exits, so no thread is inside
+# the renderer while the process tears down (see CellExplorer.close).
+_OPEN_EXPLORERS: weakref.WeakSet[CellExplorer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_explorers() -> None:
+    for explorer in list(_OPEN_EXPLORERS):
+        explorer.close(timeout=10.0)
+
+
 class CellExplorer:
     """State of an exploration and the click logic.
 
@@ -408,6 +422,7 @@ class CellExplorer:
         self._prefetch_idle = threading.Event()
         self._prefetch_idle.set()
         self._prefetch_worker: threading.Thread | None = None
+        self._prefetch_closed = False
         self._fallback_images: ImageSource | None = None
         self.image_errors: list[str] = []
         # Cell membership of every test sample, once (positions into abstraction.cells).
@@ -716,6 +731,7 @@ class CellExplorer:
             self._prefetch_request = (position, generation, after)
             self._prefetch_idle.clear()
             if self._prefetch_worker is None:
+                _OPEN_EXPLORERS.add(self)  # closed at exit if nobody closed it (a kernel)
                 self._prefetch_worker = threading.Thread(
                     target=self._prefetch_loop, daemon=True, name="explorer-prefetch"
                 )
@@ -727,9 +743,24 @@ class CellExplorer:
             with self._prefetch_wake:
                 while self._prefetch_request is None:
                     self._prefetch_idle.set()
+                    if self._prefetch_closed:
+                        return
                     self._prefetch_wake.wait()
                 request, self._prefetch_request = self._prefetch_request, None
             self._prefetch(*request)
+
+    def close(self, timeout: float = 60.0) -> None:
+        """Stop the background threads (the image under way is finished first). A process
+        must not exit while a thread is inside the renderer: the C++ runtime aborts it
+        ("terminate called without an active exception")."""
+        with self._prefetch_wake:
+            self._generation += 1  # the prefetch stops after the image under way
+            self._prefetch_closed = True
+            self._prefetch_request = None
+            self._prefetch_wake.notify_all()
+        for thread in (self._prefetch_worker, self._thread):
+            if thread is not None and thread is not threading.current_thread():
+                thread.join(timeout)
 
     def _prefetch(self, position: int, generation: int, after: threading.Thread | None) -> None:
         """Render the images of ``likely_next(position)`` until a new click comes."""
