@@ -395,7 +395,7 @@ class Viewer3D:
     def _build_gui(self) -> None:
         gui = self.server.gui
         self._md = gui.add_markdown("Pick a cell (heatmap in the notebook, or below).")
-        self._cell_dropdown = None
+        self._cell_dropdown = self._test_dropdown = self._heatmap = None
         if self.explorer is not None:
             cells = [",".join(str(k) for k in c.index) for c in self.explorer.abstraction.cells]
             self._cell_dropdown = gui.add_dropdown("cell (i, j)", cells, initial_value=cells[0])
@@ -417,16 +417,17 @@ class Viewer3D:
             def _(_event: Any) -> None:
                 self._step_cell(+1)
 
-            self._test_dropdown = gui.add_dropdown(
-                "test set", self.explorer.test_set_names,
-                initial_value=self.explorer.test_set or self.explorer.test_set_names[0])
+            if self.explorer.test_set_names:  # no test samples: no precision to choose or map
+                self._test_dropdown = gui.add_dropdown(
+                    "test set", self.explorer.test_set_names,
+                    initial_value=self.explorer.test_set or self.explorer.test_set_names[0])
 
-            @self._test_dropdown.on_update
-            def _(_event: Any) -> None:
-                self.choose_test_set(self._test_dropdown.value)
+                @self._test_dropdown.on_update
+                def _(_event: Any) -> None:
+                    self.choose_test_set(self._test_dropdown.value)
 
-            self._heatmap = gui.add_image(np.zeros((8, 16, 3), np.uint8),
-                                          label="precision heatmap (outline: the cell)")
+                self._heatmap = gui.add_image(np.zeros((8, 16, 3), np.uint8),
+                                              label="precision heatmap (outline: the cell)")
             self._go = gui.add_button("Go to cell")
 
             @self._go.on_click
@@ -592,7 +593,8 @@ class Viewer3D:
             if self._cell_dropdown.value != value:
                 self._cell_dropdown.value = value
         if self.explorer is not None:
-            self._show_heatmap(view)
+            if self._heatmap is not None:
+                self._show_heatmap(view)
             self._show_map_cell(view)
 
     def show_trajectories(self, view: Any) -> None:
