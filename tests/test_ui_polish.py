@@ -475,7 +475,9 @@ def test_prefetch_renders_the_next_cells_so_their_first_visit_renders_nothing(ge
     ]
 
 
-def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
+def _prefetch_held_in_its_first_image(gem_study):
+    """An explorer clicked at (3, 2) whose prefetch thread is inside its first render until
+    ``release`` is set; ``rendered`` names the thread of every render."""
     doc, train, tests = gem_study
     ex = CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
                       n_images=3, horizon_s=2.0, prefetch=6)
@@ -493,6 +495,11 @@ def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
     ex._render = slow
     ex.on_cell(3, 2)
     assert started.wait(5)
+    return ex, release, rendered
+
+
+def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
+    ex, release, rendered = _prefetch_held_in_its_first_image(gem_study)
     ex._generation += 1  # what a new click does first
     release.set()
     ex.wait_prefetch()
@@ -503,23 +510,7 @@ def test_close_waits_for_the_image_under_way_and_ends_the_prefetch_thread(gem_st
     """``close`` (``explorer view`` on exit, and at interpreter exit) stops the prefetch
     after the image being rendered and joins its thread: a process that exits while a
     thread is inside the renderer is aborted by the C++ runtime."""
-    doc, train, tests = gem_study
-    ex = CellExplorer(doc, tests, train=train, images=SchematicImages("gem", (160, 80)),
-                      n_images=3, horizon_s=2.0, prefetch=6)
-    started, release = threading.Event(), threading.Event()
-    rendered = []
-    render = ex._render
-
-    def slow(record):
-        if threading.current_thread().name == "explorer-prefetch":
-            started.set()
-            release.wait(5)
-        rendered.append(threading.current_thread().name)
-        return render(record)
-
-    ex._render = slow
-    ex.on_cell(3, 2)
-    assert started.wait(5)
+    ex, release, rendered = _prefetch_held_in_its_first_image(gem_study)
     threading.Timer(0.2, release.set).start()
     ex.close()
     assert not ex._prefetch_worker.is_alive()
