@@ -34,6 +34,9 @@ CellState = Literal["value", "no_data", "no_ball", "outside_domain", "outside_in
 CELL_STATES: tuple[CellState, ...] = get_args(CellState)
 CMAP = "Greens"
 EDGE = "#999999"
+# The selected cell's outline, in the heatmaps and on the 3D view's partition map (RGB).
+OUTLINE_RGB = (230, 0, 126)
+OUTLINE = "#" + "".join(f"{c:02x}" for c in OUTLINE_RGB)  # "#e6007e"
 
 
 @dataclass(frozen=True)

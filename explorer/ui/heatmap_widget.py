@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.model import Abstraction
-from explorer.report.heatmap import share_colorbar
+from explorer.report.heatmap import OUTLINE, share_colorbar
 from explorer.report.precision_maps import draw_precision, precision_grid_figure
 
 
@@ -156,7 +156,7 @@ class HeatmapFigure:
             self.overlay = fig.add_axes(self.ax.get_position(), frameon=False)
             self.overlay.set_axis_off()
             self._highlight = _rect(
-                0, 0, 0, 0, fill=False, edgecolor="#e6007e", lw=2.5, visible=False
+                0, 0, 0, 0, fill=False, edgecolor=OUTLINE, lw=2.5, visible=False
             )
             self.overlay.add_patch(self._highlight)
             self._tip = self.overlay.text(

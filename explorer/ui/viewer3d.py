@@ -27,6 +27,7 @@ from typing import Any, Self
 import numpy as np
 
 from explorer.errors import ExplorerError
+from explorer.report.heatmap import OUTLINE_RGB
 from explorer.systems import System, get_system
 from explorer.ui.images import camera_wxyz, world_lines
 
@@ -389,7 +390,7 @@ class Viewer3D:
     def _show_map_cell(self, view: Any) -> None:
         self._layers["map_cell"] = self.server.scene.add_line_segments(
             "/map/cell", self._cell_outline(view.cell, 2 * self.look.lift / 3 + 0.02),
-            (230, 0, 126), thickness=self.look.line)
+            OUTLINE_RGB, thickness=self.look.line)
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -637,8 +638,8 @@ class Viewer3D:
         picture, locate = self._heatmaps[name]
         marked = picture.copy()
         (r0, r1), (c0, c1) = locate(view.cell)
-        marked[r0:r1, [c0, c1 - 1]] = (230, 0, 126)
-        marked[[r0, r1 - 1], c0:c1] = (230, 0, 126)
+        marked[r0:r1, [c0, c1 - 1]] = OUTLINE_RGB
+        marked[[r0, r1 - 1], c0:c1] = OUTLINE_RGB
         self._heatmap.image = marked
 
     def _markdown(self, view: Any) -> str:
