@@ -119,18 +119,41 @@ def _results(root: Path) -> dict:
     return out
 
 
-def test_dask_cluster_gives_the_local_results(tiny_run, tmp_path):
-    """The same tiny run on a local Dask cluster of 2 worker processes (one thread each)."""
+SMALL_STUDY = {"data_partition": "4x2", "partitions": ("4x2",), "train_per_cell": 20,
+               "test_per_cell": 3, "cbmc_cells": 0, "loop_real_cells": 2}
+"""The tiny scale on a coarse grid, for the tests that run a whole study again (on Dask,
+with another model): every step of a run with a quarter of its renders (160 training
+samples: two perception chunks of 128, so both Dask workers perceive), no CBMC (the first
+test checks the tiny run's; CBMC on Dask: tests/test_verify_cbmc.py::test_cells_run_on_a_dask_cluster)."""
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """The small study, run locally (2 processes): the folder of its run and its summary."""
+    from explorer.pipeline.run import run_pipeline
+
+    root = tmp_path_factory.mktemp("small")
+    summary = run_pipeline("gem", "tiny", root=root, jobs=2, overrides=SMALL_STUDY)
+    return root / "gem-tiny", summary
+
+
+def test_dask_cluster_gives_the_local_results(small_run, tmp_path):
+    """The small study on a local Dask cluster of 2 worker processes (one thread each):
+    every step runs there, and gives the local run's results."""
     distributed = pytest.importorskip("distributed")
     from explorer.pipeline.run import run_pipeline
 
-    local_root = tiny_run[0]
+    local_root, local = small_run
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         summary = run_pipeline("gem", "tiny", root=tmp_path, jobs=2,
-                               scheduler=cluster.scheduler_address)
-    assert not any(step["cached"] for step in summary["steps"])
+                               scheduler=cluster.scheduler_address, overrides=SMALL_STUDY)
+    assert not any(step["cached"] for step in [*local["steps"], *summary["steps"]])
+    assert [step["step"] for step in summary["steps"]] == [step["step"] for step in local["steps"]]
     dask_results, local_results = _results(tmp_path / "gem-tiny"), _results(local_root)
+    (train,) = [table for key, table in local_results["samples"].items()
+                if key.startswith("train:")]
+    assert len(train["cell"]) == 8 * 20
     assert dask_results["samples"] and dask_results["abstractions"]
     # as JSON text: NaN percepts (flagged samples) compare equal there
     assert json.dumps(dask_results, sort_keys=True) == json.dumps(local_results, sort_keys=True)
@@ -145,8 +168,11 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
 
     seen = {}
 
+    models = []
+
     def fake_run_pipeline(system, scale, **kwargs):
         seen.update(kwargs["overrides"])
+        models.append(kwargs["model"])
         return {"steps": [], "wall_seconds": 0.0, "report": "report.html"}
 
     monkeypatch.setattr(run, "run_pipeline", fake_run_pipeline)
@@ -156,6 +182,9 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
     assert cli.main(parser.parse_args(argv)) == 0
     assert seen == {"train_per_cell": 40, "cbmc_cells": None}
     seen.clear()
+    adapter = "tests/models/biased_lanenet.py:make"  # --model: a model of your own
+    assert cli.main(parser.parse_args(["gem", "--model", adapter])) == 0
+    assert models == [None, adapter] and seen == {}
     assert cli.main(parser.parse_args(["gem", "--cbmc-cells", "0"])) == 0
     assert seen == {"cbmc_cells": 0}
     for bad in (["--cbmc-cells", "some"], ["--cbmc-cells", "-2"], ["--test-per-cell", "0"]):
@@ -244,21 +273,24 @@ def test_a_cnn_that_does_not_load_is_an_error_not_a_stand_in(tmp_path, monkeypat
 
 
 @pytest.mark.timeout(1500)
-def test_notebook_study_and_explorer_run_give_the_same_steps(tmp_path):
+def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     """The notebooks' Study and ``explorer run`` at the same (ci) scale: every step the study
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
-    it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED)."""
+    it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED).
+    (The session's ci study folder: where notebook 02 ran its Study("agbot", "ci") already,
+    this study finds its steps there, as the run does.)"""
     from explorer.pipeline.run import run_pipeline
     from explorer.ui.study import Study
 
-    study = Study("agbot", "ci", root=tmp_path, jobs=2, progress=False)
+    study = Study("agbot", "ci", root=ci_studies, jobs=2, progress=False)
     paths = [study.abstraction_path(p, "V1") for p in study.config.partitions]
-    made = sorted(p.parent.name for p in (tmp_path / "agbot-ci" / "steps").glob("*/step.json"))
+    steps_folder = ci_studies / "agbot-ci" / "steps"
+    made = sorted(p.parent.name for p in steps_folder.glob("*/step.json"))
     assert {name.split("-")[0] for name in made} == {"data", "perceive", "abstract", "evaluate"}
     counts = study.ran(study.config.partitions[-1])["cbmc_counts"]
     assert counts and set(counts) <= {"VERIFIED", "FAILED"}, counts
 
-    summary = run_pipeline("agbot", "ci", root=tmp_path, jobs=2)
+    summary = run_pipeline("agbot", "ci", root=ci_studies, jobs=2)
     steps = {Path(step["folder"]).name: step for step in summary["steps"]}
     assert set(made) <= set(steps)
     assert all(steps[name]["cached"] for name in made)
@@ -279,21 +311,23 @@ def test_paper_scale_is_at_least_medium_everywhere():
         assert paper.loop_starts >= medium.loop_starts
 
 
-def test_another_model_recomputes_perception_and_later_steps_only(tiny_run, tmp_path):
-    """``--model`` (a deliberately biased adapter) on the tiny run's data: the data steps
-    are cache hits, perception and every later step run again, and the abstraction (A, b,
-    precision) follows the model it records."""
+def test_another_model_recomputes_perception_and_later_steps_only(small_run, tmp_path):
+    """A model of your own (a deliberately biased adapter; ``explorer run --model`` hands it
+    to ``run_pipeline``: tests/test_pipeline_run.py::test_run_overrides_reach_the_pipeline...)
+    on the small run's data: the data steps are cache hits, perception and every later step
+    run again, and the abstraction (A, b, precision) follows the model it records."""
     import shutil
 
     import numpy as np
 
-    root = tiny_run[0]
+    from explorer.pipeline.run import run_pipeline
+
+    root = small_run[0]
     for folder in (root / "steps").glob("data-*"):  # the rendered data, not the results
         shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
     adapter = Path(__file__).resolve().parent / "models" / "biased_lanenet.py"
-    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
-                     "--model", f"{adapter}:make")
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_pipeline("gem", "tiny", root=tmp_path, jobs=2, overrides=SMALL_STUDY,
+                 model=f"{adapter}:make")
     summary = json.loads((tmp_path / "gem-tiny" / "run.json").read_text())
     cached = {step["step"]: step["cached"] for step in summary["steps"]}
     assert any(name.startswith("perceive") for name in cached)
