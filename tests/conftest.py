@@ -21,6 +21,14 @@ ALLOWED_SKIPS: dict[str, str] = {
 _unexpected: list[tuple[str, str]] = []
 
 
+@pytest.fixture(scope="session")
+def ci_studies(tmp_path_factory):
+    """One study folder for the session's ``ci``-scale studies (the notebooks' and
+    tests/test_pipeline_run.py's): steps are keyed by their inputs, so a study that another
+    test made already is found there instead of computed again."""
+    return tmp_path_factory.mktemp("studies")
+
+
 def in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() == "true"
 

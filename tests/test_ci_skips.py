@@ -18,6 +18,9 @@ def _run(tmp_path: Path, ci: str | None, body: str, conftest: str | None = None)
     (suite / "conftest.py").write_text(conftest or CONFTEST.read_text())
     (suite / "test_inner.py").write_text(body)
     env = {k: v for k, v in os.environ.items() if k != "CI"}
+    # the inner suite needs no plugin: importing the installed ones (nbval, hypothesis)
+    # took 7 of the child's 7.5 CPU seconds
+    env["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
     if ci is not None:
         env["CI"] = ci
     return subprocess.run(

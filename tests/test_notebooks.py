@@ -3,7 +3,8 @@
 ``pytest --nbval-lax`` executes every cell; cells marked ``# NBVAL_CHECK_OUTPUT`` must
 reproduce their saved output (after ``nbconfig/nbval_sanitize.cfg``); other cells pass when
 they raise nothing (their asserts are the checks). The scale comes from
-``EXPLORER_NOTEBOOK_SCALE=ci``; studies are written to a temporary folder.
+``EXPLORER_NOTEBOOK_SCALE=ci``; studies are written to the session's ``ci`` study folder
+(``ci_studies`` in tests/conftest.py: the notebooks run first, so they compute every step).
 
 This file runs nbval in a child pytest so that a plain ``pytest`` covers the notebooks;
 the same can be run directly::
@@ -18,6 +19,7 @@ import os
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -27,6 +29,11 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 pytest.importorskip("nbval")
 nbformat = pytest.importorskip("nbformat")
+
+CHILD_PLUGINS = [pin for pin in tomllib.loads((ROOT / "pyproject.toml").read_text())
+                 ["tool"]["pytest"]["ini_options"]["required_plugins"]
+                 if pin.startswith(("nbval==", "pytest-timeout=="))]
+"""The child pytest's plugins, at the versions pyproject.toml requires."""
 
 
 def test_the_notebooks_exist():
@@ -51,13 +58,58 @@ def test_outputs_are_stripped_except_checked_cells():
         )
 
 
+@pytest.mark.slow
+def test_notebook_03_run_again_reuses_its_steps(monkeypatch, ci_studies):
+    """Restart + Run All: the second run of notebook 03's cells calls no command again (the
+    abstraction and CBMC come from their step folders). It runs before the nbval tests, in
+    their study folder: the first run here computes the steps nbval's run of 03 reuses (where
+    this slow test is deselected, nbval's run computes them)."""
+    import contextlib
+    import io
+
+    from explorer.ui.study import SCALE_VARIABLE
+
+    monkeypatch.setenv(SCALE_VARIABLE, "ci")
+    monkeypatch.setenv("EXPLORER_STUDY_DIR", str(ci_studies))
+    nb = nbformat.read(ROOT / "notebooks" / "03_bring_your_own.ipynb", as_version=4)
+    code = [c.source for c in nb.cells if c.cell_type == "code"]
+    last = next(k for k, source in enumerate(code) if '"verify"' in source)
+    commands: list[list[str]] = []
+
+    def counted(command):
+        return lambda args: commands.append(args) or command(args)
+
+    def run_all() -> str:  # a fresh kernel: a new namespace, the same study folder
+        namespace: dict = {}
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            for k, source in enumerate(code[: last + 1]):
+                source = "\n".join(line for line in source.splitlines()
+                                   if not line.startswith("%"))
+                exec(source, namespace)  # noqa: S102 - the notebook's own cells
+                if k == 0:
+                    namespace["explorer"] = counted(namespace["explorer"])
+        return printed.getvalue()
+
+    first = run_all()
+    assert [a[0] for a in commands] == ["import", "abstract", "precision", "verify"], first
+    commands.clear()
+    second = run_all()
+    assert commands == [], second
+    assert "(reused)" in second and "reused abstract-" in second
+    result = re.compile(r"^cell \S+ radius \S+ -> (\w+)", re.MULTILINE)
+    assert result.findall(second) == result.findall(first) != []  # the same CBMC result
+
+
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs_under_nbval(notebook, tmp_path):
+def test_notebook_runs_under_nbval(notebook, ci_studies):
     env = {
         **os.environ,
         "EXPLORER_NOTEBOOK_SCALE": "ci",
-        "EXPLORER_STUDY_DIR": str(tmp_path / "studies"),
+        "EXPLORER_STUDY_DIR": str(ci_studies),
+        # the plugins the child needs, not every installed one (hypothesis: 2 CPU s a start)
+        "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1",
     }
     proc = subprocess.run(
         [
@@ -65,6 +117,12 @@ def test_notebook_runs_under_nbval(notebook, tmp_path):
             "-m",
             "pytest",
             "-q",
+            "-p",
+            "nbval",
+            "-p",
+            "timeout",
+            "-o",
+            f"required_plugins={' '.join(CHILD_PLUGINS)}",
             "-p",
             "no:cacheprovider",
             "--nbval-lax",
@@ -169,44 +227,3 @@ def test_notebook_03_runs_at_every_scale_name():
         namespace = {"SCALE": scale}
         exec(line, namespace)  # noqa: S102
         assert namespace["per_cell"] > 0, scale
-
-
-@pytest.mark.slow
-def test_notebook_03_run_again_reuses_its_steps(monkeypatch, tmp_path):
-    """Restart + Run All: the second run of notebook 03's cells calls no command again (the
-    abstraction and CBMC come from their step folders)."""
-    import contextlib
-    import io
-
-    from explorer.ui.study import SCALE_VARIABLE
-
-    monkeypatch.setenv(SCALE_VARIABLE, "ci")
-    monkeypatch.setenv("EXPLORER_STUDY_DIR", str(tmp_path))
-    nb = nbformat.read(ROOT / "notebooks" / "03_bring_your_own.ipynb", as_version=4)
-    code = [c.source for c in nb.cells if c.cell_type == "code"]
-    last = next(k for k, source in enumerate(code) if '"verify"' in source)
-    commands: list[list[str]] = []
-
-    def counted(command):
-        return lambda args: commands.append(args) or command(args)
-
-    def run_all() -> str:  # a fresh kernel: a new namespace, the same study folder
-        namespace: dict = {}
-        printed = io.StringIO()
-        with contextlib.redirect_stdout(printed):
-            for k, source in enumerate(code[: last + 1]):
-                source = "\n".join(line for line in source.splitlines()
-                                   if not line.startswith("%"))
-                exec(source, namespace)  # noqa: S102 - the notebook's own cells
-                if k == 0:
-                    namespace["explorer"] = counted(namespace["explorer"])
-        return printed.getvalue()
-
-    first = run_all()
-    assert [a[0] for a in commands] == ["import", "abstract", "precision", "verify"], first
-    commands.clear()
-    second = run_all()
-    assert commands == [], second
-    assert "(reused)" in second and "reused abstract-" in second
-    result = re.compile(r"^cell \S+ radius \S+ -> (\w+)", re.MULTILINE)
-    assert result.findall(second) == result.findall(first) != []  # the same CBMC result
