@@ -4,7 +4,8 @@
 reproduce their saved output (after ``nbconfig/nbval_sanitize.cfg``); other cells pass when
 they raise nothing (their asserts are the checks). The scale comes from
 ``EXPLORER_NOTEBOOK_SCALE=ci``; studies are written to the session's ``ci`` study folder
-(``ci_studies`` in tests/conftest.py: the notebooks run first, so they compute every step).
+(``ci_studies`` in tests/conftest.py): notebook 03 finds the steps of the run-again test
+before it, and tests/test_pipeline_run.py later finds notebook 02's.
 
 This file runs nbval in a child pytest so that a plain ``pytest`` covers the notebooks;
 the same can be run directly::
