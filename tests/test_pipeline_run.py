@@ -392,18 +392,19 @@ def test_run_form_and_level_reach_the_abstract_steps_and_bad_ones_fail_first(mon
     assert seen == {"form": "decrease", "level": None}
 
 
-def test_sublevel_run_shares_data_and_perception_with_the_paper_form(tiny_run, tmp_path):
-    """``explorer run --form sublevel`` on the tiny run's data and percepts: those steps are
-    cache hits, the abstraction, precision, closed loop and report are the sublevel form's
+def test_sublevel_run_shares_data_and_perception_with_the_paper_form(small_run, tmp_path):
+    """The sublevel form (``explorer run --form sublevel`` hands it to ``run_pipeline``: the
+    form-and-level test above) on the small run's data and percepts: those steps are cache
+    hits, the abstraction, precision, closed loop and report are the sublevel form's
     (``run-sublevel.json``, ``report-sublevel.html``), and the paper form's files stay."""
     import shutil
 
-    root = tiny_run[0]
+    from explorer.pipeline.run import run_pipeline
+
+    root = small_run[0]
     for folder in [*(root / "steps").glob("data-*"), *(root / "steps").glob("perceive-*")]:
         shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
-    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path),
-                     "--form", "sublevel", "--cbmc-cells", "0")
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_pipeline("gem", "tiny", root=tmp_path, jobs=2, overrides=SMALL_STUDY, form="sublevel")
     folder = tmp_path / "gem-tiny"
     assert not (folder / "run.json").exists() and (folder / "report-sublevel.html").is_file()
     summary = json.loads((folder / "run-sublevel.json").read_text())
