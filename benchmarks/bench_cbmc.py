@@ -11,8 +11,11 @@ it and prints the median, maximum and total CBMC time per cell and the wall time
     .venv/bin/python benchmarks/bench_cbmc.py --system agbot --partition 10x10 --cells 2,2 3,7
 
 ``--compare`` checks each chosen cell with today's encoding (the options given) and a
-candidate (``--new FIELD=VALUE ...``: HarnessOptions changes; ``--new-split L``: the cell as
-2^L x 2^L sub-boxes, VERIFIED only if all are; ``--new-sat``: its SAT back end) side by side: the runs of a cell go to the
+candidate (``--new FIELD=VALUE ...``: HarnessOptions changes, e.g. ``lemmas=true``;
+``--new-split L``: the cell as 2^L x 2^L sub-boxes, VERIFIED only if all are;
+``--new-pieces Q:K``: the cell as K pieces by intervals of Q (``y``, ``theta`` or the
+invariant's V(now), ``explorer.verify._pieces``), VERIFIED only if all are; ``--new-sat``:
+its SAT back end) side by side: the runs of a cell go to the
 executor one after the other, so with ``--jobs 2`` they run at the same time, under the
 same load. No splitting after a time-out there. It prints one line per cell and writes
 ``benchmarks/out/bench-cbmc-compare-SYSTEM-PARTITION.json``.
@@ -67,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
                         help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
                              "cell (the verdict their conjunction)")
+    parser.add_argument("--new-pieces", default=None, metavar="QUANTITY:COUNT",
+                        help="--compare: check the candidate in COUNT pieces by intervals of "
+                             "QUANTITY (y, theta or the invariant, e.g. V1:2)")
     parser.add_argument("--sat", default="auto", choices=BACKENDS)
     parser.add_argument("--new-sat", default=None, choices=BACKENDS,
                         help="--compare: the candidate's SAT back end (default: --sat)")
@@ -150,12 +156,17 @@ def _parse_changes(pairs: list[str]) -> dict:
 
     from explorer.verify._harness import HarnessOptions
 
-    fields = {f.name for f in dataclasses.fields(HarnessOptions)}
+    fields = {f.name: f for f in dataclasses.fields(HarnessOptions)}
     changes: dict = {}
     for pair in pairs:
         key, _, value = pair.partition("=")
         if key not in fields or not value:
             raise SystemExit(f"--new {pair!r}: expected FIELD=VALUE, FIELD in {sorted(fields)}")
+        if isinstance(fields[key].default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise SystemExit(f"--new {pair!r}: {key} is true or false")
+            changes[key] = value.lower() in ("true", "1")
+            continue
         for kind in (int, float, str):
             try:
                 changes[key] = kind(value)
@@ -175,6 +186,26 @@ def _sub_boxes(bounds: dict, levels: int) -> list[dict]:
     return boxes
 
 
+def _runs_of_cell(system, invariant: str, bounds: dict, levels: int, pieces: str | None):
+    """(sub-box number, sub-box bounds, piece or None) of each run that together decide a
+    cell: its 2^L x 2^L sub-boxes, each in the pieces ``QUANTITY:COUNT`` if given."""
+    from explorer.verify._pieces import split_pieces
+
+    count, quantity = 1, None
+    if pieces:
+        quantity, _, text = pieces.partition(":")
+        try:
+            count = int(text)
+        except ValueError:
+            raise SystemExit(f"--new-pieces {pieces!r}: expected QUANTITY:COUNT") from None
+    for k, box in enumerate(_sub_boxes(bounds, levels)):
+        if quantity is None:
+            yield k, box, None
+            continue
+        for piece in split_pieces(system, quantity, invariant, box, count):
+            yield k, box, piece
+
+
 def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
     """Today's encoding and a candidate (``--new``, ``--new-split``) on the same cells."""
     import dataclasses
@@ -190,22 +221,24 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
     doc = read_abstraction(path)
     system = get_system(doc["system"])
     candidate = dataclasses.replace(options, **_parse_changes(args.new))
-    encodings = {"today": (options, 0, args.sat),
-                 "new": (candidate, args.new_split, args.new_sat or args.sat)}
+    encodings = {"today": (options, 0, args.sat, None),
+                 "new": (candidate, args.new_split, args.new_sat or args.sat, args.new_pieces)}
     cells = [c for c in select_cells(doc, args.cells) if parse_radius(c.get("radius"))]
     folder = out / f"compare-{doc['system']}-{doc['partition']['name']}"
     folder.mkdir(parents=True, exist_ok=True)
     tasks, labels = [], []
     for cell in cells:  # a cell's runs one after the other: they run side by side
         radius = parse_radius(cell["radius"])
-        for label, (encoding, levels, sat) in encodings.items():
-            for k, bounds in enumerate(_sub_boxes(cell["bounds"], levels)):
+        for label, (encoding, levels, sat, pieces) in encodings.items():
+            for k, bounds, piece in _runs_of_cell(system, doc["invariant"], cell["bounds"],
+                                                  levels, pieces):
                 harness = build_harness(
                     system, invariant=doc["invariant"], norm=doc["norm"], bounds=bounds,
                     A=cell["A"], b=cell["b"], radius=radius,
-                    percept_domain=doc.get("percept_domain"), options=encoding,
+                    percept_domain=doc.get("percept_domain"), options=encoding, piece=piece,
                 )
-                name = f"cell_{cell_key(cell)}_{label}" + (f"_b{k}" if levels else "")
+                name = (f"cell_{cell_key(cell)}_{label}" + (f"_b{k}" if levels else "")
+                        + (f"_{piece.label}" if piece else ""))
                 (folder / f"{name}.c").write_text(harness.source)
                 tasks.append(BoxTask(
                     name=name, source=harness.source, properties=dict(harness.properties),
@@ -238,14 +271,15 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
         return {"median": statistics.median(values) if values else None,
                 "max": max(values, default=None), "total": round(sum(values), 3)}
 
-    summary = {label: {"encoding": encoding.name, "split_levels": levels,
+    summary = {label: {"encoding": encoding.name, "split_levels": levels, "pieces": pieces,
                        "sat": _cbmc.backend(sat, encoding.arithmetic).description,
                        "seconds": stats(label, "seconds"),
                        "cpu_seconds": stats(label, "cpu_seconds"),
                        "results": {k: records[k][label]["result"] for k in sorted(records)}}
-               for label, (encoding, levels, sat) in encodings.items()}
+               for label, (encoding, levels, sat, pieces) in encodings.items()}
     for label, item in summary.items():
-        print(f"{label:>5} ({item['encoding']}, SAT {item['sat']}, split {item['split_levels']}): "
+        print(f"{label:>5} ({item['encoding']}, SAT {item['sat']}, split {item['split_levels']}"
+              + (f", pieces {item['pieces']}" if item["pieces"] else "") + "): "
               f"median {item['seconds']['median']} s, max {item['seconds']['max']} s, "
               f"CPU median {item['cpu_seconds']['median']} s, "
               f"CPU total {item['cpu_seconds']['total']} s")

@@ -5,6 +5,7 @@ verdicts follow the radius (0.7x certified: VERIFIED; 3x that: FAILED, replayed 
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 from pathlib import Path
 
@@ -60,9 +61,79 @@ def test_cell_verdict_is_the_conjunction_of_its_runs():
     assert record["result"] == "TIMEOUT" and record["cpu_seconds"] is None
 
 
+def test_candidate_bool_options_parse_as_bools():
+    bench = _bench()
+    assert bench._parse_changes(["lemmas=true"]) == {"lemmas": True}
+    assert bench._parse_changes(["lemmas=False"]) == {"lemmas": False}
+    with pytest.raises(SystemExit, match="true or false"):
+        bench._parse_changes(["lemmas=maybe"])
+
+
+@pytest.mark.parametrize("quantity", ["y", "theta", "V1"])
+def test_pieces_cover_every_state_of_the_cell(quantity):
+    from explorer.systems import get_system
+    from explorer.verify._pieces import split_pieces
+
+    bounds = {"y": [-1.2, -0.9], "theta": [-0.26, -0.21]}
+    pieces = split_pieces(get_system("gem"), quantity, "V1", bounds, 3)
+    assert [p.index for p in pieces] == [0, 1, 2] and {p.count for p in pieces} == {3}
+    assert pieces[0].lo is None and pieces[-1].hi is None  # open ends: nothing left out
+    for before, after in itertools.pairwise(pieces):
+        assert after.lo == before.hi
+    if quantity in bounds:  # the cuts lie inside the cell's range of the quantity
+        assert bounds[quantity][0] < pieces[1].lo < pieces[1].hi < bounds[quantity][1]
+
+
+def test_pieces_with_a_gap_or_a_closed_end_are_refused():
+    from explorer.errors import ExplorerError
+    from explorer.verify._pieces import Piece, check_cover
+
+    with pytest.raises(ExplorerError, match="gap"):
+        check_cover([Piece("y", None, 0.1, 0, 2), Piece("y", 0.2, None, 1, 2)])
+    with pytest.raises(ExplorerError, match="open"):
+        check_cover([Piece("y", -1.0, 0.1, 0, 2), Piece("y", 0.1, None, 1, 2)])
+    with pytest.raises(ExplorerError, match="same quantity"):
+        check_cover([Piece("y", None, 0.1, 0, 2), Piece("theta", 0.1, None, 1, 2)])
+
+
+def test_a_piece_and_lemmas_only_add_assumptions_to_the_harness():
+    """The piece's interval and the lemmas are assumptions (a lemma right after the assertion
+    of the same range); the program, the assertions and their order stay today's."""
+    import re
+
+    from explorer.systems import get_system
+    from explorer.verify._harness import HarnessOptions, build_harness
+    from explorer.verify._pieces import split_pieces
+
+    system = get_system("gem")
+    bounds = {"y": [-1.2, -0.9], "theta": [-0.26, -0.21]}
+    kw = {"invariant": "V1", "norm": "l2", "bounds": bounds, "A": [[1, 0], [0, 1]],
+          "b": [0, 0], "radius": 0.1}
+    today = build_harness(system, **kw).source
+    piece = split_pieces(system, "V1", "V1", bounds, 2)[1]
+    new = build_harness(system, options=HarnessOptions(lemmas=True), piece=piece, **kw).source
+
+    def asserts(text):
+        return re.findall(r"__CPROVER_assert\((.*)\);", text)
+
+    assert len(asserts(new)) == len(asserts(today))
+    assert asserts(new)[-2:] == [
+        'gem_V1(next_truth[0], next_truth[1]) <= piece_v_now, "invariant: V1(next) <= V1(now)"',
+        asserts(today)[-1]]
+    ranges = re.findall(r"__CPROVER_assert\((x >= .*), \"encoding", new)
+    assert ranges and all(f"__CPROVER_assume({r});" in new for r in ranges)
+    assert "piece_v_now >= " in new and "piece_v_now <= " not in new
+    assert "+lemmas" in new and "+lemmas" not in today
+
+
 @pytest.mark.cbmc
-@pytest.mark.parametrize("scale, expected", [(1.0, "VERIFIED"), (3.0, "FAILED")])
-def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, expected):
+@pytest.mark.parametrize("scale, expected, candidate, runs", [
+    (1.0, "VERIFIED", ["--new", "lemmas=true", "--new-pieces", "V1:2"], 2),
+    (3.0, "FAILED", ["--new", "max_degree=2", "lemmas=true", "--new-split", "1",
+                     "--new-pieces", "theta:2"], 8),
+])
+def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, expected,
+                                                       candidate, runs):
     from explorer.errors import MissingToolError
     from explorer.partition import uniform_grid
     from explorer.systems import get_system
@@ -82,19 +153,20 @@ def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, e
     path = tmp_path / "agbot.json"
     path.write_text(json.dumps(doc))
     out = tmp_path / "out"
-    code = _bench().main(["--abstraction", str(path), "--compare", "--new", "max_degree=2",
-                          "--new-split", "1", "--jobs", "1", "--timeout", "240",
-                          "--out", str(out)])
+    code = _bench().main(["--abstraction", str(path), "--compare", *candidate,
+                          "--jobs", "1", "--timeout", "240", "--out", str(out)])
     assert code == 0
     result = json.loads((out / "bench-cbmc-compare-agbot-10x10.json").read_text())
     (row,) = result["cells"]
     assert row["key"] == doc["cells"][0]["key"]
     assert row["today"]["result"] == expected, row
     assert row["new"]["result"] == expected, row
-    assert row["today"]["runs"] == 1 and row["new"]["runs"] == 4
+    assert row["today"]["runs"] == 1 and row["new"]["runs"] == runs
     if expected == "FAILED":
         assert row["today"]["property"] == "invariant" and row["today"]["replay"] == "real"
-    assert result["summary"]["new"]["split_levels"] == 1
+        assert row["new"]["property"] == "invariant" and row["new"]["replay"] == "real"
+        assert result["summary"]["new"]["split_levels"] == 1
+    assert result["summary"]["new"]["pieces"] == candidate[-1]
     assert "today" in capsys.readouterr().out
 
 

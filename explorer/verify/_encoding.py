@@ -230,7 +230,8 @@ def c_float_literal(value: float, precision: Precision) -> str:
     return text
 
 
-def c_function(name: str, approx: Approximation, *, divisor: float | None = None) -> str:
+def c_function(name: str, approx: Approximation, *, divisor: float | None = None,
+               assume_range: bool = False) -> str:
     """C for one encoding: ``explorer_real NAME(explorer_real x)`` (``(a, b)`` for atan2).
 
     For atan2 with a constant divisor ``b`` the argument is ``a * (1 / b)`` (one
@@ -238,6 +239,7 @@ def c_function(name: str, approx: Approximation, *, divisor: float | None = None
     the code asserts that ``b`` is that constant; with ``divisor=None`` it divides and
     asserts b > 0 (atan2(a, b) = atan(a / b) only there). Polynomials are evaluated in
     ``float`` or ``double`` for the double program, in explorer_real for fixed point.
+    ``assume_range``: the argument range, once asserted, is also assumed (a lemma).
     """
     precision = approx.precision
     t = {"float": "float", "double": "double", "fixed": "explorer_real"}[precision]
@@ -262,10 +264,13 @@ def c_function(name: str, approx: Approximation, *, divisor: float | None = None
             lines.append("    explorer_real x = a / b;")
     else:
         lines.append(f"static explorer_real {name}(explorer_real x) {{")
+    in_range = f"x >= {real_lit(approx.lo)} && x <= {real_lit(approx.hi)}"
     lines.append(
-        f"    __CPROVER_assert(x >= {real_lit(approx.lo)} && x <= {real_lit(approx.hi)}, "
+        f"    __CPROVER_assert({in_range}, "
         f'"encoding: {name} argument in [{approx.lo:.6g}, {approx.hi:.6g}]");'
     )
+    if assume_range:  # proven just above, so assuming it excludes no execution
+        lines.append(f"    __CPROVER_assume({in_range});")
     lines.append(f"    {t} h = ({t})(x - {real_lit(approx.centre)});")
     coefficients = approx.coefficients
     lines.append(f"    {t} p = {lit(coefficients[-1])};")

@@ -43,6 +43,7 @@ from explorer.errors import ExplorerError
 from explorer.systems import STATE_NAMES, System, c_backend, interval
 from explorer.systems import expr as E
 from explorer.verify import _encoding
+from explorer.verify._pieces import STATE_QUANTITIES, Piece, assumption_c
 
 Mode = Literal["assume", "contract"]
 Norm = Literal["l2", "l1", "linf"]
@@ -75,6 +76,9 @@ class HarnessOptions:
         degree: force this degree (whatever the bound).
         mode: the abstraction as an assumption in ``main`` or as a contract.
         fixed_width, fraction_bits: W and F of fixedbv[W][F].
+        lemmas: each encoding's argument-range assertion is followed by the assumption of
+            the same range (assert, then assume: CBMC proves the range, so the claim is the
+            same; the later assertions may use it). Measured: docs/results.md, issue 16.
     """
 
     arithmetic: Arithmetic = "fixed"
@@ -85,6 +89,7 @@ class HarnessOptions:
     mode: Mode = "assume"
     fixed_width: int = FIXED_WIDTH
     fraction_bits: int = _encoding.FIXED_FRACTION
+    lemmas: bool = False
 
     def resolved(self) -> tuple[_encoding.Precision, float, int]:
         if self.arithmetic not in DEFAULTS:
@@ -110,9 +115,10 @@ class HarnessOptions:
     @property
     def name(self) -> str:
         precision, _, _ = self.resolved()
+        lemmas = "+lemmas" if self.lemmas else ""
         if self.arithmetic == "fixed":
-            return f"fixed{self.fixed_width}.{self.fraction_bits}+poly"
-        return f"double+poly-{precision}"
+            return f"fixed{self.fixed_width}.{self.fraction_bits}+poly{lemmas}"
+        return f"double+poly-{precision}{lemmas}"
 
 
 @dataclass
@@ -366,12 +372,14 @@ def build_harness(
     options: HarnessOptions = HarnessOptions(),
     title: str = "",
     form: InvariantForm = DECREASE,
+    piece: Piece | None = None,
 ) -> Harness:
     """C source of the one-step check of one cell (see the module docstring).
 
     ``radius`` may be ``math.inf``: then the percept is anywhere in ``percept_domain``.
     ``form``: the invariant form; the sublevel form's assumption and assertions are
-    :func:`sublevel_checks`.
+    :func:`sublevel_checks`. ``piece``: check only the states of that piece of the cell
+    (``_pieces``; a cell's pieces together make the same claim as the cell).
     """
     system.check_invariant(invariant)
     precision, tolerance, max_degree = options.resolved()
@@ -474,7 +482,8 @@ def build_harness(
     for name, approx in encodings.items():
         parts.append(
             _encoding.c_function(
-                ENCODING_NAMES[name], approx, divisor=divisor if name == "atan" else None
+                ENCODING_NAMES[name], approx, divisor=divisor if name == "atan" else None,
+                assume_range=options.lemmas,
             )
         )
     parts.append("/* --- the system (explorer.systems c_source"
@@ -537,9 +546,21 @@ def build_harness(
     next_v = f"{compared}(next_truth[0], next_truth[1])"
     fabs = "explorer_fabs" if fixed else "fabs"
     state_assume = ""
+    if piece is not None:
+        if piece.quantity not in (*STATE_QUANTITIES, invariant):
+            raise ExplorerError(f"a piece by {piece.quantity!r}: choose y, theta or {invariant}")
+        if piece.quantity in STATE_QUANTITIES:
+            value_c = f"state_{piece.quantity}"
+        else:  # V(now) once, for the piece and the assertions alike
+            value_c = "piece_v_now"
+            state_assume = f"    {real} piece_v_now = {prefix}_{invariant}(truth[0], truth[1]);\n"
+            if compared == f"{prefix}_{invariant}":
+                now_v = value_c
+        state_assume += assumption_c(piece, value_c, lit)
     if form.sublevel:
-        state_assume, asserts, properties = sublevel_checks(
+        level_assume, asserts, properties = sublevel_checks(
             form, invariant, now_v, next_v, lit, squared=compared != f"{prefix}_{invariant}")
+        state_assume += level_assume
     else:
         invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
         properties = {invariant_text: "invariant"}
