@@ -43,7 +43,8 @@ range that the harness asserts). What VERIFIED means depends on the program's ar
 Modules: ``_encoding`` (polynomials and error bounds), ``_harness`` (the C), ``_cbmc``
 (running CBMC, the SAT back end, trace parsing), ``_replay`` (real or artefact), ``_verify``
 (cells in parallel, abstraction.json), ``_report`` (tables), ``_synthetic`` (small
-abstraction documents for tests and benchmarks), ``cli`` (``explorer verify``).
+abstraction documents for tests and benchmarks), ``_pieces`` (a cell's check as pieces that
+cover it; measured, not used by ``explorer verify``), ``cli`` (``explorer verify``).
 """
 
 from __future__ import annotations
