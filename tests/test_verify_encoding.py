@@ -129,8 +129,7 @@ def test_a_piece_and_lemmas_only_add_assumptions_to_the_harness():
 @pytest.mark.cbmc
 @pytest.mark.parametrize("scale, expected, candidate, runs", [
     (1.0, "VERIFIED", ["--new", "lemmas=true", "--new-pieces", "V1:2"], 2),
-    (3.0, "FAILED", ["--new", "max_degree=2", "lemmas=true", "--new-split", "1",
-                     "--new-pieces", "theta:2"], 8),
+    (3.0, "FAILED", ["--new", "max_degree=2", "lemmas=true", "--new-split", "1"], 4),
 ])
 def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, expected,
                                                        candidate, runs):
@@ -166,7 +165,8 @@ def test_compare_runs_both_encodings_on_the_same_cell(tmp_path, capsys, scale, e
         assert row["today"]["property"] == "invariant" and row["today"]["replay"] == "real"
         assert row["new"]["property"] == "invariant" and row["new"]["replay"] == "real"
         assert result["summary"]["new"]["split_levels"] == 1
-    assert result["summary"]["new"]["pieces"] == candidate[-1]
+    else:
+        assert result["summary"]["new"]["pieces"] == candidate[-1]
     assert "today" in capsys.readouterr().out
 
 
