@@ -550,6 +550,10 @@ class CellExplorer:
     def _on_cell(self, index: tuple[int, ...], test_set: str | None) -> CellView:
         started = time.perf_counter()
         timings: dict[str, float] = {}
+        # The previous click's prefetch and trajectories are stale from now: the prefetch
+        # stops after the image under way instead of taking the renderer (and, as pybullet
+        # holds the GIL while it renders, the kernel) between this click's own images.
+        self._generation += 1
         if test_set is not None:
             if test_set not in self.test_set_names:
                 raise ExplorerError(f"unknown test set {test_set!r}; have {self.test_set_names}")
