@@ -225,6 +225,10 @@ class Viewer3D:
         self._lock = threading.RLock()
         self._closed = False
         self._layers: dict[str, Any] = {}
+        # Layers kept but hidden because the current cell has nothing to draw in them: a
+        # node is updated in place from cell to cell, never removed and added again (a new
+        # node costs the browser a mount, a material and frames).
+        self._empty: set[str] = set()
         self._heatmaps: dict[str, Any] = {}  # test set -> (picture, cell -> pixel box)
         self._build_scene()
         self._build_gui()
@@ -249,6 +253,9 @@ class Viewer3D:
     def _build_scene(self) -> None:
         scene = self.server.scene
         scene.set_up_direction("+z")
+        # Nothing here casts a shadow, but the default lights render three shadow-map
+        # cascades every frame: most of a frame in software WebGL (headless Chromium).
+        scene.configure_default_lights(cast_shadow=False)
         s, look = self.system, self.look
         x0, x1 = -10.0, max(s.x_range[1], 30.0) + 20.0
         length, mid = x1 - x0, 0.5 * (x0 + x1)
@@ -388,9 +395,10 @@ class Viewer3D:
                         position=(float(corner[0]), float(corner[1]) + 0.2, 0.3))
 
     def _show_map_cell(self, view: Any) -> None:
-        self._layers["map_cell"] = self.server.scene.add_line_segments(
-            "/map/cell", self._cell_outline(view.cell, 2 * self.look.lift / 3 + 0.02),
-            OUTLINE_RGB, thickness=self.look.line)
+        outline = self._cell_outline(view.cell, 2 * self.look.lift / 3 + 0.02)
+        self._put_lines("map_cell", "/map/cell", outline,
+                        np.tile(np.array(OUTLINE_RGB, np.uint8), (len(outline), 2, 1)),
+                        self.look.line)
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -552,8 +560,13 @@ class Viewer3D:
     def _apply_visibility(self) -> None:
         for key, handle in self._layers.items():
             toggle = self._toggles.get(key.split(":")[0])
-            if toggle is not None:
-                handle.visible = bool(toggle.value)
+            if toggle is not None or key in self._empty:
+                handle.visible = key not in self._empty and (toggle is None or bool(toggle.value))
+
+    def shown(self, key: str) -> bool:
+        """Whether layer ``key`` ("poses", "frustum", "perfect:lines", ...) is drawn."""
+        handle = self._layers.get(key)
+        return handle is not None and key not in self._empty and bool(handle.visible)
 
     # ------------------------------------------------------------------ per cell
     def show_numbers(self, view: Any) -> None:
@@ -561,23 +574,26 @@ class Viewer3D:
         (the previous cell's frustum goes)."""
         if self._closed:
             return
-        with self._lock, self.server.atomic():
+        with self._lock:
             self._show_cell(view)
-            self._show_frustum(view)
+            with self.server.atomic():
+                self._show_frustum(view)
             self._early = view
 
     def show(self, view: Any) -> None:
         """Draw ``view`` (a ``CellView``): poses, frustum, trajectories, the numbers."""
         if self._closed:
             return
-        with self._lock, self.server.atomic():
+        with self._lock:
             early, self._early = self._early, None
             if early is not None and early is self.view and early.index == view.index:
                 self.view = view  # the cell is drawn: add its images (and sync trajectories)
-                self._show_trajectories(view)
+                with self.server.atomic():
+                    self._show_trajectories(view)
             else:
                 self._show_cell(view)
-            self._show_frustum(view)
+            with self.server.atomic():
+                self._show_frustum(view)
             n = len(view.images)
             self._sample.disabled = n <= 1
             self._sample.max = max(2, n)
@@ -585,18 +601,24 @@ class Viewer3D:
                 self._sample.value = view.selected_image + 1
 
     def _show_cell(self, view: Any) -> None:
-        """Everything of ``view`` but its images (caller holds the lock)."""
+        """Everything of ``view`` but its images (caller holds the lock): the text first,
+        sent on its own, then the scene. In the browser a scene change costs frames (in
+        software WebGL about half a second each), and text sent with it waited for them."""
         self.view = view
-        self._show_poses(view)
-        self._show_trajectories(view)
-        if self._cell_dropdown is not None:
-            value = ",".join(str(k) for k in view.index)
-            if self._cell_dropdown.value != value:
-                self._cell_dropdown.value = value
-        if self.explorer is not None:
-            if self._heatmap is not None:
-                self._show_heatmap(view)
-            self._show_map_cell(view)
+        with self.server.atomic():
+            self._md.content = self._markdown(view)
+            if self._cell_dropdown is not None:
+                value = ",".join(str(k) for k in view.index)
+                if self._cell_dropdown.value != value:
+                    self._cell_dropdown.value = value
+        self.server.flush()
+        with self.server.atomic():
+            self._show_poses(view)
+            self._show_trajectories(view, text=False)
+            if self.explorer is not None:
+                if self._heatmap is not None:
+                    self._show_heatmap(view)
+                self._show_map_cell(view)
 
     def show_trajectories(self, view: Any) -> None:
         """Redraw only the trajectories (and the numbers) of ``view``."""
@@ -605,15 +627,13 @@ class Viewer3D:
         with self._lock, self.server.atomic():
             self._show_trajectories(view)
 
-    def _show_trajectories(self, view: Any) -> None:
-        scene = self.server.scene
+    def _show_trajectories(self, view: Any, text: bool = True) -> None:
         look = self.look
         for mode in ("perfect", "cnn", "worst_case"):
             key = f"{mode}:lines"
             t = view.trajectories.get(mode)
             if t is None:
-                if key in self._layers:
-                    self._layers.pop(key).remove()
+                self._empty.add(key)
                 continue
             lift = look.lift
             upto = 1 + max(1, round(float(self._time.value) / self._dt()))  # the time slider
@@ -624,11 +644,25 @@ class Viewer3D:
             unsafe = self.system.is_unsafe(np.concatenate([p[1:] for p in paths]))
             colours = np.tile(np.array(COLOURS[mode], np.uint8), (len(segments), 2, 1))
             colours[unsafe] = COLOURS["unsafe"]
-            self._layers[key] = scene.add_line_segments(
-                f"/cell/trajectories/{mode}", segments, colours, thickness=look.line
-            )
-        self._md.content = self._markdown(view)
+            self._put_lines(key, f"/cell/trajectories/{mode}", segments, colours, look.line)
+        if text:
+            self._md.content = self._markdown(view)
         self._apply_visibility()
+
+    def _put_lines(self, key: str, name: str, segments: np.ndarray, colours: Any,
+                   thickness: float) -> None:
+        """Show line segments in layer ``key``: its node's points and colours updated in
+        place when their shapes stay, else a new node."""
+        handle = self._layers.get(key)
+        self._empty.discard(key)
+        if handle is not None and handle.points.shape == segments.shape and (
+                np.shape(colours) == np.shape(handle.colors)):
+            handle.points, handle.colors = segments, colours
+            return
+        if handle is not None:
+            handle.remove()
+        self._layers[key] = self.server.scene.add_line_segments(
+            name, segments, colours, thickness=thickness)
 
     def _show_heatmap(self, view: Any) -> None:
         """The test set's precision heatmap with the cell outlined (cached per test set)."""
@@ -665,9 +699,9 @@ class Viewer3D:
             if samples is not None and self.explorer is not None
             else None
         )
-        if "poses" in self._layers:
-            self._layers.pop("poses").remove()
         if samples is None or table is None or samples.n == 0:
+            self._empty.add("poses")
+            self._apply_visibility()
             return
         states = table.states(samples.rows)
         body, back = self.look.body, self.look.back
@@ -683,11 +717,20 @@ class Viewer3D:
         colours = np.where(
             samples.inside[:, None], np.array(COLOURS["inside"]), np.array(COLOURS["outside"])
         ).astype(np.uint8)
+        wxyz = _yaw_wxyz(states[:, 2])
+        handle = self._layers.get("poses")
+        self._empty.discard("poses")
+        if handle is not None and handle.batched_positions.shape == pos.shape:
+            handle.batched_positions, handle.batched_wxyzs = pos, wxyz
+            handle.batched_colors = colours
+            return
+        if handle is not None:
+            handle.remove()
         self._layers["poses"] = scene.add_batched_meshes_simple(
             "/cell/poses",
             v,
             f,
-            _yaw_wxyz(states[:, 2]),
+            wxyz,
             pos,
             batched_colors=colours,
             opacity=0.85,
@@ -698,10 +741,11 @@ class Viewer3D:
 
     def _show_frustum(self, view: Any) -> None:
         scene = self.server.scene
-        if "frustum" in self._layers:
-            self._layers.pop("frustum").remove()
+        handle = self._layers.get("frustum")
         if not view.images:
             self._image.image = np.zeros((8, 16, 3), np.uint8)
+            if handle is not None:
+                handle.visible = False
             return
         item = view.images[min(view.selected_image, len(view.images) - 1)]
         image = item.image
@@ -710,10 +754,19 @@ class Viewer3D:
         self._image.image = small
         camera = item.camera
         if camera is None:
+            if handle is not None:
+                handle.visible = False
             return
         spec = camera.spec
         vfov = 2.0 * math.atan((spec.height / 2.0) / spec.fx)
         scale = self.look.frustum
+        if handle is not None:  # moved and re-textured in place
+            handle.fov, handle.aspect = vfov, spec.width / spec.height
+            handle.image = small
+            handle.wxyz = camera_wxyz(camera)
+            handle.position = tuple(float(v) for v in camera.position)
+            handle.visible = True
+            return
         self._layers["frustum"] = scene.add_camera_frustum(
             "/cell/camera",
             fov=vfov,
