@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.report.figures import agg_figure
 from explorer.ui.heatmap_widget import HeatmapFigure
 from explorer.ui.images import image_label
 from explorer.ui.scatter import LEGEND_HTML, PerceptScatter
@@ -112,7 +113,13 @@ class ExplorerApp:
 
         self.explorer = explorer
         self.heatmap = HeatmapFigure(explorer)
-        self.scatter = PerceptScatter(test_set=explorer.test_set, legend=False, titles=False)
+        # The scatter is sent as a PNG, so it draws on a plain Agg canvas: under
+        # %matplotlib widget pyplot would give it an ipympl canvas, which sent every draw to
+        # the page as well (a draw event and a ~25 kB frame the page decoded for nothing).
+        figure = agg_figure(8.0, 3.4)
+        figure.set_dpi(80)
+        self.scatter = PerceptScatter(figure, test_set=explorer.test_set, legend=False,
+                                      titles=False)
         self._heatmap_view = _FigureView(self.heatmap.figure)
         # The scatter is a picture, never clicked: drawn once per (cell, test set, selected
         # image) and kept as PNG, so a revisit costs no drawing (the draw is most of a click).
@@ -241,9 +248,12 @@ class ExplorerApp:
             self.explorer.select_image(k)
 
     def show_numbers(self, view: Any) -> None:
-        """Show ``view``'s numbers table (called before its images are rendered)."""
+        """Show ``view``'s numbers table and the heatmap's outline (called before its
+        images are rendered)."""
         self.numbers.value = view.html_table()
         self.numbers_shown_at = time.perf_counter()
+        if not self._heatmap_view.live:  # a live canvas redrew itself (HeatmapFigure)
+            self._heatmap_view.refresh()
 
     def update(self, view: Any) -> None:
         """Show ``view`` in every widget (called by the explorer after each click): the
@@ -273,7 +283,6 @@ class ExplorerApp:
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
         self.scatter_image.value, self.scatter_caption.value = self._scatter_png(view)
-        self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
 
     def _scatter_png(self, view: Any) -> tuple[bytes, str]:
