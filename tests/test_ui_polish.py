@@ -169,6 +169,33 @@ def test_cnn_button_is_busy_while_the_loop_runs(gem_study):
         app.close()
 
 
+def test_a_click_asks_the_live_heatmap_for_one_draw_and_the_scatter_for_none(explorer):
+    """Under %matplotlib widget (ipympl canvases) a click asks the page to redraw the
+    heatmap once (its outline), and the scatter, sent as a PNG, draws on an Agg canvas
+    that sends the page nothing (its ipympl canvas sent a frame the page decoded unseen)."""
+    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from explorer.ui.widgets import ExplorerApp, is_widget_canvas
+
+    before = matplotlib.get_backend()
+    plt.switch_backend("module://ipympl.backend_nbagg")
+    try:
+        app = ExplorerApp(explorer, start=(3, 1))
+        assert is_widget_canvas(app.heatmap.figure)
+        assert type(app.scatter.figure.canvas) is FigureCanvasAgg
+        sent = []
+        canvas = app.heatmap.figure.canvas
+        send_event = canvas.send_event
+        canvas.send_event = lambda kind, **kw: (sent.append(kind), send_event(kind, **kw))
+        app.click(1, 2)
+        assert explorer.current.index == (1, 2) and app.scatter_image.value
+        assert sent.count("draw") == 1
+        app.close()
+    finally:
+        plt.switch_backend(before)
+
+
 # ----------------------------------------------------------------------------- 3D view
 def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
     from explorer.ui.viewer3d import COLOURS, Viewer3D, legend_html
@@ -193,6 +220,35 @@ def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
         viewer.choose_test_set(other)
         assert explorer.test_set == other and explorer.current.index == (4, 2)
         assert set(viewer._heatmaps) == set(explorer.test_set_names)
+
+
+def test_viewer_next_cell_updates_its_scene_nodes_in_place_text_first(explorer):
+    """Next cell moves the poses, trajectories, frustum and map outline of the nodes it
+    has (property updates), adds and removes none, and sends the cell's text in a window
+    of its own before the scene changes (in the browser those cost frames)."""
+    from viser import _messages
+
+    from explorer.ui.viewer3d import Viewer3D
+
+    with Viewer3D("gem", explorer=explorer, port=_free_port()) as viewer:
+        explorer.on_cell(4, 2)
+        sent = []
+        interface = viewer.server.scene._websock_interface
+        queue, flush = interface.queue_message, interface.flush
+        interface.queue_message = lambda message: (sent.append(message), queue(message))
+        interface.flush = lambda: (sent.append("flush"), flush())
+        viewer._step_cell(+1)
+        assert explorer.current.index == (4, 3) and viewer.shown("frustum")
+        created = [type(m).__name__ for m in sent
+                   if isinstance(m, (_messages._CreateSceneNodeMessage,
+                                     _messages.RemoveSceneNodeMessage))]
+        assert created == []
+        updated = {m.name for m in sent if isinstance(m, _messages.SceneNodeUpdateMessage)}
+        assert {"/cell/poses", "/cell/camera", "/map/cell"} <= updated
+        text = next(k for k, m in enumerate(sent) if isinstance(m, _messages.GuiUpdateMessage)
+                    and "Cell (4, 3)" in str(m.updates))
+        scene = next(k for k, m in enumerate(sent) if isinstance(m, _messages.SceneNodeUpdateMessage))
+        assert text < sent.index("flush") < scene
 
 
 # ----------------------------------------------------------------------------- scatter
@@ -404,7 +460,7 @@ def test_viewer_next_cell_draws_the_cell_before_its_images(explorer):
         render = explorer._render
 
         def watching(record):
-            seen.append((viewer.view.index, viewer._md.content, "frustum" in viewer._layers))
+            seen.append((viewer.view.index, viewer._md.content, viewer.shown("frustum")))
             return render(record)
 
         explorer._render = watching
@@ -416,7 +472,7 @@ def test_viewer_next_cell_draws_the_cell_before_its_images(explorer):
         assert index != (1, 1) and seen
         shown, markdown, frustum = seen[0]
         assert shown == index and str(index) in markdown and not frustum
-        assert viewer.view is explorer.current and "frustum" in viewer._layers
+        assert viewer.view is explorer.current and viewer.shown("frustum")
         assert "poses" in viewer._layers
 
 
@@ -504,6 +560,30 @@ def test_a_new_click_stops_the_prefetch_of_the_previous_one(gem_study):
     release.set()
     ex.wait_prefetch()
     assert rendered.count("explorer-prefetch") == 1  # the image under way, then it stopped
+
+
+def test_a_click_stops_the_previous_prefetch_before_rendering_its_own_images(gem_study):
+    """The prefetch of (3, 2)'s neighbours renders nothing after the image under way once a
+    click on (0, 0) came: it used to go on (taking the renderer, and with pybullet the GIL)
+    until that click had rendered its own images."""
+    ex, release, rendered = _prefetch_held_in_its_first_image(gem_study)
+    cells = []
+    render = ex._render
+
+    def located(record):
+        position = int(ex.abstraction.locate(np.array([record["y"]]),
+                                             np.array([record["theta"]]))[0])
+        cells.append((threading.current_thread().name, position))
+        return render(record)
+
+    ex._render = located
+    old = set(ex.likely_next(ex.abstraction.position((3, 2))))
+    threading.Timer(0.2, release.set).start()
+    ex.on_cell(0, 0)
+    ex.close()
+    stale = old - set(ex.likely_next(ex.abstraction.position((0, 0))))
+    assert [c for c in cells if c[0] == "explorer-prefetch" and c[1] in stale] == []
+    assert rendered.count("explorer-prefetch") >= 1  # the image under way was finished
 
 
 def test_close_waits_for_the_image_under_way_and_ends_the_prefetch_thread(gem_study):
