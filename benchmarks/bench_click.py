@@ -39,14 +39,21 @@ load average.
 ``--browser`` times the same clicks in real headless Chromium: a notebook built in a
 temporary folder (the synthetic study, the same images and prefetch) runs in JupyterLab;
 each click is a Playwright mouse press on the heatmap cell's pixel, timed in the page from
-the ``mousedown`` event to the numbers table showing the cell and to the panel complete
-(the kernel's last update of the click arrived, every image of the panel decoded).
+the ``mousedown`` event to the numbers table showing the cell, to the heatmap's canvas
+showing the cell's outline, and to the panel complete (the outline drawn, the kernel's last
+update of the click arrived, every image of the panel decoded). Per click it also reads
+the kernel's CPU time (every thread), the page's main-thread time (CDP
+``Performance.getMetrics``: tasks, of them script, layout, style) and the websocket frames
+the page received (count, bytes, bytes by kind: ``traffic`` in the JSON). "Next cell" is
+timed the same way in the viewer's page; its first press after the page loaded is shown
+apart (in software WebGL it waits for the page's first frames).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import tempfile
@@ -311,6 +318,8 @@ explorer = CellExplorer(doc, tests, train=train, images=images, n_images={n_imag
 explorer.warm_images()  # every world built before timing
 app = ExplorerApp(explorer, start={start!r})
 explorer.wait_prefetch()
+import os, pathlib
+pathlib.Path('kernel.pid').write_text(str(os.getpid()))  # the benchmark reads its CPU time
 done = widgets.HTML()
 done.add_class('bench-done')
 count = itertools.count()
@@ -321,10 +330,20 @@ widgets.VBox([app.widget, done])
 
 # In the page: from the next mousedown, when the numbers table shows the cell, and when the
 # click's last update (the marker) arrived with every image of the panel decoded.
-WATCH_CLICK = """(target) => {
-  const b = window.__bench = {t0: null, numbers: null, done: null};
+WATCH_CLICK = """([target, edges, outline]) => {
+  const b = window.__bench = {t0: null, numbers: null, outline: null, done: null};
   const marker = () => document.querySelector('.bench-done').textContent.trim();
   const before = marker();
+  // The heatmap's outline is drawn when the given points of the cell's edges (canvas
+  // fractions; none under the hover tip or on the previous cell's outline) have its colour.
+  const canvas = document.querySelector('.explorer-app .jupyter-matplotlib-canvas-div canvas');
+  const context = canvas.getContext('2d');
+  const outlined = () => edges.every(([fx, fy]) => {
+    const px = context.getImageData(Math.round(fx * canvas.width),
+                                    Math.round(fy * canvas.height), 1, 1).data;
+    return Math.abs(px[0] - outline[0]) + Math.abs(px[1] - outline[1])
+      + Math.abs(px[2] - outline[2]) < 60;
+  });
   document.addEventListener('mousedown', () => { b.t0 = performance.now(); },
                             {capture: true, once: true});
   const check = () => {
@@ -332,8 +351,10 @@ WATCH_CLICK = """(target) => {
     const table = document.querySelector('.explorer-app .explorer-numbers');
     if (b.numbers === null && table && table.querySelector(`[data-cell="${target}"]`))
       b.numbers = performance.now() - b.t0;
+    if (b.outline === null && outlined()) b.outline = performance.now() - b.t0;
     const mark = marker();
-    if (b.numbers === null || mark === before || !mark.startsWith(target + '#')) return;
+    if (b.numbers === null || b.outline === null || mark === before
+        || !mark.startsWith(target + '#')) return;
     if ([...document.querySelectorAll('.explorer-app img')].every(im => im.complete)) {
       b.done = performance.now() - b.t0;
       clearInterval(b.timer);
@@ -344,6 +365,51 @@ WATCH_CLICK = """(target) => {
   b.observer.observe(document.body, {subtree: true, childList: true, characterData: true,
                                      attributes: true});
   b.timer = setInterval(check, 4);
+}"""
+
+
+# Before any page script: every websocket frame received, with its time, size and what it
+# carries (message type, comm method, the first synced state key or ipympl event), so a
+# click's traffic can be told apart: images, figure redraws, tables.
+RECORD_FRAMES = r"""(() => {
+  const Native = window.WebSocket;
+  const frames = window.__frames = [];
+  const tag = (text) => {
+    const find = (re) => (text.match(re) || [])[1];
+    return [find(/"msg_type":\s*"(\w+)"/), find(/"method":\s*"(\w+)"/),
+            find(/"state":\s*\{\s*"(\w+)"/) || find(/\\"type\\":\s*\\"(\w+)/)
+            || find(/"type":\s*"(\w+)"/)].filter(Boolean).join(':')
+      || [...new Set(text.match(/[A-Z]\w+Message/g) || [])].join('+');  // viser's
+  };
+  const decoder = new TextDecoder();
+  function Recorded(...args) {
+    const ws = new Native(...args);
+    ws.addEventListener('message', (ev) => {
+      const d = ev.data;
+      const text = typeof d === 'string' ? d.slice(0, 6000)
+        : decoder.decode(new Uint8Array(d, 0, Math.min(d.byteLength || 0, 6000)));
+      frames.push([performance.now(), typeof d === 'string' ? d.length : d.byteLength,
+                   tag(text)]);
+    });
+    return ws;
+  }
+  Recorded.prototype = Native.prototype;
+  for (const k of ['CONNECTING', 'OPEN', 'CLOSING', 'CLOSED']) Recorded[k] = Native[k];
+  window.WebSocket = Recorded;
+})();"""
+
+# The frames of the last click (mousedown to done): count, bytes, bytes by tag, the last
+# frame's time (what comes after it is the page's own work).
+CLICK_FRAMES = """() => {
+  const b = window.__bench, out = {n: 0, bytes: 0, last: null, by: {}};
+  for (const [t, n, tag] of window.__frames) {
+    if (t < b.t0 || t > b.t0 + b.done) continue;
+    out.n += 1; out.bytes += n; out.last = t - b.t0;
+    const k = tag || '?';
+    out.by[k] = (out.by[k] || 0) + n;
+  }
+  window.__frames.length = 0;
+  return out;
 }"""
 
 
@@ -363,9 +429,52 @@ WATCH_TEXT = """(target) => {
 }"""
 
 
-def browser_next_cell(args: argparse.Namespace, browser, presses: int = 6) -> list[float]:
+def _edge_points(cell) -> list[tuple[float, float]]:
+    """Midpoints (y, theta in degrees) of a cell's four edges on the heatmap."""
+    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
+    yc, tc = (ylo + yhi) / 2, math.degrees((tlo + thi) / 2)
+    return [(ylo, tc), (yhi, tc), (yc, math.degrees(tlo)), (yc, math.degrees(thi))]
+
+
+def _cpu(process) -> float:
+    """CPU milliseconds a process (every thread) has used."""
+    times = process.cpu_times()
+    return 1000.0 * (times.user + times.system)
+
+
+# The page's main-thread time (CDP Performance.getMetrics, seconds), by kind.
+PAGE_METRICS = {"TaskDuration": "task", "ScriptDuration": "script",
+                "LayoutDuration": "layout", "RecalcStyleDuration": "style"}
+
+
+def _page_cpu(cdp) -> dict[str, float]:
+    metrics = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}
+    return {short: 1000.0 * metrics.get(name, 0.0) for name, short in PAGE_METRICS.items()}
+
+
+def _traffic(clicks: list[dict]) -> dict:
+    """Median bytes and frames a click received, the median bytes by kind, and the page's
+    work after the last frame."""
+    kinds = sorted({k for c in clicks for k in c["frames"]["by"]})
+    return {
+        "frames": _stats([c["frames"]["n"] for c in clicks])["median"],
+        "kB": _stats([c["frames"]["bytes"] / 1000 for c in clicks])["median"],
+        "kB_by_kind": {k: round(float(np.median([c["frames"]["by"].get(k, 0) / 1000
+                                                  for c in clicks])), 1) for k in kinds},
+        "after_last_frame_ms": _stats([c["done"] - c["frames"]["last"] for c in clicks
+                                       if c["frames"]["last"] is not None])["median"],
+    }
+
+
+def browser_next_cell(args: argparse.Namespace, browser,
+                      presses: int = 6) -> tuple[list[dict], dict]:
     """Mousedown on the viewer's "Next cell" to its panel showing the next cell, in ms
-    (the viewer alone, as ``explorer view`` serves it)."""
+    (the viewer alone, as ``explorer view`` serves it), with the server's CPU (this
+    process) and the page's: ``presses`` presses, and apart the
+    first press after the page loaded (in software WebGL it waits for the page's first
+    frames, its shaders compiled: seconds)."""
+    import psutil
+
     from explorer.ui.panel import CellExplorer
     from explorer.ui.synthetic import synthetic_study
     from explorer.ui.viewer3d import Viewer3D
@@ -387,24 +496,33 @@ def browser_next_cell(args: argparse.Namespace, browser, presses: int = 6) -> li
         page.get_by_text(f"Cell {tuple(cells[position].index)}").first.wait_for()
         time.sleep(args.think_ms / 1000)
         button = page.get_by_role("button", name="Next cell")
-        for _ in range(presses):
+        cdp = page.context.new_cdp_session(page)
+        cdp.send("Performance.enable")
+        server = psutil.Process()
+        for _ in range(presses + 1):
             position = (position + 1) % len(cells)
             page.evaluate(WATCH_TEXT, f"Cell {tuple(cells[position].index)}")
+            page_cpu, server_cpu = _page_cpu(cdp), _cpu(server)
             began = time.perf_counter()
             button.click()
             page.wait_for_function("() => window.__bench.done !== null")
-            out.append(page.evaluate("() => window.__bench.done"))
+            press = page.evaluate("() => window.__bench")
+            press["kernel_cpu"] = _cpu(server) - server_cpu
+            press["page_cpu"] = {k: v - page_cpu[k] for k, v in _page_cpu(cdp).items()}
+            out.append(press)
             time.sleep(max(0.0, args.think_ms / 1000 - (time.perf_counter() - began)))
         page.close()
-    return out
+    return out[1:], out[0]
 
 
 def browser_clicks(args: argparse.Namespace) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
+    import psutil
     from playwright.sync_api import sync_playwright
 
+    from explorer.report.heatmap import OUTLINE_RGB
     from explorer.ui.heatmap_widget import HeatmapFigure
     from explorer.ui.lab import (
         CHROMIUM,
@@ -450,23 +568,50 @@ def browser_clicks(args: argparse.Namespace) -> dict:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
                 try:
-                    page, app = run_all(browser, url)
+                    page, app = run_all(browser, url, init_script=RECORD_FRAMES)
                     page.locator(".bench-done").first.wait_for(timeout=300_000,
                                                                state="attached")
                     page.locator(".explorer-numbers",
                                  has_text=f"Cell {tuple(start)}").first.wait_for(
                                      timeout=300_000)
                     box = sized_canvas(app)
+                    kernel = psutil.Process(int((work / "kernel.pid").read_text()))
+                    cdp = page.context.new_cdp_session(page)
+                    cdp.send("Performance.enable")
+
+                    shown = [start]
+
+                    def edges(i: int, j: int) -> list[tuple[float, float]]:
+                        """Canvas fractions (from the top left) of the midpoints of the
+                        cell's edges that the outline shows: none under the hover tip
+                        (drawn over it), none on the outline of the cell shown before."""
+                        before = _edge_points(local.abstraction.cell(*shown[-1]))
+                        shown.append((i, j))
+                        heat._tip.set_text(heat.hover_text((i, j)))
+                        tip = heat._tip.get_window_extent(heat.figure.canvas.get_renderer())
+                        points = []
+                        for point in _edge_points(local.abstraction.cell(i, j)):
+                            px, py = heat.ax.transData.transform(point)
+                            if tip.expanded(1.2, 1.6).contains(px, py) or any(
+                                    np.allclose(point, p) for p in before):
+                                continue
+                            points.append((float(px) / width, 1 - float(py) / height))
+                        return points
 
                     def click(i: int, j: int) -> dict:
                         x, y = heat.pixel_of(i, j)
-                        page.evaluate(WATCH_CLICK, f"{i}_{j}")
+                        page.evaluate(WATCH_CLICK, [f"{i}_{j}", edges(i, j), OUTLINE_RGB])
+                        page.evaluate("() => { window.__frames.length = 0; }")
+                        page_cpu, kernel_cpu = _page_cpu(cdp), _cpu(kernel)
                         began = time.perf_counter()
                         page.mouse.click(box["x"] + x / width * box["width"],
                                          box["y"] + (1 - y / height) * box["height"])
                         page.wait_for_function("() => window.__bench.done !== null",
                                                timeout=120_000)
                         out = page.evaluate("() => window.__bench")
+                        out["kernel_cpu"] = _cpu(kernel) - kernel_cpu
+                        out["page_cpu"] = {k: v - page_cpu[k] for k, v in _page_cpu(cdp).items()}
+                        out["frames"] = page.evaluate(CLICK_FRAMES)
                         time.sleep(max(0.0, args.think_ms / 1000
                                        - (time.perf_counter() - began)))
                         return out
@@ -476,7 +621,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                     again = [click(*c) for c in picks if c != tuple(start)]
                     walk_first = [click(*c) for c in walked[:-1] if c not in picks]
                     page.close()
-                    next_ms = browser_next_cell(args, browser)
+                    next_cell, after_load = browser_next_cell(args, browser)
                 finally:
                     browser.close()
         finally:
@@ -484,12 +629,21 @@ def browser_clicks(args: argparse.Namespace) -> dict:
     heat.close()
     rows = {
         "first visit, random cell: numbers": [c["numbers"] for c in first],
+        "first visit, random cell: outline": [c["outline"] for c in first],
         "first visit, random cell: panel complete": [c["done"] for c in first],
+        "first visit, random cell: kernel CPU": [c["kernel_cpu"] for c in first],
+        "first visit, random cell: page CPU": [c["page_cpu"]["task"] for c in first],
         "first visit, neighbour walk: numbers": [c["numbers"] for c in walk_first],
         "first visit, neighbour walk: panel complete": [c["done"] for c in walk_first],
         "revisit: numbers": [c["numbers"] for c in again],
+        "revisit: outline": [c["outline"] for c in again],
         "revisit: panel complete": [c["done"] for c in again],
-        "viewer Next cell: numbers": next_ms,
+        "revisit: kernel CPU": [c["kernel_cpu"] for c in again],
+        "revisit: page CPU": [c["page_cpu"]["task"] for c in again],
+        "viewer Next cell: numbers": [c["done"] for c in next_cell],
+        "viewer Next cell: first press after load": [after_load["done"]],
+        "viewer Next cell: server CPU": [c["kernel_cpu"] for c in next_cell],
+        "viewer Next cell: page CPU": [c["page_cpu"]["task"] for c in next_cell],
     }
     source = f"synthetic {args.system} {args.partition}"
     return {
@@ -497,6 +651,13 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         "source": source,
         "clicks": args.clicks,
         **{name: _stats(values) for name, values in rows.items()},
+        # (viser's websocket lives in a web worker, out of RECORD_FRAMES' sight)
+        "traffic": {"first visit": _traffic(first), "revisit": _traffic(again)},
+        "page_cpu_ms": {part: {name: _stats([c["page_cpu"][k] for c in clicks])["median"]
+                               for k, name in (("script", "script"), ("layout", "layout"),
+                                               ("style", "style"))}
+                        for part, clicks in (("first visit", first), ("revisit", again),
+                                             ("viewer Next cell", next_cell))},
         "table": _table(rows, f"browser (JupyterLab, Chromium), {source}, images "
                               f"{args.images}, prefetch {args.prefetch}, "
                               f"load {os.getloadavg()[0]:.1f}"),

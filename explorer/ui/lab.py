@@ -114,9 +114,12 @@ def serve_lab(tmp_path: Path, work: Path, notebook: str,
         log.close()
 
 
-def run_all(browser: Any, url: str) -> tuple[Any, Any]:
-    """Open the notebook at ``url``, Run All Cells; (page, the explorer app's element)."""
+def run_all(browser: Any, url: str, init_script: str | None = None) -> tuple[Any, Any]:
+    """Open the notebook at ``url``, Run All Cells; (page, the explorer app's element).
+    ``init_script`` runs in the page before its own scripts (e.g. to record traffic)."""
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    if init_script:
+        page.add_init_script(init_script)
     page.set_default_timeout(60_000)
     page.goto(url)
     page.locator(".jp-Notebook").first.wait_for(timeout=120_000)
