@@ -353,10 +353,13 @@ WATCH_CLICK = """([target, edges, outline]) => {
       b.numbers = performance.now() - b.t0;
     if (b.outline === null && outlined()) b.outline = performance.now() - b.t0;
     const mark = marker();
-    if (b.numbers === null || b.outline === null || mark === before
-        || !mark.startsWith(target + '#')) return;
-    if ([...document.querySelectorAll('.explorer-app img')].every(im => im.complete)) {
-      b.done = performance.now() - b.t0;
+    if (b.numbers === null || mark === before || !mark.startsWith(target + '#')) return;
+    if (![...document.querySelectorAll('.explorer-app img')].every(im => im.complete)) return;
+    b.rest = b.rest || performance.now();
+    // An outline not seen 10 s after the rest: counted as missed, the click without it.
+    b.missed = b.outline === null && performance.now() - b.rest > 10000;
+    if (b.outline !== null || b.missed) {
+      b.done = (b.missed ? b.rest : performance.now()) - b.t0;
       clearInterval(b.timer);
       b.observer.disconnect();
     }
@@ -434,6 +437,10 @@ def _edge_points(cell) -> list[tuple[float, float]]:
     (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
     yc, tc = (ylo + yhi) / 2, math.degrees((tlo + thi) / 2)
     return [(ylo, tc), (yhi, tc), (yc, math.degrees(tlo)), (yc, math.degrees(thi))]
+
+
+def _seen(values) -> list[float]:
+    return [v for v in values if v is not None]
 
 
 def _cpu(process) -> float:
@@ -580,6 +587,8 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                     cdp.send("Performance.enable")
 
                     shown = [start]
+                    domain_y = np.array(local.abstraction.domain["y"])
+                    domain_t = np.degrees(local.abstraction.domain["theta"])
 
                     def edges(i: int, j: int) -> list[tuple[float, float]]:
                         """Canvas fractions (from the top left) of the midpoints of the
@@ -588,13 +597,16 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                         before = _edge_points(local.abstraction.cell(*shown[-1]))
                         shown.append((i, j))
                         heat._tip.set_text(heat.hover_text((i, j)))
+                        heat._tip.set_visible(True)  # (a hidden text has no extent)
                         tip = heat._tip.get_window_extent(heat.figure.canvas.get_renderer())
                         points = []
                         for point in _edge_points(local.abstraction.cell(i, j)):
                             px, py = heat.ax.transData.transform(point)
                             if tip.expanded(1.2, 1.6).contains(px, py) or any(
-                                    np.allclose(point, p) for p in before):
-                                continue
+                                    np.allclose(point, p) for p in before) or any(
+                                    np.isclose(point[0], domain_y) | np.isclose(point[1],
+                                                                                domain_t)):
+                                continue  # (on the grid's border the axes clip it)
                             points.append((float(px) / width, 1 - float(py) / height))
                         return points
 
@@ -612,6 +624,9 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                         out["kernel_cpu"] = _cpu(kernel) - kernel_cpu
                         out["page_cpu"] = {k: v - page_cpu[k] for k, v in _page_cpu(cdp).items()}
                         out["frames"] = page.evaluate(CLICK_FRAMES)
+                        print(f"click {(i, j)}: numbers {out['numbers']:.0f}, outline "
+                              f"{out['outline'] if out['outline'] is None else round(out['outline'])}"
+                              f", complete {out['done']:.0f} ms", flush=True)
                         time.sleep(max(0.0, args.think_ms / 1000
                                        - (time.perf_counter() - began)))
                         return out
@@ -629,14 +644,14 @@ def browser_clicks(args: argparse.Namespace) -> dict:
     heat.close()
     rows = {
         "first visit, random cell: numbers": [c["numbers"] for c in first],
-        "first visit, random cell: outline": [c["outline"] for c in first],
+        "first visit, random cell: outline": _seen(c["outline"] for c in first),
         "first visit, random cell: panel complete": [c["done"] for c in first],
         "first visit, random cell: kernel CPU": [c["kernel_cpu"] for c in first],
         "first visit, random cell: page CPU": [c["page_cpu"]["task"] for c in first],
         "first visit, neighbour walk: numbers": [c["numbers"] for c in walk_first],
         "first visit, neighbour walk: panel complete": [c["done"] for c in walk_first],
         "revisit: numbers": [c["numbers"] for c in again],
-        "revisit: outline": [c["outline"] for c in again],
+        "revisit: outline": _seen(c["outline"] for c in again),
         "revisit: panel complete": [c["done"] for c in again],
         "revisit: kernel CPU": [c["kernel_cpu"] for c in again],
         "revisit: page CPU": [c["page_cpu"]["task"] for c in again],
@@ -646,6 +661,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         "viewer Next cell: page CPU": [c["page_cpu"]["task"] for c in next_cell],
     }
     source = f"synthetic {args.system} {args.partition}"
+    missed = sum(bool(c.get("missed")) for c in first + again + walk_first)
     return {
         "mode": "browser (JupyterLab, headless Chromium)",
         "source": source,
@@ -653,14 +669,17 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         **{name: _stats(values) for name, values in rows.items()},
         # (viser's websocket lives in a web worker, out of RECORD_FRAMES' sight)
         "traffic": {"first visit": _traffic(first), "revisit": _traffic(again)},
+
         "page_cpu_ms": {part: {name: _stats([c["page_cpu"][k] for c in clicks])["median"]
                                for k, name in (("script", "script"), ("layout", "layout"),
                                                ("style", "style"))}
                         for part, clicks in (("first visit", first), ("revisit", again),
                                              ("viewer Next cell", next_cell))},
+        "outline_missed": missed,
         "table": _table(rows, f"browser (JupyterLab, Chromium), {source}, images "
                               f"{args.images}, prefetch {args.prefetch}, "
-                              f"load {os.getloadavg()[0]:.1f}"),
+                              f"load {os.getloadavg()[0]:.1f}")
+        + f"\n(outline not seen in {missed} of {len(first + again + walk_first)} clicks)",
     }
 
 
