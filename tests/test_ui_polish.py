@@ -169,11 +169,10 @@ def test_cnn_button_is_busy_while_the_loop_runs(gem_study):
         app.close()
 
 
-def test_a_click_draws_the_live_heatmap_once_and_the_scatter_canvas_sends_nothing(explorer):
-    """Under %matplotlib widget (ipympl canvases) a click redraws the heatmap once (its
-    outline), at once when the page is there, and the scatter, sent as a PNG, draws on an
-    Agg canvas that sends the page nothing (its ipympl canvas sent a frame the page decoded
-    unseen)."""
+def test_a_click_asks_the_live_heatmap_for_one_draw_and_the_scatter_for_none(explorer):
+    """Under %matplotlib widget (ipympl canvases) a click asks the page to redraw the
+    heatmap once (its outline), and the scatter, sent as a PNG, draws on an Agg canvas
+    that sends the page nothing (its ipympl canvas sent a frame the page decoded unseen)."""
     import matplotlib.pyplot as plt
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
@@ -185,18 +184,13 @@ def test_a_click_draws_the_live_heatmap_once_and_the_scatter_canvas_sends_nothin
         app = ExplorerApp(explorer, start=(3, 1))
         assert is_widget_canvas(app.heatmap.figure)
         assert type(app.scatter.figure.canvas) is FigureCanvasAgg
-        sent, drawn = [], []
+        sent = []
         canvas = app.heatmap.figure.canvas
-        send_event, draw = canvas.send_event, canvas.draw
+        send_event = canvas.send_event
         canvas.send_event = lambda kind, **kw: (sent.append(kind), send_event(kind, **kw))
-        canvas.draw = lambda: (drawn.append(1), draw())
-        app.click(1, 2)  # no page yet: the canvas asks the page for its draw
+        app.click(1, 2)
         assert explorer.current.index == (1, 2) and app.scatter_image.value
-        assert sent.count("draw") == 1 and drawn == []
-        canvas.syncing_data_url = False  # what ipympl does once the page says "initialized"
-        sent.clear()
-        app.click(2, 2)  # the page is there: the outline is drawn and sent at once
-        assert sent.count("draw") == 0 and len(drawn) == 1
+        assert sent.count("draw") == 1
         app.close()
     finally:
         plt.switch_backend(before)

@@ -260,15 +260,7 @@ class HeatmapFigure:
     def _on_view(self, view: Any) -> None:
         self._check_snapshot()
         self._mark(view.cell)
-        canvas = self.figure.canvas
-        if getattr(canvas, "syncing_data_url", True) is False:
-            # An ipympl canvas whose page is there (it said "initialized") draws and sends
-            # its frame now. draw_idle asks the page to ask the kernel back for a draw: a
-            # round trip queued behind the click's images and the prefetch, in the browser
-            # the outline came a second or more after the rest of the panel.
-            canvas.draw()
-        else:
-            canvas.draw_idle()
+        self.figure.canvas.draw_idle()
 
     def close(self) -> None:
         self.figure.canvas.mpl_disconnect(self._cid)
