@@ -169,9 +169,9 @@ def test_cnn_button_is_busy_while_the_loop_runs(gem_study):
         app.close()
 
 
-def test_a_click_asks_the_live_heatmap_for_one_draw_and_the_scatter_for_none(explorer):
+def test_a_click_asks_the_live_heatmap_for_draws_and_the_scatter_canvas_for_none(explorer):
     """Under %matplotlib widget (ipympl canvases) a click asks the page to redraw the
-    heatmap once (its outline), and the scatter, sent as a PNG, draws on an Agg canvas
+    heatmap (its outline), and the scatter, sent as a PNG, draws on an Agg canvas
     that sends the page nothing (its ipympl canvas sent a frame the page decoded unseen)."""
     import matplotlib.pyplot as plt
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -190,7 +190,9 @@ def test_a_click_asks_the_live_heatmap_for_one_draw_and_the_scatter_for_none(exp
         canvas.send_event = lambda kind, **kw: (sent.append(kind), send_event(kind, **kw))
         app.click(1, 2)
         assert explorer.current.index == (1, 2) and app.scatter_image.value
-        assert sent.count("draw") == 1
+        # with the numbers, and again after the images: the page drops a request that
+        # comes while a frame is in flight (tests/test_browser.py, the stale outline)
+        assert sent.count("draw") == 2
         app.close()
     finally:
         plt.switch_backend(before)

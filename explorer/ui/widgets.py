@@ -283,6 +283,9 @@ class ExplorerApp:
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
         self.scatter_image.value, self.scatter_caption.value = self._scatter_png(view)
+        # Asked again: ipympl's page drops a draw request that comes while a frame is in
+        # flight, and that frame may predate the outline's move (a stale outline, issue 17).
+        self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
 
     def _scatter_png(self, view: Any) -> tuple[bytes, str]:
