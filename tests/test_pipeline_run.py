@@ -127,14 +127,27 @@ samples: two perception chunks of 128, so both Dask workers perceive), no CBMC (
 test checks the tiny run's; CBMC on Dask: tests/test_verify_cbmc.py::test_cells_run_on_a_dask_cluster)."""
 
 
+_SMALL_RUN = """
+import json, sys
+from explorer.pipeline.run import run_pipeline
+overrides = json.loads(sys.argv[2])
+overrides["partitions"] = tuple(overrides["partitions"])
+summary = run_pipeline("gem", "tiny", root=sys.argv[1], jobs=2, overrides=overrides)
+print(json.dumps(summary, default=str))
+"""
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    """The small study, run locally (2 processes): the folder of its run and its summary."""
-    from explorer.pipeline.run import run_pipeline
-
+    """The small study, run locally (2 processes): the folder of its run and its summary.
+    In a fresh process, as ``explorer run`` would: a step of one chunk runs in the calling
+    process, and the pytest process's torch and OpenCV state after other tests is not a
+    fresh one's (its percepts differed from the Dask workers' in the 15th digit)."""
     root = tmp_path_factory.mktemp("small")
-    summary = run_pipeline("gem", "tiny", root=root, jobs=2, overrides=SMALL_STUDY)
-    return root / "gem-tiny", summary
+    done = subprocess.run([sys.executable, "-c", _SMALL_RUN, str(root), json.dumps(SMALL_STUDY)],
+                          check=False, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return root / "gem-tiny", json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def test_dask_cluster_gives_the_local_results(small_run, tmp_path):
