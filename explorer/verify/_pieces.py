@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from explorer.errors import ExplorerError
+from explorer.partition import AXES as STATE_QUANTITIES  # the state axes a cell bounds
 from explorer.systems import System, interval
-
-STATE_QUANTITIES = ("y", "theta")
 
 
 @dataclass(frozen=True)
@@ -41,7 +40,7 @@ class Piece:
 def quantity_range(system: System, quantity: str, invariant: str,
                    bounds: dict) -> tuple[float, float]:
     """The range of ``quantity`` over the cell: its bounds, or an enclosure of V(m*(now))."""
-    (y0, y1), (t0, t1) = (tuple(float(v) for v in bounds[a]) for a in ("y", "theta"))
+    (y0, y1), (t0, t1) = (tuple(float(v) for v in bounds[a]) for a in STATE_QUANTITIES)
     if quantity == "y":
         return y0, y1
     if quantity == "theta":
