@@ -10,13 +10,11 @@ viewer's "Next cell" <= 500 ms.
     .venv/bin/python benchmarks/bench_click.py --images schematic --size full
     .venv/bin/python benchmarks/bench_click.py --abstraction A.json --test NAME=DIR
 
-One click = a synthetic mouse press on the heatmap's canvas (the ipympl code path, on the
-Agg canvas) -> ``CellExplorer.on_cell`` -> every view updated: the heatmap highlight, the
-panel's numbers, its images (re-rendered from the sample records on a first visit), the
-percept scatter (drawn on a first visit, kept as PNG for revisits), and the live
-viser viewer (poses, frustum, trajectories). Agg draws on ``draw_idle`` at once, so the
-figure drawing is inside the time; in JupyterLab ipympl draws the same figures right after
-the handler returns. The closed-loop trajectories of the 3D view run after the panel
+One click = the heatmap page's message for a mouse press on a cell (``HeatmapView.press``)
+-> ``CellExplorer.on_cell`` -> every view updated: the heatmap's selected cell (the page
+outlines it itself), the panel's numbers, its images (re-rendered from the sample records
+on a first visit), the percept scatter (drawn on a first visit, kept as PNG for revisits),
+and the live viser viewer (poses, frustum, trajectories). The closed-loop trajectories of the 3D view run after the panel
 (``trajectory_mode="background"``, as in the notebooks and ``explorer view``); the time
 until they are drawn is reported too (``--trajectories sync`` puts them inside the click).
 
@@ -40,7 +38,7 @@ load average.
 temporary folder (the synthetic study, the same images and prefetch) runs in JupyterLab;
 each click is a Playwright mouse press on the heatmap cell's pixel, timed in the page from
 the ``mousedown`` event to the numbers table showing the cell, to the heatmap's canvas
-showing the cell's outline, and to the panel complete (the outline drawn, the kernel's last
+showing the cell's outline (the page draws it), and to the panel complete (the outline drawn, the kernel's last
 update of the click arrived, every image of the panel decoded). Per click it also reads
 the kernel's CPU time (every thread), the page's main-thread time (CDP
 ``Performance.getMetrics``: tasks, of them script, layout, style) and the websocket frames
@@ -53,7 +51,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import socket
 import tempfile
@@ -335,8 +332,8 @@ WATCH_CLICK = """([target, edges, outline]) => {
   const marker = () => document.querySelector('.bench-done').textContent.trim();
   const before = marker();
   // The heatmap's outline is drawn when the given points of the cell's edges (canvas
-  // fractions; none under the hover tip or on the previous cell's outline) have its colour.
-  const canvas = document.querySelector('.explorer-app .jupyter-matplotlib-canvas-div canvas');
+  // fractions; none on the previous cell's outline) have its colour.
+  const canvas = document.querySelector('.explorer-app .explorer-heatmap canvas');
   const context = canvas.getContext('2d');
   const outlined = () => edges.every(([fx, fy]) => {
     const px = context.getImageData(Math.round(fx * canvas.width),
@@ -372,7 +369,7 @@ WATCH_CLICK = """([target, edges, outline]) => {
 
 
 # Before any page script: every websocket frame received, with its time, size and what it
-# carries (message type, comm method, the first synced state key or ipympl event), so a
+# carries (message type, comm method, the first synced state key or custom message), so a
 # click's traffic can be told apart: images, figure redraws, tables.
 RECORD_FRAMES = r"""(() => {
   const Native = window.WebSocket;
@@ -432,11 +429,11 @@ WATCH_TEXT = """(target) => {
 }"""
 
 
-def _edge_points(cell) -> list[tuple[float, float]]:
-    """Midpoints (y, theta in degrees) of a cell's four edges on the heatmap."""
-    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-    yc, tc = (ylo + yhi) / 2, math.degrees((tlo + thi) / 2)
-    return [(ylo, tc), (yhi, tc), (yc, math.degrees(tlo)), (yc, math.degrees(thi))]
+def _edge_points(heat, *index: int) -> list[tuple[float, float]]:
+    """Midpoints of a cell's four edges on the heatmap's picture (pixels, top left)."""
+    left, top, right, bottom = heat.rect_of(*index)
+    x, y = (left + right) / 2, (top + bottom) / 2
+    return [(left, y), (right, y), (x, top), (x, bottom)]
 
 
 def _seen(values) -> list[float]:
@@ -530,7 +527,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
     from playwright.sync_api import sync_playwright
 
     from explorer.report.heatmap import OUTLINE_RGB
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
     from explorer.ui.lab import (
         CHROMIUM,
         CHROMIUM_ARGS,
@@ -550,8 +547,8 @@ def browser_clicks(args: argparse.Namespace) -> dict:
     doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
                                         per_cell_test=40)
     local = CellExplorer(doc, tests, train=train, images=False, trajectory_mode="off")
-    heat = HeatmapFigure(local)
-    width, height = heat.figure.canvas.get_width_height()
+    heat = HeatmapView(local)  # the notebook's picture: the same size and rectangles
+    width, height = heat.size
     cells = [c.index for c in local.abstraction.cells]
     rng = np.random.default_rng(args.seed)
     picks = [cells[int(k)][:2] for k in
@@ -568,7 +565,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         tmp_path = Path(tmp)
         work = tmp_path / "lab"
         work.mkdir()
-        write_notebook(work / "bench.ipynb", ["%matplotlib widget", setup])
+        write_notebook(work / "bench.ipynb", [setup])
         lab = serve_lab(tmp_path, work, "bench.ipynb")
         url = next(lab)["url"]
         try:
@@ -587,28 +584,15 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                     cdp.send("Performance.enable")
 
                     shown = [start]
-                    domain_y = np.array(local.abstraction.domain["y"])
-                    domain_t = np.degrees(local.abstraction.domain["theta"])
 
                     def edges(i: int, j: int) -> list[tuple[float, float]]:
                         """Canvas fractions (from the top left) of the midpoints of the
-                        cell's edges that the outline shows: none under the hover tip
-                        (drawn over it), none on the outline of the cell shown before."""
-                        before = _edge_points(local.abstraction.cell(*shown[-1]))
+                        cell's edges that the outline shows, none on the outline of the
+                        cell shown before (a shared edge)."""
+                        before = _edge_points(heat, *shown[-1])
                         shown.append((i, j))
-                        heat._tip.set_text(heat.hover_text((i, j)))
-                        heat._tip.set_visible(True)  # (a hidden text has no extent)
-                        tip = heat._tip.get_window_extent(heat.figure.canvas.get_renderer())
-                        points = []
-                        for point in _edge_points(local.abstraction.cell(i, j)):
-                            px, py = heat.ax.transData.transform(point)
-                            if tip.expanded(1.2, 1.6).contains(px, py) or any(
-                                    np.allclose(point, p) for p in before) or any(
-                                    np.isclose(point[0], domain_y) | np.isclose(point[1],
-                                                                                domain_t)):
-                                continue  # (on the grid's border the axes clip it)
-                            points.append((float(px) / width, 1 - float(py) / height))
-                        return points
+                        return [(x / width, y / height) for x, y in _edge_points(heat, i, j)
+                                if not any(np.allclose((x, y), p) for p in before)]
 
                     def click(i: int, j: int) -> dict:
                         x, y = heat.pixel_of(i, j)
@@ -617,7 +601,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                         page_cpu, kernel_cpu = _page_cpu(cdp), _cpu(kernel)
                         began = time.perf_counter()
                         page.mouse.click(box["x"] + x / width * box["width"],
-                                         box["y"] + (1 - y / height) * box["height"])
+                                         box["y"] + y / height * box["height"])
                         page.wait_for_function("() => window.__bench.done !== null",
                                                timeout=120_000)
                         out = page.evaluate("() => window.__bench")

@@ -119,6 +119,7 @@ PACKAGES: tuple[tuple[str, str, str], ...] = (
     ("viser", "viser", "viser"),
     ("jupyterlab", "jupyterlab", "jupyterlab"),
     ("ipywidgets", "ipywidgets", "ipywidgets"),
+    ("anywidget", "anywidget", "anywidget"),  # the notebook's heatmap widget
 )
 
 
@@ -245,7 +246,8 @@ def checks() -> list[Callable[[], Component]]:
         *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo")),
         check_ipopt,
         check_cbmc,
-        *(_package_check(name) for name in ("viser", "jupyterlab", "ipywidgets")),
+        *(_package_check(name) for name in ("viser", "jupyterlab", "ipywidgets",
+                                                    "anywidget")),
     ]
 
 

@@ -3,7 +3,8 @@
 1. The live viser viewer: a WebGL canvas with non-blank pixels; clicking "Next cell" in its
    panel shows the next cell's numbers.
 2. JupyterLab: a notebook run in the browser shows the explorer; clicking a heatmap cell
-   (ipympl) fills the panel with that cell's numbers, and the embedded 3D view draws.
+   outlines it at once (drawn by the page) and fills the panel with that cell's numbers,
+   hovering shows the cell's tip while the kernel is busy, and the embedded 3D view draws.
 
 Screenshots go to the test's temporary folder (``EXPLORER_UI_SCREENSHOTS=DIR`` copies them
 there as well). Skipped, with the reason, where Chromium or Playwright is missing; the
@@ -153,16 +154,17 @@ def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, 
 
     matplotlib.use("Agg")
     from explorer.abstraction.model import Abstraction
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
     from explorer.ui.model import recorded_samples
     from explorer.ui.panel import CellExplorer
 
     a = Abstraction.load(abstraction)
     _, tests = recorded_samples(a)
-    heat = HeatmapFigure(CellExplorer(a, tests, images=False))
+    heat = HeatmapView(CellExplorer(a, tests, images=False))
     x, y = heat.pixel_of(*cell)
-    width, height = heat.figure.canvas.get_width_height()
-    return x / width, 1.0 - y / height
+    width, height = heat.size
+    heat.close()
+    return x / width, y / height
 
 
 def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
@@ -204,9 +206,11 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     page.close()
 
 
-# A synthetic study with two test sets, no images (the outline is what is checked).
+# A synthetic study with two test sets, no images (the outline is what is checked); the
+# kernel takes 3 s before it handles a click on cell (0, 0), as a first visit's images
+# would (the page must outline the cell and show tips meanwhile).
+SLOW_CLICK_S = 3.0
 SYNTHETIC_CELLS = [
-    "%matplotlib widget",
     ("from explorer.ui import CellExplorer, ExplorerApp\n"
     "from explorer.ui.synthetic import synthetic_study\n"
     "doc, train, tests = synthetic_study('gem', (8, 5), per_cell_train=30, per_cell_test=16, "
@@ -214,13 +218,18 @@ SYNTHETIC_CELLS = [
     "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off')\n"
     "app = ExplorerApp(explorer, start=(3, 1))\n"
     "app"),
+    ("import time\n"
+     "on_cell = explorer.on_cell\n"
+     "def slow_on_cell(*index, **kwargs):\n"
+     f"    time.sleep({SLOW_CLICK_S} if index[:2] == (0, 0) else 0)\n"
+     "    return on_cell(*index, **kwargs)\n"
+     "explorer.on_cell = slow_on_cell"),
 ]
 
 
 # The same with a slow perception in the loop (a second a run at least): its button's busy state.
 CNN_CELLS = [
-    SYNTHETIC_CELLS[0],
-    SYNTHETIC_CELLS[1].replace(
+    SYNTHETIC_CELLS[0].replace(
         "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off')",
         "import time\n"
         "def perceive(states):\n"
@@ -243,7 +252,7 @@ def cnn_lab(tmp_path):
 
 
 def _notebook_lab(tmp_path: Path, cells: list[str]):
-    assert "perceive=" in CNN_CELLS[1]  # the replacement above found its text
+    assert "perceive=" in CNN_CELLS[0]  # the replacement above found its text
     work = tmp_path / "lab"
     work.mkdir()
     write_notebook(work / "synthetic.ipynb", cells)
@@ -259,54 +268,79 @@ def _outline_pixels(image: np.ndarray, box: tuple[float, float, float, float]) -
     return int((np.abs(patch - np.array([230, 0, 126])).sum(axis=-1) < 80).sum())
 
 
-def test_jupyterlab_outline_follows_the_last_click_after_a_test_set_change(
+# In the page: whether the heatmap's canvas has the outline colour at the midpoints of a
+# rectangle's four edges (picture pixels), whether the numbers table shows a cell, the tip.
+PAGE_STATE = """([[left, top, right, bottom], colour, cell]) => {
+  const canvas = document.querySelector('.explorer-app .explorer-heatmap canvas');
+  const context = canvas.getContext('2d');
+  const near = ([x, y]) => {
+    const px = context.getImageData(Math.round(x), Math.round(y), 1, 1).data;
+    return Math.abs(px[0] - colour[0]) + Math.abs(px[1] - colour[1])
+      + Math.abs(px[2] - colour[2]) < 60;
+  };
+  const mx = (left + right) / 2, my = (top + bottom) / 2;
+  const tip = document.querySelector('.explorer-app .explorer-heatmap-tip');
+  return {outlined: [[left, my], [right, my], [mx, top], [mx, bottom]].every(near),
+          numbers: document.querySelector('.explorer-app .explorer-numbers').textContent
+            .includes(`Cell ${cell}`),
+          tip: tip.style.display === 'block' ? tip.textContent : null};
+}"""
+
+
+def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_last_click(
     browser, synthetic_lab, tmp_path
 ):
-    # click (3, 1), change the test set, click (0, 0): only (0, 0) stays outlined
-    import math
-
+    # click (3, 1), change the test set, click (0, 0): the page outlines (0, 0) and shows
+    # hover tips while the kernel is still busy with the click; then only (0, 0) stays
+    # outlined (the stale outline of issue 17)
     import cv2
-    import matplotlib
 
-    matplotlib.use("Agg")
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.report.heatmap import OUTLINE_RGB
+    from explorer.ui.heatmap_widget import HeatmapView
     from explorer.ui.panel import CellExplorer
     from explorer.ui.synthetic import synthetic_study
 
     doc, train, tests = synthetic_study("gem", (8, 5), per_cell_train=30, per_cell_test=16,
                                         seed=5)
     local = CellExplorer(doc, tests, train=train, images=False, trajectory_mode="off")
-    heat = HeatmapFigure(local)
-    width, height = heat.figure.canvas.get_width_height()
+    other = next(n for n in local.test_set_names if n != local.test_set)
+    heat = HeatmapView(local, test_set=other)  # the notebook's picture after the change
+    width, height = heat.size
+
+    def rect(i: int, j: int) -> list[float]:
+        return list(heat.rect_of(i, j))
 
     def fractions(i: int, j: int) -> tuple[float, float, float, float]:
-        cell = local.abstraction.cell(i, j)
-        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-        (x0, y0), (x1, y1) = heat.ax.transData.transform(
-            [(ylo, math.degrees(tlo)), (yhi, math.degrees(thi))])
-        return x0 / width, 1 - max(y0, y1) / height, x1 / width, 1 - min(y0, y1) / height
+        left, top, right, bottom = rect(i, j)
+        return left / width, top / height, right / width, bottom / height
 
-    other = next(n for n in local.test_set_names if n != local.test_set)
+    def mouse(i: int, j: int) -> tuple[float, float]:
+        x, y = heat.pixel_of(i, j)
+        return box["x"] + x / width * box["width"], box["y"] + y / height * box["height"]
+
     page, app = run_all(browser, synthetic_lab["url"])
     page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)
+    # (the kernel handles the page's messages after the cells' code: the last cell's
+    # slow on_cell is in place before the click)
     app.locator("select").first.select_option(label=other)
-    figure = app.locator(".jupyter-matplotlib-canvas-div").first
+    app.locator(".explorer-heatmap[data-drawn='2']").first.wait_for(timeout=90_000)
     box = sized_canvas(app)
-    x, y = heat.pixel_of(0, 0)
-    page.mouse.click(box["x"] + x / width * box["width"],
-                     box["y"] + (1 - y / height) * box["height"])
-    _debug_screenshot(page, tmp_path / "ui_lab_outline_clicked.png")
+    began = time.monotonic()
+    page.mouse.click(*mouse(0, 0))
+    state = page.evaluate(PAGE_STATE, [rect(0, 0), list(OUTLINE_RGB), "(0, 0)"])
+    page.mouse.move(*mouse(2, 2))
+    hovered = page.evaluate(PAGE_STATE, [rect(0, 0), list(OUTLINE_RGB), "(0, 0)"])
+    busy = time.monotonic() - began < SLOW_CLICK_S  # else the kernel may have answered
+    assert busy, "the page took the kernel's whole busy time to answer (a loaded machine?)"
+    assert state["outlined"] and not state["numbers"], state
+    assert hovered["tip"] == heat.hover_text((2, 2)) and not hovered["numbers"], hovered
     page.locator(".explorer-numbers", has_text="Cell (0, 0)").first.wait_for(timeout=90_000)
-    # ipympl paints the new frame after a round trip: wait for the (0, 0) outline
-    deadline = time.monotonic() + 90
-    while True:
-        png = page.screenshot(path=str(tmp_path / "ui_lab_outline.png"),
-                              clip=figure.bounding_box(), timeout=60_000)
-        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
-        if _outline_pixels(image, fractions(0, 0)) > 20 or time.monotonic() > deadline:
-            break
-        time.sleep(1.0)
+    page.mouse.move(box["x"] - 20, box["y"] - 20)  # the tip hides
+    figure = app.locator(".explorer-heatmap canvas").first
+    png = page.screenshot(path=str(tmp_path / "ui_lab_outline.png"),
+                          clip=figure.bounding_box(), timeout=60_000)
     _keep(tmp_path / "ui_lab_outline.png")
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
     assert _outline_pixels(image, fractions(0, 0)) > 20
     assert _outline_pixels(image, fractions(3, 1)) == 0
     heat.close()

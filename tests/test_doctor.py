@@ -168,6 +168,7 @@ def test_doctor_exit_zero_when_all_work(capsys: pytest.CaptureFixture[str]) -> N
         "viser",
         "jupyterlab",
         "ipywidgets",
+        "anywidget",
     ):
         assert any(
             line.startswith("OK") and f" {name} " in f"{line} " for line in out.splitlines()

@@ -20,7 +20,6 @@ import pytest
 matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
 
-from matplotlib.backend_bases import MouseEvent
 
 from explorer.abstraction.model import Abstraction, norm_of
 from explorer.errors import ExplorerError
@@ -166,19 +165,25 @@ def test_worst_case_is_worst_on_the_boundary(gem_study):
 
 # ----------------------------------------------------------------------------- widgets
 def test_heatmap_click_calls_on_cell(explorer):
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
 
-    heat = HeatmapFigure(explorer)
+    heat = HeatmapView(explorer)
+    sent = []
+    heat.widget.send = lambda content, buffers=None: sent.append(content)
+    # The page finds a cell by the rectangles it is sent: each holds its cell's data.
+    height = heat.size[1]
+    for cell in explorer.abstraction.cells:
+        left, top, right, bottom = heat.rect_of(*cell.index)
+        y, theta_deg = heat.ax.transData.inverted().transform(
+            ((left + right) / 2, height - (top + bottom) / 2))
+        assert heat.cell_at(y, theta_deg) == cell.index
     for i, j in [(1, 1), (6, 3), (0, 4)]:
-        x, y = heat.pixel_of(i, j)
-        MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
-        assert explorer.current.index == (i, j)
-        assert heat.last_click == (i, j)
-        bounds = explorer.abstraction.cell(i, j).bounds
-        assert heat._highlight.get_x() == pytest.approx(bounds["y"][0])
-        assert heat._highlight.get_visible()
-    # A click outside the heatmap changes nothing.
-    MouseEvent("button_press_event", heat.figure.canvas, 2, 2, button=1)._process()
+        assert heat.press(*heat.pixel_of(i, j)) == (i, j)
+        assert explorer.current.index == (i, j) and heat.last_click == (i, j)
+        assert heat.widget.selected == [i, j]  # the page's outline stays there
+        assert sent[-1] == {"type": "done", "index": [i, j]}
+    # A press outside the heatmap changes nothing.
+    assert heat.press(2, 2) is None
     assert explorer.current.index == (0, 4)
     heat.close()
 
@@ -417,7 +422,7 @@ def test_detected_lane_lines_are_drawn(gem_study):
 
 def test_refined_cells_can_be_clicked(gem_study):
     """A refined partition (cells split in four) is drawn and clicked by its full index."""
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
 
     doc, _, tests = gem_study
     doc = json.loads(json.dumps(doc))
@@ -431,11 +436,12 @@ def test_refined_cells_can_be_clicked(gem_study):
                 {**parent, "index": [3, 2, a, b], "bounds": {"y": [y0, y1], "theta": [t0, t1]}}
             )
     ex = CellExplorer(doc, tests, images=False, horizon_s=1.0)
-    heat = HeatmapFigure(ex)
+    heat = HeatmapView(ex)
     yc, tc = (ym + yhi) / 2, (tlo + tm) / 2  # the child (1, 0)
     x, y = heat.ax.transData.transform((yc, math.degrees(tc)))
-    MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
-    assert ex.current.index == (3, 2, 1, 0)
+    assert heat.press(x, heat.size[1] - y) == (3, 2, 1, 0)
+    assert ex.current.index == (3, 2, 1, 0) and heat.widget.selected == [3, 2, 1, 0]
+    assert len(heat.widget.cells) == len(doc["cells"])
     assert set(ex.precision_by_cell()) == {tuple(c["index"]) for c in doc["cells"]}
     heat.close()
 

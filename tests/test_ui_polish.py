@@ -73,51 +73,71 @@ def test_notes_give_theta_in_degrees():
 
 # ----------------------------------------------------------------------------- heatmaps
 def test_heatmap_numbers_and_colour_bar_are_percent(explorer):
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
 
-    heat = HeatmapFigure(explorer)
+    heat = HeatmapView(explorer)
     try:
         ax = heat.ax
         numbers = [t.get_text() for t in ax.texts if re.fullmatch(r"\d+%", t.get_text())]
         assert numbers, [t.get_text() for t in ax.texts]
-        bar = heat._colorbar
+        bar = heat.colorbar
         ticks = [bar.ax.yaxis.get_major_formatter()(v) for v in (0.0, 0.5, 1.0)]
         assert ticks == ["0%", "50%", "100%"]
     finally:
         heat.close()
 
 
-def _highlight_pixels(heat, i: int, j: int) -> int:
-    """Pixels of the outline colour on cell (i, j)'s border in the rendered figure."""
-    import math
+def _outline_pixels(png: bytes) -> int:
+    """Pixels of the outline colour in a PNG."""
+    import cv2
 
-    fig = heat.figure
-    fig.canvas.draw()
-    rgba = np.asarray(fig.canvas.buffer_rgba())
-    height = rgba.shape[0]
-    cell = heat.explorer.abstraction.cell(i, j)
-    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-    (x0, y0), (x1, y1) = heat.ax.transData.transform(
-        [(ylo, math.degrees(tlo)), (yhi, math.degrees(thi))])
-    r0, r1 = sorted((int(height - y0), int(height - y1)))
-    c0, c1 = sorted((int(x0), int(x1)))
-    box = rgba[max(0, r0 - 2):r1 + 3, max(0, c0 - 2):c1 + 3, :3].astype(int)
-    return int((np.abs(box - np.array(HIGHLIGHT)).sum(axis=-1) < 60).sum())
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    return int((np.abs(image.astype(int) - np.array(HIGHLIGHT)).sum(axis=-1) < 60).sum())
 
 
 def test_outline_moves_after_a_test_set_change(explorer):
-    # click (3, 1), switch the test set, click (0, 0): only (0, 0) stays outlined
+    # click (3, 1), switch the test set, click (0, 0): only (0, 0) stays outlined. The page
+    # draws the outline of ``selected`` over a picture that never holds one (the stale
+    # outline was a picture that kept it).
     from explorer.ui.widgets import ExplorerApp
 
     app = ExplorerApp(explorer, start=(3, 1))
     try:
-        assert _highlight_pixels(app.heatmap, 3, 1) > 0
+        widget = app.heatmap.widget
+        assert widget.selected == [3, 1] and _outline_pixels(widget.picture) == 0
+        before = widget.picture
         app.test_dropdown.value = next(n for n in explorer.test_set_names
                                        if n != explorer.test_set)
+        assert widget.picture != before and _outline_pixels(widget.picture) == 0
+        assert widget.selected == [3, 1]
         app.click(0, 0)
-        assert _highlight_pixels(app.heatmap, 0, 0) > 0
-        assert _highlight_pixels(app.heatmap, 3, 1) == 0
+        assert widget.selected == [0, 0]
     finally:
+        app.close()
+
+
+def test_selected_follows_every_route_to_a_cell(explorer):
+    """The page moves the outline to ``selected``: code, the viewer's Next cell and a
+    click set it; a click sends the page no picture (only the selection)."""
+    from explorer.ui.viewer3d import Viewer3D
+    from explorer.ui.widgets import ExplorerApp
+
+    app = ExplorerApp(explorer, start=(3, 1))
+    widget = app.heatmap.widget
+    changes = []
+    widget.observe(lambda change: changes.append(change["name"]),
+                   names=["picture", "cells", "selected"])
+    viewer = Viewer3D("gem", explorer=explorer, port=_free_port())
+    try:
+        explorer.on_cell(2, 2)
+        assert widget.selected == [2, 2]
+        viewer._step_cell(+1)
+        assert widget.selected == list(explorer.current.index) != [2, 2]
+        app.click(5, 1)
+        assert widget.selected == [5, 1]
+        assert changes == ["selected"] * 3
+    finally:
+        viewer.close()
         app.close()
 
 
@@ -169,36 +189,22 @@ def test_cnn_button_is_busy_while_the_loop_runs(gem_study):
         app.close()
 
 
-def test_a_click_asks_the_live_heatmap_for_draws_and_the_scatter_canvas_for_none(explorer):
-    """Under %matplotlib widget (ipympl canvases) a click asks the page to redraw the
-    heatmap (its outline), and the scatter, sent as a PNG, draws on an Agg canvas
-    that sends the page nothing (its ipympl canvas sent a frame the page decoded unseen)."""
-    import matplotlib.pyplot as plt
+def test_the_scatter_draws_on_an_agg_canvas(explorer):
+    """The scatter, sent as a PNG, draws on a plain Agg canvas whatever the backend: an
+    interactive canvas would send the page every draw as well."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    from explorer.ui.widgets import ExplorerApp, is_widget_canvas
+    from explorer.ui.widgets import ExplorerApp
 
-    before = matplotlib.get_backend()
-    plt.switch_backend("module://ipympl.backend_nbagg")
+    app = ExplorerApp(explorer, start=(3, 1))
     try:
-        app = ExplorerApp(explorer, start=(3, 1))
-        assert is_widget_canvas(app.heatmap.figure)
         assert type(app.scatter.figure.canvas) is FigureCanvasAgg
-        sent = []
-        canvas = app.heatmap.figure.canvas
-        send_event = canvas.send_event
-        canvas.send_event = lambda kind, **kw: (sent.append(kind), send_event(kind, **kw))
         app.click(1, 2)
-        assert explorer.current.index == (1, 2) and app.scatter_image.value
-        # with the numbers, and again after the images: the page drops a request that
-        # comes while a frame is in flight (tests/test_browser.py, the stale outline)
-        assert sent.count("draw") == 2
-        app.close()
+        assert explorer.current.index == (1, 2) and app.scatter_image.value[:4] == b"\x89PNG"
     finally:
-        plt.switch_backend(before)
+        app.close()
 
 
-# ----------------------------------------------------------------------------- 3D view
 def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
     from explorer.ui.viewer3d import COLOURS, Viewer3D, legend_html
 
@@ -382,23 +388,23 @@ def test_explorer_view_offers_the_cnn_run_and_the_viewer_runs_it(gem_study, tmp_
 
 
 def test_hovering_a_heatmap_cell_shows_its_radius_and_precision(explorer):
-    from matplotlib.backend_bases import MouseEvent
+    # the page shows each cell's tip from what it was sent (no kernel round trip)
+    from explorer.ui.heatmap_widget import HeatmapView
 
-    from explorer.ui.heatmap_widget import HeatmapFigure
-
-    heat = HeatmapFigure(explorer)
+    heat = HeatmapView(explorer)
     try:
-        x, y = heat.pixel_of(2, 3)
-        MouseEvent("motion_notify_event", heat.figure.canvas, x, y)._process()
-        assert heat.hovered == (2, 3) and heat._tip.get_visible()
-        text = heat._tip.get_text()
+        tips = {tuple(c["index"]): c["tip"] for c in heat.widget.cells}
+        assert set(tips) == {c.index for c in explorer.abstraction.cells}
+        text = tips[(2, 3)]
+        assert text == heat.hover_text((2, 3))
         cell = explorer.abstraction.cell(2, 3)
         assert text.startswith("cell (2, 3): radius ") and units.radius(cell.radius) in text
         value = explorer.cell_samples(explorer.test_set,
                                       explorer.abstraction.position((2, 3))).value
         assert f"precision {explorer.test_set}: {units.percent(value)}" in text
-        MouseEvent("motion_notify_event", heat.figure.canvas, 1, 1)._process()
-        assert heat.hovered is None and not heat._tip.get_visible()
+        other = next(n for n in explorer.test_set_names if n != explorer.test_set)
+        heat.redraw(other)  # another test set: its precision in the tips
+        assert f"precision {other}: " in heat.widget.cells[0]["tip"]
     finally:
         heat.close()
 
@@ -431,7 +437,7 @@ def test_a_first_visit_shows_the_numbers_and_outline_before_rendering_images(exp
     render = explorer._render
 
     def watching(record):
-        seen.append((app.numbers.value, app.heatmap._highlight.get_x()))
+        seen.append((app.numbers.value, list(app.heatmap.widget.selected)))
         return render(record)
 
     explorer._render = watching
@@ -441,8 +447,7 @@ def test_a_first_visit_shows_the_numbers_and_outline_before_rendering_images(exp
         assert seen, "the click rendered no image"
         table, outline = seen[0]
         assert 'data-cell="3_2"' in table or "data-cell='3_2'" in table
-        cell = explorer.abstraction.cell(3, 2)
-        assert outline == pytest.approx(cell.bounds["y"][0])
+        assert outline == [3, 2]
         assert app.numbers_shown_at is not None
         assert app.image_widgets[0].value  # the full update followed with the images
     finally:

@@ -3,11 +3,11 @@
     >>> from explorer.ui import CellExplorer, ExplorerApp
     >>> explorer = CellExplorer("abstraction.json", test_sets={"two_lane": "data/test2"})
     >>> view = explorer.on_cell(3, 4)          # plain data: numbers, images, trajectories
-    >>> ExplorerApp(explorer, viewer=True)     # in JupyterLab (%matplotlib widget)
+    >>> ExplorerApp(explorer, viewer=True)     # in JupyterLab
 
 Parts:
     ``CellExplorer`` / ``CellView``    state and the click logic (``panel``)
-    ``HeatmapFigure``                  click-to-inspect precision heatmap (``heatmap_widget``)
+    ``HeatmapView``                    click-to-inspect precision heatmap (``heatmap_widget``)
     ``PerceptScatter``                 the paper's Figure 7 for a cell (``scatter``)
     ``Viewer3D``                       viser scene: road/field, poses, frustum, trajectories
     ``ExplorerApp``                    the ipywidgets layout tying them together (``widgets``)
@@ -32,7 +32,7 @@ _EXPORTS = {
     "CellView": "explorer.ui.panel",
     "CellSamples": "explorer.ui.panel",
     "CellImage": "explorer.ui.panel",
-    "HeatmapFigure": "explorer.ui.heatmap_widget",
+    "HeatmapView": "explorer.ui.heatmap_widget",
     "plot_heatmap": "explorer.ui.heatmap_widget",
     "heatmap_grid": "explorer.ui.heatmap_widget",
     "PerceptScatter": "explorer.ui.scatter",
@@ -54,7 +54,7 @@ __all__ = [
     "CellSamples",
     "CellView",
     "ExplorerApp",
-    "HeatmapFigure",
+    "HeatmapView",
     "PerceptScatter",
     "SampleTable",
     "SchematicImages",

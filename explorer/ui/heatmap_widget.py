@@ -1,13 +1,18 @@
-"""Precision heatmaps; in JupyterLab (``%matplotlib widget``) a click inspects a cell.
+"""Precision heatmaps; in JupyterLab a click on a cell inspects it.
 
 The heatmap is the report layer's precision map (``explorer.report.precision_maps``, one
 painter and one look for every per-cell map): y (m) across, theta (deg) up, one rectangle
 per cell, darker green for higher precision (the paper's Figures 8-10), grey dots where a
 cell has no test samples, and a hatch where the cell has no safe ball.
 
-``HeatmapFigure`` connects matplotlib's ``button_press_event`` to
-``CellExplorer.on_cell``; the same handler runs in tests from a synthetic
-``MouseEvent("button_press_event", canvas, x, y, button=1)._process()``.
+``HeatmapView`` renders that picture once per test set with Agg and hands it to
+``HeatmapCanvas``, a small anywidget whose page script (``heatmap_widget.js``) draws it on
+a canvas with every cell's rectangle and hover text: the outline of a clicked cell and the
+hover tip are drawn by the page at once, with no kernel round trip, and the clicked index
+goes to the kernel, where ``CellExplorer.on_cell`` runs. When the explorer's cell changes
+by another route (the viewer's Next cell, the test-set choice, code), the view sets the
+widget's ``selected`` and the page moves the outline. ``HeatmapView.press`` runs the
+page's click in Python (tests, ``ExplorerApp.click``).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.model import Abstraction
+from explorer.errors import ExplorerError
 from explorer.report.heatmap import OUTLINE, share_colorbar
 from explorer.report.precision_maps import draw_precision, precision_grid_figure
 
@@ -51,38 +57,22 @@ def plot_heatmap(
     return mappable
 
 
-def _render_rgba(figure: Any) -> np.ndarray:
-    """The figure rendered to an (H, W, 4) uint8 array at its own dpi.
-
-    Goes through ``savefig`` (a temporary Agg canvas), never ``canvas.draw()``: on an ipympl
-    canvas that has not been displayed yet, ``draw()`` stores a frame the browser cannot
-    decode and the widget then stays 0 x 0 pixels.
-    """
-    import io
-
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="rgba", dpi=figure.dpi)
-    width, height = (round(v) for v in figure.bbox.size)
-    return np.frombuffer(buffer.getvalue(), np.uint8).reshape(height, width, 4).copy()
+# The selected cell's outline width in points (converted to the picture's pixels).
+OUTLINE_POINTS = 2.5
 
 
-def _rect(x: float, y: float, w: float, h: float, **kwargs: Any) -> Any:
-    from matplotlib.patches import Rectangle
-
-    return Rectangle((x, y), w, h, **kwargs)
-
-
-class HeatmapFigure:
+class HeatmapView:
     """A click-to-inspect precision heatmap bound to a ``CellExplorer``.
 
-    After the heatmap is drawn once, the figure keeps that picture as a background image
-    and only the highlight of the selected cell is drawn on top of it: a click then costs
-    a blit, not a re-render of every cell and label.
+    The heatmap is drawn with Agg once per test set and sent as a PNG, with every cell's
+    rectangle (picture pixels, top left origin) and hover text, to ``widget``
+    (``explorer.ui.heatmap_canvas.HeatmapCanvas``); the page outlines and hovers cells by
+    itself and sends a click's index here, where ``explorer.on_cell`` runs.
 
     Args:
-        explorer: the ``CellExplorer``; a click calls ``explorer.on_cell(i, j)``.
+        explorer: the ``CellExplorer``; a click calls ``explorer.on_cell(*index)``.
         test_set: the test set whose precision is drawn (default the explorer's).
-        figure: a Figure to draw into; default a new one made inside ``plt.ioff()``.
+        figsize: the picture's size in inches, at ``dpi`` pixels an inch.
     """
 
     def __init__(
@@ -90,139 +80,97 @@ class HeatmapFigure:
         explorer: Any,
         *,
         test_set: str | None = None,
-        figure: Any = None,
         figsize: tuple[float, float] = (5.2, 3.8),
         dpi: float = 90,
     ) -> None:
-        if figure is None:
-            import matplotlib.pyplot as plt
+        from explorer.report.figures import agg_figure
+        from explorer.ui.heatmap_canvas import HeatmapCanvas
 
-            with plt.ioff():
-                figure = plt.figure(figsize=figsize, dpi=dpi, layout="constrained")
-        self.figure = figure
         self.explorer = explorer
         self.test_set = test_set or explorer.test_set
-        self.ax = figure.add_subplot(1, 1, 1)
-        self.overlay = None
-        self._highlight = None
-        self._colorbar = None
-        self._background = None
-        self._snapshot_key = None
-        self.last_click: tuple[int, int] | None = None
-        self._tip = None  # the hover text, made with the overlay
-        self.hovered: tuple[int, ...] | None = None
+        self.figure = agg_figure(*figsize)
+        self.figure.set_dpi(dpi)
+        self.ax = self.figure.add_subplot(1, 1, 1)
+        self.colorbar = None
+        self.last_click: tuple[int, ...] | None = None
+        self.size: tuple[int, int] = (0, 0)  # the picture's (width, height) in pixels
+        self._rects = np.zeros((0, 4))  # per cell (left, top, right, bottom), picture pixels
+        self._indices: list[tuple[int, ...]] = []
+        self.widget = HeatmapCanvas(outline={"colour": OUTLINE, "width": OUTLINE_POINTS * dpi / 72})
+        self.widget.on_msg(self._on_message)
         self.redraw()
-        self._cid = figure.canvas.mpl_connect("button_press_event", self._on_press)
-        self._hover_cid = figure.canvas.mpl_connect("motion_notify_event", self._on_move)
         # The outline moves with the numbers, before a first visit's images are rendered.
         subscribe = getattr(explorer, "subscribe_numbers", explorer.subscribe)
         self._listener = subscribe(self._on_view)
 
     # ------------------------------------------------------------------ drawing
     def redraw(self, test_set: str | None = None) -> None:
-        """Draw the heatmap afresh (e.g. for another test set) and snapshot it."""
+        """Draw the heatmap afresh (e.g. for another test set) and send it to the page."""
+        from explorer.report.figures import png_bytes
+
         if test_set is not None:
             self.test_set = test_set
         a = self.explorer.abstraction
-        fig = self.figure
-        if self._background is not None:
-            self._background.remove()
-            self._background = None
-        self.ax.set_visible(True)
         self.ax.clear()
         values = self.explorer.precision_grid(self.test_set)
-        title = f"{a.system} {a.partition_name} {a.invariant}: precision, {self.test_set}"
         refined = any(len(c.index) > 2 for c in a.cells)
         mesh = plot_heatmap(
             self.ax,
             a,
             values,
-            title=title,
+            title=f"{a.system} {a.partition_name} {a.invariant}: precision, {self.test_set}",
             colorbar=False,
             cell_values=self.explorer.precision_by_cell(self.test_set) if refined else None,
         )
-        if self._colorbar is None:
-            self._colorbar = share_colorbar(fig, mesh, "precision", ax=self.ax, fraction=0.05,
-                                            pad=0.02)
-        self._colorbar.ax.set_visible(True)
-        fig.set_layout_engine("constrained")
-        if self._highlight is not None:
-            # the snapshot must not hold the outline or the tip: they would stay when moved
-            self._highlight.set_visible(False)
-            self._tip.set_visible(False)
-        picture = _render_rgba(fig)  # lays out and renders the static picture
-        fig.set_layout_engine("none")  # positions stay; later draws skip the layout
-        if self.overlay is None:
-            self.overlay = fig.add_axes(self.ax.get_position(), frameon=False)
-            self.overlay.set_axis_off()
-            self._highlight = _rect(
-                0, 0, 0, 0, fill=False, edgecolor=OUTLINE, lw=2.5, visible=False
-            )
-            self.overlay.add_patch(self._highlight)
-            self._tip = self.overlay.text(
-                0.01, 0.99, "", transform=self.overlay.transAxes, ha="left", va="top",
-                fontsize=7, zorder=6, visible=False,
-                bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.9, "lw": 0.5})
-        self.overlay.set_position(self.ax.get_position())
-        self.overlay.set_xlim(self.ax.get_xlim())
-        self.overlay.set_ylim(self.ax.get_ylim())
-        self._snapshot(picture)
-        if self.explorer.current is not None:
-            self._mark(self.explorer.current.cell)
-        fig.canvas.draw_idle()
+        if self.colorbar is None:
+            self.colorbar = share_colorbar(self.figure, mesh, "precision", ax=self.ax,
+                                           fraction=0.05, pad=0.02)
+        png = png_bytes(self.figure, dpi=self.figure.dpi)  # lays out, then renders
+        width, height = (round(v) for v in self.figure.bbox.size)
+        self.size = (width, height)
+        self._indices = [tuple(c.index) for c in a.cells]
+        lo = [(c.bounds["y"][0], math.degrees(c.bounds["theta"][0])) for c in a.cells]
+        hi = [(c.bounds["y"][1], math.degrees(c.bounds["theta"][1])) for c in a.cells]
+        p0, p1 = self.ax.transData.transform(lo), self.ax.transData.transform(hi)
+        self._rects = np.column_stack([
+            np.minimum(p0[:, 0], p1[:, 0]), height - np.maximum(p0[:, 1], p1[:, 1]),
+            np.maximum(p0[:, 0], p1[:, 0]), height - np.minimum(p0[:, 1], p1[:, 1]),
+        ])
+        current = self.explorer.current
+        with self.widget.hold_sync():  # one message: the picture, its cells, the selection
+            self.widget.picture = png
+            self.widget.cells = [
+                {"index": list(index), "rect": [round(float(v), 2) for v in rect],
+                 "tip": self.hover_text(index)}
+                for index, rect in zip(self._indices, self._rects)
+            ]
+            self.widget.selected = [] if current is None else list(current.index)
 
-    def _snapshot(self, buffer: np.ndarray) -> None:
-        """Keep the rendered heatmap as a background image; hide what it shows."""
-        fig = self.figure
-        self._snapshot_key = (fig.dpi, buffer.shape)
-        self.ax.set_visible(False)
-        self._colorbar.ax.set_visible(False)
-        self._background = fig.figimage(buffer, 0, 0, origin="upper", zorder=-10)
-
-    def _check_snapshot(self) -> None:
-        # ipympl may change the dpi (HiDPI screens) or the size: redraw then.
-        width, height = self.figure.canvas.get_width_height(physical=True)
-        if (
-            self._snapshot_key is None
-            or self._snapshot_key[0] != self.figure.dpi
-            or self._snapshot_key[1][:2] != (height, width)
-        ):
-            self.redraw()
-
-    def _mark(self, cell: Any) -> None:
-        (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-        self._highlight.set_bounds(ylo, math.degrees(tlo), yhi - ylo, math.degrees(thi - tlo))
-        self._highlight.set_visible(True)
-
-    # ------------------------------------------------------------------ events
+    # ------------------------------------------------------------------ geometry
     def cell_at(self, y: float, theta_deg: float) -> tuple[int, ...] | None:
         """Grid index of the cell under data coordinates (y in m, theta in degrees)."""
         a = self.explorer.abstraction
         position = int(a.locate(np.array([y]), np.array([math.radians(theta_deg)]))[0])
         return None if position < 0 else a.cells[position].index
 
-    def pixel_of(self, i: int, j: int) -> tuple[float, float]:
-        """Display coordinates (pixels from the bottom left) of cell (i, j)'s centre."""
-        yc, tc = self.explorer.abstraction.cell(i, j).centre_state()
-        x, y = self.ax.transData.transform((yc, math.degrees(tc)))
-        return float(x), float(y)
+    def cell_at_pixel(self, x: float, y: float) -> tuple[int, ...] | None:
+        """The cell under picture pixel (x, y) from the top left, by the rule the page
+        uses: the first rectangle with left <= x < right and top <= y < bottom."""
+        r = self._rects
+        inside = np.flatnonzero((r[:, 0] <= x) & (x < r[:, 2]) & (r[:, 1] <= y) & (y < r[:, 3]))
+        return self._indices[int(inside[0])] if len(inside) else None
 
-    def _on_press(self, event: Any) -> None:
-        if event.button not in (1, None) or event.x is None:
-            return
-        # The heatmap axes are hidden behind their snapshot: map pixels through them.
-        y, theta_deg = self.ax.transData.inverted().transform((event.x, event.y))
-        (x0, x1), (t0, t1) = self.ax.get_xlim(), self.ax.get_ylim()
-        if not (min(x0, x1) <= y <= max(x0, x1) and min(t0, t1) <= theta_deg <= max(t0, t1)):
-            return
-        index = self.cell_at(y, theta_deg)
-        if index is None:
-            return
-        self.last_click = tuple(index)
-        self.explorer.on_cell(
-            *index,
-            test_set=self.test_set if self.test_set in self.explorer.test_set_names else None,
-        )
+    def rect_of(self, *index: int) -> tuple[float, float, float, float]:
+        """The cell's rectangle on the picture: (left, top, right, bottom) in pixels from
+        the top left, as the page is sent it."""
+        if tuple(index) not in self._indices:
+            raise ExplorerError(f"no cell {tuple(index)} in the heatmap")
+        return tuple(float(v) for v in self._rects[self._indices.index(tuple(index))])
+
+    def pixel_of(self, *index: int) -> tuple[float, float]:
+        """Picture pixel (x, y from the top left) of the centre of the cell ``index``."""
+        left, top, right, bottom = self.rect_of(*index)
+        return (left + right) / 2, (top + bottom) / 2
 
     def hover_text(self, index: tuple[int, ...]) -> str:
         """What hovering a cell shows: its radius and its precision on the test set."""
@@ -240,32 +188,37 @@ class HeatmapFigure:
         return (f"cell {tuple(index)}: radius {units.radius(cell.radius)}\n"
                 f"precision {self.test_set}: {units.percent(value)} of {n}")
 
-    def _on_move(self, event: Any) -> None:
-        index = None
-        if event.x is not None and self._tip is not None:
-            y, theta_deg = self.ax.transData.inverted().transform((event.x, event.y))
-            (x0, x1), (t0, t1) = self.ax.get_xlim(), self.ax.get_ylim()
-            if min(x0, x1) <= y <= max(x0, x1) and min(t0, t1) <= theta_deg <= max(t0, t1):
-                index = self.cell_at(y, theta_deg)
-        if index == self.hovered:  # redraw only when the hovered cell changes
+    # ------------------------------------------------------------------ events
+    def press(self, x: float, y: float) -> tuple[int, ...] | None:
+        """A mouse press at picture pixel (x, y), as the page sends it: the cell under
+        it (None: outside the grid, nothing happens)."""
+        index = self.cell_at_pixel(x, y)
+        if index is not None:
+            self._on_message(self.widget, {"type": "click", "index": list(index)}, [])
+        return index
+
+    def _on_message(self, _widget: Any, content: Any, _buffers: Any) -> None:
+        if not isinstance(content, dict) or content.get("type") != "click":
             return
-        self.hovered = None if index is None else tuple(index)
-        if index is None:
-            self._tip.set_visible(False)
-        else:
-            self._tip.set_text(self.hover_text(index))
-            self._tip.set_visible(True)
-        self.figure.canvas.draw_idle()
+        index = tuple(int(v) for v in content.get("index", ()))
+        if index not in self._indices:  # (a page of an older picture)
+            return
+        try:
+            self.last_click = index
+            self.explorer.on_cell(
+                *index,
+                test_set=self.test_set if self.test_set in self.explorer.test_set_names
+                else None,
+            )
+        finally:  # the page keeps its own outline until then
+            self.widget.send({"type": "done", "index": list(index)})
 
     def _on_view(self, view: Any) -> None:
-        self._check_snapshot()
-        self._mark(view.cell)
-        self.figure.canvas.draw_idle()
+        self.widget.selected = list(view.index)
 
     def close(self) -> None:
-        self.figure.canvas.mpl_disconnect(self._cid)
-        self.figure.canvas.mpl_disconnect(self._hover_cid)
         self.explorer.unsubscribe(self._listener)
+        self.widget.close()
 
 
 def heatmap_grid(

@@ -133,14 +133,12 @@ def run_all(browser: Any, url: str, init_script: str | None = None) -> tuple[Any
 
 
 def sized_canvas(app: Any, timeout: float = 60.0) -> dict[str, float]:
-    """The bounding box of the app's heatmap canvas once ipympl has sized it (it does when
-    the kernel answers)."""
-    figure = app.locator(".jupyter-matplotlib-canvas-div").first
+    """The bounding box of the app's heatmap canvas once the page has drawn its picture
+    (``heatmap_widget.js`` marks the widget ``data-drawn`` then)."""
+    figure = app.locator(".explorer-heatmap[data-drawn] canvas").first
+    figure.wait_for(timeout=timeout * 1000)
     figure.scroll_into_view_if_needed()
-    deadline = time.monotonic() + timeout
-    while (figure.bounding_box() or {}).get("width", 0) < 100 and time.monotonic() < deadline:
-        time.sleep(0.5)
     box = figure.bounding_box()
-    if not box or box["width"] < 100:
-        raise RuntimeError(f"the heatmap canvas was not sized in {timeout:.0f} s: {box}")
+    if not box or box["width"] < 10:
+        raise RuntimeError(f"the heatmap canvas has no size: {box}")
     return box

@@ -56,7 +56,7 @@ class PerceptScatter:
 
     Args:
         figure: a matplotlib Figure to draw into (default a new one, made inside
-            ``plt.ioff()`` with the current backend, so ipympl gives an interactive canvas).
+            ``plt.ioff()`` with the current backend).
         test_set: which test set to show; default the explorer's current one.
     """
 
@@ -132,7 +132,7 @@ class PerceptScatter:
         if not self._layout_frozen:
             # Lay out once, then keep the positions: the constrained layout costs as much as
             # the drawing itself on every click.
-            self.figure.draw_without_rendering()  # (never canvas.draw(): see heatmap_widget)
+            self.figure.draw_without_rendering()  # the layout only, nothing rendered
             self.figure.set_layout_engine("none")
             self._layout_frozen = True
         name = test_set or self.test_set

@@ -1,14 +1,13 @@
 """The notebook layout: heatmap, the cell's numbers, images, percept scatter, 3D view.
 
-    %matplotlib widget
     from explorer.ui import CellExplorer, ExplorerApp
     app = ExplorerApp(CellExplorer("abstraction.json", test_sets=...), viewer=True)
     app                      # displays; click a heatmap cell
 
-With ipympl the two figures are live canvases (a click on the heatmap calls
-``CellExplorer.on_cell``); with any other backend they are shown as images and
-``app.click(i, j)`` (or ``explorer.on_cell``) drives the panel. All widgets update from
-the ``CellView`` the explorer publishes, so the logic stays in ``CellExplorer``.
+A click on the heatmap (``heatmap_widget.HeatmapView``: its page outlines the cell at once)
+calls ``CellExplorer.on_cell``; ``app.click(i, j)`` (or ``explorer.on_cell``) does the same
+from code. The scatter is a PNG drawn with Agg. All widgets update from the ``CellView``
+the explorer publishes, so the logic stays in ``CellExplorer``.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from explorer.report.figures import agg_figure
-from explorer.ui.heatmap_widget import HeatmapFigure
+from explorer.ui.heatmap_widget import HeatmapView
 from explorer.ui.images import image_label
 from explorer.ui.scatter import LEGEND_HTML, PerceptScatter
 
@@ -54,42 +53,6 @@ def _figure_png(figure: Any) -> bytes:
     return _encode(np.ascontiguousarray(rgba[..., :3]), "png")
 
 
-def is_widget_canvas(figure: Any) -> bool:
-    """Whether the figure's canvas is a live ipympl widget."""
-    try:
-        import ipywidgets
-
-        return isinstance(figure.canvas, ipywidgets.DOMWidget)
-    except ImportError:  # pragma: no cover
-        return False
-
-
-class _FigureView:
-    """A figure as a widget: its ipympl canvas, or a PNG refreshed on ``refresh()``."""
-
-    def __init__(self, figure: Any) -> None:
-        import ipywidgets as widgets
-
-        self.figure = figure
-        self.live = is_widget_canvas(figure)
-        if self.live:
-            canvas = figure.canvas
-            canvas.header_visible = False
-            canvas.footer_visible = False
-            canvas.toolbar_visible = False
-            canvas.resizable = False
-            self.widget = canvas
-        else:
-            self.widget = widgets.Image(format="png")
-            self.refresh()
-
-    def refresh(self) -> None:
-        if self.live:
-            self.figure.canvas.draw_idle()
-        else:
-            self.widget.value = _figure_png(self.figure)
-
-
 class ExplorerApp:
     """Heatmap + numbers + images + scatter (+ the live 3D view) for one explorer.
 
@@ -112,15 +75,12 @@ class ExplorerApp:
         import ipywidgets as widgets
 
         self.explorer = explorer
-        self.heatmap = HeatmapFigure(explorer)
-        # The scatter is sent as a PNG, so it draws on a plain Agg canvas: under
-        # %matplotlib widget pyplot would give it an ipympl canvas, which sent every draw to
-        # the page as well (a draw event and a ~25 kB frame the page decoded for nothing).
+        self.heatmap = HeatmapView(explorer)
+        # The scatter is sent as a PNG, so it draws on a plain Agg canvas.
         figure = agg_figure(8.0, 3.4)
         figure.set_dpi(80)
         self.scatter = PerceptScatter(figure, test_set=explorer.test_set, legend=False,
                                       titles=False)
-        self._heatmap_view = _FigureView(self.heatmap.figure)
         # The scatter is a picture, never clicked: drawn once per (cell, test set, selected
         # image) and kept as PNG, so a revisit costs no drawing (the draw is most of a click).
         self.scatter_image = widgets.Image(format="png")
@@ -181,7 +141,7 @@ class ExplorerApp:
             [
                 widgets.HTML(NUMBERS_CSS),
                 widgets.HBox(controls),
-                widgets.HBox([self._heatmap_view.widget, self.numbers]),
+                widgets.HBox([self.heatmap.widget, self.numbers]),
                 widgets.HBox(
                     [widgets.VBox([im, cap], layout=widgets.Layout(
                         width=f"{100 / max(1, explorer.n_images):.0f}%", max_width="264px",
@@ -225,18 +185,14 @@ class ExplorerApp:
 
     # ------------------------------------------------------------------ events
     def click(self, i: int, j: int) -> Any:
-        """Click the heatmap at cell (i, j)'s centre (the same path as a mouse click)."""
-        from matplotlib.backend_bases import MouseEvent
-
-        x, y = self.heatmap.pixel_of(i, j)
-        MouseEvent("button_press_event", self.heatmap.figure.canvas, x, y, button=1)._process()
+        """Click the heatmap at cell (i, j)'s centre (the page's message for a mouse press)."""
+        self.heatmap.press(*self.heatmap.pixel_of(i, j))
         return self.explorer.current
 
     def _on_test_set(self, change: Any) -> None:
         self.explorer.test_set = change["new"]
         self.scatter.test_set = change["new"]
         self.heatmap.redraw(change["new"])
-        self._heatmap_view.refresh()
         if self.explorer.current is not None:
             index = self.explorer.current.index
             self.explorer.on_cell(*index)
@@ -248,12 +204,10 @@ class ExplorerApp:
             self.explorer.select_image(k)
 
     def show_numbers(self, view: Any) -> None:
-        """Show ``view``'s numbers table and the heatmap's outline (called before its
-        images are rendered)."""
+        """Show ``view``'s numbers table (called before its images are rendered; the
+        heatmap's outline moves by itself)."""
         self.numbers.value = view.html_table()
         self.numbers_shown_at = time.perf_counter()
-        if not self._heatmap_view.live:  # a live canvas redrew itself (HeatmapFigure)
-            self._heatmap_view.refresh()
 
     def update(self, view: Any) -> None:
         """Show ``view`` in every widget (called by the explorer after each click): the
@@ -283,9 +237,6 @@ class ExplorerApp:
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
         self.scatter_image.value, self.scatter_caption.value = self._scatter_png(view)
-        # Asked again: ipympl's page drops a draw request that comes while a frame is in
-        # flight, and that frame may predate the outline's move (a stale outline, issue 17).
-        self._heatmap_view.refresh()
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
 
     def _scatter_png(self, view: Any) -> tuple[bytes, str]:
@@ -352,17 +303,13 @@ class ExplorerApp:
             self.numbers.value = view.html_table()
 
     def close(self) -> None:
-        """Stop listening, close the figures and the viewer."""
-        import matplotlib.pyplot as plt
-
+        """Stop listening, close the heatmap and the viewer."""
         self.explorer.unsubscribe(self._numbers_listener)
         self.explorer.unsubscribe(self._listener)
         self.explorer.unsubscribe(self._on_trajectories)
         self.heatmap.close()
         if self.viewer is not None:
             self.viewer.close()
-        plt.close(self.heatmap.figure)
-        plt.close(self.scatter.figure)
 
 
 def _on_main_thread(fn: Any) -> None:
