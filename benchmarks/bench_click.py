@@ -113,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--prefetch", type=int, default=PREFETCH_CELLS,
                         help=f"likely next cells whose images are rendered ahead "
                         f"(default {PREFETCH_CELLS}, as explorer view; 0: none)")
+    parser.add_argument("--render-process", choices=("on", "off"), default="on",
+                        help="scene images rendered in a worker process (CellExplorer's "
+                        "render_process; off: in the kernel, as before)")
     parser.add_argument("--think-ms", type=float, default=1000.0,
                         help="pause after each click (the user reads the panel)")
     parser.add_argument("--no-viewer", action="store_true")
@@ -149,7 +152,7 @@ def main() -> int:
     args.partition = args.partition or {"gem": "8x10", "agbot": "10x10"}[args.system]
     result = browser_clicks(args) if args.browser else in_process_clicks(args)
     result.update({"loadavg": os.getloadavg(), "prefetch": args.prefetch,
-                   "think_ms": args.think_ms,
+                   "render_process": args.render_process, "think_ms": args.think_ms,
                    "goal_ms": {"first_visit": 600, "revisit": 300, "viewer_next_cell": 500}})
     print(json.dumps(result, indent=1))
     print(result.pop("table"))
@@ -190,6 +193,7 @@ def in_process_clicks(args: argparse.Namespace) -> dict:
             n_images=args.n_images,
             trajectory_mode=args.trajectories,
             prefetch=args.prefetch,
+            render_process=args.render_process == "on",
         )
         source = f"synthetic {args.system} {args.partition}"
     viewer = (
@@ -311,7 +315,8 @@ doc, train, tests = synthetic_study({system!r}, {partition!r}, per_cell_train=60
                                     per_cell_test=40)
 images = {images}
 explorer = CellExplorer(doc, tests, train=train, images=images, n_images={n_images},
-                        trajectory_mode={trajectories!r}, prefetch={prefetch})
+                        trajectory_mode={trajectories!r}, prefetch={prefetch},
+                        render_process={render_process})
 explorer.warm_images()  # every world built before timing
 app = ExplorerApp(explorer, start={start!r})
 explorer.wait_prefetch()
@@ -487,7 +492,8 @@ def browser_next_cell(args: argparse.Namespace, browser,
                                         per_cell_test=40)
     explorer = CellExplorer(doc, tests, train=train, images=_images(args),
                             n_images=args.n_images, trajectory_mode=args.trajectories,
-                            prefetch=args.prefetch)
+                            prefetch=args.prefetch,
+                            render_process=args.render_process == "on")
     explorer.warm_images()
     cells = explorer.abstraction.cells
     out = []
@@ -560,7 +566,8 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                      f"{'thumbnail' if args.size == 'thumbnail' else None!r})")
     setup = NOTEBOOK_SETUP.format(system=args.system, partition=args.partition, images=images,
                                   n_images=args.n_images, trajectories=args.trajectories,
-                                  prefetch=args.prefetch, start=tuple(start))
+                                  prefetch=args.prefetch, start=tuple(start),
+                                  render_process=args.render_process == "on")
     with tempfile.TemporaryDirectory(prefix="bench-click-") as tmp:
         tmp_path = Path(tmp)
         work = tmp_path / "lab"
@@ -661,7 +668,8 @@ def browser_clicks(args: argparse.Namespace) -> dict:
                                              ("viewer Next cell", next_cell))},
         "outline_missed": missed,
         "table": _table(rows, f"browser (JupyterLab, Chromium), {source}, images "
-                              f"{args.images}, prefetch {args.prefetch}, "
+                              f"{args.images}, prefetch {args.prefetch}, render process "
+                              f"{args.render_process}, "
                               f"load {os.getloadavg()[0]:.1f}")
         + f"\n(outline not seen in {missed} of {len(first + again + walk_first)} clicks)",
     }

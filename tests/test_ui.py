@@ -375,6 +375,55 @@ def test_scene_images_rerender_a_record(gem_study):
     assert (image != again).any(axis=2).sum() > 50  # the overlay is drawn
 
 
+def test_render_process_renders_the_same_images_and_ends_on_close(gem_study):
+    """Scene images come from a worker process (PyBullet holds the GIL while it renders):
+    pixel for pixel the kernel's own; ``close`` ends the process, and later renders happen
+    in this process."""
+    pytest.importorskip("pybullet")
+    import os
+
+    from explorer.ui.images import SceneImages
+    from explorer.ui.render_process import ProcessImages
+
+    doc, _, tests = gem_study
+    record = tests["two_lane"].record(0)
+    local = SceneImages("gem", (128, 64))
+    ex = CellExplorer(doc, tests, images=SceneImages("gem", (128, 64)), trajectory_mode="off")
+    assert isinstance(ex.images, ProcessImages) and ex.images.process is None  # (lazy)
+    try:
+        assert np.array_equal(ex.images.render(record), local.render(record))
+        worker = ex.images.process
+        assert worker.is_alive() and worker.pid != os.getpid()
+    finally:
+        ex.close()
+    assert not worker.is_alive() and worker.exitcode == 0
+    assert np.array_equal(ex.images.render(record), local.render(record))
+    kept = CellExplorer(doc, tests, images=local, render_process=False)
+    assert kept.images is local
+
+
+def test_a_left_cells_background_runs_stop(gem_study, monkeypatch):
+    """A second click stops the first cell's closed-loop runs (their results would be
+    dropped; running on they held the GIL against the new click's panel)."""
+    from explorer.ui import trajectories as T
+
+    results = []
+    real = T.closed_loop
+    monkeypatch.setattr(T, "closed_loop",
+                        lambda *a, **k: results.append(real(*a, **k)) or results[-1])
+    doc, _train, tests = gem_study
+    ex = CellExplorer(doc, tests, images=False, horizon_s=40.0, trajectory_mode="background")
+    ex.on_cell(3, 3)
+    first = ex._thread
+    ex.on_cell(1, 1)
+    first.join(60)
+    ex.wait_trajectories(60)
+    assert results[0] == {}  # stopped on the way
+    assert set(ex.current.trajectories) == {"perfect", "worst_case"}
+    assert ex.current.trajectories["perfect"].states.shape[1] == ex.steps + 1
+    ex.close()
+
+
 def test_background_trajectories_follow_the_panel(gem_study):
     from explorer.ui.viewer3d import Viewer3D
 

@@ -35,8 +35,9 @@ from explorer.errors import ExplorerError
 from explorer.report import units
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
-from explorer.ui.images import ImageSource, annotated_image, default_images
+from explorer.ui.images import ImageSource, SceneImages, annotated_image, default_images
 from explorer.ui.model import SampleTable, as_sample_table
+from explorer.ui.render_process import ProcessImages
 
 
 @dataclass
@@ -341,6 +342,9 @@ class CellExplorer:
             first visit there finds them rendered; 0 for none. A new click stops it.
         n_trajectories: initial states per trajectory kind.
         horizon_s: simulated seconds per trajectory.
+        render_process: render scene images (``SceneImages``) in a worker process
+            (``explorer.ui.render_process``): PyBullet holds the GIL while it renders, which
+            stalled the kernel's widget updates; the same images either way.
     """
 
     def __init__(
@@ -361,6 +365,7 @@ class CellExplorer:
         n_trajectories: int = 3,
         horizon_s: float = 8.0,
         seed: int = 0,
+        render_process: bool = True,
     ) -> None:
         self.abstraction = Abstraction.load(abstraction)
         if system is None:
@@ -389,6 +394,8 @@ class CellExplorer:
             self.images = None
         else:
             self.images = images
+        if render_process and isinstance(self.images, SceneImages):
+            self.images = ProcessImages(self.images)
         self.perceive = perceive
         self.perceive_label = perceive_label
         self.cnn_on_click = bool(cnn_on_click)
@@ -643,7 +650,9 @@ class CellExplorer:
     def _background(self, view: CellView, generation: int) -> None:
         started = time.perf_counter()
         try:
-            result = self.trajectories(view.position)
+            # stopped when another click comes: its results would be dropped below
+            result = self.trajectories(view.position,
+                                       cancelled=lambda: generation != self._generation)
         except Exception as error:  # noqa: BLE001 - a thread must not die silently
             view.timings_ms["trajectories_error"] = 0.0
             print(f"explorer: trajectories of cell {view.index} failed: {error}")
@@ -765,6 +774,8 @@ class CellExplorer:
         for thread in (self._prefetch_worker, self._thread):
             if thread is not None and thread is not threading.current_thread():
                 thread.join(timeout)
+        if isinstance(self.images, ProcessImages):
+            self.images.close(timeout)  # after the image under way
 
     def _prefetch(self, position: int, generation: int, after: threading.Thread | None) -> None:
         """Render the images of ``likely_next(position)`` until a new click comes."""
@@ -872,8 +883,10 @@ class CellExplorer:
     def trajectories(
         self, position: int, modes: Sequence[str] | None = None,
         perceive: Callable[[np.ndarray], np.ndarray] | None = None,
+        cancelled: Callable[[], bool] | None = None,
     ) -> dict[str, traj.Trajectories]:
-        """Closed-loop runs from states of the cell (perfect, cnn, worst_case)."""
+        """Closed-loop runs from states of the cell (perfect, cnn, worst_case); ``{}`` when
+        ``cancelled()`` turns True on the way (``trajectories.closed_loop``)."""
         if modes is None:
             modes = [
                 m
@@ -886,7 +899,7 @@ class CellExplorer:
         )
         return traj.closed_loop(
             self.system, self.abstraction, x0, self.steps, tuple(modes),
-            perceive or self.perceive,
+            perceive or self.perceive, cancelled=cancelled,
         )
 
 

@@ -135,11 +135,14 @@ def closed_loop(
     *,
     directions: int = 32,
     inf_radius: float | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> dict[str, Trajectories]:
     """All requested kinds from the same initial states, batched into one step per period.
 
     One call of the system's step per control period for all kinds together (the
-    expression evaluator's cost is mostly per call, not per row).
+    expression evaluator's cost is mostly per call, not per row). ``cancelled()`` is asked
+    before each period: when it says True the runs stop and ``{}`` is returned (a panel's
+    background runs for a cell the user has left would only hold the GIL).
     """
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
     n = x0.shape[0]
@@ -156,6 +159,8 @@ def closed_loop(
     states[:, 0] = np.tile(x0, (m, 1))
     rows = {mode: slice(k * n, (k + 1) * n) for k, mode in enumerate(modes)}
     for t in range(steps):
+        if cancelled is not None and cancelled():
+            return {}
         x = states[:, t]
         z = system.ground_truth(x)
         status[:, t] = balls.status(balls.locate(x))
