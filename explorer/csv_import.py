@@ -93,8 +93,8 @@ def read_csv(path: str | Path, system_name: str | System) -> CsvImport:
                 continue
             if len(row) != len(header):
                 what = "missing values" if len(row) < len(header) else "extra values"
-                out.bad.append((line, f"{what}: {len(row)} fields, the header has "
-                                      f"{len(header)}"))
+                out.bad.append((line, (f"{what}: {len(row)} fields, the header has "
+                                       f"{len(header)}")))
                 continue
             values: dict[str, Any] = {}
             problems = []

@@ -121,7 +121,7 @@ def test_resume_after_interruption(gem_train, tmp_path, monkeypatch):
     assert len(list((out / "cells").glob("*.npz"))) == 2
     # leftovers of a kill during a write: a temporary file and a truncated cell file
     (out / "cells" / ".1_1.npz.x1y2.tmp").write_bytes(b"partial")
-    first = sorted((out / "cells").glob("*.npz"))[0]
+    first = min((out / "cells").glob("*.npz"))
     kept = sorted((out / "cells").glob("*.npz"))[1]
     kept_mtime = kept.stat().st_mtime_ns
     first.write_bytes(first.read_bytes()[:50])

@@ -14,8 +14,8 @@ from explorer.errors import ExplorerError
 from explorer.systems import SYSTEM_NAMES, get_system
 from explorer.systems import interval as I
 
-GEM = dict(v=2.8, L=1.75, dT=0.1, dmax=0.61, K=0.45)
-AG = dict(v=1.0, dT=0.05, wmax=0.5, K=0.1)
+GEM = {"v": 2.8, "L": 1.75, "dT": 0.1, "dmax": 0.61, "K": 0.45}
+AG = {"v": 1.0, "dT": 0.05, "wmax": 0.5, "K": 0.1}
 
 
 def gem_by_hand(state, percept):

@@ -430,7 +430,7 @@ def prove_everywhere_safe(
         blo, bhi = lo[:batch], hi[:batch]
         lo, hi = lo[batch:], hi[batch:]
         boxes += blo.shape[0]
-        flo, fhi, smear = ev.enclose(blo, bhi)
+        _flo, fhi, smear = ev.enclose(blo, bhi)
         open_ = ~(fhi <= 0)
         blo, bhi, smear = blo[open_], bhi[open_], smear[open_]
         if blo.shape[0] == 0:

@@ -303,7 +303,7 @@ def estimate_radius(
         for term in terms:
             try:
                 model = _BranchModel(problem, branch, term)
-            except Exception as error:  # a model Pyomo cannot compile: recorded, not fatal
+            except Exception as error:  # noqa: BLE001 - a model Pyomo cannot compile: recorded, not fatal
                 counts[type(error).__name__] = counts.get(type(error).__name__, 0) + 1
                 continue
             tried_term, infeasible_before = 0, counts.get("infeasible", 0)
@@ -316,7 +316,7 @@ def estimate_radius(
                 tried_term += 1
                 try:
                     sol, status = model.solve(y0, t0_, d0, p0)
-                except Exception as error:  # Ipopt evaluation errors and the like
+                except Exception as error:  # noqa: BLE001 - Ipopt evaluation errors and the like
                     name = type(error).__name__
                     counts[name] = counts.get(name, 0) + 1
                     continue

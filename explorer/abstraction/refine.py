@@ -56,7 +56,7 @@ def choose_cells(
             continue
         candidates.append((coverage, radius, -area, cell.index))
     candidates.sort()
-    count = max(1, int(math.ceil(fraction * len(partition.cells))))
+    count = max(1, math.ceil(fraction * len(partition.cells)))
     return [c[3] for c in candidates[:count]]
 
 

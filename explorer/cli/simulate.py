@@ -26,7 +26,7 @@ def main(args: argparse.Namespace) -> int:
     from explorer.systems import get_system
 
     system = get_system(args.system)
-    steps = args.steps if args.steps is not None else int(round(10.0 / system.constants["dT"]))
+    steps = args.steps if args.steps is not None else round(10.0 / system.constants["dT"])
     if steps < 1:
         raise ExplorerError(f"--steps must be at least 1, got {steps}")
     x0 = initial_states(system, args.initial, args.seed)

@@ -320,7 +320,7 @@ def _cell_done(out: Path, config: DataConfig, cell: Cell) -> bool:
                 return False
         if config.thumbnails and not files["thumbs"].is_file():
             return False
-    except Exception:  # missing, truncated or foreign files: render the cell again
+    except Exception:  # noqa: BLE001 - missing, truncated or foreign files: render the cell again
         return False
     return True
 
@@ -350,7 +350,7 @@ def _versions() -> dict[str, str]:
         from importlib.metadata import version
 
         pb = version("pybullet")
-    except Exception:  # pragma: no cover
+    except Exception:  # noqa: BLE001  # pragma: no cover
         pb = "unknown"
     out = {
         "explorer": __version__,

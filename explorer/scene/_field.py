@@ -190,7 +190,7 @@ def build_field(client: int, world: Mapping[str, Any], folder: Path) -> dict[str
     tex = p.loadTexture(str(path), physicsClientId=client)
 
     spacing = float(plant["spacing"])
-    n_per_period = max(1, int(round(period / spacing)))
+    n_per_period = max(1, round(period / spacing))
     spacing = period / n_per_period
     detail_until = float(world.get("detail_until", x1))
     stalk_bodies, leaf_bodies, positions = [], [], []
@@ -202,7 +202,7 @@ def build_field(client: int, world: Mapping[str, Any], folder: Path) -> dict[str
         missing = rng.random(n_per_period) < float(plant.get("missing", 0.0))
         stalks, leaves = MeshBuilder(), MeshBuilder()
         cache: dict[tuple[int, int], tuple[MeshBuilder, MeshBuilder]] = {}
-        for k in range(int(math.floor(x0 / period)), int(math.ceil(x1 / period)) + 1):
+        for k in range(math.floor(x0 / period), math.ceil(x1 / period) + 1):
             for j in range(n_per_period):
                 x = k * period + (j + 0.5) * spacing + offsets[j]
                 if not x0 <= x <= x1 or missing[j]:
@@ -237,8 +237,8 @@ def build_field(client: int, world: Mapping[str, Any], folder: Path) -> dict[str
     soil = MeshBuilder()
     width = float(world["soil"]["width"])
     step = float(world.get("segment_m", 4.0))
-    xs = np.linspace(x0, x1, max(1, int(math.ceil((x1 - x0) / step))) + 1)
-    ys = np.linspace(-width / 2, width / 2, max(1, int(math.ceil(width / step))) + 1)
+    xs = np.linspace(x0, x1, max(1, math.ceil((x1 - x0) / step)) + 1)
+    ys = np.linspace(-width / 2, width / 2, max(1, math.ceil(width / step)) + 1)
     quads = []
     for i in range(len(xs) - 1):
         for j in range(len(ys) - 1):

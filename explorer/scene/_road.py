@@ -67,7 +67,7 @@ def _world_uv(quads: np.ndarray, metres_per_tile: float) -> np.ndarray:
 
 
 def _segments(x0: float, x1: float, step: float) -> np.ndarray:
-    n = max(1, int(math.ceil((x1 - x0) / step)))
+    n = max(1, math.ceil((x1 - x0) / step))
     return np.linspace(x0, x1, n + 1)
 
 
@@ -121,7 +121,7 @@ def build_road(client: int, world: Mapping[str, Any], folder: Path) -> dict[str,
             phase = float(mark.get("phase", 0.0))
             first = math.floor((x0 - phase) / period)
             dash_edges, gap_edges = [], []
-            for j in range(first, int(math.ceil((x1 - phase) / period)) + 1):
+            for j in range(first, math.ceil((x1 - phase) / period) + 1):
                 a = phase + j * period
                 b = a + float(mark["dash"])
                 c = a + period

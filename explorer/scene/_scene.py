@@ -94,7 +94,7 @@ class World:
     def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
         try:
             self.close()
-        except Exception:
+        except Exception:  # noqa: BLE001, S110 - nothing to report to at interpreter exit
             pass
 
 
