@@ -62,16 +62,18 @@ def test_outputs_are_stripped_except_checked_cells():
 @pytest.mark.slow
 def test_notebook_03_run_again_reuses_its_steps(monkeypatch, ci_studies):
     """Restart + Run All: the second run of notebook 03's cells calls no command again (the
-    abstraction and CBMC come from their step folders). It runs before the nbval tests, in
-    their study folder: the first run here computes the steps nbval's run of 03 reuses (where
-    this slow test is deselected, nbval's run computes them)."""
+    abstraction and CBMC come from their step folders). It shares nbval's study folder: run
+    first (file order), it computes the steps nbval's run of 03 reuses; run after it, it
+    removes them first, so the first run here always computes every step."""
     import contextlib
     import io
+    import shutil
 
     from explorer.ui.study import SCALE_VARIABLE
 
     monkeypatch.setenv(SCALE_VARIABLE, "ci")
     monkeypatch.setenv("EXPLORER_STUDY_DIR", str(ci_studies))
+    shutil.rmtree(ci_studies / "byo-ci" / "steps", ignore_errors=True)  # the notebook's folder
     nb = nbformat.read(ROOT / "notebooks" / "03_bring_your_own.ipynb", as_version=4)
     code = [c.source for c in nb.cells if c.cell_type == "code"]
     last = next(k for k, source in enumerate(code) if '"verify"' in source)
