@@ -20,7 +20,6 @@ import pytest
 matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
 
-from matplotlib.backend_bases import MouseEvent
 
 from explorer.abstraction.model import Abstraction, norm_of
 from explorer.errors import ExplorerError
@@ -166,19 +165,25 @@ def test_worst_case_is_worst_on_the_boundary(gem_study):
 
 # ----------------------------------------------------------------------------- widgets
 def test_heatmap_click_calls_on_cell(explorer):
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
 
-    heat = HeatmapFigure(explorer)
+    heat = HeatmapView(explorer)
+    sent = []
+    heat.widget.send = lambda content, buffers=None: sent.append(content)
+    # The page finds a cell by the rectangles it is sent: each holds its cell's data.
+    height = heat.size[1]
+    for cell in explorer.abstraction.cells:
+        left, top, right, bottom = heat.rect_of(*cell.index)
+        y, theta_deg = heat.ax.transData.inverted().transform(
+            ((left + right) / 2, height - (top + bottom) / 2))
+        assert heat.cell_at(y, theta_deg) == cell.index
     for i, j in [(1, 1), (6, 3), (0, 4)]:
-        x, y = heat.pixel_of(i, j)
-        MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
-        assert explorer.current.index == (i, j)
-        assert heat.last_click == (i, j)
-        bounds = explorer.abstraction.cell(i, j).bounds
-        assert heat._highlight.get_x() == pytest.approx(bounds["y"][0])
-        assert heat._highlight.get_visible()
-    # A click outside the heatmap changes nothing.
-    MouseEvent("button_press_event", heat.figure.canvas, 2, 2, button=1)._process()
+        assert heat.press(*heat.pixel_of(i, j)) == (i, j)
+        assert explorer.current.index == (i, j) and heat.last_click == (i, j)
+        assert heat.widget.selected == [i, j]  # the page's outline stays there
+        assert sent[-1] == {"type": "done", "index": [i, j]}
+    # A press outside the heatmap changes nothing.
+    assert heat.press(2, 2) is None
     assert explorer.current.index == (0, 4)
     heat.close()
 
@@ -370,6 +375,55 @@ def test_scene_images_rerender_a_record(gem_study):
     assert (image != again).any(axis=2).sum() > 50  # the overlay is drawn
 
 
+def test_render_process_renders_the_same_images_and_ends_on_close(gem_study):
+    """Scene images come from a worker process (PyBullet holds the GIL while it renders):
+    pixel for pixel the kernel's own; ``close`` ends the process, and later renders happen
+    in this process."""
+    pytest.importorskip("pybullet")
+    import os
+
+    from explorer.ui.images import SceneImages
+    from explorer.ui.render_process import ProcessImages
+
+    doc, _, tests = gem_study
+    record = tests["two_lane"].record(0)
+    local = SceneImages("gem", (128, 64))
+    ex = CellExplorer(doc, tests, images=SceneImages("gem", (128, 64)), trajectory_mode="off")
+    assert isinstance(ex.images, ProcessImages) and ex.images.process is None  # (lazy)
+    try:
+        assert np.array_equal(ex.images.render(record), local.render(record))
+        worker = ex.images.process
+        assert worker.is_alive() and worker.pid != os.getpid()
+    finally:
+        ex.close()
+    assert not worker.is_alive() and worker.exitcode == 0
+    assert np.array_equal(ex.images.render(record), local.render(record))
+    kept = CellExplorer(doc, tests, images=local, render_process=False)
+    assert kept.images is local
+
+
+def test_a_left_cells_background_runs_stop(gem_study, monkeypatch):
+    """A second click stops the first cell's closed-loop runs (their results would be
+    dropped; running on they held the GIL against the new click's panel)."""
+    from explorer.ui import trajectories as T
+
+    results = []
+    real = T.closed_loop
+    monkeypatch.setattr(T, "closed_loop",
+                        lambda *a, **k: results.append(real(*a, **k)) or results[-1])
+    doc, _train, tests = gem_study
+    ex = CellExplorer(doc, tests, images=False, horizon_s=40.0, trajectory_mode="background")
+    ex.on_cell(3, 3)
+    first = ex._thread
+    ex.on_cell(1, 1)
+    first.join(60)
+    ex.wait_trajectories(60)
+    assert results[0] == {}  # stopped on the way
+    assert set(ex.current.trajectories) == {"perfect", "worst_case"}
+    assert ex.current.trajectories["perfect"].states.shape[1] == ex.steps + 1
+    ex.close()
+
+
 def test_background_trajectories_follow_the_panel(gem_study):
     from explorer.ui.viewer3d import Viewer3D
 
@@ -417,7 +471,7 @@ def test_detected_lane_lines_are_drawn(gem_study):
 
 def test_refined_cells_can_be_clicked(gem_study):
     """A refined partition (cells split in four) is drawn and clicked by its full index."""
-    from explorer.ui.heatmap_widget import HeatmapFigure
+    from explorer.ui.heatmap_widget import HeatmapView
 
     doc, _, tests = gem_study
     doc = json.loads(json.dumps(doc))
@@ -431,11 +485,12 @@ def test_refined_cells_can_be_clicked(gem_study):
                 {**parent, "index": [3, 2, a, b], "bounds": {"y": [y0, y1], "theta": [t0, t1]}}
             )
     ex = CellExplorer(doc, tests, images=False, horizon_s=1.0)
-    heat = HeatmapFigure(ex)
+    heat = HeatmapView(ex)
     yc, tc = (ym + yhi) / 2, (tlo + tm) / 2  # the child (1, 0)
     x, y = heat.ax.transData.transform((yc, math.degrees(tc)))
-    MouseEvent("button_press_event", heat.figure.canvas, x, y, button=1)._process()
-    assert ex.current.index == (3, 2, 1, 0)
+    assert heat.press(x, heat.size[1] - y) == (3, 2, 1, 0)
+    assert ex.current.index == (3, 2, 1, 0) and heat.widget.selected == [3, 2, 1, 0]
+    assert len(heat.widget.cells) == len(doc["cells"])
     assert set(ex.precision_by_cell()) == {tuple(c["index"]) for c in doc["cells"]}
     heat.close()
 
