@@ -402,6 +402,26 @@ def test_render_process_renders_the_same_images_and_ends_on_close(gem_study):
     assert kept.images is local
 
 
+def test_render_process_that_cannot_render_hands_over_to_the_kernel(gem_study):
+    """A record the worker cannot render (here an unknown environment; in a notebook, e.g.
+    a system only this kernel knows) is rendered in this process from then on: the user sees
+    the real error with its own type, not the worker's message wrapped in a RuntimeError."""
+    pytest.importorskip("pybullet")
+    from explorer.errors import ExplorerError
+    from explorer.ui.images import SceneImages
+    from explorer.ui.render_process import ProcessImages
+
+    _, _, tests = gem_study
+    record = dict(tests["two_lane"].record(0), env="road=9lane,light=day")
+    images = ProcessImages(SceneImages("gem", (128, 64)))
+    try:
+        with pytest.raises(ExplorerError, match="unknown value road='9lane'"):
+            images.render(record)
+        assert images.process is not None and images._local  # the worker did answer first
+    finally:
+        images.close()
+
+
 def test_a_left_cells_background_runs_stop(gem_study, monkeypatch):
     """A second click stops the first cell's closed-loop runs (their results would be
     dropped; running on they held the GIL against the new click's panel)."""

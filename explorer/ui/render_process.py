@@ -60,9 +60,12 @@ class ProcessImages:
                 except (EOFError, OSError):  # the worker is gone: go on without it
                     self._local = True
                 else:
-                    if status == "error":
-                        raise RuntimeError(f"render process: {value}")
-                    return value
+                    if status == "ok":
+                        return value
+                    # The worker could not render (e.g. a system registered only in this
+                    # kernel, unknown to a spawned process): render here from now on, where
+                    # a real error surfaces with its own type and message.
+                    self._local = True
         return self.source.render(record)
 
     def _start(self) -> None:
