@@ -393,10 +393,10 @@ def test_render_process_renders_the_same_images_and_ends_on_close(gem_study):
     try:
         assert np.array_equal(ex.images.render(record), local.render(record))
         worker = ex.images.process
-        assert worker.is_alive() and worker.pid != os.getpid()
+        assert worker.poll() is None and worker.pid != os.getpid()
     finally:
         ex.close()
-    assert not worker.is_alive() and worker.exitcode == 0
+    assert worker.returncode == 0
     assert np.array_equal(ex.images.render(record), local.render(record))
     kept = CellExplorer(doc, tests, images=local, render_process=False)
     assert kept.images is local
@@ -420,6 +420,37 @@ def test_render_process_that_cannot_render_hands_over_to_the_kernel(gem_study):
         assert images.process is not None and images._local  # the worker did answer first
     finally:
         images.close()
+
+
+def test_render_process_leaves_a_script_without_main_guard_alone(tmp_path):
+    """A plain script (no ``if __name__ == "__main__"``) that opens an explorer is not run a
+    second time by the render worker (multiprocessing's "spawn" did: the child re-ran the
+    script's top level, then died with a bootstrapping RuntimeError), and gets the worker's
+    images."""
+    pytest.importorskip("pybullet")
+    script = tmp_path / "user_script.py"
+    marker = tmp_path / "runs.txt"
+    script.write_text(f"""
+import numpy as np
+from explorer.ui.images import SceneImages
+from explorer.ui.render_process import ProcessImages
+from explorer.ui.synthetic import synthetic_samples
+
+with open({str(marker)!r}, "a") as f:
+    f.write("run\\n")
+record = synthetic_samples("gem", (2, 2), 1, split="test", seed=1).record(0)
+images = ProcessImages(SceneImages("gem", (64, 32)))
+image = images.render(record)
+assert not images._local and images.process.poll() is None, "the worker did not render"
+images.close()
+print("ok", image.shape)
+""")
+    done = subprocess.run([sys.executable, str(script)], check=False, capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["ok", "(32,", "64,", "3)"]
+    assert marker.read_text().splitlines() == ["run"]  # the script ran once
+    assert "RuntimeError" not in done.stderr
 
 
 def test_a_left_cells_background_runs_stop(gem_study, monkeypatch):
