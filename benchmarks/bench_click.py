@@ -14,9 +14,10 @@ One click = the heatmap page's message for a mouse press on a cell (``HeatmapVie
 -> ``CellExplorer.on_cell`` -> every view updated: the heatmap's selected cell (the page
 outlines it itself), the panel's numbers, its images (re-rendered from the sample records
 on a first visit), the percept scatter (drawn on a first visit, kept as PNG for revisits),
-and the live viser viewer (poses, frustum, trajectories). The closed-loop trajectories of the 3D view run after the panel
-(``trajectory_mode="background"``, as in the notebooks and ``explorer view``); the time
-until they are drawn is reported too (``--trajectories sync`` puts them inside the click).
+and the live viser viewer (poses, frustum, trajectories). The closed-loop trajectories of
+the 3D view run after the panel (``trajectory_mode="background"``, as in the notebooks and
+``explorer view``); the time until they are drawn is reported too (``--trajectories sync``
+puts them inside the click).
 
 Clicks come in three orders: first visits of random cells, revisits of the same cells, and
 first visits along a walk through neighbouring cells (what a user exploring a region does).
@@ -38,8 +39,8 @@ load average.
 temporary folder (the synthetic study, the same images and prefetch) runs in JupyterLab;
 each click is a Playwright mouse press on the heatmap cell's pixel, timed in the page from
 the ``mousedown`` event to the numbers table showing the cell, to the heatmap's canvas
-showing the cell's outline (the page draws it), and to the panel complete (the outline drawn, the kernel's last
-update of the click arrived, every image of the panel decoded). Per click it also reads
+showing the cell's outline (the page draws it), and to the panel complete (the outline
+drawn, the kernel's last update of the click arrived, every image of the panel decoded). Per click it also reads
 the kernel's CPU time (every thread), the page's main-thread time (CDP
 ``Performance.getMetrics``: tasks, of them script, layout, style) and the websocket frames
 the page received (count, bytes, bytes by kind: ``traffic`` in the JSON). "Next cell" is

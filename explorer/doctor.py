@@ -246,8 +246,8 @@ def checks() -> list[Callable[[], Component]]:
         *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo")),
         check_ipopt,
         check_cbmc,
-        *(_package_check(name) for name in ("viser", "jupyterlab", "ipywidgets",
-                                                    "anywidget")),
+        *(_package_check(name)
+          for name in ("viser", "jupyterlab", "ipywidgets", "anywidget")),
     ]
 
 
