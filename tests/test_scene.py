@@ -16,75 +16,110 @@ AGBOT_SIZE = (96, 96)
 
 
 # ---------------------------------------------------------------------- camera model
+def _squares_scene(camera, client, count=16):
+    """Small squares facing ``camera`` at seeded points in front of it (their centres)."""
+    import pybullet as p
+
+    rng = np.random.default_rng(4)
+    points = []
+    for _ in range(count):
+        d, a, z = rng.uniform(3, 8), rng.uniform(-0.4, 0.4), rng.uniform(0.0, 2.0)
+        centre = camera.position + d * np.array([math.cos(0.2 + a), math.sin(0.2 + a), 0])
+        centre[2] = z
+        points.append(centre)
+        # a square facing the camera, 0.2 m wide
+        normal = camera.position - centre
+        normal[2] = 0
+        normal /= np.linalg.norm(normal)
+        side = np.array([-normal[1], normal[0], 0.0]) * 0.1
+        up = np.array([0, 0, 0.1])
+        verts = [centre - side - up, centre + side - up, centre + side + up, centre - side + up]
+        shape = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=[list(v) for v in verts],
+            indices=[0, 1, 2, 0, 2, 3, 0, 2, 1, 0, 3, 2],
+            normals=[list(normal)] * 4,
+            uvs=[[0, 0]] * 4,
+            physicsClientId=client,
+        )
+        p.createMultiBody(baseVisualShapeIndex=shape, physicsClientId=client)
+    return np.array(points)
+
+
+def _square_errors(coverage, camera, points):
+    """(u, v) of each square's coverage centroid minus its projected centre, pixels."""
+    predicted = camera.project(points)
+    vv, uu = np.mgrid[0 : camera.height, 0 : camera.width]
+    errors = []
+    for body, (u, v) in enumerate(predicted):
+        w = coverage[body]
+        if w.sum() < 4 or not camera.in_image([[u, v]], margin=3)[0]:
+            continue
+        errors.append([(uu * w).sum() / w.sum() - u, (vv * w).sum() / w.sum() - v])
+    return np.array(errors)
+
+
+SQUARES_CAMERA = CameraSpec(width=160, height=96, hfov_deg=75.0, mount_height=1.2, forward=0.5,
+                            pitch_deg=8.0, near=0.05, far=100.0)
+
+
+def _segmentation(spec, camera, client, **projection):
+    import pybullet as p
+
+    rows = projection.get("rows") or (0, spec.height)
+    _, _, _, _, seg = p.getCameraImage(
+        spec.width, rows[1] - rows[0], camera.view_matrix(), camera.projection_matrix(**projection),
+        renderer=p.ER_TINY_RENDERER, shadow=0, physicsClientId=client)
+    return np.asarray(seg).reshape(rows[1] - rows[0], spec.width)
+
+
 def test_camera_projection_matches_tinyrenderer():
     """Small squares at known points land where ``Camera.project`` says (sub-pixel)."""
     import pybullet as p
 
-    spec = CameraSpec(
-        width=160,
-        height=96,
-        hfov_deg=75.0,
-        mount_height=1.2,
-        forward=0.5,
-        pitch_deg=8.0,
-        near=0.05,
-        far=100.0,
-    )
-    camera = spec.at((1.0, 0.3, 0.2))
-    rng = np.random.default_rng(4)
+    camera = SQUARES_CAMERA.at((1.0, 0.3, 0.2))
     client = p.connect(p.DIRECT)
     try:
-        points = []
-        for _ in range(16):
-            d, a, z = rng.uniform(3, 8), rng.uniform(-0.4, 0.4), rng.uniform(0.0, 2.0)
-            centre = camera.position + d * np.array([math.cos(0.2 + a), math.sin(0.2 + a), 0])
-            centre[2] = z
-            points.append(centre)
-            # a square facing the camera, 0.2 m wide
-            normal = camera.position - centre
-            normal[2] = 0
-            normal /= np.linalg.norm(normal)
-            side = np.array([-normal[1], normal[0], 0.0]) * 0.1
-            up = np.array([0, 0, 0.1])
-            verts = [centre - side - up, centre + side - up, centre + side + up, centre - side + up]
-            shape = p.createVisualShape(
-                p.GEOM_MESH,
-                vertices=[list(v) for v in verts],
-                indices=[0, 1, 2, 0, 2, 3, 0, 2, 1, 0, 3, 2],
-                normals=[list(normal)] * 4,
-                uvs=[[0, 0]] * 4,
-                physicsClientId=client,
-            )
-            p.createMultiBody(baseVisualShapeIndex=shape, physicsClientId=client)
-        _, _, _, _, seg = p.getCameraImage(
-            spec.width,
-            spec.height,
-            camera.view_matrix(),
-            camera.projection_matrix(),
-            renderer=p.ER_TINY_RENDERER,
-            shadow=0,
-            physicsClientId=client,
-        )
+        points = _squares_scene(camera, client)
+        seg = _segmentation(SQUARES_CAMERA, camera, client)
     finally:
         p.disconnect(client)
-    seg = np.asarray(seg).reshape(spec.height, spec.width)
-    predicted = camera.project(np.array(points))
-    errors = []
-    for body, (u, v) in enumerate(predicted):
-        rows, cols = np.nonzero(seg == body)
-        if len(rows) < 4 or not camera.in_image([[u, v]], margin=3)[0]:
-            continue
-        errors.append([cols.mean() - u, rows.mean() - v])
-    errors = np.array(errors)
+    errors = _square_errors([(seg == b).astype(float) for b in range(len(points))], camera, points)
     assert len(errors) >= 8
     assert np.abs(errors).max() < 0.75
     assert np.abs(errors.mean(axis=0)).max() < 0.3
 
 
+def test_supersampled_band_lines_up_with_the_image():
+    """A band drawn at 2x with ``shift`` and area-averaged puts every square where the
+    1x camera projects it (without the half-pixel shift it is a quarter pixel off)."""
+    import cv2
+    import pybullet as p
+
+    spec, f = SQUARES_CAMERA, 2
+    camera, big = spec.at((1.0, 0.3, 0.2)), spec.resized(spec.width * f, spec.height * f)
+    client = p.connect(p.DIRECT)
+    try:
+        points = _squares_scene(camera, client)
+        segs = {shift: _segmentation(big, big.at((1.0, 0.3, 0.2)), client, rows=(0, big.height),
+                                     shift=shift) for shift in [(0.5, -0.5), (0.0, 0.0)]}
+    finally:
+        p.disconnect(client)
+    mean_error = {}
+    for shift, seg in segs.items():
+        coverage = [cv2.resize((seg == b).astype(np.float32), (spec.width, spec.height),
+                               interpolation=cv2.INTER_AREA) for b in range(len(points))]
+        errors = _square_errors(coverage, camera, points)
+        assert len(errors) >= 8
+        mean_error[shift] = np.abs(errors.mean(axis=0))
+    assert mean_error[(0.5, -0.5)].max() < 0.1
+    assert mean_error[(0.0, 0.0)].max() > 0.2  # the test can tell the two apart
+
+
 def test_camera_geometry():
     spec = load_spec("gem").camera
-    assert spec.width == 512 and spec.height == 256 and spec.hfov_deg == 90.0
-    assert spec.fx == pytest.approx(256.0)
+    assert spec.width == 256 and spec.height == 128 and spec.hfov_deg == 90.0
+    assert spec.fx == pytest.approx(128.0)
     camera = spec.at((3.0, -0.5, 0.1))
     # the camera sits 1.30 m ahead of the state along its heading, 1.78 m up
     assert camera.position == pytest.approx(
@@ -102,7 +137,7 @@ def test_camera_geometry():
     assert np.isnan(camera.project([[-10.0, 0.0, 0.0]])).all()
     # the lanes fill the lower image: the horizon is in the upper third
     assert 0 < camera.horizon_row() < spec.height / 3
-    assert spec.resized(256, 128).fx == pytest.approx(128.0)
+    assert spec.resized(512, 256).fx == pytest.approx(256.0)
 
 
 # ---------------------------------------------------------------------- environment space

@@ -124,7 +124,14 @@ class _Pipeline:
         if camera_spec is None:
             from explorer.scene import load_spec
 
-            camera_spec = load_spec(self.system).camera
+            scene = load_spec(self.system)
+            camera_spec = scene.camera
+            if "supersample" in cam and cam["supersample"] != scene.render.get("supersample"):
+                raise ExplorerError(
+                    f"{self.system} weights were trained on images with render.supersample "
+                    f"{cam['supersample']}, the scene ({scene.path}) renders with "
+                    f"{scene.render.get('supersample')}"
+                )
         self.camera_spec = camera_spec
         if cam and (int(cam["width"]), int(cam["height"])) != (
             camera_spec.width,

@@ -210,13 +210,17 @@ class Camera:
         m[:3, 3] = flip @ self.t
         return [float(v) for v in m.T.reshape(-1)]
 
-    def projection_matrix(self, rows: tuple[int, int] | None = None) -> list[float]:
+    def projection_matrix(
+        self, rows: tuple[int, int] | None = None, shift: tuple[float, float] = (0.0, 0.0)
+    ) -> list[float]:
         """OpenGL projection for the vertical field of view, column-major.
 
         ``rows = (top, bottom)``: the projection of an image of ``bottom - top`` rows that
         holds rows [top, bottom) of this camera's image (their NDC range is stretched to
         [-1, 1]: the same rays, so the same pixels to within the rasteriser's rounding;
         measured: about 0.05 % of the GEM's pixels differ, by at most 42 levels).
+        ``shift = (du, dv)``: the picture moved right and down by that many pixels (the
+        supersampled band of ``Scene.render`` uses half a pixel to line its averages up).
         """
         spec = self.spec
         f = 1.0 / math.tan(math.radians(spec.vfov_deg) / 2.0)
@@ -230,6 +234,9 @@ class Camera:
                 [0.0, 0.0, -1.0, 0.0],
             ]
         )
+        du, dv = (float(v) for v in shift)
+        m[0] += (2.0 * du / spec.width) * m[3]  # ndc_x + 2 du / W
+        m[1] -= (2.0 * dv / spec.height) * m[3]  # ndc_y - 2 dv / H (rows run down)
         if rows is not None:
             top, bottom = (int(v) for v in rows)
             if not 0 <= top < bottom <= spec.height:

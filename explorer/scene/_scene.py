@@ -60,25 +60,32 @@ class World:
         self.body_roles = {body: frozenset(r) for body, r in roles.items()}
 
     def render(
-        self, camera: Camera, light: Mapping[str, Any], segmentation: bool = False
+        self, camera: Camera, light: Mapping[str, Any], segmentation: bool = False, *,
+        rows: tuple[int, int] | None = None, shift: tuple[float, float] = (0.0, 0.0),
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """``(rgba (H, W, 4) uint8, depth (H, W) float32, segmentation or None)``."""
+        """``(rgba (H, W, 4) uint8, depth (H, W) float32, segmentation or None)``.
+
+        ``rows`` and ``shift``: as ``Camera.projection_matrix`` (only those rows are drawn).
+        """
         import pybullet as p
 
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        height = camera.height if rows is None else int(rows[1]) - int(rows[0])
+        whole = rows is None and shift == (0.0, 0.0)
         _, _, rgba, depth, seg = p.getCameraImage(
             camera.width,
-            camera.height,
+            height,
             viewMatrix=camera.view_matrix(),
-            projectionMatrix=camera.projection_matrix(),
+            projectionMatrix=camera.projection_matrix() if whole else
+            camera.projection_matrix(rows, shift),
             renderer=p.ER_TINY_RENDERER,
             flags=flags,
             physicsClientId=self.client,
             **light,
         )
-        rgba = np.asarray(rgba, dtype=np.uint8).reshape(camera.height, camera.width, 4)
-        depth = np.asarray(depth, dtype=np.float32).reshape(camera.height, camera.width)
-        seg_arr = np.asarray(seg).reshape(camera.height, camera.width) if segmentation else None
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, camera.width, 4)
+        depth = np.asarray(depth, dtype=np.float32).reshape(height, camera.width)
+        seg_arr = np.asarray(seg).reshape(height, camera.width) if segmentation else None
         return rgba, depth, seg_arr
 
     def close(self) -> None:
@@ -240,12 +247,70 @@ class Scene:
         rng = None if seed is None or int(seed) < 0 else nuisance_rng(int(seed))
         return light_arguments(self.spec.light_config(env), self.spec.render.get("jitter"), rng)
 
-    def sky(self, env: str) -> np.ndarray:
-        """The ``(H, W, 3)`` sky image of ``env`` (cached)."""
-        sky = self._sky.get(env)
+    def sky(self, env: str, factor: int = 1) -> np.ndarray:
+        """The ``(H, W, 3)`` sky image of ``env`` (cached); ``factor``: at that many times
+        the image size (for a supersampled band)."""
+        sky = self._sky.get((env, factor))
         if sky is None:
-            sky = self._sky[env] = sky_image(self.camera_spec(env), self.spec.light_config(env))
+            spec = self.camera_spec(env)
+            if factor != 1:
+                spec = spec.resized(spec.width * factor, spec.height * factor)
+            sky = self._sky[(env, factor)] = sky_image(spec, self.spec.light_config(env))
         return sky
+
+    def bands(self, env: str | None = None) -> list[tuple[int, int, int]]:
+        """``(top, bottom, factor)`` row spans that make up an image, top to bottom.
+
+        The scene's ``render.supersample = {"rows": [top, bottom], "factor": f}`` draws
+        those rows (of the specification's image size; scaled to this scene's) at ``f``
+        times the size and area-averages them: the far road, where 0.2 m markings are
+        under a pixel wide, keeps them continuous, at a fraction of supersampling the
+        whole image. Without it an image is one span drawn as it is.
+        """
+        spec = self.camera_spec(env)
+        option = self.spec.render.get("supersample")
+        if not option:
+            return [(0, spec.height, 1)]
+        scale = spec.height / self.spec.camera.height
+        top, bottom = (round(float(v) * scale) for v in option["rows"])
+        factor = int(option.get("factor", 2))
+        spans = [(0, top, 1), (top, bottom, factor), (bottom, spec.height, 1)]
+        return [(a, b, f) for a, b, f in spans if b > a]
+
+    def _draw(
+        self, state: npt.ArrayLike, env: str, seed: int | None, segmentation: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(rgb, depth, segmentation or None)`` of a sample, span by span (``bands``)."""
+        import cv2
+
+        self.space.parse(env)
+        world = self.world(env)
+        spec = self.camera_spec(env)
+        state = self.render_state(state)
+        light = self.light(env, seed)
+        bands = self.bands(env)
+        if len(bands) == 1 and bands[0][2] == 1:
+            rgba, depth, seg = world.render(spec.at(state), light, segmentation)
+            return fill_sky(rgba, depth >= 1.0, self.sky(env)), depth, seg
+        parts = []
+        for top, bottom, f in bands:
+            big = spec if f == 1 else spec.resized(spec.width * f, spec.height * f)
+            # Half a pixel each way puts the mean of an f x f block on the ray of the
+            # image's own pixel centre (TinyRenderer's row offset is one pixel at any size).
+            shift = ((f - 1) / 2.0, -(f - 1) / 2.0)
+            rgba, depth, seg = world.render(big.at(state), light, segmentation,
+                                            rows=(top * f, bottom * f), shift=shift)
+            rgb = fill_sky(rgba, depth >= 1.0,
+                           np.ascontiguousarray(self.sky(env, f)[top * f: bottom * f]))
+            if f != 1:
+                rgb = cv2.resize(rgb, (spec.width, bottom - top), interpolation=cv2.INTER_AREA)
+                depth = np.ascontiguousarray(depth[::f, ::f])
+                seg = None if seg is None else np.ascontiguousarray(seg[::f, ::f])
+            parts.append((rgb, depth, seg))
+        rgb = np.concatenate([p[0] for p in parts])
+        depth = np.concatenate([p[1] for p in parts])
+        seg = np.concatenate([p[2] for p in parts]) if segmentation else None
+        return rgb, depth, seg
 
     # ------------------------------------------------------------------ rendering
     def render(
@@ -259,11 +324,7 @@ class Scene:
             seed: the sample's seed (lighting jitter); ``None`` or negative: none.
             segmentation: also return the ``(H, W)`` body id of each pixel (-1: sky).
         """
-        self.space.parse(env)
-        world = self.world(env)
-        camera = self.camera_spec(env).at(self.render_state(state))
-        rgba, depth, seg = world.render(camera, self.light(env, seed), segmentation)
-        rgb = fill_sky(rgba, depth >= 1.0, self.sky(env))
+        rgb, _, seg = self._draw(state, env, seed, segmentation)
         return (rgb, seg) if segmentation else rgb
 
     def render_layers(
@@ -274,12 +335,9 @@ class Scene:
         Returns ``{"rgb": (H, W, 3) uint8, "segmentation": (H, W) body ids (-1: sky),
         "depth": (H, W) metres along the optical axis (inf: sky)}``.
         """
-        self.space.parse(env)
         spec = self.camera_spec(env)
-        camera = spec.at(self.render_state(state))
-        rgba, depth, seg = self.world(env).render(camera, self.light(env, seed), True)
+        rgb, depth, seg = self._draw(state, env, seed, True)
         sky = depth >= 1.0
-        rgb = fill_sky(rgba, sky, self.sky(env))
         d = depth.astype(np.float64)
         metres = spec.far * spec.near / (spec.far - (spec.far - spec.near) * d)
         metres[sky] = np.inf
