@@ -3,21 +3,22 @@
     .venv/bin/python benchmarks/bench_network_size.py [-n 96] [--figures docs]
         [--json OUT.json]
 
-A what-if for issue 15 (nothing in ``explorer`` renders this way yet): the shipped CNNs
-read GEM rows 64-255 of a 512x256 image area-averaged to 256x96, and AgBot 224x224
-averaged to 112x112, so every network pixel costs four rendered ones. Variants, each
-giving the network's input directly, on the same samples (drawn like a test set, seeded):
+Since issue 15 the cameras render at the networks' input size (GEM 256x128, of which the
+lane CNN reads rows 32-127; AgBot 112x112). Before, they rendered twice the width and
+height and the CNN's input was area-averaged from that. Variants, each giving the
+network's input directly, on the same samples (drawn like a test set, seeded):
 
-* ``today``: the camera's size, then crop and area resize (what the CNNs were trained on);
-* ``direct``: the network's size directly (GEM: only the rows it reads, by an off-centre
-  projection), no anti-aliasing;
-* ``banded`` (GEM): the rows near the horizon, where 0.2 m markings are under a pixel wide,
-  rendered at twice the size and averaged (today's pixels there), the rows below directly.
+* ``before``: twice the size, then crop and area resize (what the earlier CNNs read);
+* ``direct``: one ``getCameraImage`` call at the network's size, no anti-aliasing;
+* ``banded`` (GEM): ``Scene.render``, what the project renders now: the rows from the
+  horizon to about 12 m, where 0.2 m markings are under a pixel wide, drawn at twice the
+  size and averaged, the rows below directly (``render.supersample`` of scenes/gem.json).
+  For the AgBot ``Scene.render`` is ``direct``.
 
 Per variant: CPU ms per image (``getCameraImage`` calls and the resampling), and the shipped
 CNN's error on its images (mean absolute d and psi error against the ground truth, flagged
-rate; the CNN was trained on ``today``'s images, so a retrained one would do better on
-the others). ``--figures`` writes side-by-side pictures of the network inputs.
+rate; the shipped CNNs are trained on ``Scene.render``'s images). ``--figures`` writes
+side-by-side pictures of the network inputs.
 """
 
 from __future__ import annotations
@@ -31,11 +32,9 @@ import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-BAND_ROWS = 24  # GEM: network rows (from its top, the horizon is at about 4) rendered at 2x
-
-
 def render_rows(scene, state, env: str, seed: int, top: int, bottom: int) -> np.ndarray:
-    """Rows [top, bottom) of ``scene``'s image of a sample, sky filled, ``(rows, W, 3)``."""
+    """Rows [top, bottom) of ``scene``'s image of a sample in one ``getCameraImage`` call,
+    sky filled, ``(rows, W, 3)``."""
     import pybullet as p
 
     from explorer.scene._scene import fill_sky
@@ -58,29 +57,22 @@ def variants(system: str, pipe):
 
     from explorer.scene import load_scene
 
-    full = load_scene(system)
-    spec = full.camera_spec()
+    scene = load_scene(system)
+    spec = scene.camera_spec()
     w, h, top = pipe.input_width, pipe.input_height, pipe.top
-    small = load_scene(system, (spec.width // 2, spec.height // 2))
-    half_top = top // 2
-    assert (spec.width // 2, spec.height // 2 - half_top) == (w, h), "network size is half"
+    assert (spec.width, spec.height - top) == (w, h), "the camera renders the network's size"
+    double = load_scene(system, (2 * spec.width, 2 * spec.height))
 
-    def today(s, e, k):
-        return cv2.resize(full.render(s, e, k)[top:], (w, h), interpolation=cv2.INTER_AREA)
+    def before(s, e, k):
+        image = render_rows(double, s, e, k, 0, 2 * spec.height)
+        return cv2.resize(image[2 * top:], (w, h), interpolation=cv2.INTER_AREA)
 
     def direct(s, e, k):
-        return render_rows(small, s, e, k, half_top, half_top + h)
+        return render_rows(scene, s, e, k, top, spec.height)
 
-    out = {"today": today, "direct": direct}
-    if top:  # the GEM: supersample the far rows only
-        band = half_top + BAND_ROWS
-
-        def banded(s, e, k):
-            far = render_rows(full, s, e, k, 2 * half_top, 2 * band)
-            far = cv2.resize(far, (w, BAND_ROWS), interpolation=cv2.INTER_AREA)
-            return np.concatenate([far, render_rows(small, s, e, k, band, half_top + h)])
-
-        out["banded"] = banded
+    out = {"before": before, "direct": direct}
+    if len(scene.bands()) > 1:
+        out["banded"] = lambda s, e, k: scene.render(s, e, k)[top:]
     return out
 
 
@@ -139,7 +131,7 @@ def study(system: str, n: int, figures: str | None) -> dict:
             "psi_mae_deg": float(np.degrees(err[:, 1].mean())),
             "flagged": float(1 - ok.mean())}
         inputs[name] = images
-    ref = inputs["today"].astype(int)
+    ref = inputs["before"].astype(int)
     for name, images in inputs.items():
         diff = np.abs(images.astype(int) - ref)
         result["variants"][name]["pixel_diff_mean"] = float(diff.mean())
@@ -181,10 +173,11 @@ def main() -> None:
     load = os.getloadavg()[0]
     results = [study(system, args.n, args.figures) for system in args.system]
     for r in results:
-        print(f"\n{r['system']}: {r['images']} samples, shipped weights (trained on 'today')")
-        print(f"  {'variant':<8} {'CPU ms':>7} {'x today':>8} {'d MAE m':>8} "
+        print(f"\n{r['system']}: {r['images']} samples, shipped weights (trained on "
+              "Scene.render's images)")
+        print(f"  {'variant':<8} {'CPU ms':>7} {'x before':>8} {'d MAE m':>8} "
               f"{'psi MAE deg':>11} {'flagged':>8} {'pixel diff':>10}")
-        base = r["variants"]["today"]["cpu_ms"]
+        base = r["variants"]["before"]["cpu_ms"]
         for name, v in r["variants"].items():
             print(f"  {name:<8} {v['cpu_ms']:7.1f} {v['cpu_ms'] / base:8.2f} {v['d_mae_m']:8.3f} "
                   f"{v['psi_mae_deg']:11.2f} {v['flagged']:8.3f} {v['pixel_diff_mean']:10.2f}")

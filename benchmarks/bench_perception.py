@@ -6,15 +6,17 @@
 Per system, in one run on the same states (the rows of a one-cell training set the data
 generator makes first, so the generator and the bare renderer draw the same pixels):
 
-* ``getCameraImage`` alone at the camera's size (today), at the network's size (the
-  camera's half width and height: GEM 256x128, AgBot 112x112; other pixels, not used), and
-  for the GEM the rows the network reads only (512x192, an off-centre projection: the same
-  pixels to within the rasteriser's rounding);
-* ``Scene.render`` (``getCameraImage`` + sky fill), measured interleaved with the bare
-  renders sample by sample, and the data generator's cost per image (``render_cell`` of a
-  training cell that stores its images: seeds, states, rendering, compression, files)
-  against the CPU time of its own ``getCameraImage`` calls (timed inside it: the same
-  pixels at the same moment, whatever the machine's load does);
+* ``getCameraImage`` alone, one call at the camera's size, which is the network's (GEM
+  256x128, AgBot 112x112): the bare renderer every other line is a ratio to; for the GEM
+  also the rows the network reads only (256x96, an off-centre projection), the
+  ``getCameraImage`` calls of ``Scene.render``'s bands alone (the far rows at 2x: the
+  pixels the project uses), and, for scale, one call at twice the size (the camera the
+  project rendered and area-averaged before issue 15);
+* ``Scene.render`` (bands, sky fill), measured interleaved with the bare renders sample by
+  sample, and the data generator's cost per image (``render_cell`` of a training cell that
+  stores its images: seeds, states, rendering, compression, files) against the CPU time of
+  its own ``getCameraImage`` calls (timed inside it: the same pixels at the same moment,
+  whatever the machine's load does);
 * the CNN forward on one thread (a perceive worker's setting) in contiguous and
   ``channels_last`` memory format (``TorchNetwork`` runs the latter), batches of 8 and 32,
   with ``--onnx`` also ONNX Runtime; the input preparation (crop, area resize) and, for the
@@ -103,12 +105,23 @@ def getcameraimage(scene, top: int = 0):
 
 
 def scene_render(scene):
-    """A render function timing all of ``Scene.render`` (camera, light, sky fill)."""
+    """A render function timing all of ``Scene.render`` (camera, light, bands, sky fill)."""
 
     def render(s, e, k) -> tuple[float, float]:
         cpu, wall = time.process_time(), time.perf_counter()
         scene.render(s, e, int(k))
         return time.process_time() - cpu, time.perf_counter() - wall
+
+    return render
+
+
+def band_calls(scene):
+    """A render function timing only the ``getCameraImage`` calls inside ``Scene.render``."""
+
+    def render(s, e, k) -> tuple[float, float]:
+        with CountRenderer() as inside:
+            scene.render(s, e, int(k))
+        return inside.cpu, inside.cpu
 
     return render
 
@@ -224,15 +237,17 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
     def add(name: str, t) -> None:
         stages[name] = t if isinstance(t, dict) else {"cpu": t.cpu, "wall": t.wall}
 
-    today = f"getCameraImage {spec.width}x{spec.height} (today)"
-    half = load_scene(system, (spec.width // 2, spec.height // 2))
-    renderers = {today: getcameraimage(scene),
-                 f"getCameraImage {spec.width // 2}x{spec.height // 2} (network size)":
-                 getcameraimage(half)}
+    w, h = spec.width, spec.height
+    renderers = {f"getCameraImage {w}x{h}, one call (the network's size)": getcameraimage(scene)}
     if pipe.top:
-        renderers[f"getCameraImage {spec.width}x{spec.height - pipe.top} (rows the network "
-                  "reads)"] = getcameraimage(scene, pipe.top)
+        renderers[f"getCameraImage {w}x{h - pipe.top} (the rows the network reads)"] = \
+            getcameraimage(scene, pipe.top)
+    if len(scene.bands()) > 1:
+        bands = ", ".join(f"{a}-{b}" + (f" at {f}x" if f > 1 else "") for a, b, f in scene.bands())
+        renderers[f"getCameraImage calls of Scene.render (rows {bands})"] = band_calls(scene)
     renderers["Scene.render (getCameraImage + sky fill)"] = scene_render(scene)
+    renderers[f"before issue 15: getCameraImage {2 * w}x{2 * h}, one call"] = \
+        getcameraimage(load_scene(system, (2 * w, 2 * h)))
     for name, t in interleaved(renderers, rows).items():
         add(name, t)
     add("data generator per image (train cell, images stored) *", generator)
