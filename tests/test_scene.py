@@ -317,3 +317,45 @@ def test_a_projection_of_some_rows_renders_those_rows():
         assert differ < 0.01, (top, bottom, differ)
     with pytest.raises(ExplorerError, match="rows"):
         camera.projection_matrix((100, 200))
+
+
+def test_gem_renders_its_far_rows_at_twice_the_size():
+    """``render.supersample``: rows 32-55 of the GEM image are the area average of a 2x
+    render (sky filled at 2x), the other rows one call at the image's size; ``bands``
+    scales the rows with the image size."""
+    import cv2
+    import pybullet as p
+
+    from explorer.scene._scene import fill_sky
+
+    scene = load_scene("gem")
+    assert scene.bands() == [(0, 32, 1), (32, 56, 2), (56, 128, 1)]
+    assert load_scene("gem", (512, 256)).bands() == [(0, 64, 1), (64, 112, 2), (112, 256, 1)]
+    state, env, seed = (5.0, 0.3, 0.05), "road=2lane,light=dawn", 11
+    image = scene.render(state, env, seed)
+    spec = scene.camera_spec(env)
+    big = spec.resized(2 * spec.width, 2 * spec.height)
+
+    def draw(camera_spec, rows, shift=(0.0, 0.0)):
+        camera = camera_spec.at(scene.render_state(state))
+        _, _, rgba, depth, _ = p.getCameraImage(
+            camera.width, rows[1] - rows[0], viewMatrix=camera.view_matrix(),
+            projectionMatrix=camera.projection_matrix(rows, shift), renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=scene.world(env).client,
+            **scene.light(env, seed))
+        rgba = np.asarray(rgba, np.uint8).reshape(rows[1] - rows[0], camera.width, 4)
+        depth = np.asarray(depth, np.float32).reshape(rgba.shape[:2])
+        return rgba, depth
+
+    near = fill_sky(*_with_sky_mask(draw(spec, (56, 128))), scene.sky(env)[56:128].copy())
+    np.testing.assert_array_equal(image[56:], near)
+    far = fill_sky(*_with_sky_mask(draw(big, (64, 112), (0.5, -0.5))),
+                   scene.sky(env, 2)[64:112].copy())
+    np.testing.assert_array_equal(
+        image[32:56], cv2.resize(far, (spec.width, 24), interpolation=cv2.INTER_AREA))
+    assert image[32:56].std() > 10  # a picture, not an empty band
+
+
+def _with_sky_mask(rendered):
+    rgba, depth = rendered
+    return rgba, depth >= 1.0
