@@ -3,21 +3,21 @@
     .venv/bin/python benchmarks/bench_network_size.py [-n 96] [--figures docs]
         [--json OUT.json]
 
-Since issue 15 the cameras render at the networks' input size (GEM 256x128, of which the
-lane CNN reads rows 32-127; AgBot 112x112). Before, they rendered twice the width and
-height and the CNN's input was area-averaged from that. Variants, each giving the
-network's input directly, on the same samples (drawn like a test set, seeded):
+The GEM's camera draws 512x256 and its lane CNN reads rows 64-255 area-averaged to 256x96;
+the AgBot's camera draws its CNN's 112x112 input directly (since issue 15; before, it drew
+224x224 and averaged). Variants, each giving the network's input, on the same samples
+(drawn like a test set, seeded):
 
-* ``before``: twice the size, then crop and area resize (what the earlier CNNs read);
-* ``direct``: one ``getCameraImage`` call at the network's size, no anti-aliasing;
-* ``banded`` (GEM): ``Scene.render``, what the project renders now: the rows from the
-  horizon to about 12 m, where 0.2 m markings are under a pixel wide, drawn at twice the
-  size and averaged, the rows below directly (``render.supersample`` of scenes/gem.json).
-  For the AgBot ``Scene.render`` is ``direct``.
+* ``2x``: twice the network's size, then crop and area resize (the GEM's pipeline);
+* ``direct``: one ``getCameraImage`` call at the network's size, no anti-aliasing (the
+  AgBot's pipeline);
+* ``banded`` (GEM): the rows from the horizon to about 12 m, where 0.2 m markings are under
+  a pixel wide, at twice the size and averaged, the rows below directly
+  (``render.supersample = {"rows": [64, 112], "factor": 2}`` on a 256x128 camera).
 
 Per variant: CPU ms per image (``getCameraImage`` calls and the resampling), and the shipped
 CNN's error on its images (mean absolute d and psi error against the ground truth, flagged
-rate; the shipped CNNs are trained on ``Scene.render``'s images). ``--figures`` writes
+rate), with the variant the shipped CNN was trained on marked. ``--figures`` writes
 side-by-side pictures of the network inputs.
 """
 
@@ -51,29 +51,48 @@ def render_rows(scene, state, env: str, seed: int, top: int, bottom: int) -> np.
     return fill_sky(rgba, depth >= 1.0, np.ascontiguousarray(scene.sky(env)[top:bottom]))
 
 
+FAR_ROWS = [64, 112]  # GEM, rows of the 512x256 camera: the horizon to about 12 m
+
+
 def variants(system: str, pipe):
     """name -> function(state, env, seed) giving the network input (h, w, 3) uint8."""
+    import dataclasses
+
     import cv2
 
-    from explorer.scene import load_scene
+    from explorer.scene import Scene, load_scene
 
-    scene = load_scene(system)
-    spec = scene.camera_spec()
-    w, h, top = pipe.input_width, pipe.input_height, pipe.top
-    assert (spec.width, spec.height - top) == (w, h), "the camera renders the network's size"
-    double = load_scene(system, (2 * spec.width, 2 * spec.height))
+    spec = load_scene(system).camera_spec()
+    w, h = pipe.input_width, pipe.input_height
+    scale = w / spec.width  # 0.5: the GEM's camera draws 2x the input; 1: the AgBot's
+    top = round(pipe.top * scale)  # first row the network reads, at the network's size
+    small = load_scene(system, (w, top + h))
+    double = load_scene(system, (2 * w, 2 * (top + h)))
 
-    def before(s, e, k):
-        image = render_rows(double, s, e, k, 0, 2 * spec.height)
+    def twice(s, e, k):
+        image = render_rows(double, s, e, k, 0, 2 * (top + h))
         return cv2.resize(image[2 * top:], (w, h), interpolation=cv2.INTER_AREA)
 
     def direct(s, e, k):
-        return render_rows(scene, s, e, k, top, spec.height)
+        return render_rows(small, s, e, k, top, top + h)
 
-    out = {"before": before, "direct": direct}
-    if len(scene.bands()) > 1:
-        out["banded"] = lambda s, e, k: scene.render(s, e, k)[top:]
+    out = {"2x": twice, "direct": direct}
+    if top:  # the GEM: supersample the far rows only
+        banded = Scene(system, (w, top + h))
+        banded.spec = dataclasses.replace(
+            banded.spec, render={**banded.spec.render,
+                                 "supersample": {"rows": FAR_ROWS, "factor": 2}})
+        out["banded"] = lambda s, e, k: banded.render(s, e, k)[top:]
     return out
+
+
+def shipped_variant(system: str) -> str:
+    """The variant the shipped CNN reads: the scene's camera at 2x the input, or the input."""
+    from explorer.perception import load_pipeline
+    from explorer.scene import load_scene
+
+    return "2x" if load_pipeline(system).input_width < load_scene(system).camera_spec().width \
+        else "direct"
 
 
 def percepts(pipe, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +133,7 @@ def study(system: str, n: int, figures: str | None) -> dict:
     torch.set_num_threads(1)
     pipe = load_pipeline(system, threads=1)
     states, envs, truth = sample_rows(system, n)
-    result = {"system": system, "images": n, "variants": {}}
+    result = {"system": system, "images": n, "variants": {}, "shipped": shipped_variant(system)}
     inputs = {}
     for name, make in variants(system, pipe).items():
         make(states[0], envs[0], 0)  # worlds and skies first
@@ -131,7 +150,7 @@ def study(system: str, n: int, figures: str | None) -> dict:
             "psi_mae_deg": float(np.degrees(err[:, 1].mean())),
             "flagged": float(1 - ok.mean())}
         inputs[name] = images
-    ref = inputs["before"].astype(int)
+    ref = inputs["2x"].astype(int)
     for name, images in inputs.items():
         diff = np.abs(images.astype(int) - ref)
         result["variants"][name]["pixel_diff_mean"] = float(diff.mean())
@@ -173,11 +192,11 @@ def main() -> None:
     load = os.getloadavg()[0]
     results = [study(system, args.n, args.figures) for system in args.system]
     for r in results:
-        print(f"\n{r['system']}: {r['images']} samples, shipped weights (trained on "
-              "Scene.render's images)")
-        print(f"  {'variant':<8} {'CPU ms':>7} {'x before':>8} {'d MAE m':>8} "
+        print(f"\n{r['system']}: {r['images']} samples, shipped weights (trained on the "
+              f"{r['shipped']!r} images)")
+        print(f"  {'variant':<8} {'CPU ms':>7} {'x 2x':>8} {'d MAE m':>8} "
               f"{'psi MAE deg':>11} {'flagged':>8} {'pixel diff':>10}")
-        base = r["variants"]["before"]["cpu_ms"]
+        base = r["variants"]["2x"]["cpu_ms"]
         for name, v in r["variants"].items():
             print(f"  {name:<8} {v['cpu_ms']:7.1f} {v['cpu_ms'] / base:8.2f} {v['d_mae_m']:8.3f} "
                   f"{v['psi_mae_deg']:11.2f} {v['flagged']:8.3f} {v['pixel_diff_mean']:10.2f}")

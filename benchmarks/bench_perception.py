@@ -6,12 +6,14 @@
 Per system, in one run on the same states (the rows of a one-cell training set the data
 generator makes first, so the generator and the bare renderer draw the same pixels):
 
-* ``getCameraImage`` alone, one call at the camera's size, which is the network's (GEM
-  256x128, AgBot 112x112): the bare renderer every other line is a ratio to; for the GEM
-  also the rows the network reads only (256x96, an off-centre projection), the
-  ``getCameraImage`` calls of ``Scene.render``'s bands alone (the far rows at 2x: the
-  pixels the project uses), and, for scale, one call at twice the size (the camera the
-  project rendered and area-averaged before issue 15);
+* ``getCameraImage`` alone, one call at the camera's size: the bare renderer every other
+  line is a ratio to. The GEM's camera (512x256) draws twice the lane CNN's input (rows
+  64-255 area-averaged to 256x96): also one call at the network's size (256x128, other
+  pixels, not used) and one of only the rows the network reads (512x192, an off-centre
+  projection). The AgBot's camera is its CNN's input (112x112) since issue 15: also one
+  call at twice that, its camera before;
+* the ``getCameraImage`` calls of ``Scene.render`` alone when the scene draws some rows at
+  a finer size (``render.supersample``);
 * ``Scene.render`` (bands, sky fill), measured interleaved with the bare renders sample by
   sample, and the data generator's cost per image (``render_cell`` of a training cell that
   stores its images: seeds, states, rendering, compression, files) against the CPU time of
@@ -238,7 +240,14 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
         stages[name] = t if isinstance(t, dict) else {"cpu": t.cpu, "wall": t.wall}
 
     w, h = spec.width, spec.height
-    renderers = {f"getCameraImage {w}x{h}, one call (the network's size)": getcameraimage(scene)}
+    renderers = {f"getCameraImage {w}x{h}, one call (the camera's size)": getcameraimage(scene)}
+    if pipe.input_width != w:  # the GEM: the camera draws 2x the network's input
+        small = (pipe.input_width, round(h * pipe.input_width / w))
+        renderers[f"getCameraImage {small[0]}x{small[1]} (the network's size; other pixels, "
+                  "not used)"] = getcameraimage(load_scene(system, small))
+    else:  # the AgBot since issue 15: the camera is the network's input
+        renderers[f"getCameraImage {2 * w}x{2 * h} (its camera before issue 15, then "
+                  "area-averaged)"] = getcameraimage(load_scene(system, (2 * w, 2 * h)))
     if pipe.top:
         renderers[f"getCameraImage {w}x{h - pipe.top} (the rows the network reads)"] = \
             getcameraimage(scene, pipe.top)
@@ -246,8 +255,6 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
         bands = ", ".join(f"{a}-{b}" + (f" at {f}x" if f > 1 else "") for a, b, f in scene.bands())
         renderers[f"getCameraImage calls of Scene.render (rows {bands})"] = band_calls(scene)
     renderers["Scene.render (getCameraImage + sky fill)"] = scene_render(scene)
-    renderers[f"before issue 15: getCameraImage {2 * w}x{2 * h}, one call"] = \
-        getcameraimage(load_scene(system, (2 * w, 2 * h)))
     for name, t in interleaved(renderers, rows).items():
         add(name, t)
     add("data generator per image (train cell, images stored) *", generator)

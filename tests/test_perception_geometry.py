@@ -74,12 +74,10 @@ def test_exact_points_give_exact_percept(state, env, parallel):
 
 
 @pytest.mark.parametrize("parallel", [False, True])
-@pytest.mark.parametrize("fine, shape, top", [(True, None, 0), (True, (128, 256), 0),
-                                              (True, (96, 256), 64), (False, (96, 256), 32)])
+@pytest.mark.parametrize("shape, top", [(None, 0), ((128, 256), 0), ((96, 256), 64)])
 @pytest.mark.parametrize("state", STATES)
-def test_rasterised_masks_give_percept_within_a_pixel(state, fine, shape, top, parallel):
-    """A perfect rasterised mask (a camera of twice the scene's size, or the network's
-    resolution, which the scene's camera has): pixel quantisation only.
+def test_rasterised_masks_give_percept_within_a_pixel(state, shape, top, parallel):
+    """A perfect rasterised mask (camera or network resolution): pixel quantisation only.
 
     Rasterised far dashes are a few pixels, so the error is centimetres, not zero (a
     six-lane road's ego lane has two dashed boundaries: the harder case). Fitting each
@@ -87,26 +85,19 @@ def test_rasterised_masks_give_percept_within_a_pixel(state, fine, shape, top, p
     """
     config = G.GeometryConfig(parallel=parallel)
     if parallel:
-        tol_d, tol_psi = (0.03, math.radians(0.15)) if fine and shape is None else \
-            (0.06, math.radians(0.3))
+        tol_d, tol_psi = (0.03, math.radians(0.15)) if shape is None else (0.06, math.radians(0.3))
     else:
-        tol_d, tol_psi = (0.10, math.radians(0.6)) if fine and shape is None else \
-            (0.25, math.radians(1.2))
-    spec = CAMERA.resized(2 * CAMERA.width, 2 * CAMERA.height) if fine else CAMERA
-    projector = G.GroundProjector.for_spec(spec)
+        tol_d, tol_psi = (0.10, math.radians(0.6)) if shape is None else (0.25, math.radians(1.2))
     for env in ("road=2lane,light=day", "road=4lane,light=day", "road=6lane,light=dawn"):
-        camera = spec.at(state)
+        camera = CAMERA.at(state)
         mask = G.marking_mask(camera, road_markings(SPEC.world_config(env)), shape=shape, top=top)
-        fit = G.fit_mask(mask, projector, config, top=top)
+        fit = G.fit_mask(mask, PROJ, config, top=top)
         assert fit.ok, fit.reason
         assert abs(fit.d + state[1]) < tol_d
         assert abs(fit.psi + state[2]) < tol_psi
         # the two boundaries of the ego lane are the painted lines around y = 0
         width = (fit.left[1] - fit.right[1]) * math.cos(fit.psi)
-        # (per-boundary fits at the network's resolution: up to 0.37 m on the six-lane
-        # road straight ahead, where both boundaries' dashes fall on the same pixel columns)
-        assert width == pytest.approx(4.2, abs=0.06 if parallel else
-                                      0.3 if fine and shape is None else 0.4)
+        assert width == pytest.approx(4.2, abs=0.06 if parallel else 0.3)
 
 
 def test_percept_convention_matches_ground_truth_sign():

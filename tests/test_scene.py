@@ -118,8 +118,8 @@ def test_supersampled_band_lines_up_with_the_image():
 
 def test_camera_geometry():
     spec = load_spec("gem").camera
-    assert spec.width == 256 and spec.height == 128 and spec.hfov_deg == 90.0
-    assert spec.fx == pytest.approx(128.0)
+    assert spec.width == 512 and spec.height == 256 and spec.hfov_deg == 90.0
+    assert spec.fx == pytest.approx(256.0)
     camera = spec.at((3.0, -0.5, 0.1))
     # the camera sits 1.30 m ahead of the state along its heading, 1.78 m up
     assert camera.position == pytest.approx(
@@ -137,7 +137,7 @@ def test_camera_geometry():
     assert np.isnan(camera.project([[-10.0, 0.0, 0.0]])).all()
     # the lanes fill the lower image: the horizon is in the upper third
     assert 0 < camera.horizon_row() < spec.height / 3
-    assert spec.resized(512, 256).fx == pytest.approx(256.0)
+    assert spec.resized(256, 128).fx == pytest.approx(128.0)
 
 
 # ---------------------------------------------------------------------- environment space
@@ -319,43 +319,48 @@ def test_a_projection_of_some_rows_renders_those_rows():
         camera.projection_matrix((100, 200))
 
 
-def test_gem_renders_its_far_rows_at_twice_the_size():
-    """``render.supersample``: rows 32-55 of the GEM image are the area average of a 2x
-    render (sky filled at 2x), the other rows one call at the image's size; ``bands``
-    scales the rows with the image size."""
+def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
+    """``render.supersample`` (a user's 256x128 GEM scene with its far rows at 2x): rows
+    32-55 are the area average of a 2x render (sky filled at 2x), the other rows one call
+    at the image's size; ``bands`` scales the rows with the image size."""
     import cv2
     import pybullet as p
 
+    from explorer.scene import _spec
     from explorer.scene._scene import fill_sky
 
-    scene = load_scene("gem")
-    assert scene.bands() == [(0, 32, 1), (32, 56, 2), (56, 128, 1)]
-    assert load_scene("gem", (512, 256)).bands() == [(0, 64, 1), (64, 112, 2), (112, 256, 1)]
-    state, env, seed = (5.0, 0.3, 0.05), "road=2lane,light=dawn", 11
-    image = scene.render(state, env, seed)
-    spec = scene.camera_spec(env)
-    big = spec.resized(2 * spec.width, 2 * spec.height)
+    assert Scene("agbot").bands() == [(0, 112, 1)]  # without the option: one call
+    spec_json = json.loads(load_spec("gem").path.read_text())
+    spec_json["camera"].update(width=256, height=128)
+    spec_json["render"]["supersample"] = {"rows": [32, 56], "factor": 2}
+    (tmp_path / "gem.json").write_text(json.dumps(spec_json))
+    monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
+    _spec.load_spec.cache_clear()
+    try:
+        scene = Scene("gem")
+        assert scene.bands() == [(0, 32, 1), (32, 56, 2), (56, 128, 1)]
+        assert Scene("gem", (512, 256)).bands() == [(0, 64, 1), (64, 112, 2), (112, 256, 1)]
+        state, env, seed = (5.0, 0.3, 0.05), "road=2lane,light=dawn", 11
+        image = scene.render(state, env, seed)
+        spec = scene.camera_spec(env)
+        big = spec.resized(2 * spec.width, 2 * spec.height)
 
-    def draw(camera_spec, rows, shift=(0.0, 0.0)):
-        camera = camera_spec.at(scene.render_state(state))
-        _, _, rgba, depth, _ = p.getCameraImage(
-            camera.width, rows[1] - rows[0], viewMatrix=camera.view_matrix(),
-            projectionMatrix=camera.projection_matrix(rows, shift), renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=scene.world(env).client,
-            **scene.light(env, seed))
-        rgba = np.asarray(rgba, np.uint8).reshape(rows[1] - rows[0], camera.width, 4)
-        depth = np.asarray(depth, np.float32).reshape(rgba.shape[:2])
-        return rgba, depth
+        def draw(camera_spec, rows, shift=(0.0, 0.0)):
+            camera = camera_spec.at(scene.render_state(state))
+            _, _, rgba, depth, _ = p.getCameraImage(
+                camera.width, rows[1] - rows[0], viewMatrix=camera.view_matrix(),
+                projectionMatrix=camera.projection_matrix(rows, shift),
+                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+                physicsClientId=scene.world(env).client, **scene.light(env, seed))
+            rgba = np.asarray(rgba, np.uint8).reshape(rows[1] - rows[0], camera.width, 4)
+            depth = np.asarray(depth, np.float32).reshape(rgba.shape[:2])
+            return rgba, depth >= 1.0
 
-    near = fill_sky(*_with_sky_mask(draw(spec, (56, 128))), scene.sky(env)[56:128].copy())
-    np.testing.assert_array_equal(image[56:], near)
-    far = fill_sky(*_with_sky_mask(draw(big, (64, 112), (0.5, -0.5))),
-                   scene.sky(env, 2)[64:112].copy())
-    np.testing.assert_array_equal(
-        image[32:56], cv2.resize(far, (spec.width, 24), interpolation=cv2.INTER_AREA))
-    assert image[32:56].std() > 10  # a picture, not an empty band
-
-
-def _with_sky_mask(rendered):
-    rgba, depth = rendered
-    return rgba, depth >= 1.0
+        near = fill_sky(*draw(spec, (56, 128)), scene.sky(env)[56:128].copy())
+        np.testing.assert_array_equal(image[56:], near)
+        far = fill_sky(*draw(big, (64, 112), (0.5, -0.5)), scene.sky(env, 2)[64:112].copy())
+        np.testing.assert_array_equal(
+            image[32:56], cv2.resize(far, (spec.width, 24), interpolation=cv2.INTER_AREA))
+        assert image[32:56].std() > 10  # a picture, not an empty band
+    finally:
+        _spec.load_spec.cache_clear()

@@ -50,7 +50,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "data": {"partition": "8x10", "per_cell": 50, "seed": 1001, "env": None},
         "test": {"partition": "8x10", "per_cell": 5, "seed": 2002, "env": None},
         "model": {"kind": "lanenet", "widths": [8, 16, 32], "dilations": [2, 4, 8], "head": 8},
-        "input": {"width": 256, "height": 96, "top": 32},
+        "input": {"width": 256, "height": 96, "top": 64},
         "labels": {"far": 60.0, "supersample": 4},
         "geometry": {},
         "train": {
