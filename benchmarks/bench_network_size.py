@@ -3,14 +3,13 @@
     .venv/bin/python benchmarks/bench_network_size.py [-n 96] [--figures docs]
         [--json OUT.json]
 
-The GEM's camera draws 512x256 and its lane CNN reads rows 64-255 area-averaged to 256x96;
-the AgBot's camera draws its CNN's 112x112 input directly (since issue 15; before, it drew
-224x224 and averaged). Variants, each giving the network's input, on the same samples
-(drawn like a test set, seeded):
+Both cameras draw twice the width and height their CNN reads: the GEM's 512x256, whose
+rows 64-255 are area-averaged to the lane CNN's 256x96, and the AgBot's 224x224, averaged
+to 112x112. Variants, each giving the network's input, on the same samples (drawn like a
+test set, seeded):
 
-* ``2x``: twice the network's size, then crop and area resize (the GEM's pipeline);
-* ``direct``: one ``getCameraImage`` call at the network's size, no anti-aliasing (the
-  AgBot's pipeline);
+* ``2x``: twice the network's size, then crop and area resize (what the shipped CNNs read);
+* ``direct``: one ``getCameraImage`` call at the network's size, no anti-aliasing;
 * ``banded`` (GEM): the rows from the horizon to about 12 m, where 0.2 m markings are under
   a pixel wide, at twice the size and averaged, the rows below directly
   (``render.supersample = {"rows": [64, 112], "factor": 2}`` on a 256x128 camera).
@@ -64,7 +63,7 @@ def variants(system: str, pipe):
 
     spec = load_scene(system).camera_spec()
     w, h = pipe.input_width, pipe.input_height
-    scale = w / spec.width  # 0.5: the GEM's camera draws 2x the input; 1: the AgBot's
+    scale = w / spec.width  # 0.5 for both shipped cameras (1 for a camera at the input size)
     top = round(pipe.top * scale)  # first row the network reads, at the network's size
     small = load_scene(system, (w, top + h))
     double = load_scene(system, (2 * w, 2 * (top + h)))

@@ -7,11 +7,11 @@ Per system, in one run on the same states (the rows of a one-cell training set t
 generator makes first, so the generator and the bare renderer draw the same pixels):
 
 * ``getCameraImage`` alone, one call at the camera's size: the bare renderer every other
-  line is a ratio to. The GEM's camera (512x256) draws twice the lane CNN's input (rows
-  64-255 area-averaged to 256x96): also one call at the network's size (256x128, other
-  pixels, not used) and one of only the rows the network reads (512x192, an off-centre
-  projection). The AgBot's camera is its CNN's input (112x112) since issue 15: also one
-  call at twice that, its camera before;
+  line is a ratio to. Both cameras draw twice their CNN's input (GEM 512x256, rows 64-255
+  area-averaged to 256x96; AgBot 224x224 to 112x112): also one call at the network's size
+  (GEM 256x128, AgBot 112x112: other pixels, not used) and, for the GEM, one of only the
+  rows the network reads (512x192, an off-centre projection). A camera at its network's
+  size gets one call at twice it instead;
 * the ``getCameraImage`` calls of ``Scene.render`` alone when the scene draws some rows at
   a finer size (``render.supersample``);
 * ``Scene.render`` (bands, sky fill), measured interleaved with the bare renders sample by
@@ -241,13 +241,13 @@ def bench(system: str, n: int, jobs: int, onnx: bool, batch_size: int = 32) -> d
 
     w, h = spec.width, spec.height
     renderers = {f"getCameraImage {w}x{h}, one call (the camera's size)": getcameraimage(scene)}
-    if pipe.input_width != w:  # the GEM: the camera draws 2x the network's input
+    if pipe.input_width != w:  # the shipped cameras draw 2x the network's input
         small = (pipe.input_width, round(h * pipe.input_width / w))
         renderers[f"getCameraImage {small[0]}x{small[1]} (the network's size; other pixels, "
                   "not used)"] = getcameraimage(load_scene(system, small))
-    else:  # the AgBot since issue 15: the camera is the network's input
-        renderers[f"getCameraImage {2 * w}x{2 * h} (its camera before issue 15, then "
-                  "area-averaged)"] = getcameraimage(load_scene(system, (2 * w, 2 * h)))
+    else:  # a camera at its network's input size
+        renderers[f"getCameraImage {2 * w}x{2 * h} (twice the size)"] = \
+            getcameraimage(load_scene(system, (2 * w, 2 * h)))
     if pipe.top:
         renderers[f"getCameraImage {w}x{h - pipe.top} (the rows the network reads)"] = \
             getcameraimage(scene, pipe.top)

@@ -329,7 +329,7 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
     from explorer.scene import _spec
     from explorer.scene._scene import fill_sky
 
-    assert Scene("agbot").bands() == [(0, 112, 1)]  # without the option: one call
+    assert Scene("agbot").bands() == [(0, 224, 1)]  # without the option: one call
     spec_json = json.loads(load_spec("gem").path.read_text())
     spec_json["camera"].update(width=256, height=128)
     spec_json["render"]["supersample"] = {"rows": [32, 56], "factor": 2}

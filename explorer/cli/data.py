@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_size,
         default=None,
         metavar="WxH",
-        help="image size (default: the scene's, 512x256 gem, 112x112 agbot)",
+        help="image size (default: the scene's, 512x256 gem, 224x224 agbot)",
     )
     images = parser.add_mutually_exclusive_group()
     images.add_argument(
