@@ -163,6 +163,16 @@ def test_load_pipeline_errors(tmp_path):
     (tmp_path / "agbot.json").write_text(js.read_text())
     with pytest.raises(ExplorerError, match="sha256"):
         load_pipeline("agbot", tmp_path)
+    # weights trained on images with the far rows supersampled do not read this scene's
+    (tmp_path / "agbot.pt").write_bytes(pt.read_bytes())
+    meta = json.loads(js.read_text())
+    meta["camera"]["supersample"] = {"rows": [0, 56], "factor": 2}
+    (tmp_path / "agbot.json").write_text(json.dumps(meta))
+    with pytest.raises(ExplorerError, match="render.supersample"):
+        load_pipeline("agbot", tmp_path)
+    meta["camera"]["supersample"] = None  # recorded as the scene has it: loads
+    (tmp_path / "agbot.json").write_text(json.dumps(meta))
+    assert load_pipeline("agbot", tmp_path).image_shape == (224, 224, 3)
 
 
 @pytest.mark.parametrize("system", SYSTEMS)
