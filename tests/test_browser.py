@@ -120,6 +120,11 @@ def test_live_viewer_draws_and_follows_clicks(browser, tmp_path):
         page.get_by_text("Cell (2, 1)").first.wait_for(timeout=30_000)
         page.get_by_role("button", name="Next cell").click()
         page.get_by_text("Cell (2, 2)").first.wait_for(timeout=30_000)
+        # the viewer sends a cell's text first, while the explorer's click may still run
+        # on the server's thread (on a loaded machine seconds later)
+        deadline = time.monotonic() + 30.0
+        while explorer.current.index != (2, 2) and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert explorer.current.index == (2, 2)
         page.screenshot(path=str(tmp_path / "ui_viewer_next.png"))
         _keep(tmp_path / "ui_viewer_next.png")
