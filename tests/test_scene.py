@@ -330,7 +330,23 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
     from explorer.scene._scene import fill_sky
 
     assert Scene("agbot").bands() == [(0, 224, 1)]  # without the option: one call
-    spec_json = json.loads(load_spec("gem").path.read_text())
+    from explorer.scene import _spec as spec_module
+
+    shipped = load_spec("gem").path.read_text()
+    for bad, message in [({"rows": [40, 30]}, "must lie inside"),
+                         ({"rows": [0, 56], "factor": 0}, "must lie inside"),
+                         ({"factor": 2}, "must be")]:
+        spec_json = json.loads(shipped)
+        spec_json["render"]["supersample"] = bad
+        (tmp_path / "gem.json").write_text(json.dumps(spec_json))
+        monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
+        spec_module.load_spec.cache_clear()
+        try:
+            with pytest.raises(ExplorerError, match=message):
+                load_spec("gem")
+        finally:
+            spec_module.load_spec.cache_clear()
+    spec_json = json.loads(shipped)
     spec_json["camera"].update(width=256, height=128)
     spec_json["render"]["supersample"] = {"rows": [32, 56], "factor": 2}
     (tmp_path / "gem.json").write_text(json.dumps(spec_json))

@@ -113,8 +113,26 @@ def load_spec(system: str) -> SceneSpec:
         hash=hashlib.sha256(canonical.encode("utf-8")).hexdigest(),
         path=path,
     )
+    _check_supersample(spec, path)
     for label in space.labels():  # every value must merge into a buildable configuration
         config = spec.configuration(label)
         if "world" not in config or "light" not in config:
             raise ExplorerError(f"{path}: {label} lacks a 'world' or 'light' configuration")
     return spec
+
+
+def _check_supersample(spec: SceneSpec, path: Path) -> None:
+    """``render.supersample``: ``{"rows": [top, bottom], "factor": f}`` inside the image."""
+    option = spec.render.get("supersample")
+    if option is None:
+        return
+    try:
+        top, bottom = (int(v) for v in option["rows"])
+        factor = int(option.get("factor", 2))
+    except (KeyError, TypeError, ValueError):
+        raise ExplorerError(f'{path}: render.supersample must be {{"rows": [top, bottom], '
+                            f'"factor": f}}, not {option!r}') from None
+    if not (0 <= top < bottom <= spec.camera.height and 1 <= factor <= 8):
+        raise ExplorerError(f"{path}: render.supersample rows {top}..{bottom} must lie inside "
+                            f"the image's 0..{spec.camera.height}, and its factor {factor} in "
+                            "1..8")
