@@ -31,26 +31,18 @@ import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+
 def render_rows(scene, state, env: str, seed: int, top: int, bottom: int) -> np.ndarray:
     """Rows [top, bottom) of ``scene``'s image of a sample in one ``getCameraImage`` call,
     sky filled, ``(rows, W, 3)``."""
-    import pybullet as p
-
     from explorer.scene._scene import fill_sky
 
     camera = scene.camera_spec(env).at(scene.render_state(state))
-    rows = bottom - top
-    _, _, rgba, depth, _ = p.getCameraImage(
-        camera.width, rows, viewMatrix=camera.view_matrix(),
-        projectionMatrix=camera.projection_matrix((top, bottom)), renderer=p.ER_TINY_RENDERER,
-        flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=scene.world(env).client,
-        **scene.light(env, seed))
-    rgba = np.asarray(rgba, dtype=np.uint8).reshape(rows, camera.width, 4)
-    depth = np.asarray(depth, dtype=np.float32).reshape(rows, camera.width)
+    rgba, depth, _ = scene.world(env).render(camera, scene.light(env, seed), rows=(top, bottom))
     return fill_sky(rgba, depth >= 1.0, np.ascontiguousarray(scene.sky(env)[top:bottom]))
 
 
-FAR_ROWS = [64, 112]  # GEM, rows of the 512x256 camera: the horizon to about 12 m
+FAR_ROWS = (64, 112)  # GEM, rows of the 512x256 camera: the horizon to about 12 m
 
 
 def variants(system: str, pipe):
@@ -78,9 +70,7 @@ def variants(system: str, pipe):
     out = {"2x": twice, "direct": direct}
     if top:  # the GEM: supersample the far rows only
         banded = Scene(system, (w, top + h))
-        banded.spec = dataclasses.replace(
-            banded.spec, render={**banded.spec.render,
-                                 "supersample": {"rows": FAR_ROWS, "factor": 2}})
+        banded.spec = dataclasses.replace(banded.spec, supersample=(*FAR_ROWS, 2))
         out["banded"] = lambda s, e, k: banded.render(s, e, k)[top:]
     return out
 

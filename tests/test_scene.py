@@ -324,7 +324,6 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
     32-55 are the area average of a 2x render (sky filled at 2x), the other rows one call
     at the image's size; ``bands`` scales the rows with the image size."""
     import cv2
-    import pybullet as p
 
     from explorer.scene import _spec
     from explorer.scene._scene import fill_sky
@@ -363,13 +362,8 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
 
         def draw(camera_spec, rows, shift=(0.0, 0.0)):
             camera = camera_spec.at(scene.render_state(state))
-            _, _, rgba, depth, _ = p.getCameraImage(
-                camera.width, rows[1] - rows[0], viewMatrix=camera.view_matrix(),
-                projectionMatrix=camera.projection_matrix(rows, shift),
-                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
-                physicsClientId=scene.world(env).client, **scene.light(env, seed))
-            rgba = np.asarray(rgba, np.uint8).reshape(rows[1] - rows[0], camera.width, 4)
-            depth = np.asarray(depth, np.float32).reshape(rgba.shape[:2])
+            rgba, depth, _ = scene.world(env).render(camera, scene.light(env, seed), rows=rows,
+                                                     shift=shift)
             return rgba, depth >= 1.0
 
         near = fill_sky(*draw(spec, (56, 128)), scene.sky(env)[56:128].copy())

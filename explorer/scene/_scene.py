@@ -71,13 +71,11 @@ class World:
 
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
         height = camera.height if rows is None else int(rows[1]) - int(rows[0])
-        whole = rows is None and shift == (0.0, 0.0)
         _, _, rgba, depth, seg = p.getCameraImage(
             camera.width,
             height,
             viewMatrix=camera.view_matrix(),
-            projectionMatrix=camera.projection_matrix() if whole else
-            camera.projection_matrix(rows, shift),
+            projectionMatrix=camera.projection_matrix(rows, shift),
             renderer=p.ER_TINY_RENDERER,
             flags=flags,
             physicsClientId=self.client,
@@ -268,12 +266,11 @@ class Scene:
         whole image. Without it an image is one span drawn as it is.
         """
         spec = self.camera_spec(env)
-        option = self.spec.render.get("supersample")
-        if not option:
+        if self.spec.supersample is None:
             return [(0, spec.height, 1)]
+        top, bottom, factor = self.spec.supersample
         scale = spec.height / self.spec.camera.height
-        top, bottom = (round(float(v) * scale) for v in option["rows"])
-        factor = int(option.get("factor", 2))
+        top, bottom = round(top * scale), round(bottom * scale)
         spans = [(0, top, 1), (top, bottom, factor), (bottom, spec.height, 1)]
         return [(a, b, f) for a, b, f in spans if b > a]
 

@@ -47,6 +47,7 @@ class SceneSpec:
     base: Mapping[str, Any]
     space: EnvironmentSpace
     render: Mapping[str, Any]
+    supersample: tuple[int, int, int] | None  # render.supersample: (top, bottom, factor)
     hash: str  # sha256 of the canonical JSON text: changes whenever the scene changes
     path: Path
 
@@ -110,10 +111,10 @@ def load_spec(system: str) -> SceneSpec:
         base=raw["base"],
         space=space,
         render=raw.get("render", {}),
+        supersample=_supersample(raw.get("render", {}), raw["camera"], path),
         hash=hashlib.sha256(canonical.encode("utf-8")).hexdigest(),
         path=path,
     )
-    _check_supersample(spec, path)
     for label in space.labels():  # every value must merge into a buildable configuration
         config = spec.configuration(label)
         if "world" not in config or "light" not in config:
@@ -121,18 +122,21 @@ def load_spec(system: str) -> SceneSpec:
     return spec
 
 
-def _check_supersample(spec: SceneSpec, path: Path) -> None:
-    """``render.supersample``: ``{"rows": [top, bottom], "factor": f}`` inside the image."""
-    option = spec.render.get("supersample")
+def _supersample(render: Mapping[str, Any], camera: Mapping[str, Any],
+                 path: Path) -> tuple[int, int, int] | None:
+    """``render.supersample`` = ``{"rows": [top, bottom], "factor": f}`` as ``(top, bottom,
+    f)``, checked to lie inside the image (None: no such option)."""
+    option = render.get("supersample")
     if option is None:
-        return
+        return None
     try:
         top, bottom = (int(v) for v in option["rows"])
         factor = int(option.get("factor", 2))
+        height = int(camera["height"])
     except (KeyError, TypeError, ValueError):
         raise ExplorerError(f'{path}: render.supersample must be {{"rows": [top, bottom], '
                             f'"factor": f}}, not {option!r}') from None
-    if not (0 <= top < bottom <= spec.camera.height and 1 <= factor <= 8):
+    if not (0 <= top < bottom <= height and 1 <= factor <= 8):
         raise ExplorerError(f"{path}: render.supersample rows {top}..{bottom} must lie inside "
-                            f"the image's 0..{spec.camera.height}, and its factor {factor} in "
-                            "1..8")
+                            f"the image's 0..{height}, and its factor {factor} in 1..8")
+    return top, bottom, factor
