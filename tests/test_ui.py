@@ -422,6 +422,29 @@ def test_render_process_that_cannot_render_hands_over_to_the_kernel(gem_study):
         images.close()
 
 
+def test_render_process_that_died_is_closed_and_rendered_here(gem_study):
+    """A worker killed from outside: the next render happens in this process, and
+    ``close()`` still closes the dead worker's pipes."""
+    pytest.importorskip("pybullet")
+    from explorer.ui.images import SceneImages
+    from explorer.ui.render_process import ProcessImages
+
+    _, _, tests = gem_study
+    record = tests["two_lane"].record(0)
+    local = SceneImages("gem", (128, 64))
+    images = ProcessImages(SceneImages("gem", (128, 64)))
+    try:
+        images.render(record)
+        worker = images.process
+        worker.kill()
+        worker.wait(30)
+        assert np.array_equal(images.render(record), local.render(record))
+        assert images._local
+    finally:
+        images.close()
+    assert worker.stdin.closed and worker.stdout.closed
+
+
 def test_render_process_leaves_a_script_without_main_guard_alone(tmp_path):
     """A plain script (no ``if __name__ == "__main__"``) that opens an explorer is not run a
     second time by the render worker (multiprocessing's "spawn" did: the child re-ran the

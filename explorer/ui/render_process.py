@@ -116,19 +116,24 @@ class ProcessImages:
         with self._lock:
             self._local = True
             process = self._process
-            if process is None or process.poll() is not None:
+            if process is None:
                 return
+            if process.poll() is None:
+                try:
+                    process.stdin.write(b'{"stop": true}\n')
+                    process.stdin.flush()
+                except OSError:
+                    pass
             try:
-                process.stdin.write(b'{"stop": true}\n')
                 process.stdin.close()
-            except OSError:
+            except OSError:  # its reader is gone: the flush on close fails
                 pass
             try:
                 process.wait(timeout)
             except subprocess.TimeoutExpired:  # pragma: no cover - a render that never ends
                 process.terminate()
                 process.wait(5.0)
-            process.stdout.close()
+            process.stdout.close()  # also when the worker had died before
 
 
 def _read_exactly(stream: BinaryIO, n: int) -> bytes:
