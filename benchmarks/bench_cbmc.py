@@ -15,7 +15,8 @@ candidate (``--new FIELD=VALUE ...``: HarnessOptions changes, e.g. ``lemmas=true
 ``--new-split L``: the cell as 2^L x 2^L sub-boxes, VERIFIED only if all are;
 ``--new-pieces Q:K``: the cell as K pieces by intervals of Q (``y``, ``theta`` or the
 invariant's V(now), ``explorer.verify._pieces``), VERIFIED only if all are; ``--new-sat``:
-its SAT back end) side by side: the runs of a cell go to the
+its SAT back end; ``--old FIELD=VALUE``: changes to the baseline, e.g. the encoding before
+the increment check) side by side: the runs of a cell go to the
 executor one after the other, so with ``--jobs 2`` they run at the same time, under the
 same load. No splitting after a time-out there. It prints one line per cell and writes
 ``benchmarks/out/bench-cbmc-compare-SYSTEM-PARTITION.json``.
@@ -67,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="--compare: the candidate's HarnessOptions changes, e.g. "
                              "max_degree=2 fraction_bits=20 fixed_width=24")
+    parser.add_argument("--old", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="--compare: HarnessOptions changes for the baseline column, e.g. "
+                             "comparison=rounded ball=wide (the default before issue 16's "
+                             "increment check)")
     parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
                         help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
                              "cell (the verdict their conjunction)")
@@ -150,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _parse_changes(pairs: list[str]) -> dict:
+def _parse_changes(pairs: list[str], flag: str = "--new") -> dict:
     """``FIELD=VALUE`` pairs of HarnessOptions fields (numbers as numbers)."""
     import dataclasses
 
@@ -161,10 +166,10 @@ def _parse_changes(pairs: list[str]) -> dict:
     for pair in pairs:
         key, _, value = pair.partition("=")
         if key not in fields or not value:
-            raise SystemExit(f"--new {pair!r}: expected FIELD=VALUE, FIELD in {sorted(fields)}")
+            raise SystemExit(f"{flag} {pair!r}: expected FIELD=VALUE, FIELD in {sorted(fields)}")
         if isinstance(fields[key].default, bool):
             if value.lower() not in ("true", "false", "1", "0"):
-                raise SystemExit(f"--new {pair!r}: {key} is true or false")
+                raise SystemExit(f"{flag} {pair!r}: {key} is true or false")
             changes[key] = value.lower() in ("true", "1")
             continue
         for kind in (int, float, str):
@@ -221,6 +226,7 @@ def compare(path: Path, args: argparse.Namespace, options, out: Path) -> int:
     doc = read_abstraction(path)
     system = get_system(doc["system"])
     candidate = dataclasses.replace(options, **_parse_changes(args.new))
+    options = dataclasses.replace(options, **_parse_changes(args.old, "--old"))
     encodings = {"today": (options, 0, args.sat, None),
                  "new": (candidate, args.new_split, args.new_sat or args.sat, args.new_pieces)}
     cells = [c for c in select_cells(doc, args.cells) if parse_radius(c.get("radius"))]

@@ -425,18 +425,20 @@ def test_fixed_point_harness_never_leaves_fixed_point(system_name, invariant, no
 
 @pytest.mark.parametrize("arithmetic", ["fixed", "double"])
 def test_v3_assertion_compares_the_radicands(arithmetic):
-    """sqrt is monotone: the V3 assertion compares d**2 + psi**2 of next and now."""
+    """sqrt is monotone: the V3 assertion compares d**2 + psi**2 of next and now (the
+    rounded comparison; the increment check bounds the radicand's increment instead,
+    tests/test_verify_increments.py)."""
     system, cell = _cell("agbot", "10x10", (7, 3))
+    options = HarnessOptions(arithmetic=arithmetic, comparison="rounded")
     harness = build_harness(system, invariant="V3", norm="l2", bounds=cell.bounds,
-                            A=np.eye(2), b=np.zeros(2), radius=0.05,
-                            options=HarnessOptions(arithmetic=arithmetic))
+                            A=np.eye(2), b=np.zeros(2), radius=0.05, options=options)
     assertion = next(line for line in harness.source.splitlines()
                      if "invariant: V3(next) <= V3(now)" in line and "assert" in line)
     assert "agbot_V3_radicand(next_truth[0], next_truth[1]) <= " \
            "agbot_V3_radicand(truth[0], truth[1])" in assertion
     assert "invariant: V3(next) <= V3(now)" in harness.properties
     v1 = build_harness(system, invariant="V1", norm="l2", bounds=cell.bounds, A=np.eye(2),
-                       b=np.zeros(2), radius=0.05, options=HarnessOptions(arithmetic=arithmetic))
+                       b=np.zeros(2), radius=0.05, options=options)
     assert "radicand" not in v1.source  # V1 = |.| is compared as it is
 
 

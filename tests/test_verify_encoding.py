@@ -96,7 +96,8 @@ def test_pieces_with_a_gap_or_a_closed_end_are_refused():
         check_cover([Piece("y", None, 0.1, 0, 2), Piece("theta", 0.1, None, 1, 2)])
 
 
-def test_a_piece_and_lemmas_only_add_assumptions_to_the_harness():
+@pytest.mark.parametrize("comparison", ["rounded", "increment"])
+def test_a_piece_and_lemmas_only_add_assumptions_to_the_harness(comparison):
     """The piece's interval and the lemmas are assumptions (a lemma right after the assertion
     of the same range); the program, the assertions and their order stay today's."""
     import re
@@ -109,17 +110,21 @@ def test_a_piece_and_lemmas_only_add_assumptions_to_the_harness():
     bounds = {"y": [-1.2, -0.9], "theta": [-0.26, -0.21]}
     kw = {"invariant": "V1", "norm": "l2", "bounds": bounds, "A": [[1, 0], [0, 1]],
           "b": [0, 0], "radius": 0.1}
-    today = build_harness(system, **kw).source
+    today = build_harness(system, options=HarnessOptions(comparison=comparison), **kw).source
     piece = split_pieces(system, "V1", "V1", bounds, 2)[1]
-    new = build_harness(system, options=HarnessOptions(lemmas=True), piece=piece, **kw).source
+    new = build_harness(system, options=HarnessOptions(lemmas=True, comparison=comparison),
+                        piece=piece, **kw).source
 
     def asserts(text):
         return re.findall(r"__CPROVER_assert\((.*)\);", text)
 
     assert len(asserts(new)) == len(asserts(today))
-    assert asserts(new)[-2:] == [
-        'gem_V1(next_truth[0], next_truth[1]) <= piece_v_now, "invariant: V1(next) <= V1(now)"',
-        asserts(today)[-1]]
+    if comparison == "rounded":  # V(now) is computed once, for the piece and the assertion
+        invariant = ('gem_V1(next_truth[0], next_truth[1]) <= piece_v_now, '
+                     '"invariant: V1(next) <= V1(now)"')
+        assert asserts(new)[-2:] == [invariant, asserts(today)[-1]]
+    else:
+        assert asserts(new)[-3:] == asserts(today)[-3:]
     ranges = re.findall(r"__CPROVER_assert\((x >= .*), \"encoding", new)
     assert ranges and all(f"__CPROVER_assume({r});" in new for r in ranges)
     assert "piece_v_now >= " in new and "piece_v_now <= " not in new

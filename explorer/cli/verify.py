@@ -37,6 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the abstraction as an assumption, or as a contract "
                              "(__CPROVER_requires/ensures, goto-instrument "
                              "--replace-call-with-contract)")
+    parser.add_argument("--comparison", choices=("increment", "rounded"), default="increment",
+                        help="fixed point, decrease form: check V(next) <= V(now) for the "
+                             "exact V by increments (default), or compare V evaluated twice "
+                             "in the program's fixed point (rounded: the earlier default)")
     parser.add_argument("--tolerance", type=float, default=None,
                         help="target error bound of each sin/cos/atan2 encoding")
     parser.add_argument("--max-degree", type=int, default=None,
@@ -69,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
 
     options = HarnessOptions(
         arithmetic=args.arithmetic, mode=args.mode, tolerance=args.tolerance,
-        max_degree=args.max_degree,
+        max_degree=args.max_degree, comparison=args.comparison,
     )
 
     def progress(record):

@@ -33,14 +33,19 @@ range that the harness asserts). What VERIFIED means depends on the program's ar
   +-128, resolution 6e-8; the authors used fixedbv[32][16]). For every fixed-point state in
   the cell and every fixed-point percept in the ball, and every sin/cos/atan2 result within
   the encoding's bound of the exact value (plus one fixed-point ulp), the assertions hold.
-  It says nothing about the double program's rounding.
+  It says nothing about the double program's rounding. The decrease form's invariant is
+  checked for the *exact* V (real arithmetic, the exact sin/cos/atan) at the percepts of the
+  program's state and next state, by increments with proven error bounds (``_increments``;
+  ``--comparison rounded`` compares V evaluated twice in the program's fixed point instead,
+  the earlier default).
 * ``double``: the IEEE binary64 program itself, with every sin/cos/atan2 result within the
   bound (covering any libm within 2**-50 of the exact value). Sound for the C code as
   written, but CBMC needs many minutes per cell.
 
 ``_harness.claim(options)`` returns the exact sentence, and every run stores it.
 
-Modules: ``_encoding`` (polynomials and error bounds), ``_harness`` (the C), ``_cbmc``
+Modules: ``_encoding`` (polynomials and error bounds), ``_harness`` (the C), ``_increments``
+(the invariant by increments), ``_cbmc``
 (running CBMC, the SAT back end, trace parsing), ``_replay`` (real or artefact), ``_verify``
 (cells in parallel, abstraction.json), ``_report`` (tables), ``_synthetic`` (small
 abstraction documents for tests and benchmarks), ``_pieces`` (a cell's check as pieces that

@@ -42,12 +42,14 @@ from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.errors import ExplorerError
 from explorer.systems import STATE_NAMES, System, c_backend, interval
 from explorer.systems import expr as E
-from explorer.verify import _encoding
+from explorer.verify import _encoding, _increments
 from explorer.verify._pieces import STATE_QUANTITIES, Piece, assumption_c
 
 Mode = Literal["assume", "contract"]
 Norm = Literal["l2", "l1", "linf"]
 Arithmetic = Literal["fixed", "double"]
+Comparison = Literal["increment", "rounded"]
+Ball = Literal["narrow", "wide"]
 
 BALL_SLACK = 2.0**-40
 RANGE_SLACK = {"double": 1e-9, "fixed": 2.0**-10}
@@ -79,6 +81,15 @@ class HarnessOptions:
         lemmas: each encoding's argument-range assertion is followed by the assumption of
             the same range (assert, then assume: CBMC proves the range, so the claim is the
             same; the later assertions may use it). Measured: docs/results.md, issue 16.
+        comparison: how the decrease form's V(m*(next)) <= V(m*(now)) is checked in the
+            fixed-point program: "increment" (default) for the exact V, by increments
+            (``_increments``; where V's expression allows it), "rounded" for V evaluated
+            twice in the program's fixed point (the earlier default). Measured:
+            docs/results.md, issue 16.
+        ball: the fixed-point l2 ball's squares: "narrow" (default) in explorer_real, the
+            bound raised by two grid steps for their rounding (a superset of the exact
+            ball's percepts, by less than 6 grid steps of radius), "wide" exactly in
+            explorer_wide (the earlier default).
     """
 
     arithmetic: Arithmetic = "fixed"
@@ -90,6 +101,8 @@ class HarnessOptions:
     fixed_width: int = FIXED_WIDTH
     fraction_bits: int = _encoding.FIXED_FRACTION
     lemmas: bool = False
+    comparison: Comparison = "increment"
+    ball: Ball = "narrow"
 
     def resolved(self) -> tuple[_encoding.Precision, float, int]:
         if self.arithmetic not in DEFAULTS:
@@ -102,6 +115,11 @@ class HarnessOptions:
                 f"fixedbv[{self.fixed_width}][{self.fraction_bits}]: the width must be a "
                 "multiple of 8 and the fraction bits between 0 and the width"
             )
+        if self.comparison not in ("increment", "rounded"):
+            raise ExplorerError(
+                f"unknown comparison {self.comparison!r}; choose increment or rounded")
+        if self.ball not in ("narrow", "wide"):
+            raise ExplorerError(f"unknown ball {self.ball!r}; choose narrow or wide")
         if self.arithmetic == "double" and self.precision is not None:
             if self.precision not in ("double", "float"):
                 raise ExplorerError("the double program's polynomials are float or double")
@@ -117,7 +135,9 @@ class HarnessOptions:
         precision, _, _ = self.resolved()
         lemmas = "+lemmas" if self.lemmas else ""
         if self.arithmetic == "fixed":
-            return f"fixed{self.fixed_width}.{self.fraction_bits}+poly{lemmas}"
+            extra = "+increment" if self.comparison == "increment" else ""
+            extra += "+narrow-ball" if self.ball == "narrow" else ""
+            return f"fixed{self.fixed_width}.{self.fraction_bits}+poly{lemmas}{extra}"
         return f"double+poly-{precision}{lemmas}"
 
 
@@ -130,6 +150,7 @@ class Harness:
     options: HarnessOptions
     properties: dict[str, str] = field(default_factory=dict)  # description -> kind
     form: InvariantForm = DECREASE
+    comparison: Comparison = "rounded"  # how the invariant was checked (``uses_increments``)
 
     def encoding_summary(self) -> dict:
         precision, tolerance, max_degree = self.options.resolved()
@@ -140,7 +161,8 @@ class Harness:
             "polynomial_precision": precision,
             "tolerance": tolerance,
             "max_degree": max_degree,
-            "claim": claim(self.options, self.form),
+            "comparison": self.comparison,
+            "claim": claim(self.options, self.form, increments=self.comparison == "increment"),
             "functions": {
                 name: {"range": [a.lo, a.hi], "degree": a.degree, "error": a.error}
                 for name, a in self.encodings.items()
@@ -148,9 +170,27 @@ class Harness:
         }
 
 
-def claim(options: HarnessOptions, form: InvariantForm = DECREASE) -> str:
-    """What a VERIFIED result means under these options, in one paragraph."""
+def uses_increments(options: HarnessOptions, form: InvariantForm, system: System,
+                    invariant: str) -> bool:
+    """Whether the harness checks the invariant by increments (``_increments``): the
+    fixed-point decrease form with ``comparison="increment"``, for a V the rules cover."""
+    return (options.arithmetic == "fixed" and options.comparison == "increment"
+            and not form.sublevel and _increments.supported(system, invariant))
+
+
+def claim(options: HarnessOptions, form: InvariantForm = DECREASE, *,
+          increments: bool = False) -> str:
+    """What a VERIFIED result means under these options, in one paragraph (``increments``:
+    the invariant was checked by increments, ``uses_increments``)."""
     text = _claim_decrease(options)
+    if increments:
+        text = text.replace(
+            "satisfies V(m*(next)) <= V(m*(now))",
+            "satisfies V(m*(next)) <= V(m*(now)) for the exact tracking error V (real "
+            "arithmetic and the exact sin, cos and atan at the percepts m*(now) and m*(next) "
+            "of the program's state and next state; checked by increments with proven "
+            "bounds on every rounding and on each polynomial's error)",
+        )
     if form.sublevel:  # the same program, asked about the states of Inv_c only
         text = text.replace(
             "satisfies V(m*(next)) <= V(m*(now))",
@@ -278,13 +318,17 @@ class _Literals:
         return 2.0**-self.bits if self.fixed else 0.0
 
 
-def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals) -> str:
+def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
+                   narrow: bool = False) -> str:
     """C condition ||(e0, e1)|| <= radius, over-approximating the exact ball.
 
     double: the bound is inflated by 2**-40 (relative and absolute), for the rounding of the
     centre and of the norm. fixed point: the ball is around the centre the fixed-point program
     computes; e0 and e1 are exact differences, their squares are exact in ``explorer_wide``
     (2F fraction bits) and the bound is r**2 rounded up to that grid (radius 0: the centre).
+    ``narrow`` (fixed point, the caller has checked that the squares cannot overflow): the
+    squares in explorer_real instead, each within one grid step q of the exact one, against
+    r**2 + 2q rounded up: every percept of the exact ball passes (half the multiplier width).
     """
     if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
         r = float(radius)
@@ -292,6 +336,10 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals) 
         r = radius * (1 + BALL_SLACK) + BALL_SLACK
     if norm == "l2":
         r2 = float(np.nextafter(r * r * (1 + 2.0**-45), np.inf)) if r > 0 else 0.0
+        if lit.fixed and narrow:
+            bound = lit(r2 + 2 * lit.ulp, "up")
+            return (f"({e0}) * ({e0}) + ({e1}) * ({e1}) <= {bound} "
+                    f"/* r = {radius!r}; squares rounded, bound + 2 grid steps */")
         if lit.fixed:
             # exact: a difference of grid values squared lies on the grid 2**-2F
             w0, w1 = f"((explorer_wide)({e0}))", f"((explorer_wide)({e1}))"
@@ -502,7 +550,10 @@ def build_harness(
     if everywhere:
         ball_c = "1 /* radius inf: every percept of the percept domain */"
     else:
-        ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit)
+        spread = max(hi - lo for lo, hi in percept_box.values())  # bounds |d - centre_d|...
+        narrow = fixed and options.ball == "narrow" and (
+            2 * spread**2 + 4 * lit.ulp < 2.0 ** (options.fixed_width - options.fraction_bits - 1))
+        ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, narrow)
     cell_c = (
         f"y >= {lit(y_lo)} && y <= {lit(y_hi)} && "
         f"theta >= {lit(t_lo)} && theta <= {lit(t_hi)}"
@@ -546,6 +597,7 @@ def build_harness(
     next_v = f"{compared}(next_truth[0], next_truth[1])"
     fabs = "explorer_fabs" if fixed else "fabs"
     state_assume = ""
+    comparison: Comparison = "rounded"
     if piece is not None:
         if piece.quantity not in (*STATE_QUANTITIES, invariant):
             raise ExplorerError(f"a piece by {piece.quantity!r}: choose y, theta or {invariant}")
@@ -565,6 +617,17 @@ def build_harness(
         invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
         properties = {invariant_text: "invariant"}
         asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
+        if uses_increments(options, form, system, invariant):
+            lines = _increments.increment_check(
+                system, invariant, encodings=encodings, state_boxes=boxes,
+                fraction_bits=options.fraction_bits, fixed_width=options.fixed_width,
+                literal=lit, text=invariant_text,
+            )
+            assert lines is not None  # uses_increments: the rules cover V
+            comparison = "increment"
+            heading = (f"    /* {invariant}(m*(next)) <= {invariant}(m*(now)) for the exact "
+                       f"{invariant}, by increments (explorer.verify._increments) */")
+            asserts = [heading, *lines]
     for bound in system.unsafe:
         k = STATE_NAMES.index(bound.variable)
         text = f"unsafe: next state not unsafe, |{bound.variable}(next)| <= {bound.limit!r}"
@@ -598,7 +661,7 @@ def build_harness(
         + "\n    return 0;\n}\n"
     )
     return Harness(
-        "\n".join(parts), radius, percept_box, encodings, options, properties, form
+        "\n".join(parts), radius, percept_box, encodings, options, properties, form, comparison
     )
 
 

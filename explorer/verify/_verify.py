@@ -31,7 +31,7 @@ from typing import Any
 from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.abstraction.model import parse_radius, read_abstraction, write_abstraction
 from explorer.errors import ExplorerError
-from explorer.systems import get_system, system_for_document
+from explorer.systems import System, get_system, system_for_document
 from explorer.verify import _cbmc, _replay
 from explorer.verify._harness import HarnessOptions, build_harness
 
@@ -326,7 +326,7 @@ def verify_abstraction(
     summary = summarise(doc, chosen, wall=wall, jobs=executor.jobs)
     summary.update(
         cbmc=version, backend=backend.description, encoding=options.name,
-        claim=build_claim(options, form), timeout=timeout, split=split, folder=str(folder),
+        claim=build_claim(options, form, system, invariant), timeout=timeout, split=split, folder=str(folder),
     )
     doc["cbmc"] = summary
     write_abstraction(path, doc)
@@ -359,10 +359,14 @@ def _tree_record(box: _Box) -> dict[str, Any]:
     }
 
 
-def build_claim(options: HarnessOptions, form: InvariantForm = DECREASE) -> str:
-    from explorer.verify._harness import claim
+def build_claim(options: HarnessOptions, form: InvariantForm = DECREASE,
+                system: System | None = None, invariant: str | None = None) -> str:
+    """The claim of a run (with the system and invariant: whether it checks by increments)."""
+    from explorer.verify._harness import claim, uses_increments
 
-    return claim(options, form)
+    increments = system is not None and invariant is not None and uses_increments(
+        options, form, system, invariant)
+    return claim(options, form, increments=increments)
 
 
 def summarise(doc: dict[str, Any], chosen: list[dict[str, Any]], *, wall: float,
