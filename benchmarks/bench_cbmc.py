@@ -23,6 +23,8 @@ same load. No splitting after a time-out there. It prints one line per cell and 
 
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 \
         --cells 0,0 4,6 --compare --sat minisat --new-sat cadical --jobs 2
+    .venv/bin/python benchmarks/bench_cbmc.py --abstraction gem-8x5.json --cells 0,0 1,1 \
+        --compare --old comparison=rounded ball=wide --jobs 2   # before the increment check
 
 ``--breakdown`` measures where a cell's time goes, one CBMC run after the other: the CNF's
 size (variables, clauses) and CBMC's own timers (formula build = symex + convert SSA, SAT

@@ -175,3 +175,34 @@ def test_a_tracking_error_outside_the_rules_keeps_the_rounded_comparison():
                     E.fabs(E.atan2(d, psi + 3.0)), E.fabs(E.Var("y")),
                     E.fabs(psi * (E.Const(2.0) + E.Const(1.0)))):
         assert not _increments.supported_expression(outside)
+
+
+@pytest.mark.parametrize("radius", [5.23e-4, 0.0261, 0.259, 0.9])
+@pytest.mark.parametrize("mode", ["nearest", "down", "up"])
+def test_narrow_ball_admits_the_exact_ball_and_little_more(radius, mode):
+    """The narrow ball (explorer_real squares of the scaled differences) passes every grid
+    percept of the exact ball, and none farther than r (1 + 10q) from the centre."""
+    from explorer.verify._harness import _Literals, ball_condition
+
+    condition = ball_condition("l2", "e0", "e1", radius, _Literals(HarnessOptions()),
+                               narrow=True)
+    assert "explorer_wide" not in condition
+    text = _LITERAL.sub(lambda m: f"L('{m.group(1)}')", condition.split("/*")[0])
+    text = text.replace("explorer_fabs", "abs").replace("&&", "and")
+    Fixed.mode = mode
+    rng = np.random.default_rng(3)
+    limit = Fraction(radius) * (1 + 10 * Q)
+    inside = outside = 0
+    for _ in range(400):
+        angle = rng.uniform(0, 2 * np.pi)
+        rho = radius * (1 + rng.uniform(-3e-6, 3e-6))  # grid points around the circle
+        e0, e1 = _grid(rho * np.cos(angle)), _grid(rho * np.sin(angle))
+        distance2 = e0.value**2 + e1.value**2
+        passes = eval(text, {"L": L, "abs": abs, "e0": e0, "e1": e1})
+        if distance2 <= Fraction(radius) ** 2:
+            assert passes, (float(e0.value), float(e1.value))
+            inside += 1
+        elif distance2 > limit**2:
+            assert not passes, (float(e0.value), float(e1.value))
+            outside += 1
+    assert inside > 50 and outside > 50

@@ -86,10 +86,11 @@ class HarnessOptions:
             (``_increments``; where V's expression allows it), "rounded" for V evaluated
             twice in the program's fixed point (the earlier default). Measured:
             docs/results.md, issue 16.
-        ball: the fixed-point l2 ball's squares: "narrow" (default) in explorer_real, the
-            bound raised by two grid steps for their rounding (a superset of the exact
-            ball's percepts, by less than 6 grid steps of radius), "wide" exactly in
-            explorer_wide (the earlier default).
+        ball: the fixed-point l2 ball: "narrow" (default): the differences first bounded by
+            r (implied by the ball), scaled by a power of two so that r S lies in (1/2, 1],
+            then squared in explorer_real (``ball_condition``: a superset of the exact ball's
+            percepts, its radius larger by a factor below 1 + 6e-7); "wide": squared exactly in
+            explorer_wide (the earlier default, a multiplier of twice the width).
     """
 
     arithmetic: Arithmetic = "fixed"
@@ -318,6 +319,14 @@ class _Literals:
         return 2.0**-self.bits if self.fixed else 0.0
 
 
+NARROW_MAX_RADIUS = 1.0
+"""Up to this radius the narrow ball's scale S is a power of two >= 1 (exact in fixed point)."""
+
+
+def fabs_c(expression: str) -> str:
+    return f"explorer_fabs({expression})"
+
+
 def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
                    narrow: bool = False) -> str:
     """C condition ||(e0, e1)|| <= radius, over-approximating the exact ball.
@@ -326,9 +335,14 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
     centre and of the norm. fixed point: the ball is around the centre the fixed-point program
     computes; e0 and e1 are exact differences, their squares are exact in ``explorer_wide``
     (2F fraction bits) and the bound is r**2 rounded up to that grid (radius 0: the centre).
-    ``narrow`` (fixed point, the caller has checked that the squares cannot overflow): the
-    squares in explorer_real instead, each within one grid step q of the exact one, against
-    r**2 + 2q rounded up: every percept of the exact ball passes (half the multiplier width).
+    ``narrow`` (fixed point, l2, 0 < r <= NARROW_MAX_RADIUS): |e0|, |e1| <= r rounded up (every
+    percept of the ball has them), then e0 and e1 times S = 2**s >= 1 (exact), s chosen so
+    that r S lies in (1/2, 1], squared in explorer_real (each square within one grid step q
+    of the exact one) against (r S)**2 + 2q rounded up. Every percept of the exact ball
+    passes; one that passes has |e|**2 <= r**2 + 5 q / S**2 <= r**2 (1 + 20q): the radius is
+    at most 1 + 10q (< 1 + 6e-7 for q = 2**-24) times r. The squares stay near 1 (no
+    overflow). A radius above NARROW_MAX_RADIUS (S would be below 1, inexact) is squared
+    wide.
     """
     if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
         r = float(radius)
@@ -336,10 +350,14 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
         r = radius * (1 + BALL_SLACK) + BALL_SLACK
     if norm == "l2":
         r2 = float(np.nextafter(r * r * (1 + 2.0**-45), np.inf)) if r > 0 else 0.0
-        if lit.fixed and narrow:
-            bound = lit(r2 + 2 * lit.ulp, "up")
-            return (f"({e0}) * ({e0}) + ({e1}) * ({e1}) <= {bound} "
-                    f"/* r = {radius!r}; squares rounded, bound + 2 grid steps */")
+        if lit.fixed and narrow and 0 < r <= NARROW_MAX_RADIUS:
+            scale = 2.0 ** math.floor(math.log2(1.0 / r))  # r * scale in (1/2, 1]
+            box = lit(r, "up")
+            s0, s1 = (f"(({e}) * {lit(scale)})" for e in (e0, e1))
+            bound = lit(r2 * scale * scale + 2 * lit.ulp, "up")
+            return (f"{fabs_c(e0)} <= {box} && {fabs_c(e1)} <= {box} && "
+                    f"{s0} * {s0} + {s1} * {s1} <= {bound} "
+                    f"/* r = {radius!r}; differences times {scale:g}, squares rounded */")
         if lit.fixed:
             # exact: a difference of grid values squared lies on the grid 2**-2F
             w0, w1 = f"((explorer_wide)({e0}))", f"((explorer_wide)({e1}))"
@@ -550,9 +568,7 @@ def build_harness(
     if everywhere:
         ball_c = "1 /* radius inf: every percept of the percept domain */"
     else:
-        spread = max(hi - lo for lo, hi in percept_box.values())  # bounds |d - centre_d|...
-        narrow = fixed and options.ball == "narrow" and (
-            2 * spread**2 + 4 * lit.ulp < 2.0 ** (options.fixed_width - options.fraction_bits - 1))
+        narrow = fixed and options.ball == "narrow"
         ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, narrow)
     cell_c = (
         f"y >= {lit(y_lo)} && y <= {lit(y_hi)} && "
