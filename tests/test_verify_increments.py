@@ -182,13 +182,16 @@ def test_a_tracking_error_outside_the_rules_keeps_the_rounded_comparison():
 def test_narrow_ball_admits_the_exact_ball_and_little_more(radius, mode):
     """The narrow ball (explorer_real squares of the scaled differences) passes every grid
     percept of the exact ball, and none farther than r (1 + 10q) from the centre."""
-    from explorer.verify._harness import _Literals, ball_condition
+    from explorer.verify._harness import _Literals, ball_condition, narrow_scale
 
-    condition = ball_condition("l2", "e0", "e1", radius, _Literals(HarnessOptions()),
-                               narrow=True)
+    lit = _Literals(HarnessOptions())
+    scale = narrow_scale("l2", radius, lit)
+    assert scale is not None and 0.5 < radius * scale <= 1
+    condition = ball_condition("l2", "e0", "e1", radius, lit, ("s0", "s1"))
     assert "explorer_wide" not in condition
     text = _LITERAL.sub(lambda m: f"L('{m.group(1)}')", condition.split("/*")[0])
     text = text.replace("explorer_fabs", "abs").replace("&&", "and")
+    factor = L(lit(scale)[len("((explorer_real)"):-1])
     Fixed.mode = mode
     rng = np.random.default_rng(3)
     limit = Fraction(radius) * (1 + 10 * Q)
@@ -198,7 +201,8 @@ def test_narrow_ball_admits_the_exact_ball_and_little_more(radius, mode):
         rho = radius * (1 + rng.uniform(-3e-6, 3e-6))  # grid points around the circle
         e0, e1 = _grid(rho * np.cos(angle)), _grid(rho * np.sin(angle))
         distance2 = e0.value**2 + e1.value**2
-        passes = eval(text, {"L": L, "abs": abs, "e0": e0, "e1": e1})
+        passes = eval(text, {"L": L, "abs": abs, "e0": e0, "e1": e1,
+                             "s0": e0 * factor, "s1": e1 * factor})
         if distance2 <= Fraction(radius) ** 2:
             assert passes, (float(e0.value), float(e1.value))
             inside += 1
@@ -206,3 +210,42 @@ def test_narrow_ball_admits_the_exact_ball_and_little_more(radius, mode):
             assert not passes, (float(e0.value), float(e1.value))
             outside += 1
     assert inside > 50 and outside > 50
+
+
+@pytest.mark.cbmc
+def test_cbmc_keeps_a_percept_outside_the_narrow_ball_out(tmp_path):
+    """GEM 8x5 cell 2,4's counterexample of the first scaled ball: a percept at 1.14 r that
+    CBMC admitted while (e S) * (e S) was written inline (CBMC folds it into e * e * S**2,
+    and S**2 = 1024 wraps around in fixedbv[32][24]). The harness's own perceive function,
+    with the state and percept pinned to it, must now exclude it."""
+    import subprocess
+
+    from explorer import tools
+    from explorer.verify._cbmc import C_DIR
+
+    try:
+        cbmc = tools.cbmc_path()
+    except Exception as error:  # noqa: BLE001 (a missing CBMC skips, as elsewhere)
+        pytest.skip(f"CBMC not installed: {error}")
+    system = get_system("gem")
+    harness = build_harness(
+        system, invariant="V1", norm="l2", bounds={"y": [-0.6, -0.3], "theta": [0.157, 0.262]},
+        A=np.eye(2), b=np.zeros(2), radius=0.026123276557507864)
+    source = harness.source
+    ball = source[source.index("    explorer_real ball_d = "):source.index("    z.d = d;")]
+    assert "ball_d * ball_d" in ball
+    pinned = source[:source.index("int main(void) {")] + """int main(void) {
+    explorer_real d = nondet_explorer_real(), psi = nondet_explorer_real();
+    __CPROVER_assume(d == ((explorer_real)0x1.38c69e0000000p-1));
+    __CPROVER_assume(psi == ((explorer_real)-0x1.0e23400000000p-3));
+    explorer_real centre_d = ((explorer_real)0x1.3059a60000000p-1);
+    explorer_real centre_psi = ((explorer_real)-0x1.411f400000000p-3);
+""" + ball + """    __CPROVER_assert(0, "the percept at 1.14 r passes the ball");
+    return 0;
+}
+"""
+    path = tmp_path / "pinned.c"
+    path.write_text(pinned)
+    done = subprocess.run([str(cbmc), "-I", str(C_DIR), str(path), "--no-standard-checks"],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert "VERIFICATION SUCCESSFUL" in done.stdout, done.stdout[-2000:]

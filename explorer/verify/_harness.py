@@ -86,10 +86,11 @@ class HarnessOptions:
             (``_increments``; where V's expression allows it), "rounded" for V evaluated
             twice in the program's fixed point (the earlier default). Measured:
             docs/results.md, issue 16.
-        ball: the fixed-point l2 ball: "narrow" (default): the differences first bounded by
-            r (implied by the ball), scaled by a power of two so that r S lies in (1/2, 1],
-            then squared in explorer_real (``ball_condition``: a superset of the exact ball's
-            percepts, its radius larger by a factor below 1 + 6e-7); "wide": squared exactly in
+        ball: the fixed-point l2 ball in assume mode: "narrow" (default): the differences
+            first bounded by r (implied by the ball), scaled by a power of two so that r S
+            lies in (1/2, 1], then squared in explorer_real (``ball_condition``: a superset of
+            the exact ball's percepts, its radius larger by a factor below 1 + 6e-7); "wide"
+            (and always in contract mode, whose ensures clause has no variables): squared exactly in
             explorer_wide (the earlier default, a multiplier of twice the width).
     """
 
@@ -327,22 +328,32 @@ def fabs_c(expression: str) -> str:
     return f"explorer_fabs({expression})"
 
 
+def narrow_scale(norm: Norm, radius: float, lit: _Literals) -> float | None:
+    """The narrow ball's scale S (a power of two, r S in (1/2, 1]), or None where the ball
+    is squared wide (double, l1/linf, r = 0 or r > NARROW_MAX_RADIUS)."""
+    r = float(radius)
+    if not (lit.fixed and norm == "l2" and 0 < r <= NARROW_MAX_RADIUS):
+        return None
+    return 2.0 ** math.floor(math.log2(1.0 / r))
+
+
 def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
-                   narrow: bool = False) -> str:
+                   scaled: tuple[str, str] | None = None) -> str:
     """C condition ||(e0, e1)|| <= radius, over-approximating the exact ball.
 
     double: the bound is inflated by 2**-40 (relative and absolute), for the rounding of the
     centre and of the norm. fixed point: the ball is around the centre the fixed-point program
     computes; e0 and e1 are exact differences, their squares are exact in ``explorer_wide``
     (2F fraction bits) and the bound is r**2 rounded up to that grid (radius 0: the centre).
-    ``narrow`` (fixed point, l2, 0 < r <= NARROW_MAX_RADIUS): |e0|, |e1| <= r rounded up (every
-    percept of the ball has them), then e0 and e1 times S = 2**s >= 1 (exact), s chosen so
-    that r S lies in (1/2, 1], squared in explorer_real (each square within one grid step q
-    of the exact one) against (r S)**2 + 2q rounded up. Every percept of the exact ball
-    passes; one that passes has |e|**2 <= r**2 + 5 q / S**2 <= r**2 (1 + 20q): the radius is
-    at most 1 + 10q (< 1 + 6e-7 for q = 2**-24) times r. The squares stay near 1 (no
-    overflow). A radius above NARROW_MAX_RADIUS (S would be below 1, inexact) is squared
-    wide.
+    ``scaled`` (the narrow ball, where ``narrow_scale`` gives S): the names of variables
+    that hold e0 S and e1 S (exact: S = 2**s >= 1). The condition is |e0|, |e1| <= r rounded
+    up (every percept of the ball has them) and (e0 S)**2 + (e1 S)**2 <= (r S)**2 + 2q
+    rounded up, squared in explorer_real (each square within one grid step q of the exact
+    one). Every percept of the exact ball passes; one that passes has
+    |e|**2 <= r**2 + 5 q / S**2 <= r**2 (1 + 20q): the radius is at most 1 + 10q
+    (< 1 + 6e-7 for q = 2**-24) times r. The squares stay near 1 (no overflow). The scaled
+    differences must be variables: CBMC 6.6 folds (e S) * (e S) into e * e * (S * S), and
+    S * S wraps around in the fixed-point type (it admitted a percept at 1.14 r).
     """
     if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
         r = float(radius)
@@ -350,10 +361,10 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
         r = radius * (1 + BALL_SLACK) + BALL_SLACK
     if norm == "l2":
         r2 = float(np.nextafter(r * r * (1 + 2.0**-45), np.inf)) if r > 0 else 0.0
-        if lit.fixed and narrow and 0 < r <= NARROW_MAX_RADIUS:
-            scale = 2.0 ** math.floor(math.log2(1.0 / r))  # r * scale in (1/2, 1]
+        scale = narrow_scale(norm, radius, lit) if scaled else None
+        if scale is not None:
             box = lit(r, "up")
-            s0, s1 = (f"(({e}) * {lit(scale)})" for e in (e0, e1))
+            s0, s1 = scaled
             bound = lit(r2 * scale * scale + 2 * lit.ulp, "up")
             return (f"{fabs_c(e0)} <= {box} && {fabs_c(e1)} <= {box} && "
                     f"{s0} * {s0} + {s1} * {s1} <= {bound} "
@@ -565,11 +576,19 @@ def build_harness(
         f"d >= {lit(box['d'][0], 'down')} && d <= {lit(box['d'][1], 'up')} && "
         f"psi >= {lit(box['psi'][0], 'down')} && psi <= {lit(box['psi'][1], 'up')}"
     )
+    ball_setup = ""
     if everywhere:
         ball_c = "1 /* radius inf: every percept of the percept domain */"
     else:
-        narrow = fixed and options.ball == "narrow"
-        ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, narrow)
+        # the narrow ball needs its scaled differences as variables: assume mode only
+        scale = narrow_scale(norm, radius, lit) if (
+            options.ball == "narrow" and options.mode == "assume") else None
+        scaled = ("ball_d", "ball_psi") if scale is not None else None
+        if scaled:
+            ball_setup = "".join(
+                f"    {real} {name} = ({e}) * {lit(scale)}; /* exact: a power of two */\n"
+                for name, e in zip(scaled, ("d - centre_d", "psi - centre_psi")))
+        ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, scaled)
     cell_c = (
         f"y >= {lit(y_lo)} && y <= {lit(y_hi)} && "
         f"theta >= {lit(t_lo)} && theta <= {lit(t_hi)}"
@@ -602,7 +621,8 @@ def build_harness(
             f"    {real} d = nondet_explorer_real();\n"
             f"    {real} psi = nondet_explorer_real();\n"
             f"    __CPROVER_assume({box_c});\n"
-            f"    __CPROVER_assume({ball_c});\n"
+            + ball_setup
+            + f"    __CPROVER_assume({ball_c});\n"
             "    z.d = d;\n"
             "    z.psi = psi;\n"
             "    return z;\n"
