@@ -656,6 +656,7 @@ def build_harness(
         if uses_increments(options, form, system, invariant):
             lines = _increments.increment_check(
                 system, invariant, encodings=encodings, state_boxes=boxes,
+                slack=RANGE_SLACK["fixed"],
                 fraction_bits=options.fraction_bits, fixed_width=options.fixed_width,
                 literal=lit, text=invariant_text,
             )

@@ -295,27 +295,30 @@ def _outward(value: float, fraction_bits: int) -> float:
     return float(_encoding.grid(np.nextafter(value, np.inf), fraction_bits, "up"))
 
 
-def percept_boxes(system: System, state_boxes: dict) -> tuple[dict, dict]:
-    """Boxes of (d, psi) = m*(now) over the state box, and m*(next) over state and percept."""
+def percept_boxes(system: System, state_boxes: dict, slack: float) -> tuple[dict, dict]:
+    """Boxes of (d, psi) = m*(now) over the state box, and of m*(next) over state and percept,
+    widened by ``slack`` (relative and absolute): the program's next state differs from the
+    exact one by its encodings' errors and its rounding."""
     truth = system.ground_truth_exprs
     next_state = system.next_state_expressions()
     now, nxt = {}, {}
     for name in PERCEPT_INDEX:
         now[name] = interval.enclose(truth[name], state_boxes)
-        nxt[name] = interval.enclose(E.substitute(truth[name], next_state), state_boxes)
+        lo, hi = interval.enclose(E.substitute(truth[name], next_state), state_boxes)
+        nxt[name] = (lo - slack * (1 + np.abs(lo)), hi + slack * (1 + np.abs(hi)))
     return now, nxt
 
 
 def increment_check(system: System, invariant: str, *, encodings, state_boxes: dict,
-                    fraction_bits: int, fixed_width: int, literal: Callable[[float], str],
-                    text: str) -> list[str] | None:
+                    slack: float, fraction_bits: int, fixed_width: int,
+                    literal: Callable[[float], str], text: str) -> list[str] | None:
     """C for ``main`` that asserts V(m*(next)) <= V(m*(now)) by increments, or None when V
     has a node the rules do not cover (``supported``). ``state_boxes`` holds the state and
-    percept boxes; ``literal`` writes a grid literal; ``text`` is the assertion's
-    description. Raises ExplorerError when a cell's values are too large for the check."""
+    percept boxes, ``slack`` widens the next percepts' boxes (``percept_boxes``);
+    ``literal`` writes a grid literal; ``text`` is the assertion's description. Raises ExplorerError when a cell's values are too large for the check."""
     if not supported(system, invariant):
         return None
-    boxes_now, boxes_next = percept_boxes(system, state_boxes)
+    boxes_now, boxes_next = percept_boxes(system, state_boxes, slack)
     builder = _Builder(encodings, fraction_bits, fixed_width, boxes_now, boxes_next, literal)
     for name, k in PERCEPT_INDEX.items():
         builder.lines.append(f"    explorer_real inc_truth_{k} = next_truth[{k}] - truth[{k}];"
