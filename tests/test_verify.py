@@ -450,3 +450,27 @@ def test_a_run_where_cbmc_ignored_a_cast_is_an_error():
                 {"cProverStatus": "success"}]
     outcome = _cbmc.parse(json.dumps(messages), 0, 1.0)
     assert outcome.result == "ERROR" and "ignored a type conversion" in outcome.message
+
+
+@pytest.mark.parametrize("comparison", ["increment", "rounded"])
+def test_verify_command_writes_the_chosen_comparison(tmp_path, monkeypatch, comparison):
+    """``explorer verify --comparison``: the harness checks the invariant that way, and the
+    run's claim says which V it is about (CBMC stubbed: the harness is what is tested)."""
+    from explorer.cli import main
+
+    monkeypatch.setattr(_cbmc, "cbmc_version", lambda: "6.6.0 (test)")
+    monkeypatch.setattr(_cbmc, "backend",
+                        lambda name="auto", arithmetic="fixed": _cbmc.Backend("minisat", "", ()))
+    monkeypatch.setattr(_cbmc, "run", lambda *a, **k: _cbmc.Outcome("VERIFIED", 1.0))
+    path = _abstraction(tmp_path, 0.05)
+    assert main(["verify", str(path), "--jobs", "1", "--comparison", comparison]) == 0
+    (source,) = [p.read_text() for p in (tmp_path / "abstraction.cbmc").glob("*.c")]
+    doc = json.loads(path.read_text())
+    record = doc["cells"][0]["cbmc"]
+    assert record["encoding"]["comparison"] == comparison
+    if comparison == "increment":
+        assert "explorer_fabs(inc_s + inc_k) <= explorer_fabs(inc_s)" in source
+        assert "exact tracking error" in doc["cbmc"]["claim"]
+    else:
+        assert "agbot_V1(next_truth[0], next_truth[1]) <= agbot_V1(truth[0], truth[1])" in source
+        assert "exact tracking error" not in doc["cbmc"]["claim"]
