@@ -213,11 +213,19 @@ def test_narrow_ball_admits_the_exact_ball_and_little_more(radius, mode):
 
 
 @pytest.mark.cbmc
-def test_cbmc_keeps_a_percept_outside_the_narrow_ball_out(tmp_path):
-    """GEM 8x5 cell 2,4's counterexample of the first scaled ball: a percept at 1.14 r that
-    CBMC admitted while (e S) * (e S) was written inline (CBMC folds it into e * e * S**2,
-    and S**2 = 1024 wraps around in fixedbv[32][24]). The harness's own perceive function,
-    with the state and percept pinned to it, must now exclude it."""
+@pytest.mark.parametrize("radius, d, psi, centre_d, centre_psi, ratio", [
+    # GEM 8x5 cell 2,4: S = 32, admitted while (e S) * (e S) was inline (S**2 folded, 0)
+    (0.026123276557507864, "0x1.38c69e0000000p-1", "-0x1.0e23400000000p-3",
+     "0x1.3059a60000000p-1", "-0x1.411f400000000p-3", 1.14),
+    # GEM 8x20 cell 1,17: S = 1024, admitted while S was one literal (over 128: cast to 0)
+    (0.000523311222989681, "0x1.c6fff80000000p-1", "-0x1.7392880000000p-3",
+     "0x1.c6d9b40000000p-1", "-0x1.749df80000000p-3", 1.12),
+])
+def test_cbmc_keeps_a_percept_outside_the_narrow_ball_out(tmp_path, radius, d, psi, centre_d,
+                                                          centre_psi, ratio):
+    """Counterexamples of earlier versions of the narrow ball: percepts outside the ball
+    that CBMC admitted. The harness's own ball, with the percept and centre pinned to them,
+    must now exclude them."""
     import subprocess
 
     from explorer import tools
@@ -227,20 +235,25 @@ def test_cbmc_keeps_a_percept_outside_the_narrow_ball_out(tmp_path):
         cbmc = tools.cbmc_path()
     except Exception as error:  # noqa: BLE001 (a missing CBMC skips, as elsewhere)
         pytest.skip(f"CBMC not installed: {error}")
+    distance = np.hypot(float.fromhex(d) - float.fromhex(centre_d),
+                        float.fromhex(psi) - float.fromhex(centre_psi))
+    assert distance == pytest.approx(ratio * radius, rel=0.01)
     system = get_system("gem")
     harness = build_harness(
         system, invariant="V1", norm="l2", bounds={"y": [-0.6, -0.3], "theta": [0.157, 0.262]},
-        A=np.eye(2), b=np.zeros(2), radius=0.026123276557507864)
+        A=np.eye(2), b=np.zeros(2), radius=radius)
     source = harness.source
-    ball = source[source.index("    explorer_real ball_d = "):source.index("    z.d = d;")]
+    ball = source[source.index("    explorer_real ball_d"):source.index("    z.d = d;")]
     assert "ball_d * ball_d" in ball
-    pinned = source[:source.index("int main(void) {")] + """int main(void) {
+    literals = [abs(float.fromhex(m.group(1))) for m in _LITERAL.finditer(ball)]
+    assert max(literals) < 128  # every literal fits fixedbv[32][24]
+    pinned = source[:source.index("int main(void) {")] + f"""int main(void) {{
     explorer_real d = nondet_explorer_real(), psi = nondet_explorer_real();
-    __CPROVER_assume(d == ((explorer_real)0x1.38c69e0000000p-1));
-    __CPROVER_assume(psi == ((explorer_real)-0x1.0e23400000000p-3));
-    explorer_real centre_d = ((explorer_real)0x1.3059a60000000p-1);
-    explorer_real centre_psi = ((explorer_real)-0x1.411f400000000p-3);
-""" + ball + """    __CPROVER_assert(0, "the percept at 1.14 r passes the ball");
+    __CPROVER_assume(d == ((explorer_real){d}));
+    __CPROVER_assume(psi == ((explorer_real){psi}));
+    explorer_real centre_d = ((explorer_real){centre_d});
+    explorer_real centre_psi = ((explorer_real){centre_psi});
+""" + ball + """    __CPROVER_assert(0, "the percept outside the ball passes it");
     return 0;
 }
 """

@@ -324,6 +324,26 @@ NARROW_MAX_RADIUS = 1.0
 """Up to this radius the narrow ball's scale S is a power of two >= 1 (exact in fixed point)."""
 
 
+MAX_SCALE_FACTOR = 64.0
+"""The largest power of two written as one literal of the narrow ball's scale: a literal
+must fit fixedbv[32][24] (below 128), and CBMC 6.6 casts a larger one to 0."""
+
+
+def scaled_difference_c(name: str, difference: str, scale: float, lit: _Literals) -> str:
+    """C declaring ``name`` = difference * scale (a power of two), each step a variable and a
+    factor of at most MAX_SCALE_FACTOR: exact, and no literal or product of literals that
+    the fixed-point type cannot hold (CBMC folds the products of an inline expression)."""
+    lines, value, step = [], f"({difference})", 0
+    while scale > 1.0 or not lines:
+        factor = min(scale, MAX_SCALE_FACTOR)
+        scale /= factor
+        target = name if scale <= 1.0 else f"{name}_{step}"
+        lines.append(f"    explorer_real {target} = {value} * {lit(factor)};"
+                     " /* exact: a power of two */\n")
+        value, step = target, step + 1
+    return "".join(lines)
+
+
 def fabs_c(expression: str) -> str:
     return f"explorer_fabs({expression})"
 
@@ -352,8 +372,10 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
     one). Every percept of the exact ball passes; one that passes has
     |e|**2 <= r**2 + 5 q / S**2 <= r**2 (1 + 20q): the radius is at most 1 + 10q
     (< 1 + 6e-7 for q = 2**-24) times r. The squares stay near 1 (no overflow). The scaled
-    differences must be variables: CBMC 6.6 folds (e S) * (e S) into e * e * (S * S), and
-    S * S wraps around in the fixed-point type (it admitted a percept at 1.14 r).
+    differences must be variables, and S is applied in factors of at most 64
+    (``scaled_difference_c``): CBMC 6.6 folds (e S) * (e S) into e * e * (S * S), and S * S,
+    like a literal S of 128 or more, does not fit the fixed-point type: it becomes 0 and the
+    squares vanish (it admitted percepts at 1.12 and 1.14 r).
     """
     if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
         r = float(radius)
@@ -586,7 +608,7 @@ def build_harness(
         scaled = ("ball_d", "ball_psi") if scale is not None else None
         if scaled:
             ball_setup = "".join(
-                f"    {real} {name} = ({e}) * {lit(scale)}; /* exact: a power of two */\n"
+                scaled_difference_c(name, e, scale, lit)
                 for name, e in zip(scaled, ("d - centre_d", "psi - centre_psi")))
         ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, scaled)
     cell_c = (
