@@ -138,7 +138,7 @@ class HarnessOptions:
         lemmas = "+lemmas" if self.lemmas else ""
         if self.arithmetic == "fixed":
             extra = "+increment" if self.comparison == "increment" else ""
-            extra += "+narrow-ball" if self.ball == "narrow" else ""
+            extra += "+narrow-ball" if self.ball == "narrow" and self.mode == "assume" else ""
             return f"fixed{self.fixed_width}.{self.fraction_bits}+poly{lemmas}{extra}"
         return f"double+poly-{precision}{lemmas}"
 
