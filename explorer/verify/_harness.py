@@ -344,10 +344,6 @@ def scaled_difference_c(name: str, difference: str, scale: float, lit: _Literals
     return "".join(lines)
 
 
-def fabs_c(expression: str) -> str:
-    return f"explorer_fabs({expression})"
-
-
 def narrow_scale(norm: Norm, radius: float, lit: _Literals) -> float | None:
     """The narrow ball's scale S (a power of two, r S in (1/2, 1]), or None where the ball
     is squared wide (double, l1/linf, r = 0 or r > NARROW_MAX_RADIUS)."""
@@ -381,6 +377,7 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
         r = float(radius)
     else:
         r = radius * (1 + BALL_SLACK) + BALL_SLACK
+    fabs = "explorer_fabs" if lit.fixed else "fabs"
     if norm == "l2":
         r2 = float(np.nextafter(r * r * (1 + 2.0**-45), np.inf)) if r > 0 else 0.0
         scale = narrow_scale(norm, radius, lit) if scaled else None
@@ -388,7 +385,7 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
             box = lit(r, "up")
             s0, s1 = scaled
             bound = lit(r2 * scale * scale + 2 * lit.ulp, "up")
-            return (f"{fabs_c(e0)} <= {box} && {fabs_c(e1)} <= {box} && "
+            return (f"{fabs}({e0}) <= {box} && {fabs}({e1}) <= {box} && "
                     f"{s0} * {s0} + {s1} * {s1} <= {bound} "
                     f"/* r = {radius!r}; differences times {scale:g}, squares rounded */")
         if lit.fixed:
@@ -398,7 +395,6 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
             return (f"{w0} * {w0} + {w1} * {w1} <= ((explorer_wide){bound.hex()}) "
                     f"/* r = {radius!r} */")
         return f"({e0}) * ({e0}) + ({e1}) * ({e1}) <= {r2.hex()} /* r = {radius!r} */"
-    fabs = "explorer_fabs" if lit.fixed else "fabs"
     if norm == "linf":
         bound = lit(r, "up")
         return f"{fabs}({e0}) <= {bound} && {fabs}({e1}) <= {bound} /* r = {radius!r} */"
@@ -682,7 +678,6 @@ def build_harness(
                 fraction_bits=options.fraction_bits, fixed_width=options.fixed_width,
                 literal=lit, text=invariant_text,
             )
-            assert lines is not None  # uses_increments: the rules cover V
             comparison = "increment"
             heading = (f"    /* {invariant}(m*(next)) <= {invariant}(m*(now)) for the exact "
                        f"{invariant}, by increments (explorer.verify._increments) */")

@@ -33,7 +33,8 @@ invariant, where the rounded comparison was one about its fixed-point evaluation
 
 A tracking error with a node these rules do not cover (a division, a root inside, a
 saturation, atan2 with a divisor that is not a positive constant) or with values too large
-for the fixed-point type keeps the rounded comparison (``increment_check`` returns None).
+for the fixed-point type keeps the rounded comparison (``supported`` decides, before the
+harness calls ``increment_check``).
 """
 
 from __future__ import annotations
@@ -311,13 +312,12 @@ def percept_boxes(system: System, state_boxes: dict, slack: float) -> tuple[dict
 
 def increment_check(system: System, invariant: str, *, encodings, state_boxes: dict,
                     slack: float, fraction_bits: int, fixed_width: int,
-                    literal: Callable[[float], str], text: str) -> list[str] | None:
-    """C for ``main`` that asserts V(m*(next)) <= V(m*(now)) by increments, or None when V
-    has a node the rules do not cover (``supported``). ``state_boxes`` holds the state and
-    percept boxes, ``slack`` widens the next percepts' boxes (``percept_boxes``);
-    ``literal`` writes a grid literal; ``text`` is the assertion's description. Raises ExplorerError when a cell's values are too large for the check."""
-    if not supported(system, invariant):
-        return None
+                    literal: Callable[[float], str], text: str) -> list[str]:
+    """C for ``main`` that asserts V(m*(next)) <= V(m*(now)) by increments, for a V that
+    ``supported`` accepts. ``state_boxes`` holds the state and percept boxes, ``slack``
+    widens the next percepts' boxes (``percept_boxes``); ``literal`` writes a grid literal;
+    ``text`` is the assertion's description. Raises ExplorerError when the rules do not
+    cover V or a cell's values are too large for the check."""
     boxes_now, boxes_next = percept_boxes(system, state_boxes, slack)
     builder = _Builder(encodings, fraction_bits, fixed_width, boxes_now, boxes_next, literal)
     for name, k in PERCEPT_INDEX.items():

@@ -326,7 +326,8 @@ def verify_abstraction(
     summary = summarise(doc, chosen, wall=wall, jobs=executor.jobs)
     summary.update(
         cbmc=version, backend=backend.description, encoding=options.name,
-        claim=build_claim(options, form, system, invariant), timeout=timeout, split=split, folder=str(folder),
+        claim=build_claim(options, form, system, invariant), timeout=timeout, split=split,
+        folder=str(folder),
     )
     doc["cbmc"] = summary
     write_abstraction(path, doc)
