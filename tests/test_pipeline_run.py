@@ -475,3 +475,26 @@ def test_the_notebook_study_takes_the_invariant_form_as_explorer_run_does(tmp_pa
     assert "decrease form" in Study("agbot", scale="ci", root=tmp_path).describe()
     with pytest.raises(ExplorerError, match="positive"):
         Study("agbot", scale="ci", root=tmp_path, form="sublevel", level="-1")
+
+
+def test_the_evaluate_key_follows_the_cbmc_check_only_where_cbmc_runs(tmp_path, monkeypatch):
+    """A changed harness generator gives the evaluate steps that run CBMC a new key (their
+    cells are checked again, not kept with verdicts of an old encoding); the steps without
+    CBMC (V2, V3, or --cbmc-cells 0) keep theirs."""
+    from explorer.pipeline.cache import step_key
+    from explorer.pipeline.run import CachedSteps
+    from explorer.verify import _harness
+
+    steps = CachedSteps("gem", get_scale("gem", "tiny"), root=tmp_path)
+    with_cbmc = steps.evaluate_config("V1", ["two_lane", "all_roads"])
+    without = steps.evaluate_config("V2", ["all_roads"])
+    assert with_cbmc["tests"] == ["all_roads", "two_lane"] and with_cbmc["cbmc_cells"] == 1
+    assert "cbmc_check" not in without and without["cbmc_cells"] == 0
+    source = tmp_path / "_harness.py"
+    source.write_text("# one encoding\n")
+    monkeypatch.setattr(_harness, "_GENERATOR_SOURCES", (source,))
+    first = steps.evaluate_config("V1", ["all_roads"])
+    source.write_text("# another encoding\n")
+    second = steps.evaluate_config("V1", ["all_roads"])
+    assert step_key("evaluate", first, []) != step_key("evaluate", second, [])
+    assert steps.evaluate_config("V2", ["all_roads"]) == without | {"tests": ["all_roads"]}

@@ -474,3 +474,20 @@ def test_verify_command_writes_the_chosen_comparison(tmp_path, monkeypatch, comp
     else:
         assert "agbot_V1(next_truth[0], next_truth[1]) <= agbot_V1(truth[0], truth[1])" in source
         assert "exact tracking error" not in doc["cbmc"]["claim"]
+
+
+def test_generator_fingerprint_follows_the_generator_and_the_system(tmp_path, monkeypatch):
+    """The pipeline keys its CBMC step on this hash: it is the same for the same sources and
+    system, and changes with the system's C and with any source that writes the harness."""
+    from explorer.verify import _harness, generator_fingerprint
+
+    gem, agbot = get_system("gem"), get_system("agbot")
+    assert generator_fingerprint(gem) == generator_fingerprint(gem)
+    assert generator_fingerprint(gem) != generator_fingerprint(agbot)
+    assert all(path.is_file() for path in _harness._GENERATOR_SOURCES)
+    source = tmp_path / "_encoding.py"
+    source.write_text("SAFETY = 2.0\n")
+    monkeypatch.setattr(_harness, "_GENERATOR_SOURCES", (source,))
+    before = generator_fingerprint(gem)
+    source.write_text("SAFETY = 2.5\n")
+    assert generator_fingerprint(gem) != before

@@ -223,14 +223,29 @@ class CachedSteps:
             f"abstract {settings.partition} {settings.invariant}",
         )
 
+    def evaluate_config(self, invariant: str, test_names) -> dict[str, Any]:
+        """The evaluate step's key: its test sets and CBMC settings and, where it runs CBMC,
+        the fingerprint of the harness generator (``explorer.verify.generator_fingerprint``),
+        so that a changed encoding checks the cells again. Without CBMC the key is as
+        before, and so are the cached steps."""
+        s = self.settings
+        cbmc_cells = s.cbmc_cells if invariant == "V1" else 0
+        config = {"tests": sorted(test_names), "cbmc_cells": cbmc_cells,
+                  "cbmc_timeout": s.cbmc_timeout}
+        if cbmc_cells != 0:
+            from explorer.systems import get_system
+            from explorer.verify import generator_fingerprint
+
+            config["cbmc_check"] = generator_fingerprint(get_system(self.system))
+        return config
+
     def evaluate(self, abstract: StepResult, invariant: str,
                  test_samples: dict[str, StepResult]) -> StepResult:
         """Precision for every test set (heatmaps), then CBMC on the scale's cells (of V1
         abstractions only)."""
         s = self.settings
-        cbmc_cells = s.cbmc_cells if invariant == "V1" else 0
-        config = {"tests": sorted(test_samples), "cbmc_cells": cbmc_cells,
-                  "cbmc_timeout": s.cbmc_timeout}
+        config = self.evaluate_config(invariant, test_samples)
+        cbmc_cells = config["cbmc_cells"]
 
         def build(folder: Path) -> None:
             document = folder / "abstraction.json"

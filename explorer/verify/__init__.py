@@ -63,6 +63,7 @@ from explorer.verify._harness import Harness as Harness
 from explorer.verify._harness import HarnessOptions as HarnessOptions
 from explorer.verify._harness import build_harness as build_harness
 from explorer.verify._harness import claim as claim
+from explorer.verify._harness import generator_fingerprint as generator_fingerprint
 from explorer.verify._report import markdown_table as markdown_table
 from explorer.verify._report import summary_lines as summary_lines
 from explorer.verify._report import text_table as text_table

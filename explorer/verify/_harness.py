@@ -30,10 +30,12 @@ Arithmetic (``HarnessOptions.arithmetic``):
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -43,6 +45,7 @@ from explorer.errors import ExplorerError
 from explorer.systems import STATE_NAMES, System, c_backend, interval
 from explorer.systems import expr as E
 from explorer.verify import _encoding, _increments
+from explorer.verify._cbmc import C_DIR
 from explorer.verify._pieces import STATE_QUANTITIES, Piece, assumption_c
 
 Mode = Literal["assume", "contract"]
@@ -754,3 +757,25 @@ def _ensures(box_c: str, ball_c: str) -> str:
     for name in ("psi", "d"):
         text = re.sub(rf"(?<![\w.]){name}(?!\w)", f"{rv}.{name}", text)
     return text
+
+
+# What decides a cell's check besides the abstraction and the system: the harness generator,
+# the C header and how CBMC runs it. ``generator_fingerprint`` hashes their text.
+_GENERATOR_SOURCES = (
+    *(Path(__file__).with_name(name) for name in
+      ("_harness.py", "_encoding.py", "_increments.py", "_pieces.py", "_cbmc.py")),
+    Path(c_backend.__file__),
+    C_DIR / "explorer_cbmc.h",
+)
+
+
+def generator_fingerprint(system: System) -> str:
+    """A content hash of everything besides the abstraction that decides a cell's CBMC
+    check: the system's C code and the sources that write the harness and run CBMC on it.
+    A cached step that ran CBMC keys on it, so a changed encoding checks its cells again
+    instead of keeping verdicts of a harness that is no longer written."""
+    digest = hashlib.sha256()
+    for path in _GENERATOR_SOURCES:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    digest.update(system.c_source().encode())
+    return digest.hexdigest()[:16]
