@@ -497,4 +497,4 @@ def test_the_evaluate_key_follows_the_cbmc_check_only_where_cbmc_runs(tmp_path, 
     source.write_text("# another encoding\n")
     second = steps.evaluate_config("V1", ["all_roads"])
     assert step_key("evaluate", first, []) != step_key("evaluate", second, [])
-    assert steps.evaluate_config("V2", ["all_roads"]) == without | {"tests": ["all_roads"]}
+    assert steps.evaluate_config("V2", ["all_roads"]) == without

@@ -23,6 +23,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -223,7 +224,7 @@ class CachedSteps:
             f"abstract {settings.partition} {settings.invariant}",
         )
 
-    def evaluate_config(self, invariant: str, test_names) -> dict[str, Any]:
+    def evaluate_config(self, invariant: str, test_names: Iterable[str]) -> dict[str, Any]:
         """The evaluate step's key: its test sets and CBMC settings and, where it runs CBMC,
         the fingerprint of the harness generator (``explorer.verify.generator_fingerprint``),
         so that a changed encoding checks the cells again. Without CBMC the key is as
