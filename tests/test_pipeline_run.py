@@ -498,3 +498,62 @@ def test_the_evaluate_key_follows_the_cbmc_check_only_where_cbmc_runs(tmp_path, 
     second = steps.evaluate_config("V1", ["all_roads"])
     assert step_key("evaluate", first, []) != step_key("evaluate", second, [])
     assert steps.evaluate_config("V2", ["all_roads"]) == without
+
+
+def test_evaluate_keeps_the_cbmc_verdicts_made_for_its_abstraction(tmp_path, monkeypatch):
+    """CBMC verdicts are not thrown away: the evaluate step after an interruption, and an
+    evaluate step of the same abstraction with other test sets, start from the decided
+    records already made (``explorer verify`` then reuses each whose key matches)."""
+    import dataclasses
+
+    import explorer.verify
+    from explorer.abstraction.model import read_abstraction, write_abstraction
+    from explorer.pipeline import steps as pipeline_steps
+    from explorer.pipeline.cache import StepResult
+    from explorer.pipeline.run import CachedSteps
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    abstract_folder = tmp_path / "abstract-k1"
+    abstract_folder.mkdir()
+    write_abstraction(abstract_folder / "abstraction.json",
+                      synthetic_abstraction("agbot", "3x3", cells=[(0, 0), (1, 1), (2, 2)],
+                                            radii={(0, 0): 0.01, (1, 1): 0.02, (2, 2): 0.03}))
+    abstract = StepResult("abstract", "k1", abstract_folder, cached=True, seconds=0.0)
+    tests = {name: StepResult("perceive", f"p-{name}", tmp_path / name, True, 0.0)
+             for name in ("field_a", "field_b")}
+    seen: list[list[str]] = []  # per CBMC run: the chosen cells that came with a record
+    interrupt = {"after": 1}
+
+    def verify(path, cells, **_):
+        document = read_abstraction(path)
+        seen.append(sorted(",".join(map(str, c["index"])) for c in document["cells"]
+                           if "cbmc" in c))
+        for cell in document["cells"]:
+            if ",".join(map(str, cell["index"])) in cells and "cbmc" not in cell:
+                if interrupt["after"] == 0:
+                    raise KeyboardInterrupt  # killed between two cells
+                interrupt["after"] -= 1
+                cell["cbmc"] = {"result": "VERIFIED", "seconds": 1.0, "counterexample": None,
+                                "key": "same-harness"}
+                write_abstraction(path, document)  # as explorer verify does, cell by cell
+        return {}
+
+    monkeypatch.setattr(explorer.verify, "verify_abstraction", verify)
+    monkeypatch.setattr(pipeline_steps, "precision", lambda *args, **kwargs: None)
+    scale = dataclasses.replace(get_scale("agbot", "tiny"), cbmc_cells=None)
+    steps = CachedSteps("agbot", scale, root=tmp_path / "steps")
+    with pytest.raises(KeyboardInterrupt):
+        steps.evaluate(abstract, "V1", tests)
+    interrupt["after"] = 99
+    first = steps.evaluate(abstract, "V1", tests)  # resumed: the one decided cell is kept
+    other = steps.evaluate(abstract, "V1", {"field_a": tests["field_a"]})
+    assert other.folder != first.folder
+    assert seen == [[], ["0,0"], ["0,0", "1,1", "2,2"]]
+    records = read_abstraction(other.path("abstraction.json"))["cells"]
+    assert all(cell["cbmc"]["key"] == "same-harness" for cell in records)
+    # CBMC on the largest ball only: that cell's record comes along, no other does
+    one = CachedSteps("agbot", dataclasses.replace(scale, cbmc_cells=1), root=tmp_path / "steps")
+    largest = one.evaluate(abstract, "V1", tests)
+    assert seen[-1] == ["2,2"]
+    records = read_abstraction(largest.path("abstraction.json"))["cells"]
+    assert [",".join(map(str, c["index"])) for c in records if "cbmc" in c] == ["2,2"]

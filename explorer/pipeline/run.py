@@ -250,17 +250,37 @@ class CachedSteps:
 
         def build(folder: Path) -> None:
             document = folder / "abstraction.json"
+            # CBMC verdicts made already for this abstraction, by an interrupted attempt of
+            # this step or by its evaluate steps with other settings: read before the copy
+            earlier = {} if cbmc_cells == 0 else steps.decided_cbmc_records(
+                [document, *self._evaluations_of(abstract, folder)])
             shutil.copyfile(abstract.path("abstraction.json"), document)
             for name, samples in test_samples.items():
                 steps.precision(document, samples.path("samples"), name,
                                 folder / f"heatmap_{name}.png", split="test")
             if cbmc_cells != 0:
                 steps.verify_largest(document, cbmc_cells, timeout=s.cbmc_timeout,
-                                     jobs=self.jobs, scheduler=self.scheduler)
+                                     jobs=self.jobs, scheduler=self.scheduler, earlier=earlier)
 
         upstream = [abstract, *test_samples.values()]
         return self.log.add(run_step(self.root, "evaluate", config, upstream, build),
                             f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
+
+    def _evaluations_of(self, abstract: StepResult, folder: Path) -> list[Path]:
+        """The abstraction files of the finished evaluate steps of ``abstract`` other than
+        ``folder``, newest first."""
+        found = []
+        for record in self.root.glob(f"evaluate-*/{COMPLETE}"):
+            if record.parent.resolve() == folder.resolve():
+                continue
+            try:
+                upstream = json.loads(record.read_text()).get("upstream", {})
+            except (OSError, ValueError):
+                continue
+            if upstream.get("abstract") == abstract.key:
+                found.append(record.parent / "abstraction.json")
+        return sorted(found, key=lambda path: path.stat().st_mtime if path.exists() else 0,
+                      reverse=True)
 
     # ------------------------------------------------------------------ closed loop, report
     def closed_loop(self, evaluated: StepResult) -> StepResult:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -197,15 +198,51 @@ def largest_radius_cells(document: dict[str, Any], count: int | None) -> list[st
     return [",".join(str(k) for k in c["index"]) for _, c in chosen]
 
 
+def decided_cbmc_records(documents: Iterable[str | Path]) -> dict[tuple[int, ...], dict]:
+    """Each cell's decided CBMC record (VERIFIED or FAILED) in ``documents``, abstraction
+    files of one abstraction, by cell index: the first document that has one gives it.
+    Files that are missing or do not read are skipped (they only save work)."""
+    from explorer.abstraction.model import read_abstraction
+    from explorer.verify import DECIDED
+
+    records: dict[tuple[int, ...], dict] = {}
+    for path in documents:
+        try:
+            cells = read_abstraction(path, check=False).get("cells", [])
+        except ExplorerError:
+            continue
+        for cell in cells:
+            record = cell.get("cbmc") if isinstance(cell, dict) else None
+            if isinstance(record, dict) and record.get("result") in DECIDED:
+                records.setdefault(tuple(cell["index"]), record)
+    return records
+
+
 def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float,
-                   jobs: int = 2, scheduler: str | None = None) -> dict[str, Any] | None:
+                   jobs: int = 2, scheduler: str | None = None,
+                   earlier: Mapping[tuple[int, ...], dict] | None = None,
+                   ) -> dict[str, Any] | None:
     """CBMC on the ``count`` cells with the largest certified radius (None: all of them);
     the results go into ``abstraction``. Returns the run's summary, None when no cell has a
-    certified ball. A missing CBMC is an error (``MissingToolError``)."""
-    from explorer.abstraction.model import read_abstraction
+    certified ball. A missing CBMC is an error (``MissingToolError``).
+
+    ``earlier``: decided records of the same abstraction's cells (``decided_cbmc_records``),
+    copied into the cells to check that have none before CBMC runs. ``explorer verify``
+    reuses a record only where its key (harness text, CBMC options, time limit, split) is
+    that of the run it would make; any other is checked again. Cells not checked here get
+    no record, so none is left unchecked from an older harness."""
+    from explorer.abstraction.model import read_abstraction, write_abstraction
     from explorer.verify import verify_abstraction
 
-    cells = largest_radius_cells(read_abstraction(abstraction), count)
+    document = read_abstraction(abstraction)
+    cells = largest_radius_cells(document, count)
+    chosen = {tuple(int(k) for k in key.split(",")) for key in cells}
+    carried = [cell for cell in document["cells"] if "cbmc" not in cell
+               and tuple(cell["index"]) in chosen and tuple(cell["index"]) in (earlier or {})]
+    for cell in carried:
+        cell["cbmc"] = earlier[tuple(cell["index"])]
+    if carried:
+        write_abstraction(abstraction, document)
     if not cells:
         return None
     return verify_abstraction(abstraction, cells=cells, timeout=timeout, jobs=jobs,

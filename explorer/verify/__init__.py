@@ -67,6 +67,7 @@ from explorer.verify._harness import generator_fingerprint as generator_fingerpr
 from explorer.verify._report import markdown_table as markdown_table
 from explorer.verify._report import summary_lines as summary_lines
 from explorer.verify._report import text_table as text_table
+from explorer.verify._verify import DECIDED as DECIDED
 from explorer.verify._verify import SPLIT_LEVELS as SPLIT_LEVELS
 from explorer.verify._verify import select_cells as select_cells
 from explorer.verify._verify import verify_abstraction as verify_abstraction
