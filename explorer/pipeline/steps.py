@@ -232,19 +232,19 @@ def verify_largest(abstraction: str | Path, count: int | None, *, timeout: float
     that of the run it would make; any other is checked again. Cells not checked here get
     no record, so none is left unchecked from an older harness."""
     from explorer.abstraction.model import read_abstraction, write_abstraction
-    from explorer.verify import verify_abstraction
+    from explorer.verify import select_cells, verify_abstraction
 
     document = read_abstraction(abstraction)
     cells = largest_radius_cells(document, count)
-    chosen = {tuple(int(k) for k in key.split(",")) for key in cells}
-    carried = [cell for cell in document["cells"] if "cbmc" not in cell
-               and tuple(cell["index"]) in chosen and tuple(cell["index"]) in (earlier or {})]
+    if not cells:
+        return None
+    earlier = earlier or {}
+    carried = [cell for cell in select_cells(document, cells)
+               if "cbmc" not in cell and tuple(cell["index"]) in earlier]
     for cell in carried:
         cell["cbmc"] = earlier[tuple(cell["index"])]
     if carried:
         write_abstraction(abstraction, document)
-    if not cells:
-        return None
     return verify_abstraction(abstraction, cells=cells, timeout=timeout, jobs=jobs,
                               scheduler=scheduler)
 
