@@ -274,7 +274,8 @@ def _outline_pixels(image: np.ndarray, box: tuple[float, float, float, float]) -
 
 
 # In the page: whether the heatmap's canvas has the outline colour at the midpoints of a
-# rectangle's four edges (picture pixels), whether the numbers table shows a cell, the tip.
+# rectangle's four edges (picture pixels), whether the numbers table shows a cell, the tip
+# and its box, and the canvas's picture pixels per CSS pixel.
 PAGE_STATE = """([[left, top, right, bottom], colour, cell]) => {
   const canvas = document.querySelector('.explorer-app .explorer-heatmap canvas');
   const context = canvas.getContext('2d');
@@ -288,7 +289,10 @@ PAGE_STATE = """([[left, top, right, bottom], colour, cell]) => {
   return {outlined: [[left, my], [right, my], [mx, top], [mx, bottom]].every(near),
           numbers: document.querySelector('.explorer-app .explorer-numbers').textContent
             .includes(`Cell ${cell}`),
-          tip: tip.style.display === 'block' ? tip.textContent : null};
+          tip: tip.style.display === 'block' ? tip.textContent : null,
+          tip_box: (({left, top, right, bottom}) => ({left, top, right, bottom}))(
+            tip.getBoundingClientRect()),
+          ratio: canvas.width / canvas.getBoundingClientRect().width};
 }"""
 
 
@@ -301,7 +305,7 @@ def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_l
     import cv2
 
     from explorer.report.heatmap import OUTLINE_RGB
-    from explorer.ui.heatmap_widget import HeatmapView
+    from explorer.ui.heatmap_widget import PIXEL_RATIO, HeatmapView
     from explorer.ui.panel import CellExplorer
     from explorer.ui.synthetic import synthetic_study
 
@@ -333,12 +337,19 @@ def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_l
     began = time.monotonic()
     page.mouse.click(*mouse(0, 0))
     state = page.evaluate(PAGE_STATE, [rect(0, 0), list(OUTLINE_RGB), "(0, 0)"])
-    page.mouse.move(*mouse(2, 2))
+    pointer = mouse(2, 2)
+    page.mouse.move(*pointer)
     hovered = page.evaluate(PAGE_STATE, [rect(0, 0), list(OUTLINE_RGB), "(0, 0)"])
     busy = time.monotonic() - began < SLOW_CLICK_S  # else the kernel may have answered
     assert busy, "the page took the kernel's whole busy time to answer (a loaded machine?)"
     assert state["outlined"] and not state["numbers"], state
     assert hovered["tip"] == heat.hover_text((2, 2)) and not hovered["numbers"], hovered
+    # the tip sits beside the pointer (not in a corner of the plot), the picture at 2x
+    tip, (px, py) = hovered["tip_box"], pointer
+    beside = min(abs(tip["left"] - px), abs(tip["right"] - px)) <= 20
+    below_or_above = min(abs(tip["top"] - py), abs(tip["bottom"] - py)) <= 20
+    assert beside and below_or_above, (tip, pointer)
+    assert hovered["ratio"] == pytest.approx(PIXEL_RATIO, rel=0.02), hovered
     page.locator(".explorer-numbers", has_text="Cell (0, 0)").first.wait_for(timeout=90_000)
     page.mouse.move(box["x"] - 20, box["y"] - 20)  # the tip hides
     figure = app.locator(".explorer-heatmap canvas").first

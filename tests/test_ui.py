@@ -188,6 +188,29 @@ def test_heatmap_click_calls_on_cell(explorer):
     heat.close()
 
 
+def test_heatmap_picture_is_drawn_at_the_pixel_ratio(explorer):
+    # twice the pixels per CSS pixel (sharp on HiDPI screens), the same layout and cells
+    import cv2
+
+    from explorer.ui.heatmap_widget import PIXEL_RATIO, HeatmapView
+
+    plain, sharp = HeatmapView(explorer, pixel_ratio=1.0), HeatmapView(explorer)
+    try:
+        assert PIXEL_RATIO == 2.0 and sharp.widget.pixel_ratio == PIXEL_RATIO
+        assert plain.widget.pixel_ratio == 1.0
+        picture = cv2.imdecode(np.frombuffer(sharp.widget.picture, np.uint8), cv2.IMREAD_COLOR)
+        assert picture.shape[1::-1] == sharp.size
+        assert np.allclose(sharp.size, 2 * np.array(plain.size), atol=1)
+        for index in [(0, 0), (3, 2), (7, 4)]:  # the same layout (text rounds per dpi)
+            fractions = [np.array(view.rect_of(*index)) / np.tile(view.size, 2)
+                         for view in (sharp, plain)]
+            assert np.allclose(*fractions, atol=0.01)
+        assert sharp.widget.outline["width"] == pytest.approx(2 * plain.widget.outline["width"])
+    finally:
+        plain.close()
+        sharp.close()
+
+
 def test_app_click_updates_the_panel(explorer):
     from explorer.ui.scatter import INSIDE
     from explorer.ui.widgets import ExplorerApp

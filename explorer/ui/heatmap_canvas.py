@@ -20,7 +20,9 @@ import traitlets
 class HeatmapCanvas(anywidget.AnyWidget):
     """Traits (all synced):
 
-    * ``picture``: the heatmap as PNG bytes, drawn at its own pixel size;
+    * ``picture``: the heatmap as PNG bytes;
+    * ``pixel_ratio``: the picture's pixels per CSS pixel (the page shows it at its pixel
+      size divided by this, so a picture drawn at 2x stays sharp on a HiDPI screen);
     * ``cells``: one ``{"index": [i, j, ...], "rect": [left, top, right, bottom], "tip":
       str}`` per cell, rectangles in picture pixels from the top left (a point belongs to
       the first rectangle with ``left <= x < right`` and ``top <= y < bottom``);
@@ -38,6 +40,7 @@ class HeatmapCanvas(anywidget.AnyWidget):
   padding: 2px 6px; }
 """
     picture = traitlets.Bytes(b"").tag(sync=True)
+    pixel_ratio = traitlets.Float(1.0).tag(sync=True)
     cells = traitlets.List().tag(sync=True)
     selected = traitlets.List(traitlets.Int()).tag(sync=True)
     outline = traitlets.Dict().tag(sync=True)

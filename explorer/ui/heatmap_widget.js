@@ -1,6 +1,8 @@
 // The precision heatmap in the page (explorer/ui/heatmap_canvas.py says what the traits
-// hold). A press outlines the cell under the pointer and a move shows its tip at once:
-// neither waits for the kernel, which may be busy rendering the previous cell's images.
+// hold). A press outlines the cell under the pointer and a move shows its tip beside the
+// pointer at once: neither waits for the kernel, which may be busy rendering the previous
+// cell's images. The picture has pixel_ratio pixels per CSS pixel, so it stays sharp on a
+// HiDPI screen; every rectangle is in picture pixels.
 
 const same = (a, b) => a.length === b.length && a.every((v, k) => v === b[k]);
 
@@ -38,10 +40,11 @@ function render({ model, el }) {
     if (!data || !data.byteLength) return;
     createImageBitmap(new Blob([data], { type: "image/png" })).then((bitmap) => {
       if (mine !== loads) return; // a newer picture came meanwhile
+      const ratio = model.get("pixel_ratio") || 1;
       canvas.width = bitmap.width;
       canvas.height = bitmap.height;
-      canvas.style.width = `${bitmap.width}px`;
-      canvas.style.height = `${bitmap.height}px`;
+      canvas.style.width = `${bitmap.width / ratio}px`;
+      canvas.style.height = `${bitmap.height / ratio}px`;
       picture = bitmap;
       paint();
       el.dataset.drawn = String(mine); // (tests and benchmarks wait for it)
@@ -58,17 +61,24 @@ function render({ model, el }) {
       || null;
   };
 
-  const showTip = (cell) => {
-    if (cell === hovered) return;
-    hovered = cell;
-    tip.style.display = cell ? "block" : "none";
-    if (!cell) return;
-    tip.textContent = cell.tip;
-    // in the plot's top left corner, as the report's heatmaps place a note
-    const cells = model.get("cells");
-    const scale = canvas.getBoundingClientRect().width / canvas.width || 1;
-    tip.style.left = `${Math.min(...cells.map((c) => c.rect[0])) * scale + 4}px`;
-    tip.style.top = `${Math.min(...cells.map((c) => c.rect[1])) * scale + 4}px`;
+  // The tip sits below right of the pointer, or left / above it where the widget ends.
+  const placeTip = (event) => {
+    const box = el.getBoundingClientRect();
+    const x = event.clientX - box.left, y = event.clientY - box.top;
+    const gap = 14;
+    const left = x + gap + tip.offsetWidth <= box.width ? x + gap : x - gap - tip.offsetWidth;
+    const top = y + gap + tip.offsetHeight <= box.height ? y + gap : y - gap - tip.offsetHeight;
+    tip.style.left = `${Math.max(0, left)}px`;
+    tip.style.top = `${Math.max(0, top)}px`;
+  };
+
+  const showTip = (cell, event) => {
+    if (cell !== hovered) {
+      hovered = cell;
+      tip.style.display = cell ? "block" : "none";
+      if (cell) tip.textContent = cell.tip;
+    }
+    if (cell) placeTip(event);
   };
 
   canvas.addEventListener("mousedown", (event) => {
@@ -79,7 +89,7 @@ function render({ model, el }) {
     paint();
     model.send({ type: "click", index: cell.index });
   });
-  canvas.addEventListener("mousemove", (event) => showTip(at(event)));
+  canvas.addEventListener("mousemove", (event) => showTip(at(event), event));
   canvas.addEventListener("mouseleave", () => showTip(null));
 
   model.on("change:selected", () => {

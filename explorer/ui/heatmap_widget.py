@@ -59,6 +59,10 @@ def plot_heatmap(
 
 # The selected cell's outline width in points (converted to the picture's pixels).
 OUTLINE_POINTS = 2.5
+# Picture pixels per CSS pixel: drawn at twice the pixels, the heatmap stays sharp on HiDPI
+# screens (a plain screen scales it down); the redraw costs the same (its time is the
+# precision, not Agg) and the PNG about twice the bytes.
+PIXEL_RATIO = 2.0
 
 
 class HeatmapView:
@@ -72,7 +76,9 @@ class HeatmapView:
     Args:
         explorer: the ``CellExplorer``; a click calls ``explorer.on_cell(*index)``.
         test_set: the test set whose precision is drawn (default the explorer's).
-        figsize: the picture's size in inches, at ``dpi`` pixels an inch.
+        figsize: the picture's size in inches, at ``dpi`` CSS pixels an inch.
+        pixel_ratio: picture pixels per CSS pixel (the picture has ``dpi * pixel_ratio``
+            pixels an inch; ``size``, the rectangles and ``press`` are in them).
     """
 
     def __init__(
@@ -82,6 +88,7 @@ class HeatmapView:
         test_set: str | None = None,
         figsize: tuple[float, float] = (5.2, 3.8),
         dpi: float = 90,
+        pixel_ratio: float = PIXEL_RATIO,
     ) -> None:
         from explorer.report.figures import agg_figure
         from explorer.ui.heatmap_canvas import HeatmapCanvas
@@ -89,14 +96,17 @@ class HeatmapView:
         self.explorer = explorer
         self.test_set = test_set or explorer.test_set
         self.figure = agg_figure(*figsize)
-        self.figure.set_dpi(dpi)
+        self.figure.set_dpi(dpi * pixel_ratio)
         self.ax = self.figure.add_subplot(1, 1, 1)
         self.colorbar = None
         self.last_click: tuple[int, ...] | None = None
         self.size: tuple[int, int] = (0, 0)  # the picture's (width, height) in pixels
         self._rects = np.zeros((0, 4))  # per cell (left, top, right, bottom), picture pixels
         self._indices: list[tuple[int, ...]] = []
-        self.widget = HeatmapCanvas(outline={"colour": OUTLINE, "width": OUTLINE_POINTS * dpi / 72})
+        self.widget = HeatmapCanvas(
+            outline={"colour": OUTLINE, "width": OUTLINE_POINTS * self.figure.dpi / 72},
+            pixel_ratio=pixel_ratio,
+        )
         self.widget.on_msg(self._on_message)
         self.redraw()
         # The outline moves with the numbers, before a first visit's images are rendered.
