@@ -23,10 +23,26 @@ _unexpected: list[tuple[str, str]] = []
 
 @pytest.fixture(scope="session")
 def ci_studies(tmp_path_factory):
-    """One study folder for the session's ``ci``-scale studies (the notebooks' and
+    """One study folder for the ``ci``-scale studies of this worker (the notebooks' and
     tests/test_pipeline_run.py's): steps are keyed by their inputs, so a study that another
-    test made already is found there instead of computed again."""
+    test made already is found there instead of computed again. Tests that share a study
+    are in one ``xdist_group``, so they run on the same worker."""
     return tmp_path_factory.mktemp("studies")
+
+
+def heavy(item) -> bool:
+    """A test that takes many seconds: marked ``slow``, or one of an ``xdist_group`` (the
+    groups hold the tests that share an expensive fixture or study folder)."""
+    return any(item.iter_markers("slow")) or any(item.iter_markers("xdist_group"))
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Under xdist (``-n 2``, pyproject.toml) the heavy tests go out first and the short ones
+    fill in after them: the controller hands out work in collection order, so a heavy test
+    handed out last would leave the other core idle until it ends. Run without xdist, the
+    file order stays. No test depends on the order: every group's tests are order-free."""
+    if hasattr(config, "workerinput"):  # inside an xdist worker: the order it reports
+        items.sort(key=lambda item: not heavy(item))  # stable: file order within each class
 
 
 def in_ci() -> bool:

@@ -98,6 +98,7 @@ def _wait_drawn(page, element, path: Path, minimum: float = 0.05, timeout: float
 
 
 # ----------------------------------------------------------------------------- viser
+@pytest.mark.slow  # Chromium and a live viser server
 def test_live_viewer_draws_and_follows_clicks(browser, tmp_path):
     from explorer.ui.images import SchematicImages
     from explorer.ui.panel import CellExplorer
@@ -172,6 +173,7 @@ def _heatmap_fraction(abstraction: Path, cell: tuple[int, int]) -> tuple[float, 
     return x / width, y / height
 
 
+@pytest.mark.slow  # Chromium and JupyterLab with a kernel
 def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     page, app = run_all(browser, lab["url"])
     numbers = app.locator(".explorer-numbers").first
@@ -296,6 +298,7 @@ PAGE_STATE = """([[left, top, right, bottom], colour, cell]) => {
 }"""
 
 
+@pytest.mark.slow  # Chromium and JupyterLab with a kernel
 def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_last_click(
     browser, synthetic_lab, tmp_path
 ):
@@ -363,6 +366,7 @@ def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_l
     page.close()
 
 
+@pytest.mark.slow  # Chromium and JupyterLab with a kernel
 def test_jupyterlab_cnn_button_is_disabled_while_the_loop_runs(browser, cnn_lab):
     page, app = run_all(browser, cnn_lab["url"])
     page.locator(".explorer-numbers", has_text="Cell (3, 1)").first.wait_for(timeout=240_000)

@@ -12,7 +12,8 @@ import pytest
 CONFTEST = Path(__file__).with_name("conftest.py")
 
 
-def _run(tmp_path: Path, ci: str | None, body: str, conftest: str | None = None):
+def _run(tmp_path: Path, ci: str | None, body: str, conftest: str | None = None,
+         options: tuple[str, ...] = ()):
     suite = tmp_path / "tests"
     suite.mkdir()
     (suite / "conftest.py").write_text(conftest or CONFTEST.read_text())
@@ -24,7 +25,7 @@ def _run(tmp_path: Path, ci: str | None, body: str, conftest: str | None = None)
     if ci is not None:
         env["CI"] = ci
     return subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests"],
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *options, "tests"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False,
     )
 
@@ -36,6 +37,15 @@ MODULE_SKIP = "import pytest\n\npytest.importorskip('no_such_module_here')\n\nde
 @pytest.mark.parametrize("body", [SKIPPING, MODULE_SKIP], ids=["test", "module"])
 def test_a_skip_fails_the_run_in_ci(tmp_path, body):
     done = _run(tmp_path, "true", body)
+    assert done.returncode == pytest.ExitCode.TESTS_FAILED, done.stdout + done.stderr
+    assert "SKIPPED NOT ALLOWED tests/test_inner.py" in done.stdout
+
+
+@pytest.mark.parametrize("body", [SKIPPING, MODULE_SKIP], ids=["test", "module"])
+def test_a_skip_fails_the_run_in_ci_with_two_workers(tmp_path, body):
+    """The suite runs under xdist (pyproject.toml's -n 2): the workers' skips reach the
+    controller's hooks, which fail the run."""
+    done = _run(tmp_path, "true", body, options=("-p", "xdist", "-n", "2"))
     assert done.returncode == pytest.ExitCode.TESTS_FAILED, done.stdout + done.stderr
     assert "SKIPPED NOT ALLOWED tests/test_inner.py" in done.stdout
 

@@ -3,9 +3,11 @@
 ``pytest --nbval-lax`` executes every cell; cells marked ``# NBVAL_CHECK_OUTPUT`` must
 reproduce their saved output (after ``nbconfig/nbval_sanitize.cfg``); other cells pass when
 they raise nothing (their asserts are the checks). The scale comes from
-``EXPLORER_NOTEBOOK_SCALE=ci``; studies are written to the session's ``ci`` study folder
-(``ci_studies`` in tests/conftest.py): notebook 03 finds the steps of the run-again test
-before it, and tests/test_pipeline_run.py later finds notebook 02's.
+``EXPLORER_NOTEBOOK_SCALE=ci``; studies are written to the worker's ``ci`` study folder
+(``ci_studies`` in tests/conftest.py). Tests that share a notebook's study are in its
+``xdist_group`` (one worker runs them one after another, in either order): whichever runs
+first computes the steps and the other finds them (notebook 03 and its run-again test;
+notebook 02 and tests/test_pipeline_run.py's study of the same scale).
 
 This file runs nbval in a child pytest so that a plain ``pytest`` covers the notebooks;
 the same can be run directly::
@@ -60,11 +62,12 @@ def test_outputs_are_stripped_except_checked_cells():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("byo-ci-study")
 def test_notebook_03_run_again_reuses_its_steps(monkeypatch, ci_studies):
     """Restart + Run All: the second run of notebook 03's cells calls no command again (the
     abstraction and CBMC come from their step folders). It shares nbval's study folder: run
-    first (file order), it computes the steps nbval's run of 03 reuses; run after it, it
-    removes them first, so the first run here always computes every step."""
+    first, it computes the steps nbval's run of 03 reuses; run after it, it removes them
+    first, so the first run here always computes every step."""
     import contextlib
     import io
     import shutil
@@ -104,8 +107,19 @@ def test_notebook_03_run_again_reuses_its_steps(monkeypatch, ci_studies):
     assert result.findall(second) == result.findall(first) != []  # the same CBMC result
 
 
+STUDY_GROUPS = {"02_crop_rows": "agbot-ci-study", "03_bring_your_own": "byo-ci-study"}
+"""Notebooks whose study folder another test shares (tests/test_pipeline_run.py's study and
+explorer run; the run-again test above): each group runs on one worker, one after another."""
+
+
+def _nbval_case(notebook: Path):
+    group = STUDY_GROUPS.get(notebook.stem)
+    mark = pytest.mark.xdist_group(group) if group else pytest.mark.slow
+    return pytest.param(notebook, id=notebook.stem, marks=mark)
+
+
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("notebook", [_nbval_case(p) for p in NOTEBOOKS])
 def test_notebook_runs_under_nbval(notebook, ci_studies):
     env = {
         **os.environ,

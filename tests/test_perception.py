@@ -198,6 +198,10 @@ def test_config_errors(tmp_path):
         T.load_config("gem", bad)
 
 
+TRAINING_GROUP = pytest.mark.xdist_group("tiny-training")
+"""The tests of the module-scoped training go to one worker, which trains once."""
+
+
 @pytest.fixture(scope="module")
 def tiny_runs(tmp_path_factory):
     """`explorer train SYSTEM --config tiny` for both systems (seconds each)."""
@@ -224,6 +228,7 @@ def tiny_runs(tmp_path_factory):
     return base, work, out
 
 
+@TRAINING_GROUP
 def test_tiny_training_writes_weights_and_report(tiny_runs):
     _, _, runs = tiny_runs
     for system, folder in runs.items():
@@ -239,6 +244,7 @@ def test_tiny_training_writes_weights_and_report(tiny_runs):
         assert pipe.meta["seed"] == 0
 
 
+@TRAINING_GROUP
 def test_training_is_seeded(tiny_runs, tmp_path):
     """The same configuration and data give the same weights, bit for bit."""
     _, work, runs = tiny_runs
@@ -261,6 +267,7 @@ def test_training_is_seeded(tiny_runs, tmp_path):
     assert first == second
 
 
+@TRAINING_GROUP
 def test_perceive_command_fills_the_table(tiny_runs, tmp_path):
     """`explorer perceive` on a test set without images: re-rendered, z and flags filled."""
     _, work, _ = tiny_runs
@@ -284,6 +291,7 @@ def test_perceive_command_fills_the_table(tiny_runs, tmp_path):
     np.testing.assert_array_equal(table.flag, flags)
 
 
+@TRAINING_GROUP
 def test_perceive_command_reads_stored_images(tiny_runs, tmp_path):
     """`explorer perceive` on a training set: the stored images, cell by cell."""
     _, work, _ = tiny_runs

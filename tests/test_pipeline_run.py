@@ -16,6 +16,9 @@ from explorer.errors import ExplorerError
 from explorer.pipeline.scales import get_scale
 
 EXPLORER = [sys.executable, "-m", "explorer.cli"]
+TINY_RUN_GROUP = pytest.mark.xdist_group("tiny-run")
+SMALL_RUN_GROUP = pytest.mark.xdist_group("small-run")
+"""The tests of each module-scoped run go to one worker, which makes that run once."""
 
 
 def run_cli(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:
@@ -48,6 +51,7 @@ def tiny_run(tmp_path_factory):
     return root / "gem-tiny", first_steps, resumed, again
 
 
+@TINY_RUN_GROUP
 def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
     root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
@@ -69,6 +73,7 @@ def test_run_writes_abstraction_heatmaps_and_report(tiny_run):
     assert "Closed loop" in report
 
 
+@TINY_RUN_GROUP
 def test_resume_keeps_finished_cells(tiny_run):
     _, first_steps, resumed, _ = tiny_run
     assert first_steps == []  # killed inside the first step
@@ -77,6 +82,7 @@ def test_resume_keeps_finished_cells(tiny_run):
     assert "reused 0)" not in reused, reused
 
 
+@TINY_RUN_GROUP
 def test_rerun_is_all_cache_hits(tiny_run):
     root, _, _, _ = tiny_run
     summary = json.loads((root / "run.json").read_text())
@@ -150,6 +156,7 @@ def small_run(tmp_path_factory):
     return root / "gem-tiny", json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@SMALL_RUN_GROUP
 def test_dask_cluster_gives_the_local_results(small_run, tmp_path):
     """The small study on a local Dask cluster of 2 worker processes (one thread each):
     every step runs there, and gives the local run's results."""
@@ -286,6 +293,7 @@ def test_a_cnn_that_does_not_load_is_an_error_not_a_stand_in(tmp_path, monkeypat
 
 
 @pytest.mark.timeout(1500)
+@pytest.mark.xdist_group("agbot-ci-study")  # with notebook 02, which makes the same study
 def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     """The notebooks' Study and ``explorer run`` at the same (ci) scale: every step the study
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
@@ -324,6 +332,7 @@ def test_paper_scale_is_at_least_medium_everywhere():
         assert paper.loop_starts >= medium.loop_starts
 
 
+@SMALL_RUN_GROUP
 def test_another_model_recomputes_perception_and_later_steps_only(small_run, tmp_path):
     """A model of your own (a deliberately biased adapter; ``explorer run --model`` hands it
     to ``run_pipeline``: tests/test_pipeline_run.py::test_run_overrides_reach_the_pipeline...)
@@ -405,6 +414,7 @@ def test_run_form_and_level_reach_the_abstract_steps_and_bad_ones_fail_first(mon
     assert seen == {"form": "decrease", "level": None}
 
 
+@SMALL_RUN_GROUP
 def test_sublevel_run_shares_data_and_perception_with_the_paper_form(small_run, tmp_path):
     """The sublevel form (``explorer run --form sublevel`` hands it to ``run_pipeline``: the
     form-and-level test above) on the small run's data and percepts: those steps are cache

@@ -69,7 +69,8 @@ def _write(tmp_path, doc):
     return path
 
 
-@pytest.mark.parametrize("case", [GEM, AGBOT], ids=["gem", "agbot"])
+@pytest.mark.parametrize("case", [pytest.param(GEM, marks=pytest.mark.slow), AGBOT],
+                         ids=["gem", "agbot"])
 def test_certified_radius_verifies_and_inflated_fails_real(tmp_path, case):
     from explorer.cli import main
 
@@ -226,7 +227,7 @@ def _verify(tmp_path, doc, mode="assume"):
     return written["cells"][0]["cbmc"]
 
 
-SLOW = pytest.mark.slow  # 30-60 CPU s of CBMC each (the others: under 10 s)
+SLOW = pytest.mark.slow  # 15-60 CPU s of CBMC each (the others: under 10 s)
 VERIFY_CASES = [
     *[("agbot", v, n, "assume") for v in ("V1", "V2") for n in ("l2", "linf")],
     pytest.param("agbot", "V3", "l2", "assume", marks=SLOW),
@@ -234,15 +235,20 @@ VERIFY_CASES = [
     ("agbot", "V1", "l1", "assume"),
     ("agbot", "V1", "l2", "contract"),
     pytest.param("gem", "V1", "l2", "assume", marks=SLOW),
-    ("gem", "V2", "l2", "assume"),
-    ("gem", "V2", "linf", "assume"),
-    ("gem", "V2", "l2", "contract"),
+    pytest.param("gem", "V2", "l2", "assume", marks=SLOW),
 ]
-"""Verifying at exactly the certified radius is the costly proof: every invariant and norm
-on AgBot, V1 and V2 on GEM (the FAILED tests below cover GEM's V3 and linf cells). GEM's V3
-is left out of CI: on this box CBMC takes 186 CPU s to prove it (VERIFIED)."""
+"""Verifying at exactly the certified radius is the costly proof. What depends on the system
+(its dynamics, controller and tracking errors in C) is proven on each system; what does not
+(the norms' balls, the contract form) is proven once, on AgBot, whose cells CBMC decides in
+seconds: every invariant and norm and the contract form on AgBot, V1 and V2 in the l2 ball on
+GEM (the FAILED tests below cover GEM's V3). GEM's V3 is left out: CBMC takes 186 CPU s to
+prove it (VERIFIED)."""
 FINITE = [(s, v) for s in ENGINE_CELLS for v in ("V1", "V2", "V3") if (s, v) != ("agbot", "V2")]
 """AgBot's V2 (|d| = |y|) does not depend on the percept: its radius is inf or none."""
+FAILED_CASES = [*[(s, v, n) for s, v in FINITE if s == "agbot" for n in ("l2", "linf")],
+                *[pytest.param(s, v, "l2", marks=SLOW) for s, v in FINITE if s == "gem"]]
+"""Each finite invariant of each system just above its reference radius, in the l2 ball; the
+linf ball on AgBot (the ball's encoding is the same for every system)."""
 
 
 @pytest.mark.parametrize("system_name,invariant,norm,mode", VERIFY_CASES)
@@ -260,8 +266,7 @@ def test_engine_radius_verifies_at_exactly_the_certified_radius(
     assert record["result"] == "VERIFIED", record
 
 
-@pytest.mark.parametrize("norm", ["l2", "linf"])
-@pytest.mark.parametrize("system_name,invariant", FINITE)
+@pytest.mark.parametrize("system_name,invariant,norm", FAILED_CASES)
 def test_engine_cell_fails_for_real_just_above_the_reference_radius(
         tmp_path, system_name, invariant, norm):
     doc, cell = _engine_document(system_name, invariant, norm)
@@ -276,8 +281,10 @@ def test_engine_cell_fails_for_real_just_above_the_reference_radius(
     assert cex["distance"] <= 1.1 * reference * (1 + 1e-6)
 
 
-@pytest.mark.parametrize("system_name,invariant", FINITE)
+@pytest.mark.parametrize("system_name,invariant", [c for c in FINITE if c[0] == "agbot"])
 def test_engine_contract_mode_fails_at_three_times_the_radius(tmp_path, system_name, invariant):
+    """The contract form (goto-instrument replaces the perception call by its contract) is
+    the same for every system: on AgBot, V1 and V3."""
     doc, cell = _engine_document(system_name, invariant, "l2")
     cell["radius"] = 3.0 * cell["radius"]
     record = _verify(tmp_path, doc, "contract")

@@ -253,10 +253,14 @@ def _require_cadical():
 
 
 @pytest.mark.cbmc
-def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
-    """Non-vacuity with CaDiCaL: a certified radius (0.7x) VERIFIES on a GEM sub-box, 3x
-    that radius FAILS on the invariant (replayed as real), and a controller with a planted
-    wrong-sign saturation FAILS."""
+def test_cadical_keeps_the_verdicts(tmp_path):
+    """Non-vacuity with plain CaDiCaL (``--sat cadical``, no preset): a certified radius
+    (0.7x) VERIFIES, 3x that radius FAILS on the invariant (replayed as real), and a
+    controller with a planted wrong-sign saturation FAILS. The back end reads the solver's
+    answer and model the same way for every system, so an AgBot cell (CBMC decides it in
+    seconds) shows it; a GEM box with the default back end is decided in
+    tests/test_verify_cbmc.py. Catches a back end that swaps or drops the solver's answer,
+    or that runs another solver than the one named."""
     from explorer.partition import uniform_grid
     from explorer.systems import get_system
     from explorer.verify import _cbmc
@@ -265,15 +269,13 @@ def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
     from explorer.verify._verify import verify_abstraction
 
     sat = _require_cadical()
-    cell = uniform_grid(get_system("gem").domain, "8x10").cell((2, 2))
-    (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
-    bounds = {"y": [ylo, ylo + (yhi - ylo) / 4], "theta": [tlo, (tlo + thi) / 2]}
-    radius = 0.7 * certified_radius("gem", "V1", "l2", bounds)
+    cell = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
+    bounds = {a: [float(v) for v in cell.bounds[a]] for a in ("y", "theta")}
+    radius = 0.7 * certified_radius("agbot", "V1", "l2", bounds)
     for scale, expected in ((1.0, "VERIFIED"), (3.0, "FAILED")):
-        doc = synthetic_abstraction("gem", "8x10", cells=[(2, 2)],
+        doc = synthetic_abstraction("agbot", "10x10", cells=[(2, 2)],
                                     radii={(2, 2): radius * scale})
-        doc["cells"][0]["bounds"] = bounds
-        path = tmp_path / f"gem-{scale}.json"
+        path = tmp_path / f"agbot-{scale}.json"
         path.write_text(json.dumps(doc))
         verify_abstraction(path, timeout=240, sat="cadical", split=0)
         record = json.loads(path.read_text())["cells"][0]["cbmc"]
@@ -282,14 +284,10 @@ def test_cadical_keeps_the_verdicts_on_a_gem_box(tmp_path):
         if expected == "FAILED":
             assert record["property"] == "invariant", record
             assert record["counterexample"]["replay"] == "real", record
-    # GEM's controller never saturates in its domain, so the planted bug goes where the
-    # AgBot's does (the upper saturation's sign flipped: +omega_max -> -omega_max)
-    agbot = uniform_grid(get_system("agbot").domain, "10x10").cell((2, 2))
-    agbot_bounds = {a: [float(v) for v in agbot.bounds[a]] for a in ("y", "theta")}
-    agbot_radius = 0.7 * certified_radius("agbot", "V1", "l2", agbot_bounds)
+    # the upper saturation's sign flipped: +omega_max -> -omega_max
     harness = build_harness(get_system("agbot"), invariant="V1", norm="l2",
-                            bounds=agbot_bounds, A=[[1.0, 0.0], [0.0, 1.0]], b=[0.0, 0.0],
-                            radius=agbot_radius)
+                            bounds=bounds, A=[[1.0, 0.0], [0.0, 1.0]], b=[0.0, 0.0],
+                            radius=radius)
     correct = "t3 = ((explorer_real)0.5);"
     assert harness.source.count(correct) == 1
     planted = tmp_path / "planted.c"

@@ -68,11 +68,11 @@ AGBOT_TESTS = (TestSet("all_fields", (), "all five fields"),)
 
 SCALES: dict[str, dict[str, Scale]] = {
     "gem": {
-        # one partition: at ci CBMC must decide its cell, which takes about 80 CPU seconds
-        # on an 8x5 cell and longer on coarser ones (4x5: over 7 minutes on a loaded machine)
+        # one partition and no CBMC: a GEM cell takes CBMC 30-40 CPU s (coarser cells
+        # longer); the tiny scale checks one, AgBot's ci scale one of its own
         "ci": Scale("8x5", ("8x5",), ("V1",), 12, 4, GEM_TESTS, starts=1,
-                    max_boxes=20_000, cbmc_cells=1, cbmc_timeout=600.0,
-                    notes="for the notebook tests: one partition, CBMC on one cell",
+                    max_boxes=20_000, cbmc_cells=0,
+                    notes="for the notebook tests: one partition, no CBMC",
                     loop_seconds=1.0, loop_starts=5, loop_real_cells=2),
         "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=1,
                       cbmc_timeout=300.0, notes="for tests: a few minutes on 2 cores",
