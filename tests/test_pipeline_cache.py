@@ -59,6 +59,7 @@ def test_test_set_data_steps_render_no_thumbnails(tmp_path):
     from explorer.pipeline.run import CachedSteps
     from explorer.pipeline.scales import get_scale
     from explorer.samples import read_manifest
+    from explorer.systems import definition_hash, get_system
 
     scale = get_scale("agbot", "ci", {"data_partition": "1x1", "test_per_cell": 2})
     steps = CachedSteps("agbot", scale, tmp_path)
@@ -68,6 +69,7 @@ def test_test_set_data_steps_render_no_thumbnails(tmp_path):
     manifest = read_manifest(data)
     assert manifest["config"]["thumbnails"] == 0 and manifest["counts"]["samples"] == 2
     # the key: the step's configuration, which never named thumbnails
-    config = {"system": "agbot", "partition": "1x1", "split": "test", "per_cell": 2,
+    config = {"system": "agbot", "definition": definition_hash(get_system("agbot")),
+              "partition": "1x1", "split": "test", "per_cell": 2,
               "seed": scale.seed, "env": [], "image_size": None, "images": False}
     assert test.key == step_key("data", config, [])

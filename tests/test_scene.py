@@ -236,8 +236,6 @@ def test_every_environment_value_changes_the_image(system, size, state):
 
 def test_adding_a_value_in_one_place(tmp_path, monkeypatch):
     """A user adds ``road=wet`` to a copy of the scene file; nothing else changes."""
-    from explorer.scene import _spec
-
     spec = json.loads(load_spec("gem").path.read_text())
     spec["environment"]["road"]["values"]["2lane_wet"] = {
         "world": {
@@ -249,15 +247,11 @@ def test_adding_a_value_in_one_place(tmp_path, monkeypatch):
     }
     (tmp_path / "gem.json").write_text(json.dumps(spec))
     monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
-    _spec.load_spec.cache_clear()
-    try:
-        scene = Scene("gem", GEM_SIZE)
-        assert "road=2lane_wet,light=day" in scene.space.labels()
-        wet = scene.render((5.0, 0.0, 0.0), "road=2lane_wet,light=day")
-        dry = scene.render((5.0, 0.0, 0.0), "road=2lane,light=day")
-        assert wet.mean() < dry.mean() - 3
-    finally:
-        _spec.load_spec.cache_clear()
+    scene = Scene("gem", GEM_SIZE)
+    assert "road=2lane_wet,light=day" in scene.space.labels()
+    wet = scene.render((5.0, 0.0, 0.0), "road=2lane_wet,light=day")
+    dry = scene.render((5.0, 0.0, 0.0), "road=2lane,light=day")
+    assert wet.mean() < dry.mean() - 3
 
 
 def test_scene_geometry():
@@ -325,11 +319,9 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
     at the image's size; ``bands`` scales the rows with the image size."""
     import cv2
 
-    from explorer.scene import _spec
     from explorer.scene._scene import fill_sky
 
     assert Scene("agbot").bands() == [(0, 224, 1)]  # without the option: one call
-    from explorer.scene import _spec as spec_module
 
     shipped = load_spec("gem").path.read_text()
     for bad, message in [({"rows": [40, 30]}, "must lie inside"),
@@ -339,38 +331,30 @@ def test_supersample_draws_its_rows_at_twice_the_size(tmp_path, monkeypatch):
         spec_json["render"]["supersample"] = bad
         (tmp_path / "gem.json").write_text(json.dumps(spec_json))
         monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
-        spec_module.load_spec.cache_clear()
-        try:
-            with pytest.raises(ExplorerError, match=message):
-                load_spec("gem")
-        finally:
-            spec_module.load_spec.cache_clear()
+        with pytest.raises(ExplorerError, match=message):
+            load_spec("gem")
     spec_json = json.loads(shipped)
     spec_json["camera"].update(width=256, height=128)
     spec_json["render"]["supersample"] = {"rows": [32, 56], "factor": 2}
     (tmp_path / "gem.json").write_text(json.dumps(spec_json))
     monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
-    _spec.load_spec.cache_clear()
-    try:
-        scene = Scene("gem")
-        assert scene.bands() == [(0, 32, 1), (32, 56, 2), (56, 128, 1)]
-        assert Scene("gem", (512, 256)).bands() == [(0, 64, 1), (64, 112, 2), (112, 256, 1)]
-        state, env, seed = (5.0, 0.3, 0.05), "road=2lane,light=dawn", 11
-        image = scene.render(state, env, seed)
-        spec = scene.camera_spec(env)
-        big = spec.resized(2 * spec.width, 2 * spec.height)
+    scene = Scene("gem")
+    assert scene.bands() == [(0, 32, 1), (32, 56, 2), (56, 128, 1)]
+    assert Scene("gem", (512, 256)).bands() == [(0, 64, 1), (64, 112, 2), (112, 256, 1)]
+    state, env, seed = (5.0, 0.3, 0.05), "road=2lane,light=dawn", 11
+    image = scene.render(state, env, seed)
+    spec = scene.camera_spec(env)
+    big = spec.resized(2 * spec.width, 2 * spec.height)
 
-        def draw(camera_spec, rows, shift=(0.0, 0.0)):
-            camera = camera_spec.at(scene.render_state(state))
-            rgba, depth, _ = scene.world(env).render(camera, scene.light(env, seed), rows=rows,
-                                                     shift=shift)
-            return rgba, depth >= 1.0
+    def draw(camera_spec, rows, shift=(0.0, 0.0)):
+        camera = camera_spec.at(scene.render_state(state))
+        rgba, depth, _ = scene.world(env).render(camera, scene.light(env, seed), rows=rows,
+                                                 shift=shift)
+        return rgba, depth >= 1.0
 
-        near = fill_sky(*draw(spec, (56, 128)), scene.sky(env)[56:128].copy())
-        np.testing.assert_array_equal(image[56:], near)
-        far = fill_sky(*draw(big, (64, 112), (0.5, -0.5)), scene.sky(env, 2)[64:112].copy())
-        np.testing.assert_array_equal(
-            image[32:56], cv2.resize(far, (spec.width, 24), interpolation=cv2.INTER_AREA))
-        assert image[32:56].std() > 10  # a picture, not an empty band
-    finally:
-        _spec.load_spec.cache_clear()
+    near = fill_sky(*draw(spec, (56, 128)), scene.sky(env)[56:128].copy())
+    np.testing.assert_array_equal(image[56:], near)
+    far = fill_sky(*draw(big, (64, 112), (0.5, -0.5)), scene.sky(env, 2)[64:112].copy())
+    np.testing.assert_array_equal(
+        image[32:56], cv2.resize(far, (spec.width, 24), interpolation=cv2.INTER_AREA))
+    assert image[32:56].std() > 10  # a picture, not an empty band

@@ -86,6 +86,20 @@ class ModelSource:
             out["input"] = None  # a Python adapter takes the scene camera's images
         return out
 
+    def content_key(self) -> dict[str, Any]:
+        """What identifies the model by content, for cache keys: its ``record`` without the
+        file's path (the same bytes elsewhere are the same model), with the function name
+        of a Python adapter (one file can hold several), and the sha256 of the file that is
+        loaded (a shipped-kind record quotes the one its weights' JSON states)."""
+        key = {k: v for k, v in self.record().items() if k != "source"}
+        if self.kind == "python":
+            key["function"] = self.spec.rpartition(":")[2]
+        if self.kind == "shipped":
+            key["file_sha256"] = file_sha256(self.path)
+            if self.weights is None:
+                key["source"] = self.spec  # a registry name, not a path
+        return key
+
 
 class PerceptionModel:
     """A loaded model: ``perceive(images) -> (z (N, 2), flags (N,))`` and its record."""
@@ -365,15 +379,22 @@ def _load_python(source: ModelSource) -> PerceptionModel:
 
 
 _CACHE: dict[tuple[Any, ...], PerceptionModel] = {}
+_CACHE_SIZE = 4
 
 
 def cached_model(system: str, spec: str | None, weights: str | None = None,
                  config: Any = None, threads: int | None = 1) -> PerceptionModel:
-    """``load_model`` once per process (workers keep their model across jobs)."""
-    key = (system, spec, weights, json.dumps(config, sort_keys=True, default=str), threads)
-    if key not in _CACHE:
-        _CACHE[key] = load_model(system, spec, weights=weights, config=config, threads=threads)
-    return _CACHE[key]
+    """``load_model`` once per process (workers keep their model across jobs).
+
+    Keyed by the model's content (``ModelSource.content_key``), not by its SPEC: a file
+    rewritten in place is loaded again. The cache keeps the last few models only."""
+    source = resolve(system, spec, weights=weights, config=config)
+    key = (json.dumps(source.content_key(), sort_keys=True, default=str), threads)
+    model = _CACHE.pop(key, None) or load_source(source, threads=threads)
+    _CACHE[key] = model  # the most recently used last
+    while len(_CACHE) > _CACHE_SIZE:
+        del _CACHE[next(iter(_CACHE))]
+    return model
 
 
 def _count(images: Any) -> int:

@@ -69,9 +69,10 @@ class CachedSteps:
             never part of a step's hash (results are the same either way).
         progress: progress bars of the long steps.
         model, model_config: the perception model (``explorer perceive --model SPEC``;
-            None: the shipped CNN). Its record (kind, source, sha256, input) is part of the
-            perceive steps' keys: another model recomputes perception and every step after
-            it, and nothing else.
+            None: the shipped CNN). Its content (``ModelSource.content_key``: kind, sha256,
+            input; never its path) is part of the perceive steps' keys: another model
+            recomputes perception and every step after it, and nothing else; the same file
+            at another path is the same model.
         form, level: the invariant form of every abstraction (``explorer abstract --form
             --level``); part of the abstract steps' keys only when not the paper's form, so
             the data and perception steps (and the paper form's steps) are shared.
@@ -102,7 +103,7 @@ class CachedSteps:
         from explorer.perception.models import resolve
 
         source = resolve(self.system, self.model, config=self.model_config)
-        self.model_record = source.record()
+        self.model_record = source.content_key()
         # as the workers and the loop's command line take them: the SPEC and JSON text
         self.model = source.spec
         self.model_config = None if source.config is None else \
@@ -128,16 +129,36 @@ class CachedSteps:
                 level = checked.level  # a float, as the document records it
         return level
 
+    def _name(self) -> str:
+        """The system's name, as the keys of the steps after data hold it (its definition
+        reaches them through the data step's key; a source path never does)."""
+        from explorer.systems import get_system
+
+        return get_system(self.system).name
+
     # ------------------------------------------------------------------ data
+    def data_config(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
+                    images: bool = False) -> dict[str, Any]:
+        """The data step's key. It holds the digest of the system's definition
+        (``explorer.systems.definition_hash``), never where the system was loaded from: an
+        edited system makes new data and, through the upstream keys, new perception,
+        abstractions and everything after them, instead of serving results of the old one."""
+        from explorer.systems import definition_hash, get_system
+
+        s = self.settings
+        system = get_system(self.system)
+        return {"system": system.name, "definition": definition_hash(system),
+                "partition": s.data_partition, "split": split, "per_cell": per_cell,
+                "seed": s.seed, "env": list(env), "image_size": s.image_size,
+                "images": images}
+
     def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
              images: bool = False) -> StepResult:
         """Render and label one set (``explorer.data.generate``)."""
         from explorer.data import DataConfig, generate
 
         s = self.settings
-        config = {"system": self.system, "partition": s.data_partition, "split": split,
-                  "per_cell": per_cell, "seed": s.seed, "env": list(env),
-                  "image_size": s.image_size, "images": images}
+        config = self.data_config(split, per_cell, env, images=images)
         data_config = DataConfig(
             system=self.system, partition=s.data_partition, per_cell=per_cell, split=split,
             seed=s.seed, env=",".join(env) if env else None,
@@ -173,7 +194,7 @@ class CachedSteps:
             train(load_config(self.system), folder / "weights", data_dir=data.path("data"),
                   progress=self.progress)
 
-        return self.log.add(run_step(self.root, "train", {"system": self.system}, [data],
+        return self.log.add(run_step(self.root, "train", {"system": self._name()}, [data],
                                      build), "train")
 
     def perceive(self, data: StepResult, label: str,
@@ -181,7 +202,7 @@ class CachedSteps:
         """The CNN over one set: ``weights`` a ``train`` step's, None the shipped weights."""
         from explorer.perception import passive_openmp
 
-        config = {"system": self.system, "weights": weights.key if weights else "shipped"}
+        config = {"system": self._name(), "weights": weights.key if weights else "shipped"}
         if self.model_record is not None:
             if weights:
                 raise ExplorerError("--train trains the shipped CNN; it does not go with --model")

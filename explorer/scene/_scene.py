@@ -384,11 +384,14 @@ def load_scene(system: str, image_size: Size | None = None) -> Scene:
     ``load_scene("gem")`` and ``load_scene("gem", None)`` are the same object (the cache
     keys its normalised arguments), as are a size given as a list and as a tuple.
     """
-    return _scene(system, tuple(int(v) for v in image_size) if image_size else None)
+    size = tuple(int(v) for v in image_size) if image_size else None
+    return _scene(system, size, load_spec(system).hash)
 
 
 @lru_cache(maxsize=8)
-def _scene(system: str, image_size: Size | None) -> Scene:
+def _scene(system: str, image_size: Size | None, spec_hash: str) -> Scene:
+    """``spec_hash`` (the scene file's content) keys the cache: an edited scene is built
+    anew."""
     return Scene(system, image_size)
 
 

@@ -18,7 +18,7 @@ import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import cache
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -82,10 +82,12 @@ def _camera_json(spec: CameraSpec) -> dict[str, Any]:
     return {k: getattr(spec, k) for k in spec.__dataclass_fields__}
 
 
-@cache
 def load_spec(system: str) -> SceneSpec:
     """The scene specification ``scenes/<system>.json``; ``system`` is a scene name
-    (``System.scene``, e.g. ``"gem"`` or ``"agbot"``)."""
+    (``System.scene``, e.g. ``"gem"`` or ``"agbot"``).
+
+    The file is read on every call and parsed once per content (``_parse``): an edited
+    scene is seen at once, also in a long-lived kernel."""
     name = str(system).strip().lower()
     path = scenes_dir() / f"{name}.json"
     if not path.is_file():
@@ -94,8 +96,17 @@ def load_spec(system: str) -> SceneSpec:
             f"no scene for system {system!r} (looked for {path}); scenes: {', '.join(known)}"
         )
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as error:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ExplorerError(f"scene specification {path} is unreadable: {error}") from None
+    return _parse(name, path, data)
+
+
+@lru_cache(maxsize=16)  # a few scenes, each in a few versions
+def _parse(name: str, path: Path, data: bytes) -> SceneSpec:
+    try:
+        raw = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ExplorerError(f"scene specification {path} is unreadable: {error}") from None
     if raw.get("schema") != SCHEMA:
         raise ExplorerError(f'{path}: expected "schema": "{SCHEMA}"')

@@ -1,0 +1,145 @@
+"""What a user changes reaches the results: cache keys by content, the trained CNN in the loop.
+
+The cached pipeline (``explorer.pipeline.run.CachedSteps``) is driven here with its steps'
+builds left out (``_KeysOnly``): each step's key and its wiring are checked, and nothing is
+rendered, perceived or fitted, so the tests take well under a second each.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from explorer.pipeline import run as pipeline_run
+from explorer.pipeline.cache import COMPLETE, StepResult, step_key
+from explorer.pipeline.run import CachedSteps
+from explorer.pipeline.scales import get_scale
+
+TESTS = Path(__file__).resolve().parent
+UNICYCLE = TESTS / "user_systems" / "unicycle.py"
+ADAPTER = TESTS / "models" / "biased_lanenet.py"
+
+
+class _KeysOnly:
+    """A stand-in for ``run_step`` that records each step's key and runs only the builds
+    named in ``build``; the others leave an empty, complete folder."""
+
+    def __init__(self, build: tuple[str, ...] = ()) -> None:
+        self.build = build
+        self.keys: dict[str, list[str]] = {}
+
+    def __call__(self, root, name, config, upstream, build):
+        key = step_key(name, config, upstream)
+        folder = Path(root) / f"{name}-{key}"
+        folder.mkdir(parents=True, exist_ok=True)
+        if name in self.build:
+            build(folder)
+        if name == "report":
+            (folder / "report.html").write_text("<html></html>")
+        (folder / COMPLETE).write_text(json.dumps({"seconds": 0.0}))
+        self.keys.setdefault(name, []).append(key)
+        return StepResult(name, key, folder, cached=False, seconds=0.0)
+
+
+@pytest.fixture
+def keys_only(monkeypatch):
+    def install(build: tuple[str, ...] = ()) -> _KeysOnly:
+        fake = _KeysOnly(build)
+        monkeypatch.setattr(pipeline_run, "run_step", fake)
+        return fake
+
+    return install
+
+
+def _abstract_key(spec: str, root: Path, **kwargs) -> str:
+    """The key of the first abstraction of ``spec``'s study (data -> perceive -> abstract)."""
+    steps = CachedSteps(spec, get_scale("agbot", "ci"), root, **kwargs)
+    samples = steps.perceive(steps.train_data(), "train")
+    return steps.abstract(samples, steps.abstract_settings("4x8", "V1")).key
+
+
+def test_an_edited_system_gets_new_abstractions(keys_only, tmp_path):
+    """An edit of a system's dynamics changes the abstract step's key (through the data
+    step, whose key holds the definition's hash): no stale radii of the old definition."""
+    keys_only()
+    system = tmp_path / "unicycle.py"
+    system.write_text(UNICYCLE.read_text())
+    before = _abstract_key(f"{system}:build", tmp_path / "steps")
+    again = _abstract_key(f"{system}:build", tmp_path / "steps")
+    system.write_text(UNICYCLE.read_text().replace('"v": 1.0,', '"v": 1.1,'))
+    edited = _abstract_key(f"{system}:build", tmp_path / "steps")
+    assert before == again
+    assert edited != before
+
+
+def test_the_same_system_at_another_path_shares_its_steps(keys_only, tmp_path):
+    keys_only()
+    moved = tmp_path / "elsewhere" / "unicycle.py"
+    moved.parent.mkdir()
+    shutil.copyfile(UNICYCLE, moved)
+    assert _abstract_key(f"{moved}:build", tmp_path / "a") == \
+        _abstract_key(f"{UNICYCLE}:build", tmp_path / "b")
+
+
+def test_the_same_model_at_another_path_shares_its_perception(keys_only, tmp_path):
+    """The perceive step's key holds the model's content, never its path: the same adapter
+    file copied elsewhere hits the cache; an edited one does not."""
+    keys_only()
+    copies = []
+    for where in ("one", "two"):
+        copy = tmp_path / where / "biased.py"
+        copy.parent.mkdir()
+        shutil.copyfile(ADAPTER, copy)
+        copies.append(copy)
+
+    def perceive_key(adapter: Path) -> str:
+        steps = CachedSteps("gem", get_scale("gem", "ci"), tmp_path / "steps",
+                            model=f"{adapter}:make")
+        return steps.perceive(steps.train_data(), "train").key
+
+    first, second = (perceive_key(c) for c in copies)
+    assert first == second
+    copies[1].write_text(ADAPTER.read_text().replace("[1.2, 0.8]", "[1.3, 0.8]"))
+    assert perceive_key(copies[1]) != first
+
+
+def test_cached_model_loads_a_rewritten_file_again(tmp_path):
+    """``cached_model`` keys by the file's content: a model file rewritten at the same path
+    is loaded again instead of served from the process's cache."""
+    from explorer.perception.models import cached_model
+    from explorer.scene import load_spec
+
+    adapter = tmp_path / "adapter.py"
+    source = ("import numpy as np\n"
+              "def make():\n"
+              "    return lambda images: np.full((len(images), 2), {value})\n")
+    camera = load_spec("gem").camera
+    image = np.zeros((1, camera.height, camera.width, 3), np.uint8)
+    adapter.write_text(source.format(value=0.25))
+    first = cached_model("gem", f"{adapter}:make")
+    assert cached_model("gem", f"{adapter}:make") is first  # unchanged: the same object
+    adapter.write_text(source.format(value=0.5))
+    again = cached_model("gem", f"{adapter}:make")
+    assert first.perceive(image)[0][0, 0] == 0.25
+    assert again.perceive(image)[0][0, 0] == 0.5
+
+
+def test_an_edited_scene_file_is_read_again(tmp_path, monkeypatch):
+    """``load_spec`` keys its cache by the scene file's content: an edit is seen in the same
+    process (a notebook kernel), and ``load_scene`` builds the edited scene."""
+    from explorer.scene import load_scene, load_spec
+
+    shipped = json.loads(load_spec("agbot").path.read_text())
+    monkeypatch.setenv("EXPLORER_SCENES", str(tmp_path))
+    (tmp_path / "agbot.json").write_text(json.dumps(shipped))
+    before = load_spec("agbot")
+    assert load_spec("agbot") is before
+    shipped["title"] = "an edited field"
+    (tmp_path / "agbot.json").write_text(json.dumps(shipped))
+    after = load_spec("agbot")
+    assert after.title == "an edited field" and after.hash != before.hash
+    assert load_scene("agbot").spec.hash == after.hash
