@@ -143,3 +143,31 @@ def test_an_edited_scene_file_is_read_again(tmp_path, monkeypatch):
     after = load_spec("agbot")
     assert after.title == "an edited field" and after.hash != before.hash
     assert load_scene("agbot").spec.hash == after.hash
+
+
+def test_train_runs_the_closed_loop_with_the_trained_weights(keys_only, tmp_path, monkeypatch):
+    """``explorer run --train``: the real loop perceives with the weights the train step
+    made, the CNN the abstraction was fitted to."""
+    from explorer.closedloop import runner
+
+    seen = []
+    monkeypatch.setattr(runner, "run_loops",
+                        lambda abstraction, config, out, **kw: seen.append(config))
+    fake = keys_only(build=("closed-loop",))
+    pipeline_run.run_pipeline("agbot", "ci", root=tmp_path, jobs=1, train=True,
+                              overrides={"cbmc_cells": 0})
+    train_folder = tmp_path / "agbot-ci" / "steps" / f"train-{fake.keys['train'][0]}"
+    assert [config.weights for config in seen] == [str(train_folder / "weights")]
+    assert seen[0].model is None
+
+
+def test_the_loop_note_names_what_chose_the_model(capsys):
+    """When the real loop runs another CNN than the abstraction's, the note names what chose
+    it: --weights, --model or the default, not always --model."""
+    from explorer.closedloop.runner import LoopConfig, _note_other_model
+
+    fitted = {"perception": {"kind": "shipped", "source": "runs/train/weights",
+                             "sha256": "0" * 64}}
+    _note_other_model(fitted, "agbot", LoopConfig())
+    note = capsys.readouterr().err
+    assert "note:" in note and "--model)" not in note and "default" in note

@@ -135,9 +135,12 @@ def _note_other_model(document: dict[str, Any], system: str, config: LoopConfig)
     running = resolve(system, config.model, weights=config.weights,
                       config=config.model_config).record()
     if running["sha256"] != fitted["sha256"]:
+        chosen_by = ("--model" if config.model is not None else
+                     "--weights" if config.weights is not None else
+                     "the system's default: give --model or --weights to change it")
         print(f"explorer loop: note: the abstraction was fitted to percepts of the "
               f"{fitted.get('kind')} model {fitted.get('source')}; the real loop runs the "
-              f"{running['kind']} model {running['source']} (--model)", file=sys.stderr)
+              f"{running['kind']} model {running['source']} ({chosen_by})", file=sys.stderr)
 
 
 def environments(scene: str, env: Sequence[str]) -> list[str]:

@@ -304,9 +304,13 @@ class CachedSteps:
                       reverse=True)
 
     # ------------------------------------------------------------------ closed loop, report
-    def closed_loop(self, evaluated: StepResult) -> StepResult:
+    def closed_loop(self, evaluated: StepResult,
+                    weights: StepResult | None = None) -> StepResult:
         """``explorer loop``: the real loop (render + CNN) and the abstract loops (random and
-        adversarial percepts in the balls, perfect perception) from one abstraction's cells."""
+        adversarial percepts in the balls, perfect perception) from one abstraction's cells.
+
+        ``weights``: the ``train`` step whose CNN made the abstraction's percepts (None: the
+        shipped weights); the real loop perceives with the same CNN."""
         from explorer.closedloop.runner import LoopConfig, run_loops
         from explorer.scene import load_spec
         from explorer.systems import get_system
@@ -319,13 +323,17 @@ class CachedSteps:
                   "real_cells": s.loop_real_cells, "env": env, "seed": s.seed}
         loop = LoopConfig(modes=LOOP_MODES, samples=s.loop_starts, real_cells=s.loop_real_cells,
                           steps=n_steps, env=tuple(env), seed=s.seed, model=self.model,
-                          model_config=self.model_config)
+                          model_config=self.model_config,
+                          weights=str(weights.path("weights")) if weights else None)
 
         def build(folder: Path) -> None:
             run_loops(evaluated.path("abstraction.json"), loop, folder / "loop", jobs=self.jobs,
                       scheduler=self.scheduler, progress=self.progress)
 
-        return self.log.add(run_step(self.root, "closed-loop", config, [evaluated], build),
+        # the weights also reach the key through ``evaluated``; named here as well, so that
+        # loops made before the real loop took the trained weights are not reused
+        upstream = [evaluated] + ([weights] if weights else [])
+        return self.log.add(run_step(self.root, "closed-loop", config, upstream, build),
                             f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
 
     def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
@@ -394,7 +402,7 @@ def run_pipeline(
                      "heatmaps": sorted(str(p) for p in evaluated.folder.glob("heatmap_*.png"))}
             # closed loop for one abstraction: the data partition's, first invariant (V1)
             if partition == settings.data_partition and invariant == settings.invariants[0]:
-                entry["closed_loop"] = str(run.closed_loop(evaluated).path("loop"))
+                entry["closed_loop"] = str(run.closed_loop(evaluated, weights).path("loop"))
             abstractions.append(entry)
 
     report = run.report(scale, abstractions)
