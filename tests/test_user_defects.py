@@ -171,3 +171,15 @@ def test_the_loop_note_names_what_chose_the_model(capsys):
     _note_other_model(fitted, "agbot", LoopConfig())
     note = capsys.readouterr().err
     assert "note:" in note and "--model)" not in note and "default" in note
+
+
+def test_abstract_help_gives_the_systems_default_invariant(monkeypatch):
+    """``explorer abstract --invariant``'s help states each system's default, not V1."""
+    from explorer.cli import build_parser
+    from explorer.systems import get_system
+
+    monkeypatch.setattr(get_system("gem"), "default_invariant", "V2")
+    abstract = build_parser()._subparsers._group_actions[0].choices["abstract"]
+    (invariant,) = [a for a in abstract._actions if "--invariant" in a.option_strings]
+    assert "(default V1)" not in invariant.help
+    assert "gem: V1, V2, V3, default V2" in invariant.help

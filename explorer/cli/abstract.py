@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="NxM grid: N cells along y, M along theta (default: the finest "
                              "of the system's partitions, e.g. gem 8x20, agbot 20x20)")
     parser.add_argument("--invariant", default=None,
-                        help="tracking error V1, V2 or V3 (default V1)")
+                        help="one of the system's tracking errors (default: the system's "
+                             f"default invariant; {_builtin_invariants()})")
     add_form_arguments(parser)
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
     parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
@@ -91,3 +92,15 @@ def _form_text(document: dict[str, Any]) -> str:
 
     form = form_from_json(document)
     return f" {form.label()}" if form.sublevel else ""
+
+
+def _builtin_invariants() -> str:
+    """The built-in systems' tracking errors and default invariants, for the help text."""
+    from explorer.systems import SYSTEM_NAMES, get_system
+
+    parts = []
+    for name in SYSTEM_NAMES:
+        system = get_system(name)
+        parts.append(f"{name}: {', '.join(system.tracking_errors)}, "
+                     f"default {system.default_invariant}")
+    return "; ".join(parts)
