@@ -116,6 +116,10 @@ PACKAGES: tuple[tuple[str, str, str], ...] = (
     ("pybullet", "pybullet", "pybullet"),
     ("numpy", "numpy", "numpy"),
     ("pyomo", "pyomo.environ", "pyomo"),
+    ("onnxruntime", "onnxruntime", "onnxruntime"),  # --model PATH.onnx
+    ("onnx", "onnx", "onnx"),  # reading and exporting ONNX models
+    ("dask", "dask", "dask"),  # --scheduler ADDRESS
+    ("distributed", "distributed", "distributed"),
     ("viser", "viser", "viser"),
     ("jupyterlab", "jupyterlab", "jupyterlab"),
     ("ipywidgets", "ipywidgets", "ipywidgets"),
@@ -240,10 +244,12 @@ def _package_check(name: str) -> Callable[[], Component]:
 
 
 def checks() -> list[Callable[[], Component]]:
-    """The checks in report order: the numerical stack, the solvers, then the UI parts."""
+    """The checks in report order: the numerical stack (with the ONNX models and a Dask
+    cluster), the solvers, then the UI parts."""
     return [
         check_python,
-        *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo")),
+        *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo",
+                                            "onnxruntime", "onnx", "dask", "distributed")),
         check_ipopt,
         check_cbmc,
         *(_package_check(name)

@@ -224,3 +224,34 @@ def test_cli_doctor_exit_code() -> None:
     assert done.returncode == 0, done.stdout + done.stderr
     assert "all required components work" in done.stdout
     assert "pybullet build time" not in done.stdout + done.stderr
+
+
+def test_doctor_checks_the_onnx_and_dask_packages(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--model x.onnx`` needs onnxruntime and onnx, ``--scheduler`` dask and distributed:
+    the doctor reports each, and a missing one makes it fail."""
+    needed = {"onnxruntime", "onnx", "dask", "distributed"}
+    real_check = doctor.check_package
+
+    def check_package(name: str, module: str, distribution: str | None = None):
+        if name in needed:  # the others' imports are slow, and checked by other tests
+            return real_check(name, module, distribution)
+        return doctor.Component(name, "OK")
+
+    monkeypatch.setattr(doctor, "check_package", check_package)
+    monkeypatch.setattr(doctor, "check_ipopt", lambda: doctor.Component("Ipopt", "OK"))
+    monkeypatch.setattr(doctor, "check_cbmc", lambda: doctor.Component("CBMC", "OK"))
+    report = {c.name: c for c in doctor.check_all()}
+    assert needed <= set(report)
+    assert all(report[name].ok and report[name].version for name in needed)
+
+    version = doctor.importlib.metadata.version
+
+    def without_onnxruntime(name: str) -> str:
+        if name == "onnxruntime":
+            raise doctor.importlib.metadata.PackageNotFoundError(name)
+        return version(name)
+
+    monkeypatch.setattr(doctor.importlib.metadata, "version", without_onnxruntime)
+    components = doctor.check_all()
+    assert {c.name: c.status for c in components}["onnxruntime"] == "MISSING"
+    assert not doctor.all_required_ok(components)
