@@ -93,3 +93,19 @@ def test_command_line(tmp_path, capsys):
     assert cli_main(["import", str(path), "--system", "gem", "--out", str(tmp_path / "o"),
                      "--drop-bad"]) == 0
     assert "3 samples" in capsys.readouterr().out
+
+
+def test_environment_filters_on_imported_labels_of_either_kind(tmp_path):
+    """Imported labels are free text ("a") or name=value pairs; ``explorer precision
+    --env`` filters either kind, and a filter that keeps nothing names the labels found."""
+    from explorer.abstraction.precision import select_rows
+
+    lines = ["test,1.0,0.1,0.05,a,-0.1,-0.05,-0.11,-0.04\n",
+             "test,2.0,-0.2,-0.1,road=4lane,0.2,0.1,0.21,0.12\n"]
+    import_csv(write(tmp_path, lines), "gem", tmp_path / "out", warn=lambda _: None)
+    samples, _ = read_samples(tmp_path / "out")
+    assert select_rows(samples, "test", "road=4lane").env.tolist() == ["road=4lane"]
+    assert select_rows(samples, "test", "a").env.tolist() == ["a"]
+    assert len(samples.select(split="test", env="road=9lane")) == 0
+    with pytest.raises(ExplorerError, match="labels: 'a', 'road=4lane'"):
+        select_rows(samples, "test", "road=9lane")

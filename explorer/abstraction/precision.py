@@ -25,6 +25,7 @@ from explorer.abstraction.model import Abstraction
 from explorer.errors import ExplorerError
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_LABELS_SHOWN = 8  # environment labels named when a filter selects no row
 
 
 def check_name(name: str) -> str:
@@ -114,10 +115,22 @@ def precision_grid(document: dict[str, Any], name: str) -> list[float | None]:
 
 def select_rows(samples, split: str, env: str | None):
     """Rows of a split and environment: ``name=value`` filters as ``Samples.select``; any
-    other text matches whole labels exactly (imported data may use free-form labels)."""
-    import numpy as np
+    other text matches whole labels exactly (imported data may use free-form labels).
 
-    if env is None or "=" in env:
-        return samples.select(split=split, env=env)
+    Raises:
+        ExplorerError: when no row is selected, naming the split's labels.
+    """
     rows = samples.select(split=split)
-    return rows.take(np.asarray(rows.env) == env)
+    if env is not None:
+        chosen = (rows.select(env=env) if "=" in env
+                  else rows.take(np.asarray(rows.env) == env))
+    else:
+        chosen = rows
+    if len(chosen) == 0:
+        what = f"split {split}" + (f" and env {env}" if env else "")
+        found = sorted(set(np.asarray(rows.env).tolist()))
+        shown = ", ".join(repr(label) for label in found[:_LABELS_SHOWN])
+        more = f" and {len(found) - _LABELS_SHOWN} more" if len(found) > _LABELS_SHOWN else ""
+        labels = f"; its labels: {shown}{more}" if found else ""
+        raise ExplorerError(f"the samples hold no rows of {what}{labels}")
+    return chosen

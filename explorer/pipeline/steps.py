@@ -170,9 +170,6 @@ def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: 
     if manifest.get("system") is not None:  # the samples must be of the same system
         resolve_system(resolved.source or resolved.name, manifest)
     table = select_rows(samples_table, split, env)
-    if len(table) == 0:
-        what = f"split {split}" + (f" and env {env}" if env else "")
-        raise ExplorerError(f"the samples hold no rows of {what}")
     per_cell = cell_precision(document, table.states(), table.ground_truth(), table.percepts(),
                               table.flag)
     summary = add_precision(document, name, per_cell, {

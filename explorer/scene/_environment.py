@@ -72,8 +72,16 @@ def format_env(values: Mapping[str, str], order: Sequence[str] | None = None) ->
 
 
 def env_matches(label: str, selection: Mapping[str, str | Iterable[str]]) -> bool:
-    """Whether ``label`` agrees with ``selection`` on every parameter the selection names."""
-    values = parse_env(label)
+    """Whether ``label`` agrees with ``selection`` on every parameter the selection names.
+
+    A label that is not ``name=value`` pairs (``explorer import`` takes any text) names no
+    parameter: it matches only the empty selection."""
+    if not selection:
+        return True
+    try:
+        values = parse_env(label)
+    except ExplorerError:
+        return False
     for name, wanted in selection.items():
         allowed = {wanted} if isinstance(wanted, str) else set(wanted)
         if values.get(name) not in allowed:
