@@ -183,3 +183,64 @@ def test_abstract_help_gives_the_systems_default_invariant(monkeypatch):
     (invariant,) = [a for a in abstract._actions if "--invariant" in a.option_strings]
     assert "(default V1)" not in invariant.help
     assert "gem: V1, V2, V3, default V2" in invariant.help
+
+
+def _mirrored_unicycle(tmp_path: Path, name: str) -> str:
+    """The unicycle with another name and a ground truth other than the built-ins'
+    (-y, -theta): d* = 2 y + 0.1, psi* = theta."""
+    text = UNICYCLE.read_text().replace('name="unicycle"', f'name="{name}"').replace(
+        'ground_truth_exprs={"d": -y, "psi": -theta}',
+        'ground_truth_exprs={"d": 2.0 * y + 0.1, "psi": theta}')
+    assert "2.0 * y + 0.1" in text
+    path = tmp_path / f"{name}.py"
+    path.write_text(text)
+    return f"{path}:build"
+
+
+def test_the_perceived_pose_comes_from_the_systems_ground_truth(tmp_path):
+    """The UI draws the scene from the pose whose m* is the percept: for the built-ins
+    (x, -d, -psi), for a system with another m* its own inverse."""
+    from explorer.scene import load_spec
+    from explorer.systems import get_system
+    from explorer.ui.images import draw_percept
+
+    gem = get_system("gem")
+    np.testing.assert_allclose(gem.pose_of_percept(5.0, [0.3, -0.1]), [5.0, -0.3, 0.1],
+                               atol=1e-9)
+    mirrored = get_system(_mirrored_unicycle(tmp_path, "mirrored_unicycle"))
+    pose = mirrored.pose_of_percept(5.0, [0.3, 0.05], near=[5.0, 0.0, 0.0])
+    np.testing.assert_allclose(pose, [5.0, 0.1, 0.05], atol=1e-9)
+
+    spec = load_spec("gem").camera
+    record = {"x": 5.0, "y": 0.1, "theta": 0.05, "d": 0.3, "psi": 0.05,
+              "env": load_spec("gem").space.labels()[0]}
+    blank = np.zeros((spec.height, spec.width, 3), np.uint8)
+    drawn = draw_percept(blank, "gem", spec, record, show_truth=False, label=False,
+                         definition=mirrored)
+    at_pose = draw_percept(blank, "gem", spec, {**record, "d": -0.1, "psi": -0.05},
+                           show_truth=False, label=False)  # (x, -d, -psi) = the pose
+    assert drawn.any() and np.array_equal(drawn, at_pose)
+
+
+def test_a_users_system_is_found_from_the_abstraction_in_a_fresh_process(tmp_path,
+                                                                         monkeypatch):
+    """The ball test and the loop's failure table load the system the abstraction records
+    (``system_record``), not a name only this process knows."""
+    from explorer.abstraction.model import Abstraction
+    from explorer.partition import uniform_grid
+    from explorer.systems import _registry, get_system, system_record
+    from explorer.verify._synthetic import synthetic_abstraction
+
+    spec = _mirrored_unicycle(tmp_path, "lonely_unicycle")
+    system = get_system(spec)
+    grid = uniform_grid(system.domain, "4x8")
+    document = synthetic_abstraction(spec, "4x8", radii={c.index: 0.1 for c in grid.cells})
+    document.update(system="lonely_unicycle", system_record=system_record(system))
+    monkeypatch.setattr(_registry, "_LOADED_BY_NAME", {})  # as a fresh process finds it
+    monkeypatch.setattr(_registry, "_CACHE", {})
+    states = np.array([[1.0, 0.05, 0.02], [1.0, -0.2, 0.1]])
+    truths = system.ground_truth(states)
+    inside = Abstraction.load(document).contains(states, truths + [0.05, 0.0])
+    assert inside.tolist() == [True, True]
+    assert Abstraction.load(document).contains(states, truths + [0.2, 0.0]).tolist() == \
+        [False, False]

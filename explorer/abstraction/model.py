@@ -363,6 +363,14 @@ class Abstraction:
     data: dict[str, Any] = field(repr=False)
     source: str | None = None
 
+    def definition(self) -> Any:
+        """The ``explorer.systems.System`` the document records (``system_record``: loaded
+        from its source in any process, its definition hash checked), not a lookup of its
+        name, which finds a user's system only in the process that loaded it."""
+        from explorer.systems import system_for_document
+
+        return system_for_document(self.data, None, self.source or "the abstraction")
+
     @classmethod
     def read(cls, path: str | os.PathLike, *, check: bool = True) -> Abstraction:
         """From ``abstraction.json``, validated against the schema unless ``check`` is False."""
@@ -526,15 +534,11 @@ class Abstraction:
 
         The ground truths z* = m*(x) come from ``truths`` when given (e.g. the samples'
         d_true, psi_true), else from the system's ``ground_truth`` (``system``, default the
-        registered system the document names). States outside the partition: False.
+        system the document records: ``definition``). States outside the partition: False.
         """
         states = np.asarray(states, float).reshape(-1, 3)
         if truths is None:
-            if system is None:
-                from explorer.systems import get_system
-
-                system = get_system(self.system)
-            truths = system.ground_truth(states)
+            truths = (system or self.definition()).ground_truth(states)
         positions = self.locate(states[:, 1], states[:, 2])
         return self.ball_contains(positions, truths, percepts, rtol=rtol)
 

@@ -63,9 +63,7 @@ def cell_precision(
     form = form_from_json(abstraction.data)
     asked = np.ones(states.shape[0], bool)
     if form.sublevel:  # only pairs whose state lies in Inv_c; the rest reported apart
-        from explorer.systems import get_system
-
-        asked = form.contains(get_system(abstraction.system), abstraction.invariant, states)
+        asked = form.contains(abstraction.definition(), abstraction.invariant, states)
     out = []
     for k in range(len(abstraction.cells)):
         located = where == k

@@ -250,7 +250,8 @@ def run_loops(
     }
     if "real" in ordered:
         abstract = {m: t for m, t in ordered.items() if m != "real"}
-        summary["real_failures"] = real_failures(ordered["real"], balls, envs, abstract)
+        summary["real_failures"] = real_failures(ordered["real"], balls, envs, abstract,
+                                                 system)
 
     out.mkdir(parents=True, exist_ok=True)
     write_trajectories(out / "trajectories.npz", list(ordered.values()), system=system,

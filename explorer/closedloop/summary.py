@@ -17,7 +17,7 @@ in Inv_c, the share that stays in Inv_c and safe, and the runs covered end to en
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from explorer.closedloop.balls import CERTIFIED, EVERYWHERE, NO_RADIUS, OUTSIDE,
 from explorer.closedloop.invariant_set import invariant_set_rates
 from explorer.closedloop.stats import rate
 from explorer.closedloop.trajectories import Trajectories
+
+if TYPE_CHECKING:
+    from explorer.systems import System
 
 TOL = 1e-9  # V's rounding error over one step is far below this
 
@@ -102,7 +105,8 @@ def mode_summary(
 
 
 def real_failures(
-    real: Trajectories, balls: Balls, envs: list[str], abstract: dict[str, Trajectories]
+    real: Trajectories, balls: Balls, envs: list[str], abstract: dict[str, Trajectories],
+    system: System,
 ) -> list[dict[str, Any]]:
     """Each real trajectory that reached the unsafe set, with what the abstraction said.
 
@@ -112,10 +116,8 @@ def real_failures(
     or outside the partition); else ``within_abstraction`` (every percept in its ball: V
     did not grow, but V not growing does not keep this state out of the unsafe set).
     ``abstract_unsafe`` is the unsafe rate of the abstract loops from the same start cell.
+    ``system``: the abstraction's system (``system_for_document``).
     """
-    from explorer.systems import get_system
-
-    system = get_system(balls.abstraction.system)
     out = []
     for row in np.flatnonzero(real.unsafe):
         unsafe_steps = np.flatnonzero(system.is_unsafe(real.states[row]))

@@ -123,9 +123,7 @@ def write_loop_figures(folder: str | os.PathLike,
     summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
     abstraction = Abstraction.load(abstraction)
     if system is None:
-        from explorer.systems import get_system
-
-        system = get_system(abstraction.system)
+        system = abstraction.definition()
     files = summary["files"]
     written = [write_safety_heatmap(abstraction, summary, mode, folder / name)
                for mode, name in files["heatmaps"].items()]

@@ -71,12 +71,12 @@ def level_set_lines(document: Mapping[str, Any], grid: int = 201) -> list[np.nda
     import contourpy
 
     from explorer.abstraction.invariant_form import form_from_json
-    from explorer.systems import get_system
+    from explorer.systems import system_for_document
 
     form = form_from_json(document)
     if not form.sublevel:
         return []
-    system = get_system(document["system"])
+    system = system_for_document(document)
     (ylo, yhi), (tlo, thi) = document["partition"]["domain"]["y"], \
         document["partition"]["domain"]["theta"]
     ys, ts = np.meshgrid(np.linspace(ylo, yhi, grid), np.linspace(tlo, thi, grid))

@@ -32,6 +32,9 @@ from explorer.systems import expr as E
 
 STATE_NAMES = ("x", "y", "theta")
 PERCEPT_NAMES = ("d", "psi")
+# pose_of_percept: Newton iterations, and the percept error (m, rad) that ends them
+_POSE_ITERATIONS = 20
+_POSE_TOLERANCE = 1e-9
 
 
 class SystemInputError(ExplorerError, ValueError):
@@ -173,6 +176,32 @@ class System:
             axis=-1,
         )
         return out[0] if single else out
+
+    def pose_of_percept(self, x: float, percept: npt.ArrayLike,
+                        near: npt.ArrayLike | None = None) -> np.ndarray | None:
+        """The state ``(x, y, theta)`` whose ground truth m*(x, y, theta) is ``percept``:
+        where the vehicle would be if the percept were true (the UI draws the scene from
+        there). Newton's method on (y, theta) from ``near`` (default the origin); exact in
+        one step for an affine m* such as the built-ins' (-y, -theta). None when it does not
+        converge (m* not invertible there)."""
+        z = np.asarray(percept, float).reshape(2)
+        state = np.array([float(x), 0.0, 0.0]) if near is None else \
+            np.array([float(x), *np.asarray(near, float).reshape(3)[1:]])
+        step = 1e-6
+        for _ in range(_POSE_ITERATIONS):
+            probes = np.stack([state, state + [0, step, 0], state + [0, 0, step]])
+            m = self.ground_truth(probes)
+            residual = m[0] - z
+            if np.all(np.abs(residual) <= _POSE_TOLERANCE):
+                return state
+            jacobian = np.column_stack([(m[1] - m[0]) / step, (m[2] - m[0]) / step])
+            try:
+                state[1:] -= np.linalg.solve(jacobian, residual)
+            except np.linalg.LinAlgError:
+                return None
+            if not np.all(np.isfinite(state)):
+                return None
+        return None
 
     def tracking_error(self, invariant: str, percepts: npt.ArrayLike) -> np.ndarray:
         """V(z) for each percept, shape (N,)."""

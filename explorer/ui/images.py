@@ -20,10 +20,13 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from explorer.systems import System
 
 # Overlay colours (RGB).
 PERCEIVED = (255, 40, 200)  # magenta: what the perception saw
@@ -206,11 +209,14 @@ def draw_percept(
     lines: Sequence[tuple[float, str]] | None = None,
     show_truth: bool = True,
     label: bool = True,
+    definition: System | None = None,
 ) -> np.ndarray:
     """A copy of ``image`` with the perceived (and true) lines drawn on it.
 
-    The perceived pose is (x, -d, -psi); on a road the ego lane's two boundaries are drawn,
-    in a field the row centre line and the two rows beside it. ``system``: the scene name.
+    The perceived pose is the state whose ground truth m* is the percept
+    (``System.pose_of_percept`` of ``definition``; without one, the built-ins' convention
+    (x, -d, -psi)); on a road the ego lane's two boundaries are drawn, in a field the row
+    centre line and the two rows beside it. ``system``: the scene name.
     """
     import cv2
 
@@ -237,11 +243,13 @@ def draw_percept(
             _draw_ground_line(out, cam, true_state, y, TRUE_POSE, scale)
     d, psi = record.get("d"), record.get("psi")
     if d is not None and psi is not None and np.isfinite(d) and np.isfinite(psi):
-        perceived = np.array([x, -float(d), -float(psi)])
-        cam = posed_camera(spec, perceived)
-        for y, kind in drawn:
-            color = ROW_CENTRE if kind == "centre" else PERCEIVED
-            _draw_ground_line(out, cam, perceived, y, color, 2 * scale)
+        perceived = (np.array([x, -float(d), -float(psi)]) if definition is None
+                     else definition.pose_of_percept(x, [d, psi], near=true_state))
+        if perceived is not None:
+            cam = posed_camera(spec, perceived)
+            for y, kind in drawn:
+                color = ROW_CENTRE if kind == "centre" else PERCEIVED
+                _draw_ground_line(out, cam, perceived, y, color, 2 * scale)
     if label:
         text = _label(record)
         font = 0.33 * w / 320.0
@@ -539,8 +547,9 @@ def _state(record: Mapping[str, Any]) -> np.ndarray:
     return np.array([float(record.get("x", 0.0)), float(record["y"]), float(record["theta"])])
 
 
-def annotated_image(source: ImageSource, system: str, record: Mapping[str, Any]) -> np.ndarray:
-    """``source``'s image of ``record`` with the percept drawn on it."""
+def annotated_image(source: ImageSource, system: str, record: Mapping[str, Any],
+                    definition: System | None = None) -> np.ndarray:
+    """``source``'s image of ``record`` with the percept drawn on it (``draw_percept``)."""
     image = source.render(record)
     spec = getattr(source, "spec", None) or camera_spec(system)
-    return draw_percept(image, system, spec, record)
+    return draw_percept(image, system, spec, record, definition=definition)

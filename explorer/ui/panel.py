@@ -369,8 +369,9 @@ class CellExplorer:
     ) -> None:
         self.abstraction = Abstraction.load(abstraction)
         if system is None:
-            system = self.abstraction.system
-        self.system = get_system(system) if isinstance(system, str) else system
+            self.system = self.abstraction.definition()
+        else:
+            self.system = get_system(system) if isinstance(system, str) else system
         sets: dict[str, SampleTable] = {}
         if samples is not None:
             table = as_sample_table(samples)
@@ -850,7 +851,7 @@ class CellExplorer:
         (e.g. an imported sample whose environment label the scene does not know)."""
         try:
             return (
-                annotated_image(self.images, self.system.scene, record),
+                annotated_image(self.images, self.system.scene, record, self.system),
                 self.images.camera(record),
             )
         except Exception as error:  # noqa: BLE001 - one bad record must not break a click
@@ -862,7 +863,8 @@ class CellExplorer:
                 self._fallback_images = SchematicImages(self.system.scene, size)
             self.image_errors.append(f"{record.get('env')}: {error}")
             source = self._fallback_images
-            return annotated_image(source, self.system.scene, record), source.camera(record)
+            return (annotated_image(source, self.system.scene, record, self.system),
+                    source.camera(record))
 
     def warm_images(self) -> None:
         """Render one image per environment of every test set: each world of the scene is
