@@ -244,3 +244,23 @@ def test_a_users_system_is_found_from_the_abstraction_in_a_fresh_process(tmp_pat
     assert inside.tolist() == [True, True]
     assert Abstraction.load(document).contains(states, truths + [0.2, 0.0]).tolist() == \
         [False, False]
+
+
+def test_a_users_system_gets_its_scales_from_its_definition(tmp_path):
+    """The scale table reads the System: its partitions, tracking errors and test sets,
+    and the sizes it sets for itself (``System.study_scales``)."""
+    from explorer.pipeline.scales import GENERIC, TestSet
+
+    scale = get_scale(f"{UNICYCLE}:build", "small")
+    assert (scale.data_partition, scale.partitions) == ("4x8", ("4x8",))
+    assert scale.invariants == ("V1", "V2")
+    assert scale.test_sets == (TestSet("all", ()),)
+    assert scale.train_per_cell == GENERIC["small"]["train_per_cell"]
+    assert get_scale(f"{UNICYCLE}:build", "tiny").invariants == ("V1",)  # the default only
+    sized = tmp_path / "sized.py"
+    sized.write_text(UNICYCLE.read_text().replace(
+        "        perception=None,\n",
+        '        perception=None,\n        study_scales={"small": {"train_per_cell": 3}},\n'))
+    assert get_scale(f"{sized}:build", "small").train_per_cell == 3
+    agbot = get_scale("agbot", "ci")
+    assert agbot.partitions == ("2x2", "3x3") and agbot.test_sets == (TestSet("all_fields"),)

@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
             overrides[name] = value
     if args.cbmc_cells is not None:
         overrides["cbmc_cells"] = _cbmc_cells(args.cbmc_cells)
-    summary = run_pipeline(system.name, args.scale, root=args.root, jobs=args.jobs,
+    summary = run_pipeline(system.source or system.name, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides,
                            model=args.model, model_config=args.model_config,
                            form=args.form, level=args.level)

@@ -7,7 +7,8 @@ the stages' own entry points), each with its output in a folder named by content
     data (train, and one per test set)  ->  perceive (the CNN fills z)
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
         ->  evaluate (precision for every test set, heatmaps, CBMC on the chosen cells)
-        ->  closed loop (V1 abstraction of the data partition: real CNN loop, abstract loops)
+        ->  closed loop (the first invariant's abstraction of the data partition, V1 for the
+            built-ins: real CNN loop, abstract loops)
         ->  report (one self-contained HTML page)
 
 The notebooks' ``explorer.ui.study.Study`` calls the same ``CachedSteps`` with the same
@@ -250,12 +251,14 @@ class CachedSteps:
         the fingerprint of the harness generator (``explorer.verify.generator_fingerprint``),
         so that a changed encoding checks the cells again. Without CBMC the key is as
         before, and so are the cached steps."""
+        from explorer.systems import get_system
+
         s = self.settings
-        cbmc_cells = s.cbmc_cells if invariant == "V1" else 0
+        cbmc_cells = s.cbmc_cells if invariant == get_system(self.system).default_invariant \
+            else 0
         config = {"tests": sorted(test_names), "cbmc_cells": cbmc_cells,
                   "cbmc_timeout": s.cbmc_timeout}
         if cbmc_cells != 0:
-            from explorer.systems import get_system
             from explorer.verify import generator_fingerprint
 
             config["cbmc_check"] = generator_fingerprint(get_system(self.system))
@@ -263,8 +266,8 @@ class CachedSteps:
 
     def evaluate(self, abstract: StepResult, invariant: str,
                  test_samples: dict[str, StepResult]) -> StepResult:
-        """Precision for every test set (heatmaps), then CBMC on the scale's cells (of V1
-        abstractions only)."""
+        """Precision for every test set (heatmaps), then CBMC on the scale's cells (of the
+        system's default invariant's abstractions only: V1 for the built-ins)."""
         s = self.settings
         config = self.evaluate_config(invariant, test_samples)
         cbmc_cells = config["cbmc_cells"]
@@ -316,9 +319,10 @@ class CachedSteps:
         from explorer.systems import get_system
 
         s = self.settings
-        n_steps = max(1, round(s.loop_seconds / get_system(self.system).constants["dT"]))
+        system = get_system(self.system)
+        n_steps = max(1, round(s.loop_seconds / system.constants["dT"]))
         env = (list(s.loop_env) if s.loop_env is not None
-               else [load_spec(self.system).space.labels()[0]])
+               else [load_spec(system.scene).space.labels()[0]])
         config = {"modes": LOOP_MODES, "steps": n_steps, "samples": s.loop_starts,
                   "real_cells": s.loop_real_cells, "env": env, "seed": s.seed}
         loop = LoopConfig(modes=LOOP_MODES, samples=s.loop_starts, real_cells=s.loop_real_cells,
@@ -366,6 +370,10 @@ def run_pipeline(
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``).
 
+    ``system``: a ``--system`` spec (a name, ``package.module:function`` or
+    ``FILE.py:function``); the sizes are its scale's (``explorer.pipeline.scales``), the
+    folder ``<root>/<name>-<scale>``.
+
     ``model``, ``model_config``: your perception model (``CachedSteps``; None: the shipped
     CNN). ``form``, ``level``: the invariant form of every abstraction (``CachedSteps``);
     the sublevel form's summary and report are ``run-sublevel.json`` and
@@ -380,7 +388,9 @@ def run_pipeline(
         from explorer.executor import get_executor
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
-    root = Path(root) / f"{system}-{scale}"
+    from explorer.systems import get_system
+
+    root = Path(root) / f"{get_system(system).name}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
                       model=model, model_config=model_config, form=form, level=level)
     suffix = "" if form == DEFAULT_FORM else f"-{form}"
@@ -409,7 +419,7 @@ def run_pipeline(
     final = root / f"report{suffix}.html"
     shutil.copyfile(report.path("report.html"), final)
     summary = {
-        "system": system,
+        "system": get_system(system).name,
         "scale": scale,
         "settings": asdict(settings),
         "invariant_form": {"form": form, "level": level},

@@ -1,8 +1,10 @@
 """The scale table: the sizes of a study, for ``explorer run`` and the notebooks alike.
 
-One table (``SCALES``), one entry per system and scale. ``explorer run SYSTEM --scale S``
-and ``explorer.ui.study.Study(SYSTEM, S)`` read the same entry and run the same steps, so
-both give the same step hashes (``explorer.pipeline.cache``).
+One table of sizes per scale (``GENERIC``), read with the system's definition: its
+partitions, tracking errors and test sets, and the values it sets for itself
+(``System.study_scales``). ``explorer run SYSTEM --scale S`` and
+``explorer.ui.study.Study(SYSTEM, S)`` read the same entry and run the same steps, so both
+give the same step hashes (``explorer.pipeline.cache``).
 
 Scales: ``ci`` (the notebook tests: coarse partitions, a few samples per cell, seconds to
 a few minutes), ``tiny`` (the end-to-end tests of ``explorer run``), ``small`` (the
@@ -12,11 +14,14 @@ default: minutes), ``medium`` (the paper's partitions with fewer samples) and ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from explorer.abstraction.certify import DEFAULT_MAX_BOXES
 from explorer.errors import ExplorerError
+
+if TYPE_CHECKING:
+    from explorer.systems import System
 
 
 @dataclass(frozen=True)
@@ -25,7 +30,6 @@ class TestSet:
 
     name: str  # the precision's name in abstraction.json
     env: tuple[str, ...] = ()  # environment filters of the data generator ("road=2lane")
-    title: str = ""
 
 
 @dataclass(frozen=True)
@@ -60,71 +64,64 @@ class Scale:
                             f"{', '.join(t.name for t in self.test_sets)}")
 
 
-GEM_TESTS = (
-    TestSet("all_roads", (), "test set (i): all road types and lighting"),
-    TestSet("two_lane", ("road=2lane",), "test set (ii): two-lane road only"),
-)
-AGBOT_TESTS = (TestSet("all_fields", (), "all five fields"),)
-
-SCALES: dict[str, dict[str, Scale]] = {
-    "gem": {
-        # one partition: at ci CBMC must decide its cell, which takes about 80 CPU seconds
-        # on an 8x5 cell and longer on coarser ones (4x5: over 7 minutes on a loaded machine)
-        "ci": Scale("8x5", ("8x5",), ("V1",), 12, 4, GEM_TESTS, starts=1,
-                    max_boxes=20_000, cbmc_cells=1, cbmc_timeout=600.0,
-                    notes="for the notebook tests: one partition, CBMC on one cell",
-                    loop_seconds=1.0, loop_starts=5, loop_real_cells=2),
-        "tiny": Scale("8x5", ("8x5",), ("V1",), 10, 6, GEM_TESTS, starts=1, cbmc_cells=1,
-                      cbmc_timeout=300.0, notes="for tests: a few minutes on 2 cores",
-                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
-        "small": Scale("8x10", ("8x5", "8x10"), ("V1", "V2", "V3"), 12, 10, GEM_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
-        "medium": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 25, 25,
-                        GEM_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
-                        notes="the paper's partitions with a twelfth of its samples",
-                        loop_real_cells=16, loop_env=()),
-        "paper": Scale("8x20", ("8x5", "8x10", "8x20"), ("V1", "V2", "V3"), 300, 300,
-                       GEM_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
-                       notes="the paper's partitions and sample counts",
-                       loop_real_cells=16, loop_env=()),
-    },
-    "agbot": {
-        "ci": Scale("3x3", ("2x2", "3x3"), ("V1",), 12, 5, AGBOT_TESTS, starts=1,
-                    max_boxes=20_000, cbmc_cells=1, cbmc_timeout=300.0,
-                    notes="for the notebook tests: coarse partitions, minutes on 2 cores",
-                    loop_seconds=1.0, loop_starts=5, loop_real_cells=2),
-        "tiny": Scale("5x5", ("5x5",), ("V1",), 10, 6, AGBOT_TESTS, starts=1, cbmc_cells=1,
-                      cbmc_timeout=300.0, notes="for tests: a few minutes on 2 cores",
-                      loop_seconds=1.0, loop_starts=5, loop_real_cells=4),
-        "small": Scale("10x10", ("5x5", "10x10"), ("V1", "V2", "V3"), 12, 10, AGBOT_TESTS,
-                       starts=2, cbmc_cells=2, cbmc_timeout=240.0),
-        "medium": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 15, 15,
-                        AGBOT_TESTS, starts=3, cbmc_cells=4, cbmc_timeout=300.0,
-                        notes="the paper's partitions with a twentieth of its samples",
-                        loop_real_cells=16, loop_env=()),
-        "paper": Scale("20x20", ("5x5", "10x10", "20x20"), ("V1", "V2", "V3"), 300, 300,
-                       AGBOT_TESTS, starts=4, cbmc_cells=None, cbmc_timeout=300.0,
-                       notes="the paper's partitions and sample counts",
-                       loop_real_cells=16, loop_env=()),
-    },
+# The sizes every system's study starts from, per scale. "partitions": how many of the
+# system's partitions (coarsest first; None: all), the finest of them the data partition;
+# "invariants": "default" (the system's default invariant) or "all" (its tracking errors).
+# A system changes any value for itself with ``System.study_scales``.
+GENERIC: dict[str, dict[str, Any]] = {
+    # ci: CBMC must decide its cell, which takes about 80 CPU seconds on a GEM 8x5 cell and
+    # longer on coarser ones (4x5: over 7 minutes on a loaded machine)
+    "ci": {"partitions": 1, "invariants": "default", "train_per_cell": 12, "test_per_cell": 4,
+           "starts": 1, "max_boxes": 20_000, "cbmc_cells": 1, "cbmc_timeout": 600.0,
+           "notes": "for the notebook tests: one partition, CBMC on one cell",
+           "loop_seconds": 1.0, "loop_starts": 5, "loop_real_cells": 2},
+    "tiny": {"partitions": 1, "invariants": "default", "train_per_cell": 10,
+             "test_per_cell": 6, "starts": 1, "cbmc_cells": 1, "cbmc_timeout": 300.0,
+             "notes": "for tests: a few minutes on 2 cores",
+             "loop_seconds": 1.0, "loop_starts": 5, "loop_real_cells": 4},
+    "small": {"partitions": 2, "invariants": "all", "train_per_cell": 12, "test_per_cell": 10,
+              "starts": 2, "cbmc_cells": 2, "cbmc_timeout": 240.0},
+    "medium": {"partitions": None, "invariants": "all", "train_per_cell": 15,
+               "test_per_cell": 15, "starts": 3, "cbmc_cells": 4, "cbmc_timeout": 300.0,
+               "notes": "the paper's partitions with fewer samples",
+               "loop_real_cells": 16, "loop_env": ()},
+    "paper": {"partitions": None, "invariants": "all", "train_per_cell": 300,
+              "test_per_cell": 300, "starts": 4, "cbmc_cells": None, "cbmc_timeout": 300.0,
+              "notes": "the paper's partitions and sample counts",
+              "loop_real_cells": 16, "loop_env": ()},
 }
 
-SCALE_NAMES: tuple[str, ...] = tuple(SCALES["gem"])
+SCALE_NAMES: tuple[str, ...] = tuple(GENERIC)
 
 
-def get_scale(system: str, scale: str, overrides: dict[str, Any] | None = None) -> Scale:
-    """The table's entry, with ``overrides`` (field -> value) replacing its values."""
-    if system not in SCALES:
-        raise ExplorerError(f"unknown system {system!r}; known systems: {', '.join(SCALES)}")
-    try:
-        settings = SCALES[system][scale]
-    except KeyError:
-        raise ExplorerError(
-            f"unknown scale {scale!r}; choose one of {', '.join(SCALES[system])}"
-        ) from None
-    if overrides:
-        unknown = sorted(set(overrides) - set(Scale.__dataclass_fields__))
+def get_scale(system: str | System, scale: str,
+              overrides: dict[str, Any] | None = None) -> Scale:
+    """The sizes of ``system``'s study at ``scale``: ``GENERIC`` with the system's own
+    values (``System.study_scales``) and then ``overrides`` (field -> value) over them.
+
+    ``system``: a System or a ``--system`` spec. The test sets are the system's
+    (``System.test_sets``)."""
+    from explorer.systems import get_system
+
+    system = get_system(system)
+    if scale not in GENERIC:
+        raise ExplorerError(f"unknown scale {scale!r}; choose one of {', '.join(GENERIC)}")
+    sizes = dict(GENERIC[scale])
+    count, invariants = sizes.pop("partitions"), sizes.pop("invariants")
+    partitions = tuple(system.partitions[:count] if count else system.partitions)
+    values: dict[str, Any] = {
+        "data_partition": partitions[-1],
+        "partitions": partitions,
+        "invariants": ((system.default_invariant,) if invariants == "default"
+                       else tuple(system.tracking_errors)),
+        "test_sets": tuple(TestSet(name, () if env is None else (env,))
+                           for name, env in system.test_sets.items()),
+        **sizes,
+    }
+    for what, changes in (("System.study_scales", system.study_scales.get(scale, {})),
+                          ("scale setting(s)", overrides or {})):
+        unknown = sorted(set(changes) - set(Scale.__dataclass_fields__))
         if unknown:
-            raise ExplorerError(f"unknown scale setting(s) {', '.join(unknown)}")
-        settings = replace(settings, **overrides)
-    return settings
+            raise ExplorerError(f"unknown {what} {', '.join(unknown)}")
+        values.update(changes)
+    return Scale(**values)

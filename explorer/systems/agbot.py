@@ -69,5 +69,11 @@ def build() -> System:
         scene="agbot",
         perception="agbot",
         test_sets={"all_fields": None},
+        study_scales={
+            "ci": {"data_partition": "3x3", "partitions": ("2x2", "3x3"), "test_per_cell": 5,
+                   "cbmc_timeout": 300.0,
+                   "notes": "for the notebook tests: coarse partitions, minutes on 2 cores"},
+            "medium": {"notes": "the paper's partitions with a twentieth of its samples"},
+        },
         notes="Unsafe set taken as the union of the two outcomes the paper's text names.",
     )

@@ -69,5 +69,8 @@ def build() -> System:
         scene="gem",
         perception="gem",
         test_sets={"all_roads": None, "two_lane": "road=2lane"},  # the paper's two
+        study_scales={"medium": {"train_per_cell": 25, "test_per_cell": 25,
+                                 "notes": "the paper's partitions with a twelfth of its "
+                                          "samples"}},
         notes="Unsafe set and constants from the paper's Section 5 and Appendix A.",
     )

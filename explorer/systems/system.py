@@ -79,6 +79,10 @@ class System:
     perception: str | None = None  # name of its default perception model; None: none
     # named test sets: environment filter of the scene (None: every environment)
     test_sets: Mapping[str, str | None] = field(default_factory=lambda: {"all": None})
+    # sizes of its study (``explorer run``, notebooks) that differ from the generic ones of
+    # explorer.pipeline.scales: scale name -> {Scale field: value}; not part of the
+    # definition (the steps' keys hold the sizes they use)
+    study_scales: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     # how it was loaded (a registered name, package.module:function or FILE.py:function);
     # set by explorer.systems.load_system, not part of the definition
     source: str | None = field(default=None, repr=False)
