@@ -305,3 +305,13 @@ def test_the_readme_step_by_step_reads_only_what_it_made():
     perceived_with = {str(vars(parser.parse_args(a[1:])).get("weights"))
                       for a in commands if a[1] == "perceive" and "--model" not in a}
     assert perceived_with == {"runs/gem-weights"}  # the weights explorer train wrote
+
+
+def test_the_cbmc_key_does_not_follow_the_benchmarks_pieces():
+    """The pieces of a cell (``verify._pieces``) are a measured benchmark option that
+    explorer verify never uses: the harness module reads them only for a piece, and their
+    file is not part of ``generator_fingerprint`` (an edit of it re-keys no CBMC step)."""
+    from explorer.verify import _harness
+
+    assert "_pieces.py" not in {path.name for path in _harness._GENERATOR_SOURCES}
+    assert not hasattr(_harness, "assumption_c")  # imported where a piece is given only

@@ -36,17 +36,20 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from explorer.abstraction.invariant_form import DECREASE, InvariantForm
 from explorer.errors import ExplorerError
+from explorer.partition import AXES as STATE_QUANTITIES  # the state axes a cell bounds
 from explorer.systems import STATE_NAMES, System, c_backend, interval
 from explorer.systems import expr as E
 from explorer.verify import _encoding, _increments
 from explorer.verify._cbmc import C_DIR
-from explorer.verify._pieces import STATE_QUANTITIES, Piece, assumption_c
+
+if TYPE_CHECKING:
+    from explorer.verify._pieces import Piece
 
 Mode = Literal["assume", "contract"]
 Norm = Literal["l2", "l1", "linf"]
@@ -83,7 +86,8 @@ class HarnessOptions:
         fixed_width, fraction_bits: W and F of fixedbv[W][F].
         lemmas: each encoding's argument-range assertion is followed by the assumption of
             the same range (assert, then assume: CBMC proves the range, so the claim is the
-            same; the later assertions may use it). Measured: docs/results.md, issue 16.
+            same; the later assertions may use it). For benchmarks/bench_cbmc.py only: it
+            measured no gain (docs/results.md), and explorer verify never sets it.
         comparison: how the decrease form's V(m*(next)) <= V(m*(now)) is checked in the
             fixed-point program: "increment" (default) for the exact V, by increments
             (``_increments``; where V's expression allows it), "rounded" for V evaluated
@@ -665,6 +669,8 @@ def build_harness(
             state_assume = f"    {real} piece_v_now = {prefix}_{invariant}(truth[0], truth[1]);\n"
             if compared == f"{prefix}_{invariant}":
                 now_v = value_c
+        from explorer.verify._pieces import assumption_c  # measured, benchmark only
+
         state_assume += assumption_c(piece, value_c, lit)
     if form.sublevel:
         level_assume, asserts, properties = sublevel_checks(
@@ -760,10 +766,11 @@ def _ensures(box_c: str, ball_c: str) -> str:
 
 
 # What decides a cell's check besides the abstraction and the system: the harness generator,
-# the C header and how CBMC runs it. ``generator_fingerprint`` hashes their text.
+# the C header and how CBMC runs it. ``generator_fingerprint`` hashes their text. Not
+# ``_pieces.py``: only the benchmark's pieces (``piece=``) read it, never explorer verify.
 _GENERATOR_SOURCES = (
     *(Path(__file__).with_name(name) for name in
-      ("_harness.py", "_encoding.py", "_increments.py", "_pieces.py", "_cbmc.py")),
+      ("_harness.py", "_encoding.py", "_increments.py", "_cbmc.py")),
     Path(c_backend.__file__),
     C_DIR / "explorer_cbmc.h",
 )
