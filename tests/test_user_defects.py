@@ -188,10 +188,11 @@ def test_abstract_help_gives_the_systems_default_invariant(monkeypatch):
 def _mirrored_unicycle(tmp_path: Path, name: str) -> str:
     """The unicycle with another name and a ground truth other than the built-ins'
     (-y, -theta): d* = 2 y + 0.1, psi* = theta."""
-    text = UNICYCLE.read_text().replace('name="unicycle"', f'name="{name}"').replace(
+    text = UNICYCLE.read_text().replace(
+        '_unicycle("unicycle", scene=None)', f'_unicycle("{name}", scene=None)').replace(
         'ground_truth_exprs={"d": -y, "psi": -theta}',
         'ground_truth_exprs={"d": 2.0 * y + 0.1, "psi": theta}')
-    assert "2.0 * y + 0.1" in text
+    assert "2.0 * y + 0.1" in text and f'"{name}"' in text
     path = tmp_path / f"{name}.py"
     path.write_text(text)
     return f"{path}:build"
@@ -315,3 +316,26 @@ def test_the_cbmc_key_does_not_follow_the_benchmarks_pieces():
 
     assert "_pieces.py" not in {path.name for path in _harness._GENERATOR_SOURCES}
     assert not hasattr(_harness, "assumption_c")  # imported where a piece is given only
+
+
+def test_a_users_system_with_a_scene_runs_through_the_cached_steps(tmp_path, monkeypatch):
+    """A system from a file with a scene of its own (``unicycle.py:build_kart``, scene
+    ``kart``) and the user's perception model: the data and perceive steps of ``explorer
+    run`` render its scene and run its model (nothing looked up by the system's name), and
+    the later steps are wired to its definition."""
+    from explorer.samples import read_samples
+
+    monkeypatch.setenv("EXPLORER_SCENES", str(TESTS / "user_systems" / "scenes"))
+    adapter = tmp_path / "steady.py"
+    adapter.write_text("import numpy as np\n"
+                       "def make():\n"
+                       "    return lambda images: np.zeros((len(images), 2))\n")
+    spec = f"{UNICYCLE}:build_kart"
+    scale = get_scale(spec, "ci", {"data_partition": "1x1", "partitions": ("1x1",),
+                                   "train_per_cell": 3, "test_per_cell": 2, "cbmc_cells": 0})
+    steps = CachedSteps(spec, scale, tmp_path / "steps", jobs=1, model=f"{adapter}:make")
+    samples = steps.perceive(steps.train_data(), "train")
+    table, manifest = read_samples(samples.path("samples"))
+    assert manifest["system"] == "kart" and len(table) == 3
+    assert np.array_equal(table.percepts(), np.zeros((3, 2)))
+    assert manifest["perception"]["model"]["kind"] == "python"

@@ -119,10 +119,11 @@ def real_loop(
     from explorer.executor import LocalExecutor
     from explorer.perception.check import check_model
 
-    # workers load the system again from its source; the model registry knows it by name
-    model_job = {"system": system.name, "source": system.source or system.name,
+    # workers load the system again from its source, the model registry too
+    source = system.source or system.name
+    model_job = {"system": source, "source": source,
                  "model": model, "model_config": model_config, "weights": weights}
-    check_model(_model(model_job), system.name)  # a broken model fails now, in one line
+    check_model(_model(model_job), source)  # a broken model fails now, in one line
 
     invariant = invariant or balls.abstraction.invariant
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))

@@ -91,9 +91,11 @@ def render_images(
     from tqdm.auto import tqdm
 
     from explorer.scene import load_scene
+    from explorer.systems import get_system, require_scene
 
     size = (manifest or {}).get("image_size")
-    scene = load_scene(system, tuple(size) if size else None)
+    scene = load_scene(require_scene(get_system(system), "rendering its samples"),
+                       tuple(size) if size else None)
     spec = scene.camera_spec()
     images = np.zeros((len(samples), spec.height, spec.width, 3), dtype=np.uint8)
     states = samples.states()

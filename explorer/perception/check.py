@@ -41,14 +41,15 @@ def check_states(system: Any, count: int) -> np.ndarray:
 
 def check_model(model: Any, system_name: str, *, image_size: tuple[int, int] | None = None,
                 count: int = 6) -> dict[str, Any]:
-    """Run ``model`` (``models.PerceptionModel``) on ``count`` rendered images; raise on a
-    broken model, else return what was seen (percepts, ground truth, flagged count)."""
+    """Run ``model`` (``models.PerceptionModel``) on ``count`` images of the system's scene
+    (``system_name``: a ``--system`` spec); raise on a broken model, else return what was
+    seen (percepts, ground truth, flagged count)."""
     from explorer.perception.models import as_percepts
     from explorer.scene import load_scene
     from explorer.systems import get_system
 
     system = get_system(system_name)
-    scene = load_scene(system_name, image_size)
+    scene = load_scene(system.scene, image_size)
     env = scene.space.labels()[0]  # one world: building each would cost seconds
     states = check_states(system, count)
     images = np.stack([scene.render(tuple(s), env, 7 + k) for k, s in enumerate(states)])

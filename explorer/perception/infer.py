@@ -293,26 +293,30 @@ def read_meta(path: str | Path) -> dict[str, Any]:
 def load_pipeline(
     system: str, weights: str | Path | None = None, *, threads: int | None = 2, verify: bool = True
 ) -> LanePipeline | CropPipeline:
-    """The perception pipeline of ``system`` ("gem" or "agbot").
+    """The shipped CNN of ``system`` (a spec; its ``System.perception`` names the weights:
+    "gem" or "agbot"), rendering with the system's scene.
 
     Args:
-        weights: ``None`` for the shipped weights, a folder holding ``SYSTEM.pt`` and
-            ``SYSTEM.json``, or the path of a ``.pt`` file (its ``.json`` beside it).
+        weights: ``None`` for the shipped weights, a folder holding ``NAME.pt`` and
+            ``NAME.json`` (NAME: the shipped weights' name), or the path of a ``.pt`` file
+            (its ``.json`` beside it).
         threads: torch threads for inference (``None``: leave torch's setting).
         verify: check the state_dict's sha256 against its JSON.
     """
     import torch
 
-    from explorer.perception.models import DEFAULT_MODEL
+    from explorer.perception.models import DEFAULT_MODEL, shipped_weights
+    from explorer.systems import get_system, require_scene
 
-    system = str(system).strip().lower()
-    if system not in DEFAULT_MODEL:
-        raise ExplorerError(f"no shipped perception model for {system!r}; known: "
+    definition = get_system(str(system).strip())
+    name = shipped_weights(str(system).strip())
+    if name is None:
+        raise ExplorerError(f"no shipped perception model for {definition.name!r}; known: "
                             f"{', '.join(DEFAULT_MODEL)}; pass your own with --model SPEC")
-    pt, js = weights_paths(system, weights)
+    pt, js = weights_paths(name, weights)
     meta = read_meta(js)
-    if meta.get("system") != system:
-        raise ExplorerError(f"{js} describes weights of {meta.get('system')!r}, not {system!r}")
+    if meta.get("system") != name:
+        raise ExplorerError(f"{js} describes weights of {meta.get('system')!r}, not {name!r}")
     if verify and meta.get("sha256") and meta["sha256"] != file_sha256(pt):
         raise ExplorerError(f"{pt} does not match the sha256 in {js} (corrupt or replaced)")
     model = build_model(meta["model"])
@@ -322,7 +326,8 @@ def load_pipeline(
     except (RuntimeError, OSError, ValueError) as error:
         raise ExplorerError(f"cannot load {pt} into the described model: {error}") from None
     head = ARCHITECTURE_HEADS[meta["model"]["kind"]]
-    return HEADS[head](model, meta, threads=threads, system=system)
+    scene = require_scene(definition, "the shipped CNN")
+    return HEADS[head](model, meta, threads=threads, system=scene)
 
 
 def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -336,11 +341,12 @@ def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """
     from explorer.perception.models import cached_model
     from explorer.scene import load_scene
+    from explorer.systems import get_system
 
     model = cached_model(job["system"], job.get("model"), job["weights"],
                          job.get("model_config"), threads=1)
     size = job["image_size"]
-    scene = load_scene(job["system"], tuple(size) if size else None)
+    scene = load_scene(get_system(job["system"]).scene, tuple(size) if size else None)
     spec = scene.camera_spec()
     states, envs, seeds = job["states"], job["env"], job["seed"]
     images = np.empty((len(states), spec.height, spec.width, 3), dtype=np.uint8)
@@ -406,11 +412,13 @@ def perceive_dataset(
     from tqdm.auto import tqdm
 
     from explorer.samples import read_samples, write_samples
+    from explorer.systems import get_system
 
     data, out = Path(data), Path(out)
     samples, manifest = read_samples(data)
-    if manifest.get("system") not in (None, system):
-        raise ExplorerError(f"{data} holds {manifest.get('system')} samples, not {system}")
+    name = get_system(system).name
+    if manifest.get("system") not in (None, name):
+        raise ExplorerError(f"{data} holds {manifest.get('system')} samples, not {name}")
     from explorer.perception.check import check_model
     from explorer.perception.models import load_model
 
@@ -432,7 +440,7 @@ def perceive_dataset(
         step = max(1, int(chunk))
         parts = [order[k : k + step] for k in range(0, n, step)]
     store = ChunkStore(out, {
-        "system": system, "model": pipe.record, "source_hash": manifest.get("content_hash"),
+        "system": name, "model": pipe.record, "source_hash": manifest.get("content_hash"),
         "image_size": size, "batch_size": int(batch_size), "stored_images": stored,
         "chunk": None if stored else max(1, int(chunk)),
     })
@@ -444,7 +452,7 @@ def perceive_dataset(
         else:
             z[idx], flags[idx] = done
     bar = tqdm(total=n, initial=n - sum(len(parts[k]) for k in todo),
-               desc=f"perceive {system}", unit="img", disable=not progress)
+               desc=f"perceive {name}", unit="img", disable=not progress)
 
     def finished(k: int, zk: np.ndarray, fk: np.ndarray) -> None:
         idx = parts[k]
@@ -484,7 +492,7 @@ def perceive_dataset(
     for key in ("schema", "status", "content_hash", "counts", "columns"):
         new_manifest.pop(key, None)
     new_manifest["perception"] = {
-        "system": system,
+        "system": name,
         "source": str(data),
         "source_hash": manifest.get("content_hash"),
         "model": pipe.record,

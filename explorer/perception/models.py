@@ -44,10 +44,10 @@ from explorer.perception.infer import file_sha256
 from explorer.perception.network import one_line
 
 MODEL_SCHEMA = "explorer.model/1"
-# The shipped models: registry name -> system. Until systems name their own perception
-# (System.perception), this is the one place that maps a system to its default model.
+# The shipped models: registry name -> the shipped weights it loads (explorer/weights/
+# NAME.pt and .json). A system names its default by those weights (System.perception).
 REGISTRY = {"lanenet": "gem", "resnet": "agbot"}
-DEFAULT_MODEL = {system: name for name, system in REGISTRY.items()}
+DEFAULT_MODEL = {weights: name for name, weights in REGISTRY.items()}
 ONNX_SUFFIXES = (".onnx",)
 TORCHSCRIPT_SUFFIXES = (".pt", ".pth", ".ts")
 FLAG_REASONS = {0: "ok", 1: "no lane or row found (no percept)", 2: "perception error"}
@@ -58,7 +58,7 @@ class ModelSource:
     """Where a model comes from, resolved but not loaded (cheap: hashes files only)."""
 
     kind: str  # "shipped", "onnx", "torchscript", "python"
-    system: str
+    system: str  # the system's spec (a name, or where to load it: workers load it again)
     spec: str  # the SPEC as given (registry name, path, or module:function)
     path: Path | None  # the file whose sha256 identifies the model
     config: dict[str, Any] | None = None  # description of an ONNX / TorchScript model
@@ -71,7 +71,7 @@ class ModelSource:
         if self.kind == "shipped":
             from explorer.perception.infer import read_meta, weights_paths
 
-            _, js = weights_paths(self.system, self.weights)
+            _, js = weights_paths(shipped_weights(self.system), self.weights)
             meta = read_meta(js)
             out["sha256"] = meta.get("sha256") or out["sha256"]
             out["source"] = self.spec if self.weights is None else str(self.weights)
@@ -168,14 +168,29 @@ def as_percepts(out: Any, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------- resolving SPEC
+def shipped_weights(system: str) -> str | None:
+    """The shipped weights ``system`` (a spec) perceives with by default: its
+    ``System.perception``, when that names weights of a shipped model; else None."""
+    from explorer.systems import get_system
+
+    perception = get_system(system).perception
+    return perception if perception in DEFAULT_MODEL else None
+
+
 def resolve(system: str, spec: str | None = None, *, weights: str | Path | None = None,
             config: str | Path | dict[str, Any] | None = None) -> ModelSource:
-    """The model ``spec`` names for ``system`` (see the module docstring), checked."""
-    system = str(system).strip().lower()
-    text = DEFAULT_MODEL.get(system) if spec is None else str(spec).strip()
+    """The model ``spec`` names for ``system`` (a ``--system`` spec; see the module
+    docstring), checked; no ``spec``: the shipped model of the system's
+    ``System.perception``."""
+    from explorer.systems import get_system
+
+    system = str(system).strip()
+    definition = get_system(system)
+    own = shipped_weights(system)
+    text = DEFAULT_MODEL.get(own) if spec is None else str(spec).strip()
     if text is None:
-        raise ExplorerError(f"{system!r} has no shipped perception model: pass your own "
-                            "with --model PATH.onnx|PATH.pt|FILE.py:NAME")
+        raise ExplorerError(f"{definition.name!r} has no shipped perception model: pass "
+                            "your own with --model PATH.onnx|PATH.pt|FILE.py:NAME")
     if weights is not None and text not in REGISTRY:
         raise ExplorerError("--weights replaces the shipped CNN's state_dict; it does not go "
                             f"with --model {text}")
@@ -183,12 +198,13 @@ def resolve(system: str, spec: str | None = None, *, weights: str | Path | None 
         raise ExplorerError("--model-config describes an ONNX or TorchScript model, not "
                             f"{text}")
     if text in REGISTRY:
-        if REGISTRY[text] != system:
+        if REGISTRY[text] != own:
+            default = DEFAULT_MODEL.get(own) or "none"
             raise ExplorerError(f"--model {text} is {REGISTRY[text]}'s shipped CNN, not "
-                                f"{system}'s (its default is {DEFAULT_MODEL.get(system)})")
+                                f"{definition.name}'s (its default is {default})")
         from explorer.perception.infer import weights_paths
 
-        pt, _ = weights_paths(system, weights)
+        pt, _ = weights_paths(own, weights)
         return ModelSource("shipped", system, text, pt, weights=None if weights is None
                            else str(Path(weights).resolve()))
     lower = text.lower()
@@ -199,7 +215,7 @@ def resolve(system: str, spec: str | None = None, *, weights: str | Path | None 
         kind = "onnx" if lower.endswith(ONNX_SUFFIXES) else "torchscript"
         if kind == "torchscript":
             check_torchscript_file(path)
-        described = read_model_config(path, config, system)
+        described = read_model_config(path, config, definition.name)
         return ModelSource(kind, system, str(path), path, config=described)
     if ":" in text:
         module, _, name = text.rpartition(":")
@@ -325,7 +341,10 @@ def load_source(source: ModelSource, threads: int | None = 2) -> PerceptionModel
                 raise ExplorerError(f"{source.path}: torch.jit.load failed: "
                                     f"{one_line(error)}") from None
             network = TorchNetwork(module, threads)
-        pipe = infer.HEADS[meta["output"]](network, meta, threads=threads, system=source.system)
+        from explorer.systems import get_system, require_scene
+
+        scene = require_scene(get_system(source.system), "--model")
+        pipe = infer.HEADS[meta["output"]](network, meta, threads=threads, system=scene)
         return PerceptionModel(source, pipe.perceive, pipe.image_shape, pipe)
     return _load_python(source)
 
@@ -359,8 +378,9 @@ def _load_python(source: ModelSource) -> PerceptionModel:
                             f"{type(fn).__name__}, not a callable images -> percepts")
     from explorer.perception.infer import check_images
     from explorer.scene import load_spec
+    from explorer.systems import get_system, require_scene
 
-    camera = load_spec(source.system).camera
+    camera = load_spec(require_scene(get_system(source.system), "--model")).camera
 
     def perceive(images: Any, batch_size: int) -> Any:
         images = check_images(images, camera.height, camera.width)

@@ -89,10 +89,12 @@ class Study:
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        from explorer.systems import get_system
+
         self.scale = self.scale or notebook_scale()
         self.config = get_scale(self.system, self.scale, dict(self.overrides or {}))
         self.root = Path(self.root) if self.root else default_root()
-        self.folder = self.root / f"{self.system}-{self.scale}"
+        self.folder = self.root / f"{get_system(self.system).name}-{self.scale}"
         self.steps = CachedSteps(self.system, self.config, self.folder / "steps",
                                  jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True),
                                  model=self.model, model_config=self.model_config,
@@ -255,8 +257,9 @@ class Study:
     def scene_images(self, state: Sequence[float] | None = None) -> dict[str, np.ndarray]:
         """One camera image per environment value (the scene's worlds)."""
         from explorer.scene import load_scene
+        from explorer.systems import get_system, require_scene
 
-        scene = load_scene(self.system)
+        scene = load_scene(require_scene(get_system(self.system), "Study.scene_images"))
         state = state if state is not None else (5.0, 0.3, 0.05)
         return {env: scene.render(state, env, 0) for env in scene.space.labels()}
 

@@ -5,8 +5,9 @@ The tests load it as ``tests/user_systems/unicycle.py:build`` (no edit to ``expl
     omega = clip(Kp (psi + Kd d), -omega_max, omega_max)    heading towards the centre line
     x' = x + v cos(theta) dT;  y' = y + v sin(theta) dT;  theta' = theta + omega dT
 
-Tracking errors: V1 = |psi + Kd d|, the heading error the controller steers by; V2 = |d|. No scene:
-samples come from a CSV (``explorer import``).
+Tracking errors: V1 = |psi + Kd d|, the heading error the controller steers by; V2 = |d|.
+``build``: no scene, samples come from a CSV (``explorer import``); ``build_kart``: the
+same on a scene of its own.
 """
 
 from __future__ import annotations
@@ -25,6 +26,17 @@ CONSTANTS = {
 
 
 def build() -> System:
+    return _unicycle("unicycle", scene=None)
+
+
+def build_kart() -> System:
+    """The same unicycle as a system with a scene: ``kart``, a two-lane road seen by a
+    64x32 camera in one environment (``tests/user_systems/scenes/kart.json``; the tests set
+    ``EXPLORER_SCENES`` to that folder)."""
+    return _unicycle("kart", scene="kart")
+
+
+def _unicycle(name: str, scene: str | None) -> System:
     c = CONSTANTS
     x, y, theta = E.Var("x"), E.Var("y"), E.Var("theta")
     d, psi, omega = E.Var("d"), E.Var("psi"), E.Var("omega")
@@ -32,7 +44,7 @@ def build() -> System:
     turn = E.saturate(psi + c["Kd"] * d, limit, inside=lambda raw: c["Kp"] * raw,
                       above=c["omega_max"], below=-c["omega_max"])
     return System(
-        name="unicycle",
+        name=name,
         title="Unicycle with a proportional heading controller",
         constants=dict(c),
         control_name="omega",
@@ -52,7 +64,7 @@ def build() -> System:
         x_range=(0.0, 10.0),
         initial_set={"x": (0.0, 0.0), "y": (-0.4, 0.4), "theta": (-0.2, 0.2)},
         partitions=("4x8",),
-        scene=None,
+        scene=scene,
         perception=None,
     )
 
