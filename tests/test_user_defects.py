@@ -339,3 +339,28 @@ def test_a_users_system_with_a_scene_runs_through_the_cached_steps(tmp_path, mon
     assert manifest["system"] == "kart" and len(table) == 3
     assert np.array_equal(table.percepts(), np.zeros((3, 2)))
     assert manifest["perception"]["model"]["kind"] == "python"
+
+
+def test_training_and_perceive_read_the_systems_perception(tmp_path, monkeypatch):
+    """``explorer train`` of a user's system trains the shipped CNN its System.perception
+    names (files named by that CNN); one that names none is refused in one line, and
+    ``explorer perceive`` of it takes --model instead of refusing for want of a shipped CNN."""
+    from explorer.cli._common import perception_system
+    from explorer.errors import ExplorerError
+    from explorer.perception.train import load_config
+
+    monkeypatch.setenv("EXPLORER_SCENES", str(TESTS / "user_systems" / "scenes"))
+    kart = f"{UNICYCLE}:build_kart"
+    with pytest.raises(ExplorerError, match="no perception training for 'kart'"):
+        load_config(kart)
+    assert perception_system(kart, "explorer perceive", "mine.py:make") == kart
+    with pytest.raises(ExplorerError, match="give --model"):
+        perception_system(kart, "explorer perceive")
+    lanes = tmp_path / "lanes.py"
+    lanes.write_text(UNICYCLE.read_text().replace(
+        '_unicycle("kart", scene="kart")', '_unicycle("kart", scene="kart", perception="gem")'
+    ).replace("def _unicycle(name: str, scene: str | None) -> System:",
+              "def _unicycle(name: str, scene: str | None, perception=None) -> System:"
+    ).replace("        perception=None,\n", "        perception=perception,\n"))
+    config = load_config(f"{lanes}:build_kart")
+    assert config["system"] == "gem" and config["model"]["kind"] == "lanenet"

@@ -34,17 +34,21 @@ def resolve_system(spec: str | None, document: Mapping[str, Any],
     return system_for_document(document, spec, what)
 
 
-def perception_system(spec: str, command: str) -> str:
-    """The name of a system whose camera images ``command`` renders and perceives."""
+def perception_system(spec: str, command: str, model: str | None = None) -> str:
+    """The spec (its source, so that workers load it too) of a system whose camera images
+    ``command`` renders and perceives, with ``model`` (``--model``) or its own shipped CNN
+    (``System.perception``)."""
     from explorer.errors import ExplorerError
+    from explorer.perception.models import shipped_weights
     from explorer.systems import get_system, require_scene
 
     system = get_system(spec)
     require_scene(system, command)
-    if system.perception is None:
-        raise ExplorerError(f"system {system.name!r} has no perception model "
-                            f"(System.perception), and {command} runs one")
-    return system.name
+    source = system.source or system.name
+    if model is None and shipped_weights(source) is None:
+        raise ExplorerError(f"system {system.name!r} has no shipped perception model "
+                            f"(System.perception), and {command} runs one: give --model")
+    return source
 
 
 

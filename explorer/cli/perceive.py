@@ -44,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     from explorer.perception.infer import perceive_dataset
 
     manifest = perceive_dataset(
-        perception_system(args.system, "explorer perceive"),
+        perception_system(args.system, "explorer perceive", args.model),
         args.data,
         args.out,
         model=args.model,

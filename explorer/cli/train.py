@@ -69,6 +69,7 @@ def main(args: argparse.Namespace) -> int:
         overrides["threads"] = int(args.threads)
     system = perception_system(args.system, "explorer train")
     config = T.load_config(system, args.config, overrides)
+    weights = config["system"]  # the shipped CNN's name, that of the files written
     command = (
         "explorer train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train"
@@ -77,6 +78,7 @@ def main(args: argparse.Namespace) -> int:
     meta = T.train(
         config,
         args.out,
+        system=system,
         data_dir=args.data,
         test_dir=args.test,
         report_dir=args.report,
@@ -85,7 +87,7 @@ def main(args: argparse.Namespace) -> int:
         command=command,
     )
     print(
-        f"wrote {args.out}/{system}.pt ({meta['parameters']} parameters, "
+        f"wrote {args.out}/{weights}.pt ({meta['parameters']} parameters, "
         f"{meta['timings']['total_s']:.0f} s)"
     )
     return 0

@@ -50,11 +50,13 @@ def generate(
 def load(system: str, folder: Path, *, progress: bool = True) -> tuple[Any, dict, np.ndarray]:
     """``(samples, manifest, images (N, H, W, 3) uint8)`` of a dataset folder."""
     from explorer.samples import read_samples
+    from explorer.systems import get_system
 
     folder = Path(folder)
     samples, manifest = read_samples(folder)
-    if manifest.get("system") not in (None, system):
-        raise ExplorerError(f"{folder} holds {manifest.get('system')} samples, not {system}")
+    name = get_system(system).name
+    if manifest.get("system") not in (None, name):
+        raise ExplorerError(f"{folder} holds {manifest.get('system')} samples, not {name}")
     images = _stored_images(folder, manifest, samples)
     if images is None:
         images = render_images(system, samples, manifest, progress=progress)

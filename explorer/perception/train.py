@@ -97,11 +97,19 @@ def repo_configs_dir() -> Path:
 def load_config(
     system: str, path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:
-    """The training configuration: ``path``, else ``configs/perception/SYSTEM.json``, else
-    the built-in defaults; sections of the file are merged over the defaults."""
-    system = str(system).strip().lower()
-    if system not in DEFAULTS:
-        raise ExplorerError(f"no perception training for {system!r}; known: gem, agbot")
+    """The training configuration of ``system`` (a spec): ``path``, else
+    ``configs/perception/NAME.json``, else the built-in defaults of NAME, the shipped CNN its
+    ``System.perception`` names (``config["system"]``, the name of the files ``train``
+    writes); sections of the file are merged over the defaults."""
+    from explorer.perception.models import shipped_weights
+    from explorer.systems import get_system
+
+    name = shipped_weights(str(system).strip())
+    if name is None:
+        raise ExplorerError(f"no perception training for {get_system(system).name!r}: its "
+                            "System.perception names no shipped CNN; known: "
+                            f"{', '.join(DEFAULTS)}")
+    system = name
     config = copy.deepcopy(DEFAULTS[system])
     source = "defaults"
     if path is None and (repo_configs_dir() / f"{system}.json").is_file():
@@ -331,11 +339,14 @@ def train(
     work_dir: str | Path | None = None,
     progress: bool = True,
     command: str | None = None,
+    system: str | None = None,
 ) -> dict[str, Any]:
     """Train the CNN of ``config["system"]``; write weights, description and report.
 
     Args:
         config: from ``load_config``.
+        system: the system whose scene renders and labels the data (a spec; default
+            ``config["system"]``, the built-in of that name).
         out_dir: folder for ``SYSTEM.pt`` and ``SYSTEM.json``.
         data_dir: a training dataset from ``explorer data`` (default: render one from
             ``config["data"]`` into ``work_dir``).
@@ -349,8 +360,13 @@ def train(
     """
     import torch
 
+    from explorer.systems import get_system
+
     config = copy.deepcopy(dict(config))
-    system = config["system"]
+    name = config["system"]  # the shipped CNN's: NAME.pt, NAME.json
+    system = system or name
+    definition = get_system(system)
+    lanes = infer.ARCHITECTURE_HEADS[config["model"]["kind"]] == "lane_logits"
     out_dir = Path(out_dir)
     report_dir = Path(report_dir) if report_dir else out_dir
     work_dir = Path(work_dir) if work_dir else Path("runs") / "perception-data"
@@ -368,7 +384,7 @@ def train(
             system,
             config["data"],
             "train",
-            work_dir / _folder(system, "train", config["data"]),
+            work_dir / _folder(definition.name, "train", config["data"]),
             progress,
             jobs=threads,
         )
@@ -385,11 +401,11 @@ def train(
     t0 = time.perf_counter()
     from explorer.scene import load_scene
 
-    scene = load_scene(system)
+    scene = load_scene(definition.scene)
     states = samples.states()
     meta: dict[str, Any] = {}
     tc = config["train"]
-    if system == "gem":
+    if lanes:
         from explorer.perception import labels
 
         targets = labels.lane_masks(
@@ -445,14 +461,14 @@ def train(
     timings["train_s"] = time.perf_counter() - t0
 
     # 4. weights + description
-    pt = out_dir / f"{system}.pt"
+    pt = out_dir / f"{name}.pt"
     state = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
     torch.save(state, pt)
     spec = scene.spec.camera
     meta.update(
         {
             "schema": infer.WEIGHTS_SCHEMA,
-            "system": system,
+            "system": name,
             "weights_file": pt.name,
             "sha256": infer.file_sha256(pt),
             "parameters": int(sum(p.numel() for p in model.parameters())),
@@ -469,7 +485,7 @@ def train(
                 "supersample": scene.spec.render.get("supersample"),
             },
             "scene_hash": scene.spec.hash,
-            "geometry": _geometry(config) if system == "gem" else None,
+            "geometry": _geometry(config) if lanes else None,
             "config": config,
             "seed": seed,
             "threads": threads,
@@ -494,7 +510,7 @@ def train(
     )
     if meta["geometry"] is None:
         meta.pop("geometry")
-    js = out_dir / f"{system}.json"
+    js = out_dir / f"{name}.json"
     _write_json(js, meta)
 
     # 5. held-out evaluation + report
@@ -505,7 +521,7 @@ def train(
             system,
             config["test"],
             "test",
-            work_dir / _folder(system, "test", config["test"]),
+            work_dir / _folder(definition.name, "test", config["test"]),
             progress,
             jobs=threads,
         )
@@ -523,18 +539,18 @@ def train(
     meta["timings"] = {k: round(v, 1) for k, v in timings.items()}
     _write_json(js, meta)
     report = {
-        "system": system,
+        "system": name,
         "weights": str(pt),
         "per_env": stats,
         "timings": meta["timings"],
         "history": history,
         "config": config,
     }
-    _write_json(out_dir / f"{system}_report.json", report)
+    _write_json(out_dir / f"{name}_report.json", report)
     plot_history(
         history,
-        report_dir / f"perception_{system}_loss.png",
-        title=f"{system}: {config['model']['kind']} training",
+        report_dir / f"perception_{name}_loss.png",
+        title=f"{name}: {config['model']['kind']} training",
     )
     write_figures(pipe, test_samples, test_images, z, flags, report_dir)
     if progress:
@@ -545,11 +561,11 @@ def train(
 def write_figures(
     pipe: Any, samples: Any, images: np.ndarray, z: np.ndarray, flags: np.ndarray, folder: Path
 ) -> None:
-    """``perception_SYSTEM_examples.png`` (images with percepts) and
-    ``perception_SYSTEM_scatter.png`` (z against z*)."""
+    """``perception_NAME_examples.png`` (images with percepts) and
+    ``perception_NAME_scatter.png`` (z against z*); NAME: the shipped CNN's."""
     from explorer.perception import figures
 
-    system = pipe.system
+    system = pipe.meta["system"]
     envs = samples.env
     # a few images per environment value, drawn at random (seeded) from the test set
     rng = np.random.default_rng(0)
@@ -560,7 +576,7 @@ def write_figures(
     pick = sorted(int(k) for k in pick)
     states = samples.states()
     title = f"{system}: held-out test images ({pipe.meta['model']['kind']})"
-    if system == "gem":
+    if infer.ARCHITECTURE_HEADS[pipe.meta["model"]["kind"]] == "lane_logits":
         figures.lane_examples(
             pipe,
             images[pick],

@@ -193,7 +193,7 @@ class CachedSteps:
             from explorer.perception.train import load_config, train
 
             train(load_config(self.system), folder / "weights", data_dir=data.path("data"),
-                  progress=self.progress)
+                  progress=self.progress, system=self.system)
 
         return self.log.add(run_step(self.root, "train", {"system": self._name()}, [data],
                                      build), "train")
