@@ -31,6 +31,7 @@ class _KeysOnly:
     def __init__(self, build: tuple[str, ...] = ()) -> None:
         self.build = build
         self.keys: dict[str, list[str]] = {}
+        self.configs: dict[str, list[dict]] = {}
 
     def __call__(self, root, name, config, upstream, build):
         key = step_key(name, config, upstream)
@@ -42,6 +43,7 @@ class _KeysOnly:
             (folder / "report.html").write_text("<html></html>")
         (folder / COMPLETE).write_text(json.dumps({"seconds": 0.0}))
         self.keys.setdefault(name, []).append(key)
+        self.configs.setdefault(name, []).append(dict(config))
         return StepResult(name, key, folder, cached=False, seconds=0.0)
 
 
@@ -364,3 +366,29 @@ def test_training_and_perceive_read_the_systems_perception(tmp_path, monkeypatch
     ).replace("        perception=None,\n", "        perception=perception,\n"))
     config = load_config(f"{lanes}:build_kart")
     assert config["system"] == "gem" and config["model"]["kind"] == "lanenet"
+
+
+def test_explorer_run_of_a_users_system_is_wired_to_its_definition(keys_only, tmp_path,
+                                                                    monkeypatch):
+    """``run_pipeline`` of the kart with the user's model (steps' builds left out but the
+    closed loop's): its folder is named by the system, its real loop runs in the first
+    environment of the kart's scene with the user's model, no key holds a path."""
+    from explorer.closedloop import runner
+
+    monkeypatch.setenv("EXPLORER_SCENES", str(TESTS / "user_systems" / "scenes"))
+    adapter = tmp_path / "steady.py"
+    adapter.write_text("import numpy as np\n"
+                       "def make():\n"
+                       "    return lambda images: np.zeros((len(images), 2))\n")
+    seen = []
+    monkeypatch.setattr(runner, "run_loops",
+                        lambda abstraction, config, out, **kw: seen.append(config))
+    fake = keys_only(build=("closed-loop",))
+    summary = pipeline_run.run_pipeline(f"{UNICYCLE}:build_kart", "ci", root=tmp_path,
+                                        jobs=1, model=f"{adapter}:make")
+    assert summary["system"] == "kart" and Path(summary["report"]).parent.name == "kart-ci"
+    assert [(c.env, c.model) for c in seen] == [(("road=2lane",), f"{adapter}:make")]
+    for name, configs in fake.configs.items():
+        if name != "report":  # the report's key lists its abstractions' files
+            assert str(TESTS) not in json.dumps(configs) and str(tmp_path) not in \
+                json.dumps(configs), name

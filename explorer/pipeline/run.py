@@ -343,7 +343,7 @@ class CachedSteps:
     def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
         from explorer.pipeline.report import write_run_report
 
-        config = {"system": self.system, "scale": scale,
+        config = {"system": self._name(), "scale": scale,
                   "abstractions": [a["abstraction"] for a in abstractions],
                   "closed_loops": [a["closed_loop"] for a in abstractions
                                    if "closed_loop" in a]}

@@ -76,7 +76,10 @@ class System:
     default_invariant: str = "V1"
     notes: str = ""
     scene: str | None = None  # scenes/<scene>.json renders its camera images; None: no scene
-    perception: str | None = None  # name of its default perception model; None: none
+    # the shipped CNN it perceives with when no --model is given: the name of its weights
+    # (explorer/weights/NAME.pt, "gem" or "agbot"), which also picks what explorer train
+    # trains; None: none, perception takes --model
+    perception: str | None = None
     # named test sets: environment filter of the scene (None: every environment)
     test_sets: Mapping[str, str | None] = field(default_factory=lambda: {"all": None})
     # sizes of its study (``explorer run``, notebooks) that differ from the generic ones of
