@@ -7,7 +7,8 @@ the stages' own entry points), each with its output in a folder named by content
     data (train, and one per test set)  ->  perceive (the CNN fills z)
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
         ->  evaluate (precision for every test set, heatmaps, CBMC on the chosen cells)
-        ->  closed loop (V1 abstraction of the data partition: real CNN loop, abstract loops)
+        ->  closed loop (the first invariant's abstraction of the data partition, V1 for the
+            built-ins: real CNN loop, abstract loops)
         ->  report (one self-contained HTML page)
 
 The notebooks' ``explorer.ui.study.Study`` calls the same ``CachedSteps`` with the same
@@ -69,9 +70,10 @@ class CachedSteps:
             never part of a step's hash (results are the same either way).
         progress: progress bars of the long steps.
         model, model_config: the perception model (``explorer perceive --model SPEC``;
-            None: the shipped CNN). Its record (kind, source, sha256, input) is part of the
-            perceive steps' keys: another model recomputes perception and every step after
-            it, and nothing else.
+            None: the shipped CNN). Its content (``ModelSource.content_key``: kind, sha256,
+            input; never its path) is part of the perceive steps' keys: another model
+            recomputes perception and every step after it, and nothing else; the same file
+            at another path is the same model.
         form, level: the invariant form of every abstraction (``explorer abstract --form
             --level``); part of the abstract steps' keys only when not the paper's form, so
             the data and perception steps (and the paper form's steps) are shared.
@@ -102,7 +104,7 @@ class CachedSteps:
         from explorer.perception.models import resolve
 
         source = resolve(self.system, self.model, config=self.model_config)
-        self.model_record = source.record()
+        self.model_record = source.content_key()
         # as the workers and the loop's command line take them: the SPEC and JSON text
         self.model = source.spec
         self.model_config = None if source.config is None else \
@@ -128,16 +130,36 @@ class CachedSteps:
                 level = checked.level  # a float, as the document records it
         return level
 
+    def _name(self) -> str:
+        """The system's name, as the keys of the steps after data hold it (its definition
+        reaches them through the data step's key; a source path never does)."""
+        from explorer.systems import get_system
+
+        return get_system(self.system).name
+
     # ------------------------------------------------------------------ data
+    def data_config(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
+                    images: bool = False) -> dict[str, Any]:
+        """The data step's key. It holds the digest of the system's definition
+        (``explorer.systems.definition_hash``), never where the system was loaded from: an
+        edited system makes new data and, through the upstream keys, new perception,
+        abstractions and everything after them, instead of serving results of the old one."""
+        from explorer.systems import definition_hash, get_system
+
+        s = self.settings
+        system = get_system(self.system)
+        return {"system": system.name, "definition": definition_hash(system),
+                "partition": s.data_partition, "split": split, "per_cell": per_cell,
+                "seed": s.seed, "env": list(env), "image_size": s.image_size,
+                "images": images}
+
     def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
              images: bool = False) -> StepResult:
         """Render and label one set (``explorer.data.generate``)."""
         from explorer.data import DataConfig, generate
 
         s = self.settings
-        config = {"system": self.system, "partition": s.data_partition, "split": split,
-                  "per_cell": per_cell, "seed": s.seed, "env": list(env),
-                  "image_size": s.image_size, "images": images}
+        config = self.data_config(split, per_cell, env, images=images)
         data_config = DataConfig(
             system=self.system, partition=s.data_partition, per_cell=per_cell, split=split,
             seed=s.seed, env=",".join(env) if env else None,
@@ -171,9 +193,9 @@ class CachedSteps:
             from explorer.perception.train import load_config, train
 
             train(load_config(self.system), folder / "weights", data_dir=data.path("data"),
-                  progress=self.progress)
+                  progress=self.progress, system=self.system)
 
-        return self.log.add(run_step(self.root, "train", {"system": self.system}, [data],
+        return self.log.add(run_step(self.root, "train", {"system": self._name()}, [data],
                                      build), "train")
 
     def perceive(self, data: StepResult, label: str,
@@ -181,7 +203,7 @@ class CachedSteps:
         """The CNN over one set: ``weights`` a ``train`` step's, None the shipped weights."""
         from explorer.perception import passive_openmp
 
-        config = {"system": self.system, "weights": weights.key if weights else "shipped"}
+        config = {"system": self._name(), "weights": weights.key if weights else "shipped"}
         if self.model_record is not None:
             if weights:
                 raise ExplorerError("--train trains the shipped CNN; it does not go with --model")
@@ -229,12 +251,14 @@ class CachedSteps:
         the fingerprint of the harness generator (``explorer.verify.generator_fingerprint``),
         so that a changed encoding checks the cells again. Without CBMC the key is as
         before, and so are the cached steps."""
+        from explorer.systems import get_system
+
         s = self.settings
-        cbmc_cells = s.cbmc_cells if invariant == "V1" else 0
+        cbmc_cells = s.cbmc_cells if invariant == get_system(self.system).default_invariant \
+            else 0
         config = {"tests": sorted(test_names), "cbmc_cells": cbmc_cells,
                   "cbmc_timeout": s.cbmc_timeout}
         if cbmc_cells != 0:
-            from explorer.systems import get_system
             from explorer.verify import generator_fingerprint
 
             config["cbmc_check"] = generator_fingerprint(get_system(self.system))
@@ -242,8 +266,8 @@ class CachedSteps:
 
     def evaluate(self, abstract: StepResult, invariant: str,
                  test_samples: dict[str, StepResult]) -> StepResult:
-        """Precision for every test set (heatmaps), then CBMC on the scale's cells (of V1
-        abstractions only)."""
+        """Precision for every test set (heatmaps), then CBMC on the scale's cells (of the
+        system's default invariant's abstractions only: V1 for the built-ins)."""
         s = self.settings
         config = self.evaluate_config(invariant, test_samples)
         cbmc_cells = config["cbmc_cells"]
@@ -283,34 +307,43 @@ class CachedSteps:
                       reverse=True)
 
     # ------------------------------------------------------------------ closed loop, report
-    def closed_loop(self, evaluated: StepResult) -> StepResult:
+    def closed_loop(self, evaluated: StepResult,
+                    weights: StepResult | None = None) -> StepResult:
         """``explorer loop``: the real loop (render + CNN) and the abstract loops (random and
-        adversarial percepts in the balls, perfect perception) from one abstraction's cells."""
+        adversarial percepts in the balls, perfect perception) from one abstraction's cells.
+
+        ``weights``: the ``train`` step whose CNN made the abstraction's percepts (None: the
+        shipped weights); the real loop perceives with the same CNN."""
         from explorer.closedloop.runner import LoopConfig, run_loops
         from explorer.scene import load_spec
         from explorer.systems import get_system
 
         s = self.settings
-        n_steps = max(1, round(s.loop_seconds / get_system(self.system).constants["dT"]))
+        system = get_system(self.system)
+        n_steps = max(1, round(s.loop_seconds / system.constants["dT"]))
         env = (list(s.loop_env) if s.loop_env is not None
-               else [load_spec(self.system).space.labels()[0]])
+               else [load_spec(system.scene).space.labels()[0]])
         config = {"modes": LOOP_MODES, "steps": n_steps, "samples": s.loop_starts,
                   "real_cells": s.loop_real_cells, "env": env, "seed": s.seed}
         loop = LoopConfig(modes=LOOP_MODES, samples=s.loop_starts, real_cells=s.loop_real_cells,
                           steps=n_steps, env=tuple(env), seed=s.seed, model=self.model,
-                          model_config=self.model_config)
+                          model_config=self.model_config,
+                          weights=str(weights.path("weights")) if weights else None)
 
         def build(folder: Path) -> None:
             run_loops(evaluated.path("abstraction.json"), loop, folder / "loop", jobs=self.jobs,
                       scheduler=self.scheduler, progress=self.progress)
 
-        return self.log.add(run_step(self.root, "closed-loop", config, [evaluated], build),
+        # the weights also reach the key through ``evaluated``; named here as well, so that
+        # loops made before the real loop took the trained weights are not reused
+        upstream = [evaluated] + ([weights] if weights else [])
+        return self.log.add(run_step(self.root, "closed-loop", config, upstream, build),
                             f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
 
     def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
         from explorer.pipeline.report import write_run_report
 
-        config = {"system": self.system, "scale": scale,
+        config = {"system": self._name(), "scale": scale,
                   "abstractions": [a["abstraction"] for a in abstractions],
                   "closed_loops": [a["closed_loop"] for a in abstractions
                                    if "closed_loop" in a]}
@@ -337,6 +370,10 @@ def run_pipeline(
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``).
 
+    ``system``: a ``--system`` spec (a name, ``package.module:function`` or
+    ``FILE.py:function``); the sizes are its scale's (``explorer.pipeline.scales``), the
+    folder ``<root>/<name>-<scale>``.
+
     ``model``, ``model_config``: your perception model (``CachedSteps``; None: the shipped
     CNN). ``form``, ``level``: the invariant form of every abstraction (``CachedSteps``);
     the sublevel form's summary and report are ``run-sublevel.json`` and
@@ -351,7 +388,9 @@ def run_pipeline(
         from explorer.executor import get_executor
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
-    root = Path(root) / f"{system}-{scale}"
+    from explorer.systems import get_system
+
+    root = Path(root) / f"{get_system(system).name}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
                       model=model, model_config=model_config, form=form, level=level)
     suffix = "" if form == DEFAULT_FORM else f"-{form}"
@@ -373,14 +412,14 @@ def run_pipeline(
                      "heatmaps": sorted(str(p) for p in evaluated.folder.glob("heatmap_*.png"))}
             # closed loop for one abstraction: the data partition's, first invariant (V1)
             if partition == settings.data_partition and invariant == settings.invariants[0]:
-                entry["closed_loop"] = str(run.closed_loop(evaluated).path("loop"))
+                entry["closed_loop"] = str(run.closed_loop(evaluated, weights).path("loop"))
             abstractions.append(entry)
 
     report = run.report(scale, abstractions)
     final = root / f"report{suffix}.html"
     shutil.copyfile(report.path("report.html"), final)
     summary = {
-        "system": system,
+        "system": get_system(system).name,
         "scale": scale,
         "settings": asdict(settings),
         "invariant_form": {"form": form, "level": level},

@@ -69,5 +69,12 @@ def build() -> System:
         scene="gem",
         perception="gem",
         test_sets={"all_roads": None, "two_lane": "road=2lane"},  # the paper's two
+        # ci: no CBMC, which takes 30-40 CPU s on a GEM cell (coarser cells longer): the
+        # tiny scale checks one
+        study_scales={"ci": {"cbmc_cells": 0,
+                             "notes": "for the notebook tests: one partition, no CBMC"},
+                      "medium": {"train_per_cell": 25, "test_per_cell": 25,
+                                 "notes": "the paper's partitions with a twelfth of its "
+                                          "samples"}},
         notes="Unsafe set and constants from the paper's Section 5 and Appendix A.",
     )
