@@ -30,19 +30,34 @@ def ci_studies(tmp_path_factory):
     return tmp_path_factory.mktemp("studies")
 
 
-def heavy(item) -> bool:
-    """A test that takes many seconds: marked ``slow``, or one of an ``xdist_group`` (the
-    groups hold the tests that share an expensive fixture or study folder)."""
-    return any(item.iter_markers("slow")) or any(item.iter_markers("xdist_group"))
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Two workers share the two cores: one thread each for OpenMP (torch) and BLAS, set
+    # before anything imports them; subprocesses of a test inherit it. Two threads per worker
+    # on two cores spin against each other.
+    for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_variable, "1")
+    # and the notebooks' studies run their steps in the kernel: a pool of two workers per
+    # step would start torch and the scene's worlds again for every step, on cores that
+    # the other test uses already
+    os.environ.setdefault("EXPLORER_NOTEBOOK_JOBS", "1")
+
+
+def weight(item) -> int:
+    """How early an xdist worker should get ``item``: 0 for a test of an ``xdist_group``
+    (the groups hold the tests that share an expensive run or study, the longest units of
+    work), 1 for one marked ``slow``, 2 for the rest."""
+    if any(item.iter_markers("xdist_group")):
+        return 0
+    return 1 if any(item.iter_markers("slow")) else 2
 
 
 def pytest_collection_modifyitems(config, items) -> None:
-    """Under xdist (``-n 2``, pyproject.toml) the heavy tests go out first and the short ones
-    fill in after them: the controller hands out work in collection order, so a heavy test
-    handed out last would leave the other core idle until it ends. Run without xdist, the
-    file order stays. No test depends on the order: every group's tests are order-free."""
+    """Under xdist (``-n 2``, pyproject.toml) the longest work goes out first and the short
+    tests fill in after it: the controller hands out work in collection order, so a long
+    test handed out last would leave the other core idle until it ends. Run without xdist,
+    the file order stays. No test depends on the order: every group's tests are order-free."""
     if hasattr(config, "workerinput"):  # inside an xdist worker: the order it reports
-        items.sort(key=lambda item: not heavy(item))  # stable: file order within each class
+        items.sort(key=weight)  # stable: file order within each weight
 
 
 def in_ci() -> bool:

@@ -233,6 +233,21 @@ def test_checked_cells_hold_at_every_scale(notebook, monkeypatch, tmp_path):
         assert printed == saved, f"{notebook} at scale {scale}: {printed} != saved {saved}"
 
 
+def test_notebook_jobs_come_from_the_environment(monkeypatch):
+    from explorer.errors import ExplorerError
+    from explorer.ui.study import JOBS_VARIABLE, Study
+
+    monkeypatch.delenv(JOBS_VARIABLE, raising=False)
+    assert Study("agbot", "ci").jobs == 2
+    monkeypatch.setenv(JOBS_VARIABLE, "1")
+    assert Study("agbot", "ci").jobs == 1
+    assert Study("agbot", "ci", jobs=3).jobs == 3  # an explicit value wins
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv(JOBS_VARIABLE, bad)
+        with pytest.raises(ExplorerError, match=f"{JOBS_VARIABLE}='{bad}'"):
+            Study("agbot", "ci")
+
+
 def test_notebook_03_runs_at_every_scale_name():
     # its per-cell sample count is looked up by scale: every scale must have one
     from explorer.pipeline.scales import SCALE_NAMES

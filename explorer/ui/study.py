@@ -34,6 +34,8 @@ from explorer.pipeline.scales import SCALE_NAMES, Scale, get_scale
 from explorer.report import units
 
 SCALE_VARIABLE = "EXPLORER_NOTEBOOK_SCALE"
+JOBS_VARIABLE = "EXPLORER_NOTEBOOK_JOBS"
+DEFAULT_JOBS = 2
 
 
 def notebook_scale(default: str = "small") -> str:
@@ -42,6 +44,18 @@ def notebook_scale(default: str = "small") -> str:
     if scale not in SCALE_NAMES:
         raise ExplorerError(f"{SCALE_VARIABLE}={scale!r}: choose one of {', '.join(SCALE_NAMES)}")
     return scale
+
+
+def notebook_jobs() -> int:
+    """Local worker processes of a notebook's study: ``$EXPLORER_NOTEBOOK_JOBS`` or 2.
+    1 runs every step in the notebook's own process (no worker to start), which is what a
+    machine that already runs other work on every core wants."""
+    text = os.environ.get(JOBS_VARIABLE, "").strip()
+    if not text:
+        return DEFAULT_JOBS
+    if not text.isdigit() or int(text) < 1:
+        raise ExplorerError(f"{JOBS_VARIABLE}={text!r}: a whole number of at least 1")
+    return int(text)
 
 
 def default_root() -> Path:
@@ -63,7 +77,8 @@ class Study:
             is ``explorer run --root``'s.
         overrides: scale fields to replace (``train_per_cell=40``...), as ``explorer run``'s
             ``--train-per-cell`` and ``--cbmc-cells`` do.
-        jobs: local worker processes (never part of a step's hash).
+        jobs: local worker processes (never part of a step's hash; default
+            ``notebook_jobs()``).
         progress: show progress bars.
         model: the perception model, a SPEC of ``explorer.perception.models`` (ONNX,
             TorchScript, ``FILE.py:NAME``; None: the shipped CNN), as ``explorer run
@@ -79,7 +94,7 @@ class Study:
     scale: str | None = None
     root: Path | None = None
     overrides: Mapping[str, Any] | None = None
-    jobs: int = 2
+    jobs: int = field(default_factory=notebook_jobs)
     progress: bool = True
     model: str | None = None
     model_config: Any = None
