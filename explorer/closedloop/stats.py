@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
+
+import numpy as np
 
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 
@@ -18,12 +19,20 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
         raise ValueError("an interval needs at least one trial")
     if not 0 <= k <= n:
         raise ValueError(f"k = {k} is not between 0 and n = {n}")
+    lo, hi = wilson_interval(np.asarray(k), np.asarray(n), z)
+    return float(lo), float(hi)
+
+
+def wilson_interval(k: np.ndarray, n: np.ndarray, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`wilson` for arrays of counts k <= n (n >= 1), element by element."""
+    k, n = np.asarray(k, float), np.asarray(n, float)
     p = k / n
     z2 = z * z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    half = z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
     # clamp the rounding at the ends (the interval always contains p)
-    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
+    return (np.maximum(0.0, np.minimum(p, centre - half)),
+            np.minimum(1.0, np.maximum(p, centre + half)))
 
 
 def rate(k: int, n: int) -> dict[str, Any]:
