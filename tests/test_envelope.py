@@ -3,9 +3,15 @@ rule, ``explorer envelope --pool`` on samples of known precision, resuming, bad 
 
 from __future__ import annotations
 
+import csv
+import json
+
 import numpy as np
 import pytest
 
+from explorer.abstraction.model import write_abstraction
+from explorer.cli import main as cli_main
+from explorer.envelope import EnvelopeConfig, run_envelope
 from explorer.envelope.sequential import (
     confidence_sequence,
     log_e_imprecise,
@@ -13,8 +19,17 @@ from explorer.envelope.sequential import (
     rejections,
     wilson_decisions,
 )
+from explorer.envelope.study import _State
+from explorer.errors import ExplorerError
+from explorer.samples import Samples, write_samples
+from explorer.systems import get_system, system_record
 
 TAU, ALPHA = 0.9, 0.05
+THETA = 0.5235987755982988
+# the precision of each cell of a 2x3 agbot grid (None: no certified ball)
+PRECISION = {(0, 0): 1.0, (0, 1): 0.6, (0, 2): None, (1, 0): 0.97, (1, 1): 0.9, (1, 2): 0.75}
+ENVS = ("field=a", "field=b")
+Y_EDGES, T_EDGES = np.linspace(-0.228, 0.228, 3), np.linspace(-THETA, THETA, 4)
 
 
 # ------------------------------------------------------------------ the statistics
@@ -62,3 +77,173 @@ def test_the_map_rules_reject_as_stated():
     assert rejections(e, ALPHA, "bonferroni").tolist() == [True, True, False, False, False]
     e = np.log([400.0, 90.0, 1.0, 1.0, 1.0])
     assert rejections(e, ALPHA, "holm").sum() == 2 and rejections(e, ALPHA, "bonferroni").sum() == 1
+
+
+# ------------------------------------------------------------------ a pool of known precision
+def abstraction_document(balls: bool = True) -> dict:
+    """A 2x3 agbot abstraction with identity centres and radius 0.1 where PRECISION has a
+    number."""
+    cells = []
+    for (i, j), p in PRECISION.items():
+        radius = 0.1 if balls and p is not None else None
+        entry = {"index": [i, j], "bounds": {"y": [Y_EDGES[i], Y_EDGES[i + 1]],
+                                             "theta": [T_EDGES[j], T_EDGES[j + 1]]},
+                 "A": [[1.0, 0.0], [0.0, 1.0]], "b": [0.0, 0.0], "n_train": 100,
+                 "r2": [0.9, 0.9], "radius": radius, "radius_estimate": radius,
+                 "branches": {}, "certificate": None, "precision": {}}
+        if radius is None:
+            entry["reason"] = "test"
+        cells.append(entry)
+    return {"schema": "explorer.abstraction/1", "system": "agbot",
+            "system_record": system_record(get_system("agbot")), "constants": {"v": 1.0},
+            "invariant": "V1", "norm": "l2",
+            "partition": {"axes": ["y", "theta"],
+                          "domain": {"y": [-0.228, 0.228], "theta": [-THETA, THETA]},
+                          "shape": [2, 3], "name": "2x3"},
+            "percept_domain": {"d": [-5.0, 5.0], "psi": [-1.5707963267948966,
+                                                         1.5707963267948966]},
+            "cells": cells, "precision": {}}
+
+
+def pool_samples(per_pair: int = 400, seed: int = 1) -> Samples:
+    """Test rows per cell and environment; a percept is inside its ball (offset 0) with the
+    cell's precision, else 0.5 away (the radius is 0.1)."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for (i, j), p in PRECISION.items():
+        for env in ENVS:
+            y = rng.uniform(Y_EDGES[i], Y_EDGES[i + 1] - 1e-9, per_pair)
+            theta = rng.uniform(T_EDGES[j], T_EDGES[j + 1] - 1e-9, per_pair)
+            inside = rng.random(per_pair) < (p or 0.0)
+            parts.append((y, theta, [env] * per_pair, [f"{i}_{j}"] * per_pair, inside))
+    y, theta, env, cell, inside = (np.concatenate(c) for c in zip(*parts))
+    return Samples.from_columns(split="test", cell=cell, x=np.zeros(y.size), y=y, theta=theta,
+                                env=env, d_true=-y, psi_true=-theta,
+                                d=-y + np.where(inside, 0.0, 0.5), psi=-theta,
+                                seed=np.arange(y.size))
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("envelope")
+    write_abstraction(folder / "abstraction.json", abstraction_document())
+    write_samples(folder / "pool", pool_samples(),
+                  {"system": "agbot", "system_record": system_record(get_system("agbot"))})
+    return folder
+
+
+def by_pair(document: dict) -> dict:
+    return {(row["cell"], row["environment"]): row for row in document["pairs"]}
+
+
+def test_pool_decisions_agree_with_the_known_precision(study, tmp_path):
+    result = run_envelope(study / "abstraction.json", study / "pool", tmp_path / "out",
+                          EnvelopeConfig(batch=20), progress=False)
+    assert result.complete
+    rows = by_pair(result.document)
+    expected = {1.0: "precise", 0.97: "precise", 0.6: "imprecise", 0.75: "imprecise",
+                0.9: "undecided", None: "no ball"}
+    for (i, j), p in PRECISION.items():
+        for env in ENVS:
+            row = rows[(f"{i},{j}", env)]
+            assert row["decision"] == expected[p], (i, j, env, row)
+            assert row["pool_images"] == 400 and 0 <= row["inside"] <= row["images"]
+            if p is None:  # nothing drawn where there is no ball
+                assert row["images"] == 0 and row["lower"] is None
+            elif p == TAU:  # at tau the budget is spent
+                assert row["images"] == 300
+            else:
+                assert row["images"] < 300 and row["lower"] <= row["inside"] / row["images"]
+    assert rows[("0,0", "field=a")]["inside"] == rows[("0,0", "field=a")]["images"] <= 100
+    assert rows[("0,1", "field=a")]["images"] <= 50  # 60 %: clear after a few images
+    totals = result.document["totals"]
+    assert totals["images"] == sum(r["images"] for r in rows.values()) < totals["pool_images"]
+    # the pool's share inside agrees with the known precision (what the table was built of)
+    assert rows[("1,2", "field=b")]["pool_inside"] / 400 == pytest.approx(0.75, abs=0.06)
+    # a budget of 30 leaves the slow ones undecided and spends at most 30 per pair
+    small = run_envelope(study / "abstraction.json", study / "pool", tmp_path / "small",
+                         EnvelopeConfig(budget=30, batch=20), progress=False).document
+    assert max(r["images"] for r in small["pairs"]) == 30
+    assert by_pair(small)[("1,0", "field=b")]["decision"] == "undecided"
+
+
+def test_the_command_writes_json_csv_and_one_map_per_environment(study, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert cli_main(["envelope", str(study / "abstraction.json"), "--pool", str(study / "pool"),
+                     "--out", str(out), "--batch", "50", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "4 precise, 4 imprecise, 2 undecided, 2 without a ball of 12" in printed
+    document = json.loads((out / "envelope.json").read_text())
+    with open(out / "envelope.csv", newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert len(table) == 12 and table[0]["cell"] == "0,0"
+    assert {k: table[0][k] for k in ("environment", "decision")} == {
+        "environment": "field=a", "decision": "precise"}
+    assert [r["images"] for r in table] == [str(r["images"]) for r in document["pairs"]]
+    assert document["abstraction"]["hash"].startswith("sha256:")
+    pictures = sorted(p.name for p in out.glob("*.png"))
+    assert pictures == ["envelope_0_field_a.png", "envelope_1_field_b.png"]
+    assert (out / pictures[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_killed_run_resumes_to_the_same_decisions(study, tmp_path, monkeypatch):
+    config = EnvelopeConfig(batch=25)
+    whole = run_envelope(study / "abstraction.json", study / "pool", tmp_path / "whole", config,
+                         progress=False).document
+    # stopped by a batch limit, twice, then finished
+    part = tmp_path / "part"
+    for _ in range(2):
+        stopped = run_envelope(study / "abstraction.json", study / "pool", part, config,
+                               max_batches=7, progress=False)
+        assert not stopped.complete and not (part / "envelope.json").exists()
+    assert run_envelope(study / "abstraction.json", study / "pool", part, config,
+                        progress=False).document == whole
+    # killed by an exception in the middle of writing its state
+    killed, saves, save = tmp_path / "killed", [], _State.save
+
+    def dying_save(self):
+        saves.append(1)
+        if len(saves) == 12:
+            raise KeyboardInterrupt
+        save(self)
+
+    monkeypatch.setattr(_State, "save", dying_save)
+    with pytest.raises(KeyboardInterrupt):
+        run_envelope(study / "abstraction.json", study / "pool", killed, config, progress=False)
+    monkeypatch.setattr(_State, "save", save)
+    assert json.loads((killed / "state.json").read_text())["rounds"] == 11
+    assert run_envelope(study / "abstraction.json", study / "pool", killed, config,
+                        progress=False).document == whole
+    # a folder of other settings is refused
+    with pytest.raises(ExplorerError, match="other settings"):
+        run_envelope(study / "abstraction.json", study / "pool", killed,
+                     EnvelopeConfig(batch=25, tau=0.8), progress=False)
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--tau", "1.5"], "bad tau 1.5"), (["--tau", "0"], "bad tau 0"),
+    (["--alpha", "0"], "bad alpha 0"), (["--alpha", "1"], "bad alpha 1"),
+    (["--budget", "0"], "bad budget 0"),
+])
+def test_bad_settings_are_one_line_errors(study, tmp_path, capsys, options, message):
+    assert cli_main(["envelope", str(study / "abstraction.json"), "--pool", str(study / "pool"),
+                     "--out", str(tmp_path / "out"), *options]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_bad_inputs_are_one_line_errors(study, tmp_path, capsys):
+    write_abstraction(tmp_path / "no_balls.json", abstraction_document(balls=False))
+    other = dict(system_record(get_system("agbot")), hash="0" * 64)
+    write_samples(tmp_path / "changed", pool_samples(20), {"system": "agbot",
+                                                           "system_record": other})
+    write_samples(tmp_path / "gem", pool_samples(20),
+                  {"system": "gem", "system_record": system_record(get_system("gem"))})
+    cases = [(tmp_path / "no_balls.json", study / "pool", "no cell with a certified ball"),
+             (study / "abstraction.json", tmp_path / "changed", "system definition"),
+             (study / "abstraction.json", tmp_path / "gem", "of system 'gem'")]
+    for abstraction, pool, message in cases:
+        assert cli_main(["envelope", str(abstraction), "--pool", str(pool),
+                         "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err

@@ -36,14 +36,19 @@ def check_name(name: str) -> str:
     return str(name)
 
 
-def cell_precision(
-    document: dict[str, Any],
+def pair_outcomes(
+    document: dict[str, Any] | Abstraction,
     states: np.ndarray,
     zstar: np.ndarray,
     z: np.ndarray,
     flags: np.ndarray | None = None,
-) -> list[dict[str, Any]]:
-    """Per cell (in the document's order): {"value", "n", "inside"}.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per test pair: ``(where, inside, counted)``.
+
+    ``where``: the position in ``cells`` of the cell holding its state (-1 outside the
+    partition); ``inside``: its percept lies in that cell's safe ball (a failed perception
+    counts as outside); ``counted``: it counts towards precision (sublevel form: its state
+    lies in Inv_c; otherwise always).
 
     Args:
         states: (n, 3) [x, y, theta]; zstar, z: (n, 2); flags: (n,) perception flags.
@@ -60,11 +65,29 @@ def cell_precision(
     where = abstraction.locate(states[:, 1], states[:, 2])
     inside = abstraction.ball_contains(where, zstar, z) & ok
     form = form_from_json(abstraction.data)
-    asked = np.ones(states.shape[0], bool)
+    counted = np.ones(states.shape[0], bool)
     if form.sublevel:  # only pairs whose state lies in Inv_c; the rest reported apart
         from explorer.systems import get_system
 
-        asked = form.contains(get_system(abstraction.system), abstraction.invariant, states)
+        counted = form.contains(get_system(abstraction.system), abstraction.invariant, states)
+    return where, inside, counted
+
+
+def cell_precision(
+    document: dict[str, Any],
+    states: np.ndarray,
+    zstar: np.ndarray,
+    z: np.ndarray,
+    flags: np.ndarray | None = None,
+) -> list[dict[str, Any]]:
+    """Per cell (in the document's order): {"value", "n", "inside"} (:func:`pair_outcomes`).
+
+    Args:
+        states: (n, 3) [x, y, theta]; zstar, z: (n, 2); flags: (n,) perception flags.
+    """
+    abstraction = Abstraction.load(document)
+    where, inside, asked = pair_outcomes(abstraction, states, zstar, z, flags)
+    sublevel = form_from_json(abstraction.data).sublevel
     out = []
     for k in range(len(abstraction.cells)):
         located = where == k
@@ -74,7 +97,7 @@ def cell_precision(
         if n:
             hits = int(inside[mask].sum())
             entry.update(value=hits / n, inside=hits)
-        if form.sublevel:
+        if sublevel:
             total = int(located.sum())
             entry["outside_invariant"] = {"n": total - n,
                                           "share": (total - n) / total if total else None}

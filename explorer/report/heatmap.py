@@ -16,6 +16,8 @@ A cell's look comes from its state (:data:`CellState`), defined once in :data:`S
   when ``extent`` reaches past it), where the abstraction says nothing;
 * ``"outside_invariant"``: pale blue, blue cross-hatch: (sublevel form) no state of the cell
   lies in Inv_c, so nothing is claimed there; not the same as "no ball".
+* ``"precise"``, ``"imprecise"``, ``"undecided"``: green, red, dotted yellow: the operating
+  envelope's decision for the cell (``explorer.report.envelope_maps``).
 
 A legend lists the states other than ``"value"`` that the picture shows. A new state (for
 example "outside the invariant") is one entry in :data:`CellState` and :data:`STYLES`.
@@ -30,7 +32,8 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-CellState = Literal["value", "no_data", "no_ball", "outside_domain", "outside_invariant"]
+CellState = Literal["value", "no_data", "no_ball", "outside_domain", "outside_invariant",
+                    "precise", "imprecise", "undecided"]
 CELL_STATES: tuple[CellState, ...] = get_args(CellState)
 CMAP = "Greens"
 EDGE = "#999999"
@@ -58,6 +61,10 @@ STYLES: dict[CellState, StateStyle] = {
     "outside_domain": StateStyle("#f4f4f4", "xx", "#c8c8c8", "outside the domain"),
     "outside_invariant": StateStyle("#dde6f0", "xx", "#6f8fb5", "outside the invariant set",
                                     "out"),
+    # the operating envelope's decisions (explorer.report.envelope_maps)
+    "precise": StateStyle("#74c476", None, EDGE, "precise: precision >= tau"),
+    "imprecise": StateStyle("#fb6a4a", None, EDGE, "imprecise: precision < tau"),
+    "undecided": StateStyle("#fee391", "..", "#c9a33a", "undecided: budget or images spent"),
 }
 
 
