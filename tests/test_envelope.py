@@ -158,6 +158,9 @@ def test_pool_decisions_agree_with_the_known_precision(study, tmp_path):
     assert rows[("0,1", "field=a")]["images"] <= 50  # 60 %: clear after a few images
     totals = result.document["totals"]
     assert totals["images"] == sum(r["images"] for r in rows.values()) < totals["pool_images"]
+    assert result.document["comparison"] == {
+        "fixed_decided": 8, "adaptive_decided": 8, "both_decided": 8, "agree": 8,
+        "contradict": 0, "images": totals["images"], "fixed_images": 4800}
     # the pool's share inside agrees with the known precision (what the table was built of)
     assert rows[("1,2", "field=b")]["pool_inside"] / 400 == pytest.approx(0.75, abs=0.06)
     # a budget of 30 leaves the slow ones undecided and spends at most 30 per pair

@@ -317,7 +317,29 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
         "totals": {**totals, "pairs": len(rows), "images": int(images.sum()),
                    "pool_images": int(pool_n[pairs.ball].sum())},
         "fixed_totals": fixed_totals,
+        "comparison": compare_with_fixed(rows),
         "pairs": rows,
+    }
+
+
+def compare_with_fixed(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """The adaptive decisions against the fixed design's, over the pairs with a ball; the
+    images of each (the fixed design's: every pool image, cells without a ball included)."""
+    def decided(value: str) -> bool:
+        return value in ("precise", "imprecise")
+
+    ball = [r for r in rows if r["decision"] != "no ball"]
+    return {
+        "fixed_decided": sum(decided(r["fixed_decision"]) for r in ball),
+        "adaptive_decided": sum(decided(r["decision"]) for r in ball),
+        "both_decided": sum(decided(r["decision"]) and decided(r["fixed_decision"])
+                            for r in ball),
+        "agree": sum(decided(r["decision"]) and r["decision"] == r["fixed_decision"]
+                     for r in ball),
+        "contradict": sum(decided(r["decision"]) and decided(r["fixed_decision"])
+                          and r["decision"] != r["fixed_decision"] for r in ball),
+        "images": sum(r["images"] for r in ball),
+        "fixed_images": sum(r["pool_images"] for r in rows),
     }
 
 
