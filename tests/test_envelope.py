@@ -226,7 +226,8 @@ def test_a_killed_run_resumes_to_the_same_decisions(study, tmp_path, monkeypatch
 @pytest.mark.parametrize("options, message", [
     (["--tau", "1.5"], "bad tau 1.5"), (["--tau", "0"], "bad tau 0"),
     (["--alpha", "0"], "bad alpha 0"), (["--alpha", "1"], "bad alpha 1"),
-    (["--budget", "0"], "bad budget 0"),
+    (["--budget", "0"], "bad budget 0"), (["--batch", "0"], "bad batch 0"),
+    (["--seed", "-1"], "bad seed -1"), (["--split", "valid"], "unknown split 'valid'"),
 ])
 def test_bad_settings_are_one_line_errors(study, tmp_path, capsys, options, message):
     assert cli_main(["envelope", str(study / "abstraction.json"), "--pool", str(study / "pool"),

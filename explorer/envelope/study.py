@@ -76,6 +76,8 @@ class EnvelopeConfig:
             raise ExplorerError(f"bad budget {self.budget!r}: at least 1 image per pair")
         if isinstance(self.batch, bool) or int(self.batch) != self.batch or self.batch < 1:
             raise ExplorerError(f"bad batch {self.batch!r}: at least 1 image per round")
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
+            raise ExplorerError(f"bad seed {self.seed!r}: a whole number >= 0")
         return EnvelopeConfig(check_level("tau", self.tau), check_level("alpha", self.alpha),
                               int(self.budget), check_rule(self.rule), int(self.seed),
                               int(self.batch), str(self.split))
