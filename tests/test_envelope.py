@@ -251,3 +251,41 @@ def test_bad_inputs_are_one_line_errors(study, tmp_path, capsys):
                          "--out", str(tmp_path / "out")]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1, err
+
+
+# ------------------------------------------------------------------ without a pool: rendering
+def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
+    """A 1x1 AgBot cell near the row centre and a model whose percept is always 1 m off:
+    every image is outside the ball, so 'imprecise' after 4 rendered images; a run stopped
+    after one round resumes without rendering anything twice, and gives the same rows as an
+    uninterrupted run."""
+    from explorer.envelope.render import image_seed
+    from explorer.samples import read_samples
+
+    document = abstraction_document()
+    box = {"y": [-0.05, 0.05], "theta": [-0.05, 0.05]}
+    document["partition"].update(shape=[1, 1], name="1x1", domain=box)
+    document["cells"] = [dict(document["cells"][0], index=[0, 0], bounds=box)]
+    write_abstraction(tmp_path / "abstraction.json", document)
+    model = tmp_path / "off.py"
+    model.write_text("import numpy as np\n\n\ndef make():\n    return lambda images: "
+                     "(np.tile([1.0, 0.0], (len(images), 1)), np.zeros(len(images), np.int32))\n")
+    args = ["envelope", str(tmp_path / "abstraction.json"), "--env", "field=baby",
+            "--model", f"{model}:make", "--budget", "10", "--batch", "2", "--quiet"]
+    assert cli_main([*args, "--out", str(tmp_path / "a"), "--max-batches", "1"]) == 0
+    assert "run the same command again" in capsys.readouterr().out
+    assert len(read_samples(tmp_path / "a" / "rendered")[0]) == 2
+    assert cli_main([*args, "--out", str(tmp_path / "a")]) == 0
+    printed = capsys.readouterr().out
+    assert "1 imprecise" in printed and "4 images rendered" in printed
+    rows, manifest = read_samples(tmp_path / "a" / "rendered")
+    assert rows.seed.tolist() == [image_seed(0, "field=baby", (0, 0), k) for k in range(4)]
+    assert set(rows.env.tolist()) == {"field=baby"} and np.all(np.abs(rows.y) <= 0.05)
+    assert cli_main([*args, "--out", str(tmp_path / "b")]) == 0
+    assert read_samples(tmp_path / "b" / "rendered")[1]["content_hash"] == manifest["content_hash"]
+    row = json.loads((tmp_path / "a" / "envelope.json").read_text())["pairs"][0]
+    assert (row["decision"], row["images"], row["inside"], row["fixed_decision"]) == (
+        "imprecise", 4, 0, None)
+    assert cli_main([*args, "--out", str(tmp_path / "c"), "--pool", str(tmp_path / "a" /
+                                                                        "rendered")]) == 2
+    assert "with --pool nothing is" in capsys.readouterr().err

@@ -4,8 +4,10 @@ CNN's percept lies in the cell's safe ball at least a share tau of the time.
 Parts (one job each):
     ``sequential``  e-processes and confidence sequences on a Bernoulli stream; the map's
                     error rule (e-BH, Holm, Bonferroni); the fixed design's Wilson decisions
-    ``study``       ``run_envelope``: adaptive draws from a pool of perceived samples,
-                    resumable, into ``envelope.json`` and ``envelope.csv``
+    ``study``       ``run_envelope``: adaptive draws from a pool of perceived samples
+                    (``PoolSource``), resumable, into ``envelope.json`` and ``envelope.csv``
+    ``render``      ``RenderSource``: without a pool, new test images rendered and
+                    perceived where they are worth most, each from its own seed
 
 Its pictures are ``explorer.report.envelope_maps``; the command is ``explorer envelope``.
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 import numpy as np
-from scipy.special import betainc, betaincc, betaln
+from scipy.special import betainc, betaincc, betaln, ndtri
 
 from explorer.errors import ExplorerError
 
@@ -159,13 +159,11 @@ def wilson_decisions(s: np.ndarray, n: np.ndarray, tau: float,
     """The fixed design's decisions from a two-sided Wilson interval at 1 - alpha, computed
     once: (precise: lower > tau, imprecise: upper < tau); n = 0 decides nothing. Valid only
     when n is fixed in advance, not when the interval is re-checked as images arrive."""
-    from scipy.stats import norm
-
     from explorer.closedloop.stats import wilson_interval
 
     s, n = np.asarray(s, float), np.asarray(n, float)
     some = n > 0
-    lo, hi = wilson_interval(s, np.where(some, n, 1.0), float(norm.ppf(1 - alpha / 2)))
+    lo, hi = wilson_interval(s, np.where(some, n, 1.0), float(ndtri(1 - alpha / 2)))
     return some & (lo > tau), some & (hi < tau)
 
 

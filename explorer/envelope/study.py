@@ -140,17 +140,19 @@ def check_same_system(document: dict[str, Any], manifest: dict[str, Any]) -> Non
                             f"from the abstraction's ({str(a_hash)[:16]})")
 
 
-def build_pairs(abstraction: Abstraction, pool: Any, seed: int) -> Pairs:
-    """Every (cell, environment) pair of the abstraction's cells and the pool's labels."""
+def build_pairs(abstraction: Abstraction, pool: Any, seed: int | None,
+                envs: list[str] | None = None) -> Pairs:
+    """Every (cell, environment) pair of the abstraction's cells and the environment labels
+    (default: the pool's); each pair's rows in a seeded order (``seed`` None: the table's)."""
     where, inside, counted = pair_outcomes(abstraction, pool.states(), pool.ground_truth(),
                                            pool.percepts(), pool.flag)
-    envs = sorted(set(pool.env.tolist()))
+    envs = sorted(set(pool.env.tolist())) if envs is None else envs
     cells, labels, ball, outcomes = [], [], [], []
     for k, cell in enumerate(abstraction.cells):
         key = ",".join(str(i) for i in cell.index)
         for env in envs:
             rows = np.flatnonzero((where == k) & counted & (pool.env == env))
-            order = rows[_pair_rng(seed, key, env).permutation(rows.size)]
+            order = rows if seed is None else rows[_pair_rng(seed, key, env).permutation(rows.size)]
             cells.append(key)
             labels.append(env)
             ball.append(cell.has_ball)
@@ -210,12 +212,43 @@ def _rejected(log_a: np.ndarray, log_b: np.ndarray, ball: np.ndarray, config: En
     return precise, imprecise
 
 
-def run_envelope(abstraction_path: str | os.PathLike, pool_path: str | os.PathLike,
+class PoolSource:
+    """The pairs' images from the ``split`` rows of an existing perceived samples folder,
+    each pair's in a seeded order (``--pool``)."""
+
+    fixed_design = True  # the whole pool is the fixed design to compare with
+
+    def __init__(self, path: str | os.PathLike, split: str = "test") -> None:
+        self.path, self.split = Path(path), split
+
+    def open(self, abstraction: Abstraction, seed: int, folder: Path) -> tuple[Pairs, dict]:
+        """The pairs and the pool's record (path, content hash, split)."""
+        samples, manifest = read_samples(self.path)
+        check_same_system(abstraction.data, manifest)
+        pool = select_rows(samples, self.split, None)
+        if len(pool) == 0:
+            raise ExplorerError(f"the pool {self.path} holds no rows of split {self.split}")
+        record = {"path": str(self.path.resolve()), "hash": manifest.get("content_hash"),
+                  "split": self.split}
+        return build_pairs(abstraction, pool, seed), record
+
+    def caps(self, pairs: Pairs, budget: int) -> np.ndarray:
+        return pairs.caps(budget)
+
+    def grow(self, pairs: Pairs, images: np.ndarray) -> Pairs:
+        return pairs  # every row is there already
+
+
+def run_envelope(abstraction_path: str | os.PathLike, pool: str | os.PathLike | Any,
                  out: str | os.PathLike, config: EnvelopeConfig = EnvelopeConfig(), *,
                  max_batches: int | None = None, progress: bool = True) -> EnvelopeResult:
-    """Decide every (cell, environment) pair from the pool; write ``out/envelope.json`` and
-    ``out/envelope.csv`` once every pair has stopped. ``max_batches``: stop after that many
-    rounds of this call (the state is kept; call again to go on)."""
+    """Decide every (cell, environment) pair; write ``out/envelope.json`` and
+    ``out/envelope.csv`` once every pair has stopped.
+
+    ``pool``: a samples folder (its ``config.split`` rows, :class:`PoolSource`) or a source
+    of images with the same methods (``explorer.envelope.render.RenderSource``).
+    ``max_batches``: stop after that many rounds of this call (the state is kept; call
+    again to go on)."""
     from tqdm.auto import tqdm
 
     config = config.checked()
@@ -223,21 +256,17 @@ def run_envelope(abstraction_path: str | os.PathLike, pool_path: str | os.PathLi
     if not any(cell.has_ball for cell in abstraction.cells):
         raise ExplorerError(f"{abstraction_path} has no cell with a certified ball: there is "
                             "no precision to decide")
-    samples, manifest = read_samples(pool_path)
-    check_same_system(abstraction.data, manifest)
-    pool = select_rows(samples, config.split, None)
-    if len(pool) == 0:
-        raise ExplorerError(f"the pool {pool_path} holds no rows of split {config.split}")
-    pairs = build_pairs(abstraction, pool, config.seed)
-    sources = {"abstraction": {"path": str(Path(abstraction_path).resolve()),
-                               "hash": file_hash(abstraction_path)},
-               "pool": {"path": str(Path(pool_path).resolve()),
-                        "hash": manifest.get("content_hash"), "split": config.split}}
+    source = pool if hasattr(pool, "grow") else PoolSource(pool, config.split)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
+    pairs, record = source.open(abstraction, config.seed, folder)
+    sources = {"abstraction": {"path": str(Path(abstraction_path).resolve()),
+                               "hash": file_hash(abstraction_path)},
+               "pool": record}
     state = _State(folder, {**asdict(config), "abstraction_hash": sources["abstraction"]["hash"],
-                            "pool_hash": sources["pool"]["hash"]}, len(pairs))
-    caps = pairs.caps(config.budget)
+                            "pool_hash": record["hash"]}, len(pairs))
+    caps = source.caps(pairs, config.budget)
+    pairs = source.grow(pairs, state.images)  # a killed round's images, if any were lost
     hypotheses = 2 * int(pairs.ball.sum())
     bar = tqdm(total=int(caps[pairs.ball].sum()), initial=int(state.images.sum()),
                desc="envelope", unit="image", file=sys.stderr, disable=None if progress else True,
@@ -260,7 +289,10 @@ def run_envelope(abstraction_path: str | os.PathLike, pool_path: str | os.PathLi
             chosen = chosen[np.lexsort((chosen, need[chosen]))][:config.batch]
             step = max(1, config.batch // chosen.size)
             before = int(state.images.sum())
-            state.images[chosen] = np.minimum(state.images[chosen] + step, caps[chosen])
+            images = state.images.copy()
+            images[chosen] = np.minimum(images[chosen] + step, caps[chosen])
+            pairs = source.grow(pairs, images)  # kept before the state that counts them
+            state.images = images
             state.rounds += 1
             done_here += 1
             state.save()
@@ -268,15 +300,20 @@ def run_envelope(abstraction_path: str | os.PathLike, pool_path: str | os.PathLi
     finally:
         bar.close()
     state.save()
-    document = envelope_document(pairs, state.images, config, sources, state.rounds)
+    document = envelope_document(pairs, state.images, config, sources, state.rounds,
+                                 fixed_design=source.fixed_design)
     write_json(folder / JSON_FILE, document)
     atomic_write_bytes(folder / CSV_FILE, envelope_csv(document["pairs"]).encode("utf-8"))
     return EnvelopeResult(True, folder, document, state.rounds)
 
 
 def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
-                      sources: dict[str, Any], rounds: int) -> dict[str, Any]:
-    """envelope.json: the settings, inputs, guarantee, totals and one row per pair."""
+                      sources: dict[str, Any], rounds: int, *,
+                      fixed_design: bool = True) -> dict[str, Any]:
+    """envelope.json: the settings, inputs, guarantee, totals and one row per pair.
+
+    ``fixed_design``: the pool is a fixed design to compare with (its columns and the
+    comparison are null otherwise: images rendered for the envelope are not one)."""
     s, log_a, log_b = _log_evidence(pairs, images, config.tau)
     precise, imprecise = _rejected(log_a, log_b, pairs.ball, config)
     lower, upper = confidence_sequence(s, images, config.alpha)
@@ -288,8 +325,8 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
         ball = bool(pairs.ball[k])
         decision = ("no ball" if not ball else "precise" if precise[k] else
                     "imprecise" if imprecise[k] else "undecided")
-        fixed = ("no ball" if not ball else "precise" if fixed_p[k] else
-                 "imprecise" if fixed_i[k] else "undecided")
+        fixed = (None if not fixed_design else "no ball" if not ball else
+                 "precise" if fixed_p[k] else "imprecise" if fixed_i[k] else "undecided")
         rows.append({
             "cell": pairs.cells[k], "environment": pairs.envs[k], "decision": decision,
             "images": int(images[k]), "inside": int(s[k]),
@@ -297,7 +334,8 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
             "upper": round(float(upper[k]), 6) if ball else None,
             "e_precise": float(f"{e_value(log_a[k]):.6g}") if ball else None,
             "e_imprecise": float(f"{e_value(log_b[k]):.6g}") if ball else None,
-            "pool_images": int(pool_n[k]), "pool_inside": int(pool_s[k]),
+            "pool_images": int(pool_n[k]) if fixed_design else None,
+            "pool_inside": int(pool_s[k]) if fixed_design else None,
             "fixed_decision": fixed,
         })
     hypotheses = 2 * int(pairs.ball.sum())
@@ -314,12 +352,13 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
                      f"{100 * (1 - config.alpha):g} % (time-uniform; not adjusted for the "
                      "map's many pairs)"),
         "fixed_design": (f"all of the pool's images per pair, a two-sided Wilson interval at "
-                         f"{100 * (1 - config.alpha):g} % computed once"),
+                         f"{100 * (1 - config.alpha):g} % computed once") if fixed_design
+        else None,
         "rounds": rounds,
         "totals": {**totals, "pairs": len(rows), "images": int(images.sum()),
-                   "pool_images": int(pool_n[pairs.ball].sum())},
-        "fixed_totals": fixed_totals,
-        "comparison": compare_with_fixed(rows),
+                   "pool_images": int(pool_n[pairs.ball].sum()) if fixed_design else None},
+        "fixed_totals": fixed_totals if fixed_design else None,
+        "comparison": compare_with_fixed(rows) if fixed_design else None,
         "pairs": rows,
     }
 

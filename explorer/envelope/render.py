@@ -1,0 +1,123 @@
+"""The envelope without a pool: test images rendered and perceived where they are worth most.
+
+Image k of the pair (cell, environment) has its own seed, from the run's seed, the
+environment label, the cell's index and k (:func:`image_seed`), and from it its state,
+uniform in the cell (``explorer.data.draw_sample`` with the environment fixed), so every
+image is re-renderable from its record. The rendered rows, percepts filled, are a samples
+folder ``DIR/rendered`` (written after every round, before the state that counts them), so a
+resumed run renders nothing twice; images go through the same render-and-perceive function
+as ``explorer perceive``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.model import Abstraction
+from explorer.envelope.study import Pairs, build_pairs
+from explorer.errors import ExplorerError
+from explorer.samples import Samples, concat, read_samples, write_samples
+
+RENDERED = "rendered"
+
+
+def image_seed(seed: int, env: str, index: tuple[int, ...], k: int) -> int:
+    """The seed of image ``k`` of a pair: 63 bits from ``SeedSequence``."""
+    label = int.from_bytes(hashlib.sha256(env.encode()).digest()[:4], "little")
+    key = (label, len(index), *(int(i) for i in index), int(k))
+    state = np.random.SeedSequence(int(seed), spawn_key=key).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+class RenderSource:
+    """Renders each pair's images on demand into ``DIR/rendered``.
+
+    ``env``: an environment selection (``road=2lane``; None: every label of the scene);
+    ``model``, ``weights``, ``model_config``: the perception model, as ``explorer perceive``
+    takes them (None: the system's shipped CNN)."""
+
+    fixed_design = False
+
+    def __init__(self, env: str | None = None, *, model: str | None = None,
+                 weights: str | None = None, model_config: Any = None,
+                 batch_size: int = 32) -> None:
+        self.env, self.model, self.weights = env, model, weights
+        self.model_config, self.batch_size = model_config, int(batch_size)
+
+    def open(self, abstraction: Abstraction, seed: int, folder: Path) -> tuple[Pairs, dict]:
+        from explorer.abstraction.invariant_form import form_from_json
+        from explorer.perception.models import cached_model
+        from explorer.scene import load_spec
+        from explorer.systems import require_scene, system_for_document, system_record
+
+        if form_from_json(abstraction.data).sublevel:
+            raise ExplorerError("rendering for a sublevel-form abstraction is not supported: "
+                                "give a perceived --pool (its rows outside Inv_c are left out)")
+        self.abstraction, self.seed, self.folder = abstraction, int(seed), folder / RENDERED
+        self.system = system_for_document(abstraction.data, None, "the abstraction")
+        space = load_spec(require_scene(self.system, "explorer envelope")).space
+        self.envs = space.restrict(self.env).labels() if self.env else space.labels()
+        self.spaces = {env: space.restrict(env) for env in self.envs}
+        model = cached_model(self.system.source or self.system.name, self.model, self.weights,
+                             self.model_config, threads=1)
+        self.settings = {"system": system_record(self.system), "model": model.record,
+                         "envs": self.envs, "seed": self.seed}
+        digest = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()
+        self.record = {"path": str(self.folder.resolve()), "hash": f"sha256:{digest}",
+                       "rendered": True, "envs": self.envs}
+        self.table = Samples.empty()
+        if (self.folder / "manifest.json").is_file():
+            self.table, manifest = read_samples(self.folder)
+            if manifest.get("envelope_render") != self.settings:
+                raise ExplorerError(f"{self.folder} holds images of other settings; give "
+                                    "another --out folder, or delete it to start again")
+        return self._pairs(), self.record
+
+    def caps(self, pairs: Pairs, budget: int) -> np.ndarray:
+        return np.full(len(pairs), budget, np.int64)
+
+    def _pairs(self) -> Pairs:
+        return build_pairs(self.abstraction, self.table, None, self.envs)
+
+    def grow(self, pairs: Pairs, images: np.ndarray) -> Pairs:
+        """The pairs with at least ``images[k]`` rows each, rendering the missing ones."""
+        from explorer.data import draw_sample
+        from explorer.perception.infer import render_and_perceive
+
+        partition = self.abstraction.partition()
+        new: list[dict[str, Any]] = []
+        for k in np.flatnonzero(images > np.array([len(o) for o in pairs.outcomes])):
+            position = k // len(self.envs)
+            cell, env = partition.cells[position], pairs.envs[k]
+            for j in range(len(pairs.outcomes[k]), int(images[k])):
+                seed = image_seed(self.seed, env, cell.index, j)
+                x, y, theta, label = draw_sample(seed, cell, self.system.x_range,
+                                                 self.spaces[env])
+                new.append({"cell": cell.key, "x": x, "y": y, "theta": theta, "env": label,
+                            "seed": seed})
+        if not new:
+            return pairs
+        states = np.array([[r["x"], r["y"], r["theta"]] for r in new])
+        envs = np.array([r["env"] for r in new])
+        z, flags = render_and_perceive({
+            "system": self.system.source or self.system.name, "model": self.model,
+            "model_config": self.model_config, "weights": self.weights, "image_size": None,
+            "batch_size": self.batch_size, "states": states, "env": envs,
+            "seed": np.array([r["seed"] for r in new], np.int64)})
+        truth = self.system.ground_truth(states)
+        rows = Samples.from_columns(
+            split="test", cell=[r["cell"] for r in new], x=states[:, 0], y=states[:, 1],
+            theta=states[:, 2], env=envs, d_true=truth[:, 0], psi_true=truth[:, 1],
+            d=z[:, 0], psi=z[:, 1], seed=[r["seed"] for r in new], flag=flags)
+        self.table = concat([self.table, rows])
+        from explorer.systems import system_record
+
+        write_samples(self.folder, self.table, {
+            "system": self.system.name, "system_record": system_record(self.system),
+            "envelope_render": self.settings})
+        return self._pairs()
