@@ -1,5 +1,8 @@
 """The operating envelope from a pool of perceived test samples: adaptive, anytime-valid.
 
+(The images may also be rendered on demand instead: ``explorer.envelope.render``, a source
+with the same three methods as :class:`PoolSource`.)
+
 For a frozen abstraction (its file's sha256 recorded) and a pool (the ``--split`` rows of a
 samples folder), every (cell, environment) pair gets the pool's rows of that cell and
 environment in a seeded order (without replacement). Rounds of ``batch`` draws go where the
