@@ -7,7 +7,7 @@
 Per (cell, environment), takes the pool's perceived images in a seeded order (or, without
 ``--pool``, renders and perceives new test images, each from its own seed), where the next
 one is worth most, until an anytime-valid test decides "precise" (the percept lies in
-the safe ball at least a share tau of the time) or "imprecise", or the budget is spent
+the safe ball more than a share tau of the time) or "imprecise", or the budget is spent
 ("undecided"); cells without a certified ball draw nothing ("no ball"). The map's error
 rule is e-BH (false discovery rate, default) or Holm / Bonferroni (family-wise, ``--rule``).
 Writes envelope.json, envelope.csv and one envelope_<k>_<environment>.png per environment

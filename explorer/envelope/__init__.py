@@ -1,5 +1,5 @@
 """The operating envelope: per (cell, environment), an anytime-valid decision whether the
-CNN's percept lies in the cell's safe ball at least a share tau of the time.
+CNN's percept lies in the cell's safe ball more than a share tau of the time.
 
 Parts (one job each):
     ``sequential``  e-processes and confidence sequences on a Bernoulli stream; the map's

@@ -174,6 +174,6 @@ def guarantee(rule: Rule, tau: float, alpha: float, hypotheses: int) -> str:
             f"with probability at least {100 * (1 - alpha):g} % no precise or imprecise "
             f"decision of the map is wrong ({'Holm' if rule == 'holm' else 'Bonferroni'}, "
             "family-wise)")
-    return (f"Precise: the CNN's percept lies in the cell's safe ball at least {100 * tau:g} % "
+    return (f"Precise: the CNN's percept lies in the cell's safe ball more than {100 * tau:g} % "
             f"of the time in that environment; imprecise: less. Over all {hypotheses} "
             f"hypotheses (two per cell and environment), {what}, whenever sampling stopped.")

@@ -62,7 +62,7 @@ STYLES: dict[CellState, StateStyle] = {
     "outside_invariant": StateStyle("#dde6f0", "xx", "#6f8fb5", "outside the invariant set",
                                     "out"),
     # the operating envelope's decisions (explorer.report.envelope_maps)
-    "precise": StateStyle("#74c476", None, EDGE, "precise: precision >= tau"),
+    "precise": StateStyle("#74c476", None, EDGE, "precise: precision > tau"),
     "imprecise": StateStyle("#fb6a4a", None, EDGE, "imprecise: precision < tau"),
     "undecided": StateStyle("#fee391", "..", "#c9a33a", "undecided: budget or images spent"),
 }
