@@ -30,6 +30,7 @@ class TestSet:
 
     name: str  # the precision's name in abstraction.json
     env: tuple[str, ...] = ()  # environment filters of the data generator ("road=2lane")
+    title: str = ""  # for people (a notebook's own test sets)
 
 
 @dataclass(frozen=True)
