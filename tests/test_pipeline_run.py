@@ -28,9 +28,11 @@ def run_cli(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """One tiny GEM run, interrupted during its first step and then resumed."""
+    """One tiny GEM run, interrupted during its first step and then resumed. One job: the
+    steps run in the run's own process (the worker pools are the small study's, below),
+    so no step starts a pool of its own (torch and the scene's worlds in each worker)."""
     root = tmp_path_factory.mktemp("runs")
-    argv = [*EXPLORER, "run", "gem", "--scale", "tiny", "--root", str(root)]
+    argv = [*EXPLORER, "run", "gem", "--scale", "tiny", "--root", str(root), "--jobs", "1"]
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                start_new_session=True)
     data_root = root / "gem-tiny" / "steps"
@@ -44,9 +46,9 @@ def tiny_run(tmp_path_factory):
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
     first_steps = sorted(p.name for p in data_root.glob("*/step.json"))
-    resumed = run_cli("run", "gem", "--scale", "tiny", "--root", str(root))
+    resumed = run_cli(*argv[len(EXPLORER):])
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    again = run_cli("run", "gem", "--scale", "tiny", "--root", str(root))
+    again = run_cli(*argv[len(EXPLORER):])
     assert again.returncode == 0, again.stderr[-3000:]
     return root / "gem-tiny", first_steps, resumed, again
 
@@ -303,7 +305,7 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     from explorer.pipeline.run import run_pipeline
     from explorer.ui.study import Study
 
-    study = Study("agbot", "ci", root=ci_studies, jobs=2, progress=False)
+    study = Study("agbot", "ci", root=ci_studies, jobs=1, progress=False)
     paths = [study.abstraction_path(p, "V1") for p in study.config.partitions]
     steps_folder = ci_studies / "agbot-ci" / "steps"
     made = sorted(p.parent.name for p in steps_folder.glob("*/step.json"))
@@ -311,7 +313,7 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     counts = study.ran(study.config.partitions[-1])["cbmc_counts"]
     assert counts and set(counts) <= {"VERIFIED", "FAILED"}, counts
 
-    summary = run_pipeline("agbot", "ci", root=ci_studies, jobs=2)
+    summary = run_pipeline("agbot", "ci", root=ci_studies, jobs=1)
     steps = {Path(step["folder"]).name: step for step in summary["steps"]}
     assert set(made) <= set(steps)
     assert all(steps[name]["cached"] for name in made)
@@ -348,7 +350,7 @@ def test_another_model_recomputes_perception_and_later_steps_only(small_run, tmp
     for folder in (root / "steps").glob("data-*"):  # the rendered data, not the results
         shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
     adapter = Path(__file__).resolve().parent / "models" / "biased_lanenet.py"
-    run_pipeline("gem", "tiny", root=tmp_path, jobs=2, overrides=SMALL_STUDY,
+    run_pipeline("gem", "tiny", root=tmp_path, jobs=1, overrides=SMALL_STUDY,
                  model=f"{adapter}:make")
     summary = json.loads((tmp_path / "gem-tiny" / "run.json").read_text())
     cached = {step["step"]: step["cached"] for step in summary["steps"]}
@@ -427,7 +429,7 @@ def test_sublevel_run_shares_data_and_perception_with_the_paper_form(small_run, 
     root = small_run[0]
     for folder in [*(root / "steps").glob("data-*"), *(root / "steps").glob("perceive-*")]:
         shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
-    run_pipeline("gem", "tiny", root=tmp_path, jobs=2, overrides=SMALL_STUDY, form="sublevel")
+    run_pipeline("gem", "tiny", root=tmp_path, jobs=1, overrides=SMALL_STUDY, form="sublevel")
     folder = tmp_path / "gem-tiny"
     assert not (folder / "run.json").exists() and (folder / "report-sublevel.html").is_file()
     summary = json.loads((folder / "run-sublevel.json").read_text())
