@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("explorer.cli.train", "train a perception CNN"),
     "perceive": ("explorer.cli.perceive", "run a CNN over a dataset"),
     "import": ("explorer.cli.import_csv", "import samples from a CSV file"),
+    "certificate": ("explorer.cli.certificate",
+                    "synthesize an invariant set proven inductive (cert.json)"),
     "abstract": ("explorer.cli.abstract", "compute an abstraction"),
     "precision": ("explorer.cli.precision", "precision per cell and heatmap"),
     "verify": ("explorer.cli.verify", "check an abstraction's cells with CBMC"),

@@ -1,0 +1,22 @@
+"""Invariant certificates found by search: a set Inv = {x in D : V(x) <= c}, proven inductive.
+
+* ``templates``: parametrised candidates V (quadratic forms, the turn-back "reach" form, or
+  a user's own), each a maximum of expressions of ``explorer.systems.expr``;
+* ``checker``: interval branch and bound that proves a candidate (V, c) or returns
+  concrete counterexample states;
+* ``learner``: the counterexample-guided loop that proposes parameters and the level;
+* ``record``: the cert.json document (written atomically, tied to the system's hash).
+"""
+
+from __future__ import annotations
+
+from explorer.abstraction.synthesis.checker import CheckResult as CheckResult
+from explorer.abstraction.synthesis.checker import check_certificate as check_certificate
+from explorer.abstraction.synthesis.learner import Synthesis as Synthesis
+from explorer.abstraction.synthesis.learner import synthesize as synthesize
+from explorer.abstraction.synthesis.record import read_certificate as read_certificate
+from explorer.abstraction.synthesis.record import write_certificate as write_certificate
+from explorer.abstraction.synthesis.templates import TEMPLATES as TEMPLATES
+from explorer.abstraction.synthesis.templates import Candidate as Candidate
+from explorer.abstraction.synthesis.templates import Template as Template
+from explorer.abstraction.synthesis.templates import builtin_template as builtin_template

@@ -1,0 +1,115 @@
+"""cert.json: a proven certificate as data any reader can evaluate, tied to its system.
+
+    {"format": "explorer-certificate", "version": 1,
+     "system_record": {"name", "source", "hash"},
+     "certificate": {"expression", "level", "margin", "template", "parameters",
+                     "share_of_domain", "domain", "claim", "proof": {"boxes", "seconds",
+                     "status"}, "system_hash"},
+     "synthesis": {"seed", "history"}}
+
+``expression`` is Python text over the state names (``explorer.systems.python_backend``);
+``system_hash`` is the digest of the system's definition that abstraction.json's
+``system_record`` uses. Written atomically with sorted keys: a re-run gives the same bytes
+but for ``proof.seconds`` and ``synthesis.seconds``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.synthesis.learner import Synthesis
+from explorer.abstraction.synthesis.templates import Candidate
+from explorer.errors import ExplorerError
+from explorer.samples import read_json_object, write_json
+from explorer.systems import System, definition_hash, system_record
+from explorer.systems.python_backend import evaluate_text, from_python
+
+FORMAT = "explorer-certificate"
+VERSION = 1
+CLAIM = ("for every state x of the domain D with V(x) <= level, the next state "
+         "x' = f(x, g(m*(x))) lies in D and V(x') <= (1 - margin) level; D lies inside the "
+         "safe set")
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A certificate read back: V (its terms), the level, the margin, the recorded entry."""
+
+    candidate: Candidate
+    level: float
+    margin: float
+    entry: dict[str, Any]
+
+
+def certificate_document(system: System, found: Synthesis, seed: int) -> dict[str, Any]:
+    """The cert.json document of a synthesis."""
+    record = system_record(system)
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "system": system.name,
+        "system_record": record,
+        "certificate": {
+            "expression": found.candidate.text(),
+            "level": float(found.level),
+            "margin": float(found.margin),
+            "template": found.candidate.template,
+            "parameters": found.candidate.parameter_dict(),
+            "share_of_domain": float(found.share),
+            "domain": {k: [float(lo), float(hi)] for k, (lo, hi) in system.domain.items()},
+            "claim": CLAIM,
+            "proof": {"status": found.check.status, "boxes": int(found.check.boxes),
+                      "seconds": round(float(found.check.seconds), 3)},
+            "system_hash": record["hash"],
+        },
+        "synthesis": {"seed": int(seed), "history": found.history,
+                      "seconds": round(float(found.seconds), 3)},
+    }
+
+
+def write_certificate(path: str | Path, document: dict[str, Any]) -> Path:
+    write_json(path, document)
+    return Path(path)
+
+
+def read_certificate(path: str | Path, system: System) -> Certificate:
+    """The certificate of ``path`` for ``system``; one-line errors for another system, a
+    changed definition, or a malformed file."""
+    document = read_json_object(path)
+    if document.get("format") != FORMAT:
+        raise ExplorerError(f"{path}: not a certificate file (format {document.get('format')!r}"
+                            f", expected {FORMAT!r})")
+    entry = document.get("certificate")
+    if not isinstance(entry, dict):
+        raise ExplorerError(f"{path}: no 'certificate' object")
+    recorded = str(entry.get("system_hash"))
+    actual = definition_hash(system)
+    if recorded != actual:
+        named = (document.get("system_record") or {}).get("name", "?")
+        raise ExplorerError(
+            f"{path} was made for system {named!r} with definition hash {recorded[:16]}, but "
+            f"system {system.name!r} here hashes to {actual[:16]}: another system or a changed "
+            "definition; synthesize the certificate again")
+    try:
+        text, level, margin = str(entry["expression"]), float(entry["level"]), \
+            float(entry["margin"])
+        parameters = tuple((str(k), float(v)) for k, v in entry["parameters"].items())
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise ExplorerError(f"{path}: malformed certificate ({error})") from None
+    candidate = Candidate(str(entry.get("template")), parameters, tuple(from_python(text)))
+    _check_expression(path, text, candidate, system)
+    return Certificate(candidate, level, margin, entry)
+
+
+def _check_expression(path, text: str, candidate: Candidate, system: System) -> None:
+    """The parsed terms and the text agree (numpy on a small grid of D)."""
+    axes = tuple(system.domain)
+    mesh = np.meshgrid(*[np.linspace(*system.domain[a], 9) for a in axes], indexing="ij")
+    env = dict(zip(axes, mesh))
+    if not np.allclose(candidate.values(env), evaluate_text(text, env), rtol=1e-12,
+                       atol=1e-12):  # pragma: no cover - both read the same text
+        raise ExplorerError(f"{path}: the expression does not read back consistently")

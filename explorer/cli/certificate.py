@@ -1,0 +1,68 @@
+"""``explorer certificate SYSTEM --out cert.json``: synthesize an invariant certificate.
+
+Searches the templates for V and a level c such that Inv = {x in D : V(x) <= c} lies in the
+safe set and in D and is inductive under perfect perception with a margin, proven by interval
+branch and bound (``explorer.abstraction.synthesis``); writes cert.json atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from explorer.cli._common import add_system_argument
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from explorer.abstraction.synthesis.checker import DEFAULT_MARGIN
+    from explorer.abstraction.synthesis.learner import (
+        DEFAULT_GENERATIONS,
+        DEFAULT_ROUNDS,
+        DEFAULT_SEED,
+    )
+    from explorer.abstraction.synthesis.templates import TEMPLATES
+
+    add_system_argument(parser, positional=True)
+    parser.add_argument("--out", type=Path, required=True, help="cert.json to write")
+    parser.add_argument("--template", default=",".join(TEMPLATES),
+                        help=f"templates to search, comma-separated (default "
+                             f"{','.join(TEMPLATES)}; the best proven share of D wins)")
+    parser.add_argument("--margin", type=float, default=DEFAULT_MARGIN,
+                        help=f"V(x') <= (1 - margin) c (default {DEFAULT_MARGIN})")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                        help=f"seed of the learner (default {DEFAULT_SEED})")
+    parser.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS,
+                        help=f"learner/checker rounds per template (default {DEFAULT_ROUNDS})")
+    parser.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS,
+                        help=f"generations of the learner's differential evolution per round "
+                             f"(default {DEFAULT_GENERATIONS})")
+
+
+def main(args: argparse.Namespace) -> int:
+    import sys
+
+    from tqdm.auto import tqdm
+
+    from explorer.abstraction.synthesis import builtin_template, synthesize, write_certificate
+    from explorer.abstraction.synthesis.record import certificate_document
+    from explorer.errors import ExplorerError
+    from explorer.systems import get_system
+
+    system = get_system(args.system)
+    names = [t.strip() for t in args.template.split(",") if t.strip()]
+    if not names:
+        raise ExplorerError("--template: give at least one template name")
+    templates = [builtin_template(name, system) for name in names]
+    for option in ("rounds", "generations"):
+        if getattr(args, option) < 1:
+            raise ExplorerError(f"--{option} must be at least 1, got {getattr(args, option)}")
+    with tqdm(total=len(templates) * args.rounds, desc="rounds", unit="round",
+              file=sys.stderr) as bar:
+        found = synthesize(system, templates, margin=args.margin, seed=args.seed,
+                           rounds=args.rounds, generations=args.generations, progress=lambda _: bar.update(1))
+    write_certificate(args.out, certificate_document(system, found, args.seed))
+    print(f"explorer certificate: {system.name}: {found.candidate.label()} <= "
+          f"{found.level:.6g}, margin {found.margin:g}, {found.share:.1%} of D; proven with "
+          f"{found.check.boxes} boxes in {found.check.seconds:.2f} s "
+          f"(synthesis {found.seconds:.1f} s) -> {args.out}")
+    return 0

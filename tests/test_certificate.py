@@ -1,0 +1,192 @@
+"""Invariant certificates found by search (explorer.abstraction.synthesis, explorer certificate).
+
+Known answer: x' = rho R(phi) x on D = [-1, 1]^2. The circles |x|**2 <= c are inductive
+(V(x') = rho**2 V(x)); a circle's clipped sublevel set keeps x' in D exactly while
+rho sqrt(c) <= 1, so the largest inductive one is c = 1 / rho**2, and the margin is chosen
+just below 1 - rho**2 so that no ellipse but a near-circle can be inductive with it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from explorer.abstraction.invariant_form import max_level
+from explorer.abstraction.synthesis import (
+    Template,
+    builtin_template,
+    check_certificate,
+    read_certificate,
+    synthesize,
+    write_certificate,
+)
+from explorer.abstraction.synthesis.record import certificate_document
+from explorer.abstraction.synthesis.templates import Candidate
+from explorer.errors import ExplorerError
+from explorer.systems import STATE_NAMES, System, TrackingError, UnsafeBound, get_system
+from explorer.systems import expr as E
+from explorer.systems.python_backend import evaluate_text
+
+RHO, PHI = 0.99, 0.5
+MARGIN = 0.015  # 1 - (1 - MARGIN) / rho**2 = 0.5 % slack for the circle
+AGBOT_REACH = (1.1782611202618247, 0.07474240984511726, 0.04033445923644652)
+
+
+def rotation_system(rho: float = RHO) -> System:
+    """x' = rho R(phi) x over (y, theta); the controller is the identity inside D."""
+    x, y, theta = E.Var("x"), E.Var("y"), E.Var("theta")
+    a, b = rho * math.cos(PHI), rho * math.sin(PHI)
+    control = E.saturate(E.Var("psi"), 100.0, inside=lambda raw: raw, above=100.0,
+                         below=-100.0)
+    return System(
+        name="rotation", title="linear rotation-contraction", constants={"rho": rho},
+        control_name="u", control=control,
+        dynamics={"x": x + 0.1, "y": a * y - b * theta, "theta": b * y - a * E.Var("u")},
+        ground_truth_exprs={"d": -y, "psi": -theta},
+        tracking_errors={"V1": TrackingError("V1", "|d|", E.fabs(E.Var("d")))},
+        unsafe=(UnsafeBound("y", 2.0), UnsafeBound("theta", 2.0)),
+        domain={"y": (-1.0, 1.0), "theta": (-1.0, 1.0)}, x_range=(0.0, 1.0),
+        initial_set={"x": (0.0, 0.0), "y": (-1.0, 1.0), "theta": (-1.0, 1.0)},
+        partitions=("2x2",))
+
+
+def _leaves_inv(system: System, candidate: Candidate, level: float, state: dict) -> bool:
+    """Simulate one step with numpy: does the state's successor leave Inv?"""
+    x = np.array([[0.0, state["y"], state["theta"]]])
+    nxt = system.step(x, system.ground_truth(x))
+    env = {s: nxt[:, i] for i, s in enumerate(STATE_NAMES)}
+    return bool(~system.in_domain(nxt)[0] or candidate.values(env)[0] > level)
+
+
+@pytest.fixture(scope="module")
+def rotation_found():
+    system = rotation_system()
+    return system, synthesize(system, ["quadratic"], margin=MARGIN, rounds=1, generations=25,
+                              sample_grid=31)
+
+
+def test_linear_system_matches_the_largest_inductive_circle(rotation_found):
+    _, found = rotation_found
+    p = found.candidate.parameter_dict()
+    shape = np.array([[1.0, p["p0"]], [p["p0"], p["p1"]]]) / found.level
+    known = np.eye(2) * RHO**2  # V = |x|**2 <= 1 / rho**2
+    assert found.check.proven
+    assert np.linalg.norm(shape - known) / np.linalg.norm(known) < 0.02
+
+
+def test_v1_whole_domain_is_refuted_by_a_state_that_leaves(tmp_path):
+    agbot = get_system("agbot")
+    now, _ = agbot.invariant_expressions("V1")
+    v1 = Candidate("V1", (), (now,))
+    top = max_level(agbot, "V1", agbot.domain)
+    result = check_certificate(agbot, v1, top, margin=0.0, max_counterexamples=4)
+    assert result.status == "refuted" and result.counterexamples
+    for cx in result.counterexamples:
+        assert _leaves_inv(agbot, v1, top, cx["state"])
+
+
+def test_a_proven_certificate_leaks_when_its_level_is_raised():
+    agbot = get_system("agbot")
+    reach = builtin_template("reach", agbot).instantiate(AGBOT_REACH)
+    proven = check_certificate(agbot, reach, 0.999)
+    assert proven.proven and proven.boxes > 0
+    # soundness on a dense grid: every state of Inv steps into Inv with the margin
+    ys, ts = np.meshgrid(np.linspace(-0.228, 0.228, 241), np.linspace(-math.pi / 6,
+                                                                       math.pi / 6, 241))
+    states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
+    inside = reach.values({"y": states[:, 1], "theta": states[:, 2]}) <= 0.999
+    nxt = agbot.step(states[inside], agbot.ground_truth(states[inside]))
+    assert agbot.in_domain(nxt).all()
+    assert (reach.values({"y": nxt[:, 1], "theta": nxt[:, 2]}) <= 0.999 * (1 - 0.001)).all()
+    raised = check_certificate(agbot, reach, 1.03, margin=0.0)
+    assert raised.status == "refuted"
+    assert all(_leaves_inv(agbot, reach, 1.03, cx["state"]) for cx in raised.counterexamples)
+
+
+def test_a_too_small_turning_radius_leaks_inside_the_domain():
+    agbot = get_system("agbot")
+    short = builtin_template("reach", agbot).instantiate((1.0, AGBOT_REACH[1], AGBOT_REACH[2]))
+    result = check_certificate(agbot, short, 0.5, margin=0.0)
+    assert result.status == "refuted"
+    for cx in result.counterexamples:
+        assert cx["reason"] == "x' leaves Inv"  # V grows; D is not what fails here
+        assert _leaves_inv(agbot, short, 0.5, cx["state"])
+
+
+def test_agbot_synthesis_coarse_budget_proves_most_of_the_domain():
+    agbot = get_system("agbot")
+    found = synthesize(agbot, ["reach"], rounds=1, generations=12, sample_grid=25)
+    assert found.check.proven
+    assert found.share > 0.7
+
+
+def test_certificate_file_round_trip_and_hash(tmp_path, rotation_found):
+    system, found = rotation_found
+    path = write_certificate(tmp_path / "cert.json", certificate_document(system, found, 0))
+    document = json.loads(path.read_text())
+    entry = document["certificate"]
+    mesh = dict(zip(("y", "theta"), np.meshgrid(np.linspace(-1, 1, 7), np.linspace(-1, 1, 7))))
+    assert np.allclose(evaluate_text(entry["expression"], mesh), found.candidate.values(mesh))
+    read = read_certificate(path, system)
+    assert read.level == found.level and read.margin == MARGIN
+    assert check_certificate(system, read.candidate, read.level, read.margin).proven
+    for other in (rotation_system(0.98), get_system("agbot")):
+        with pytest.raises(ExplorerError, match=entry["system_hash"][:16]) as error:
+            read_certificate(path, other)
+        assert "\n" not in str(error.value)
+
+
+def test_bad_input_is_a_one_line_error():
+    agbot = get_system("agbot")
+    with pytest.raises(ExplorerError, match="no free parameters"):
+        Template("fixed", (), (), (E.fabs(E.Var("y")),))
+    reach = builtin_template("reach", agbot).instantiate(AGBOT_REACH)
+    with pytest.raises(ExplorerError, match="not inside the safe set"):
+        check_certificate(agbot, reach, 0.9, domain={"y": (-0.3, 0.3),
+                                                     "theta": (-0.5, 0.5)})
+    with pytest.raises(ExplorerError, match="unknown template"):
+        synthesize(agbot, ["cubic"])
+
+
+def test_synthesis_is_deterministic(tmp_path, rotation_found):
+    system, found = rotation_found
+    again = synthesize(system, ["quadratic"], margin=MARGIN, rounds=1, generations=25,
+                       sample_grid=31)
+    texts = []
+    for name, result in (("a.json", found), ("b.json", again)):
+        result.check.seconds = result.seconds = 0.0  # the only fields that may differ
+        texts.append(write_certificate(tmp_path / name,
+                                       certificate_document(system, result, 0)).read_bytes())
+    assert texts[0] == texts[1]
+
+
+def test_cli_writes_a_certificate_and_rejects_a_bad_template(tmp_path):
+    spec = f"{Path(__file__).resolve()}:rotation_system"
+    command = [sys.executable, "-m", "explorer.cli", "certificate", spec, "--out",
+               str(tmp_path / "cert.json"), "--rounds", "1", "--generations", "25",
+               "--margin", "0.01"]
+    run = subprocess.run([*command, "--template", "quadratic"], check=False,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    document = json.loads((tmp_path / "cert.json").read_text())
+    entry = document["certificate"]
+    assert entry["system_hash"] == document["system_record"]["hash"]
+    assert entry["proof"]["status"] == "proven" and entry["template"] == "quadratic"
+    bad = subprocess.run([*command, "--template", "cubic"], check=False, capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "unknown template 'cubic'" in bad.stderr
+
+
+def test_failed_synthesis_names_its_best_candidate_and_counterexample():
+    # a margin above 1 - rho**2: V shrinks by at most rho**2 per step, so nothing qualifies
+    with pytest.raises(ExplorerError, match=r"quadratic\(p0=.*fails at state \{'y'") as error:
+        synthesize(rotation_system(), ["quadratic"], margin=0.03, rounds=1, generations=10,
+                   sample_grid=21)
+    assert "\n" not in str(error.value)
