@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from explorer.abstraction.invariant_form import max_level
+from explorer.abstraction.certify import certify_cell
+from explorer.abstraction.invariant_form import certificate_form, max_level
+from explorer.abstraction.problem import CellProblem
 from explorer.abstraction.synthesis import (
+    Synthesis,
     Template,
     builtin_template,
     check_certificate,
@@ -26,10 +27,18 @@ from explorer.abstraction.synthesis import (
     synthesize,
     write_certificate,
 )
-from explorer.abstraction.synthesis.record import certificate_document
+from explorer.abstraction.synthesis.record import certificate_document, certificate_entry
 from explorer.abstraction.synthesis.templates import Candidate
+from explorer.abstraction.synthetic import synthetic_samples
 from explorer.errors import ExplorerError
-from explorer.systems import STATE_NAMES, System, TrackingError, UnsafeBound, get_system
+from explorer.systems import (
+    STATE_NAMES,
+    System,
+    TrackingError,
+    UnsafeBound,
+    definition_hash,
+    get_system,
+)
 from explorer.systems import expr as E
 from explorer.systems.python_backend import evaluate_text
 
@@ -166,22 +175,21 @@ def test_synthesis_is_deterministic(tmp_path, rotation_found):
     assert texts[0] == texts[1]
 
 
-def test_cli_writes_a_certificate_and_rejects_a_bad_template(tmp_path):
+def test_cli_writes_a_certificate_and_rejects_a_bad_template(tmp_path, capsys):
+    from explorer.cli import main
+
     spec = f"{Path(__file__).resolve()}:rotation_system"
-    command = [sys.executable, "-m", "explorer.cli", "certificate", spec, "--out",
-               str(tmp_path / "cert.json"), "--rounds", "1", "--generations", "25",
-               "--margin", "0.01"]
-    run = subprocess.run([*command, "--template", "quadratic"], check=False,
-                         capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
+    command = ["certificate", spec, "--out", str(tmp_path / "cert.json"), "--rounds", "1",
+               "--generations", "25", "--margin", "0.01"]
+    assert main([*command, "--template", "quadratic"]) == 0, capsys.readouterr().err
     document = json.loads((tmp_path / "cert.json").read_text())
     entry = document["certificate"]
     assert entry["system_hash"] == document["system_record"]["hash"]
     assert entry["proof"]["status"] == "proven" and entry["template"] == "quadratic"
-    bad = subprocess.run([*command, "--template", "cubic"], check=False, capture_output=True,
-                         text=True)
-    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
-    assert "unknown template 'cubic'" in bad.stderr
+    assert "proven with" in capsys.readouterr().out
+    assert main([*command, "--template", "cubic"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "unknown template 'cubic'" in err[-1] and err[-1].startswith("explorer certificate:")
 
 
 def test_failed_synthesis_names_its_best_candidate_and_counterexample():
@@ -190,3 +198,53 @@ def test_failed_synthesis_names_its_best_candidate_and_counterexample():
         synthesize(rotation_system(), ["quadratic"], margin=0.03, rounds=1, generations=10,
                    sample_grid=21)
     assert "\n" not in str(error.value)
+
+
+# ------------------------------------------------------------------ the abstraction takes it
+@pytest.fixture(scope="module")
+def agbot_cert(tmp_path_factory):
+    """cert.json of the AgBot's reach certificate at c = 0.999, and its checked entry."""
+    agbot = get_system("agbot")
+    reach = builtin_template("reach", agbot).instantiate(AGBOT_REACH)
+    proof = check_certificate(agbot, reach, 0.999)
+    found = Synthesis(reach, 0.999, 0.001, 0.77, proof, proof.seconds)
+    path = write_certificate(tmp_path_factory.mktemp("cert") / "cert.json",
+                             certificate_document(agbot, found, 0))
+    return path, certificate_entry(json.loads(path.read_text()), agbot, "cert.json")
+
+
+def test_certified_radius_inside_the_certificate_holds_on_a_dense_grid(agbot_cert):
+    agbot = get_system("agbot")
+    form = certificate_form(agbot, agbot_cert[1])
+    a, b = np.array([[0.95, 0.03], [-0.02, 0.9]]), np.array([0.01, -0.008])
+    bounds = {"y": (0.1824, 0.228), "theta": (-math.pi / 30, 0.0)}  # at the row's edge
+    problem = CellProblem(agbot, "V1", "l2", bounds, a, b, form=form)
+    result = certify_cell(problem, max_boxes=50_000)
+    assert result.status == "proven" and 0 < result.radius < result.upper_bound
+    ys, ts = np.meshgrid(np.linspace(*bounds["y"], 31), np.linspace(*bounds["theta"], 31))
+    states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
+    states = states[form.contains(agbot, "V1", states)]
+    angles = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    for scale in (1.0, 0.5):
+        w = scale * result.radius * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+        pairs = np.repeat(states, w.shape[0], axis=0)
+        percepts = problem.centre(pairs[:, 1], pairs[:, 2]) + np.tile(w, (states.shape[0], 1))
+        nxt = agbot.step(pairs, percepts)
+        assert form.contains(agbot, "V1", nxt).all()
+    cx = result.counterexample  # at the upper bound: a percept that does leave Inv
+    state = np.array([0.0, cx["y"], cx["theta"]])
+    nxt = agbot.step(state, np.array([cx["d"], cx["psi"]]))
+    assert not form.contains(agbot, "V1", nxt[None, :])[0]
+
+
+def test_abstract_refuses_a_certificate_of_another_system(agbot_cert, tmp_path, capsys):
+    from explorer.cli import main
+    from explorer.samples import write_samples
+
+    write_samples(tmp_path / "s", synthetic_samples("gem", 200, seed=1), {"system": "gem"})
+    code = main(["abstract", "--samples", str(tmp_path / "s"), "--certificate",
+                 str(agbot_cert[0]), "--out", str(tmp_path / "a.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and not (tmp_path / "a.json").exists()
+    assert "hash" in err[-1] and agbot_cert[1]["system_hash"][:16] in err[-1]
+    assert definition_hash(get_system("gem"))[:16] in err[-1]

@@ -14,6 +14,11 @@ code (they differ only in the terms below):
   a cell whose every percept keeps Inv_c invariant therefore proves safety for every run
   that starts in Inv_c, for as long as each percept stays in its cell's ball.
 
+A sublevel form may take its V from a synthesized certificate (``explorer certificate``,
+cert.json) instead of a tracking error: V = max_k V_k(x), expressions in the state
+(:func:`certificate_form`). Its terms are then ``V_k(x) - c <= 0`` (state) and
+``V_k(x') - c > 0`` (unsafe, one per k), beside the faces of D.
+
 Every term is an expression in x, y, theta, d, psi; a percept is unsafe iff *some* unsafe
 term is > 0 at a state where *every* state term is <= 0. Squares keep the terms smooth
 (V >= 0 and c > 0, so ``V > c`` iff ``V**2 > c**2``).
@@ -28,8 +33,10 @@ none), so this is the level that leaves the most of D coverable; ties go to the 
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -37,6 +44,7 @@ import numpy as np
 from explorer.errors import ExplorerError
 from explorer.systems import STATE_NAMES, System, interval, numpy_backend
 from explorer.systems import expr as E
+from explorer.systems.python_backend import from_python
 
 FormName = Literal["decrease", "sublevel"]
 FORMS: tuple[FormName, ...] = ("decrease", "sublevel")
@@ -91,12 +99,17 @@ class InvariantForm:
         level: c (sublevel only).
         domain: D over y, theta (sublevel only).
         rule: how the level was chosen ("given" or the auto rule), for the record.
+        terms: a synthesized V = max of these expressions in the state (sublevel only;
+            empty: V(m*(x)) of the tracking error).
+        certificate: the cert.json ``certificate`` entry behind ``terms``, as JSON text.
     """
 
     name: FormName = DEFAULT_FORM
     level: float | None = None
     domain: tuple[tuple[str, float, float], ...] = ()
     rule: str | None = None
+    terms: tuple[E.Expr, ...] = field(default=(), compare=False)  # ``certificate`` decides them
+    certificate: str | None = None
 
     @property
     def sublevel(self) -> bool:
@@ -114,8 +127,11 @@ class InvariantForm:
         now, nxt = system.invariant_expressions(invariant)
         if not self.sublevel:
             return [("invariant", E.squared(nxt) - E.squared(now))]
-        terms: list[tuple[str, E.Expr]] = [("invariant", E.squared(nxt) - self.level**2)]
         nxt_state = system.next_state_expressions()
+        if self.terms:
+            terms = [("invariant", E.substitute(t, nxt_state) - self.level) for t in self.terms]
+        else:
+            terms = [("invariant", E.squared(nxt) - self.level**2)]
         for axis, lo, hi in self.domain:
             terms.append(("domain", nxt_state[axis] - hi))
             terms.append(("domain", lo - nxt_state[axis]))
@@ -125,8 +141,20 @@ class InvariantForm:
         """Expressions in the state: a state is asked about iff every one is <= 0."""
         if not self.sublevel:
             return []
+        if self.terms:
+            return [t - self.level for t in self.terms]
         now, _ = system.invariant_expressions(invariant)
         return [E.squared(now) - self.level**2]
+
+    def values(self, system: System, invariant: str, states: np.ndarray) -> np.ndarray:
+        """V at states (N, 3): the certificate's V, or the tracking error's V(m*(x))."""
+        states = np.asarray(states, float).reshape(-1, 3)
+        if not self.terms:
+            return np.asarray(system.tracking_error(invariant, system.ground_truth(states)))
+        env = {k: states[:, i] for i, k in enumerate(STATE_NAMES)}
+        n = states.shape[0]
+        return np.max([np.broadcast_to(numpy_backend.evaluate(t, env), (n,))
+                       for t in self.terms], axis=0)
 
     # ------------------------------------------------------------ numpy
     def contains(self, system: System, invariant: str, states: np.ndarray) -> np.ndarray:
@@ -135,8 +163,7 @@ class InvariantForm:
         states = np.asarray(states, float).reshape(-1, 3)
         if not self.sublevel:
             return np.ones(states.shape[0], bool)
-        v = system.tracking_error(invariant, system.ground_truth(states))
-        inside = np.asarray(v) <= self.level
+        inside = self.values(system, invariant, states) <= self.level
         for axis, lo, hi in self.domain:
             column = states[:, STATE_NAMES.index(axis)]
             inside &= (column >= lo) & (column <= hi)
@@ -170,6 +197,8 @@ class InvariantForm:
 
     def label(self) -> str:
         """How reports name the form: "sublevel, c = 0.4523" or "decrease"."""
+        if self.terms:
+            return f"certificate {json.loads(self.certificate)['template']}, c = {self.level:.4g}"
         return f"sublevel, c = {self.level:.4g}" if self.sublevel else "decrease"
 
     def to_json(self) -> dict[str, Any]:
@@ -178,6 +207,8 @@ class InvariantForm:
         if self.sublevel:
             out.update(level=float(self.level), level_rule=self.rule,
                        domain={k: [lo, hi] for k, lo, hi in self.domain})
+        if self.certificate is not None:
+            out["certificate"] = json.loads(self.certificate)
         return out
 
 
@@ -190,6 +221,7 @@ def make_form(
     form: str = DEFAULT_FORM,
     level: float | str | None = None,
     domain: dict[str, tuple[float, float]] | None = None,
+    certificate: Mapping[str, Any] | None = None,
 ) -> InvariantForm:
     """The form a command asked for, with its input checked (clear one-line errors).
 
@@ -197,9 +229,16 @@ def make_form(
         form: "decrease" or "sublevel".
         level: c (a number > 0 and <= max_D V), "auto", or None (sublevel: auto).
         domain: D (default: the system's partition domain).
+        certificate: a cert.json ``certificate`` entry, already checked against the
+            system's hash: the sublevel form with its V and level (form and level unset).
     """
     form = check_form(form)
     system.check_invariant(invariant)
+    if certificate is not None:
+        if level is not None or domain is not None:
+            raise ExplorerError("a certificate brings its own level and domain: give no "
+                                "--level with --certificate")
+        return certificate_form(system, certificate)
     if form == "decrease":
         if level is not None:
             raise ExplorerError("--level applies to --form sublevel only")
@@ -228,11 +267,38 @@ def make_form(
     return InvariantForm("sublevel", c, base.domain, "given")
 
 
+def certificate_form(system: System, certificate: Mapping[str, Any]) -> InvariantForm:
+    """The sublevel form of a certificate entry (V, level, domain) for ``system``."""
+    try:
+        level = float(certificate["level"])
+        recorded = {k: (float(v[0]), float(v[1])) for k, v in certificate["domain"].items()}
+        terms = tuple(from_python(str(certificate["expression"])))
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
+        raise ExplorerError(f"malformed certificate entry ({error!r})") from None
+    dom = {k: (float(lo), float(hi)) for k, (lo, hi) in system.domain.items()}
+    if recorded != dom:
+        raise ExplorerError(f"the certificate's domain {recorded} is not the system's "
+                            f"partition domain {dom}")
+    check_domain_safe(system, dom)
+    extra = set().union(*(E.free_variables(t) for t in terms)) - set(dom)
+    if extra or not (math.isfinite(level) and level > 0):
+        raise ExplorerError(f"the certificate's V uses {sorted(extra)} beyond the domain's "
+                            f"axes, or its level {level!r} is not positive")
+    return InvariantForm("sublevel", level, tuple((k, lo, hi) for k, (lo, hi) in dom.items()),
+                         "certificate", terms, json.dumps(dict(certificate), sort_keys=True))
+
+
 def form_from_json(document: dict[str, Any]) -> InvariantForm:
     """The form of an abstraction document (old files without one: the paper's form)."""
     entry = document.get("invariant_form") or {"form": DEFAULT_FORM}
     if check_form(entry["form"]) == "decrease":
         return DECREASE
+    if "certificate" in entry:
+        cert = entry["certificate"]
+        domain = tuple((k, float(v[0]), float(v[1])) for k, v in entry["domain"].items())
+        return InvariantForm("sublevel", float(entry["level"]), domain, entry.get("level_rule"),
+                             tuple(from_python(str(cert["expression"]))),
+                             json.dumps(cert, sort_keys=True))
     domain = tuple((k, float(v[0]), float(v[1])) for k, v in entry["domain"].items())
     return InvariantForm("sublevel", float(entry["level"]), domain, entry.get("level_rule"))
 

@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--invariant", default=None,
                         help="tracking error V1, V2 or V3 (default V1)")
     add_form_arguments(parser)
+    parser.add_argument("--certificate", type=Path, default=None, metavar="CERT.json",
+                        help="a certificate of `explorer certificate`: the sublevel form with "
+                             "its V and level (no --level)")
     parser.add_argument("--norm", default="l2", help="ball norm: l2, l1 or linf (default l2)")
     parser.add_argument("--starts", type=int, default=DEFAULT_STARTS,
                         help=f"Ipopt starts per controller branch (default {DEFAULT_STARTS})")
@@ -55,13 +58,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import json
+
     from explorer.pipeline.steps import AbstractSettings, abstract
+    from explorer.samples import read_json_object
+
+    certificate = None
+    if args.certificate is not None:
+        certificate = json.dumps(read_json_object(args.certificate), sort_keys=True)
 
     settings = AbstractSettings(
         partition=args.partition, invariant=args.invariant, norm=args.norm,
         starts=args.starts, seed=args.seed, min_samples=args.min_samples, refine=args.refine,
         refine_fraction=args.refine_fraction, rtol=args.rtol, atol=args.atol,
-        max_boxes=args.max_boxes, form=args.form, level=args.level,
+        max_boxes=args.max_boxes, form=args.form, level=args.level, certificate=certificate,
     )
     document = abstract(args.samples, args.out, settings, system=args.system, jobs=args.jobs,
                         scheduler=args.scheduler)

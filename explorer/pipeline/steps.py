@@ -9,6 +9,7 @@ calls the same ones. Steps that already have a typed home are called there direc
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from collections.abc import Iterable, Mapping
@@ -52,6 +53,9 @@ class AbstractSettings:
     max_boxes: int = DEFAULT_MAX_BOXES
     form: str = "decrease"  # invariant form: decrease (the paper's) or sublevel
     level: str | float | None = None  # sublevel only: c, or "auto" (None: auto)
+    # a cert.json document as sorted JSON text (its content, not its path, keys the cache):
+    # the sublevel form with the certificate's V and level
+    certificate: str | None = None
 
     def resolved(self, system: System) -> AbstractSettings:
         """A copy with the defaults filled in and every value checked."""
@@ -79,7 +83,6 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     system the manifest records).
     """
     from explorer.abstraction.engine import compute_abstraction
-    from explorer.abstraction.invariant_form import make_form
     from explorer.abstraction.model import write_abstraction
     from explorer.abstraction.refine import refine
     from explorer.abstraction.training import training_pairs
@@ -93,7 +96,7 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
         raise ExplorerError(f"--jobs must be at least 1, got {jobs}")
     partition = uniform_grid(resolved.domain, settings.partition)
     states, zstar, z, excluded = training_pairs(samples_table)
-    form = make_form(resolved, settings.invariant, settings.form, settings.level)
+    form = _form(resolved, settings)
     engine = {"invariant": settings.invariant, "norm": settings.norm, "form": form,
               "starts": settings.starts, "seed": settings.seed,
               "min_samples": settings.min_samples, "rtol": settings.rtol, "atol": settings.atol,
@@ -122,6 +125,20 @@ def abstract(samples: str | Path, out: str | Path, settings: AbstractSettings, *
     document["versions"] = _versions()
     write_abstraction(out, document)
     return document
+
+
+def _form(system: System, settings: AbstractSettings):
+    """The invariant form of the settings: the certificate's when one is given."""
+    from explorer.abstraction.invariant_form import make_form
+
+    if settings.certificate is None:
+        return make_form(system, settings.invariant, settings.form, settings.level)
+    from explorer.abstraction.synthesis.record import certificate_entry
+
+    if settings.form not in ("decrease", "sublevel"):  # decrease: the unset default
+        make_form(system, settings.invariant, settings.form)  # the one-line error
+    entry = certificate_entry(json.loads(settings.certificate), system, "--certificate")
+    return make_form(system, settings.invariant, "sublevel", settings.level, certificate=entry)
 
 
 def perception_record(manifest: dict[str, Any]) -> dict[str, Any] | None:

@@ -81,7 +81,7 @@ def level_set_lines(document: Mapping[str, Any], grid: int = 201) -> list[np.nda
         document["partition"]["domain"]["theta"]
     ys, ts = np.meshgrid(np.linspace(ylo, yhi, grid), np.linspace(tlo, thi, grid))
     states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
-    v = system.tracking_error(document["invariant"], system.ground_truth(states))
+    v = form.values(system, document["invariant"], states)
     lines = contourpy.contour_generator(ys, ts, v.reshape(ys.shape)).lines(form.level)
     return [np.asarray(line, float) for line in lines if len(line) > 1]
 

@@ -215,6 +215,10 @@ def verify_abstraction(
         raise ExplorerError(f"--split must be 0 or more, got {split}")
     invariant, norm = doc["invariant"], doc["norm"]
     form = form_from_json(doc)
+    if form.terms:
+        raise ExplorerError(f"{path}: its invariant set comes from a synthesized certificate, "
+                            "for which explorer verify has no CBMC harness yet (the harness "
+                            "encodes V(m*(x)) of the tracking error)")
     percept_domain = doc.get("percept_domain")
     folder = Path(folder) if folder else path.with_suffix(".cbmc")
     folder.mkdir(parents=True, exist_ok=True)

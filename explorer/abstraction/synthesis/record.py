@@ -79,30 +79,37 @@ def write_certificate(path: str | Path, document: dict[str, Any]) -> Path:
 def read_certificate(path: str | Path, system: System) -> Certificate:
     """The certificate of ``path`` for ``system``; one-line errors for another system, a
     changed definition, or a malformed file."""
-    document = read_json_object(path)
+    entry = certificate_entry(read_json_object(path), system, str(path))
+    text = str(entry["expression"])
+    parameters = tuple((str(k), float(v)) for k, v in entry["parameters"].items())
+    candidate = Candidate(str(entry.get("template")), parameters, tuple(from_python(text)))
+    _check_expression(path, text, candidate, system)
+    return Certificate(candidate, float(entry["level"]), float(entry["margin"]), entry)
+
+
+def certificate_entry(document: dict[str, Any], system: System, where: str) -> dict[str, Any]:
+    """The ``certificate`` entry of a cert.json document, checked against ``system``'s
+    definition hash (``where`` names the file in errors)."""
     if document.get("format") != FORMAT:
-        raise ExplorerError(f"{path}: not a certificate file (format {document.get('format')!r}"
-                            f", expected {FORMAT!r})")
+        raise ExplorerError(f"{where}: not a certificate file (format "
+                            f"{document.get('format')!r}, expected {FORMAT!r})")
     entry = document.get("certificate")
     if not isinstance(entry, dict):
-        raise ExplorerError(f"{path}: no 'certificate' object")
+        raise ExplorerError(f"{where}: no 'certificate' object")
     recorded = str(entry.get("system_hash"))
     actual = definition_hash(system)
     if recorded != actual:
         named = (document.get("system_record") or {}).get("name", "?")
         raise ExplorerError(
-            f"{path} was made for system {named!r} with definition hash {recorded[:16]}, but "
+            f"{where} was made for system {named!r} with definition hash {recorded[:16]}, but "
             f"system {system.name!r} here hashes to {actual[:16]}: another system or a changed "
             "definition; synthesize the certificate again")
     try:
-        text, level, margin = str(entry["expression"]), float(entry["level"]), \
-            float(entry["margin"])
-        parameters = tuple((str(k), float(v)) for k, v in entry["parameters"].items())
+        float(entry["level"]), float(entry["margin"]), str(entry["expression"])
+        {str(k): float(v) for k, v in entry["parameters"].items()}
     except (KeyError, TypeError, ValueError, AttributeError) as error:
-        raise ExplorerError(f"{path}: malformed certificate ({error})") from None
-    candidate = Candidate(str(entry.get("template")), parameters, tuple(from_python(text)))
-    _check_expression(path, text, candidate, system)
-    return Certificate(candidate, level, margin, entry)
+        raise ExplorerError(f"{where}: malformed certificate ({error!r})") from None
+    return entry
 
 
 def _check_expression(path, text: str, candidate: Candidate, system: System) -> None:
