@@ -38,6 +38,7 @@ from explorer.systems import (
     UnsafeBound,
     definition_hash,
     get_system,
+    numpy_backend,
 )
 from explorer.systems import expr as E
 from explorer.systems.python_backend import evaluate_text
@@ -109,7 +110,11 @@ def test_a_proven_certificate_leaks_when_its_level_is_raised():
     ys, ts = np.meshgrid(np.linspace(-0.228, 0.228, 241), np.linspace(-math.pi / 6,
                                                                        math.pi / 6, 241))
     states = np.stack([np.zeros(ys.size), ys.ravel(), ts.ravel()], axis=-1)
-    inside = reach.values({"y": states[:, 1], "theta": states[:, 2]}) <= 0.999
+    env = {"y": states[:, 1], "theta": states[:, 2]}
+    inside = reach.values(env) <= 0.999
+    # the one expression the back ends without a max get (max written with |.|)
+    assert np.allclose(numpy_backend.evaluate(reach.expression(), env), reach.values(env),
+                       rtol=1e-12, atol=1e-12)
     nxt = agbot.step(states[inside], agbot.ground_truth(states[inside]))
     assert agbot.in_domain(nxt).all()
     assert (reach.values({"y": nxt[:, 1], "theta": nxt[:, 2]}) <= 0.999 * (1 - 0.001)).all()
