@@ -94,9 +94,20 @@ def draw_level_set(ax: Any, document: Mapping[str, Any], grid: int = 201) -> Non
 
 
 def form_label(document: Mapping[str, Any]) -> str:
-    """" sublevel c = 0.452" for a sublevel-form document, "" for the paper's form."""
+    """" sublevel c = 0.452" for a sublevel-form document (" certificate reach c = 0.9997"
+    with a synthesized V), "" for the paper's form."""
     form = document.get("invariant_form") or {"form": "decrease"}
-    return "" if form["form"] == "decrease" else f" sublevel c = {form['level']:.4g}"
+    if form["form"] == "decrease":
+        return ""
+    if "certificate" in form:
+        return f" certificate {form['certificate']['template']} c = {form['level']:.4g}"
+    return f" sublevel c = {form['level']:.4g}"
+
+
+def _invariant_name(abstraction: Abstraction) -> str:
+    """The tracking error's name; none when a certificate's V replaces it."""
+    form = abstraction.data.get("invariant_form") or {}
+    return "set:" if "certificate" in form else abstraction.invariant
 
 
 def heatmap_title(abstraction: Abstraction, test_set: str) -> str:
@@ -105,7 +116,7 @@ def heatmap_title(abstraction: Abstraction, test_set: str) -> str:
     refined = "" if abstraction.data["partition"].get("uniform", True) else " (refined)"
     parts = [
         f"{abstraction.system} {abstraction.partition_name}{refined}",
-        (f"invariant {abstraction.invariant}{form_label(abstraction.data)}, "
+        (f"invariant {_invariant_name(abstraction)}{form_label(abstraction.data)}, "
          f"{abstraction.norm} ball"),
         f"test set {test_set}" + (f" ({env})" if env else ""),
     ]
