@@ -166,6 +166,8 @@ def test_bad_input_is_a_one_line_error():
                                                      "theta": (-0.5, 0.5)})
     with pytest.raises(ExplorerError, match="unknown template"):
         synthesize(agbot, ["cubic"])
+    with pytest.raises(ExplorerError, match="margin must be in"):
+        synthesize(agbot, ["reach"], margin=1.5)
 
 
 def test_synthesis_is_deterministic(tmp_path, rotation_found):

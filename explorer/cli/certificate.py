@@ -53,9 +53,6 @@ def main(args: argparse.Namespace) -> int:
     if not names:
         raise ExplorerError("--template: give at least one template name")
     templates = [builtin_template(name, system) for name in names]
-    for option in ("rounds", "generations"):
-        if getattr(args, option) < 1:
-            raise ExplorerError(f"--{option} must be at least 1, got {getattr(args, option)}")
     with tqdm(total=len(templates) * args.rounds, desc="rounds", unit="round",
               file=sys.stderr) as bar:
         found = synthesize(system, templates, margin=args.margin, seed=args.seed,

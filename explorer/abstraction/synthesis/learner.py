@@ -158,6 +158,14 @@ def synthesize(
     proven.
     """
     start = time.perf_counter()
+    if not 0 <= margin < 1:
+        raise ExplorerError(f"the margin must be in [0, 1), got {margin!r}")
+    for name, value in (("rounds", rounds), ("generations", generations),
+                        ("sample_grid", sample_grid)):
+        if value < 1:
+            raise ExplorerError(f"{name} must be at least 1, got {value}")
+    if seed < 0:
+        raise ExplorerError(f"the seed must be 0 or more, got {seed}")
     axes = tuple(system.domain)
     chosen = [builtin_template(t, system) if isinstance(t, str) else t
               for t in (templates or ["reach", "quadratic"])]
