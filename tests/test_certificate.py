@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from explorer.abstraction.certify import certify_cell
-from explorer.abstraction.invariant_form import certificate_form, max_level
+from explorer.abstraction.invariant_form import certificate_form, make_form, max_level
 from explorer.abstraction.problem import CellProblem
 from explorer.abstraction.synthesis import (
     Synthesis,
@@ -255,3 +255,55 @@ def test_abstract_refuses_a_certificate_of_another_system(agbot_cert, tmp_path, 
     assert code == 2 and not (tmp_path / "a.json").exists()
     assert "hash" in err[-1] and agbot_cert[1]["system_hash"][:16] in err[-1]
     assert definition_hash(get_system("gem"))[:16] in err[-1]
+
+
+# ------------------------------------------------------------------ CBMC
+def test_certificate_c_shares_its_subexpressions_and_keeps_their_values(agbot_cert):
+    from explorer.verify._harness import share_nodes
+
+    form = certificate_form(get_system("agbot"), agbot_cert[1])
+    shared = share_nodes(form.terms)
+    sines = {id(n) for t in shared for n in E.walk(t) if isinstance(n, E.Sin)}
+    assert len(sines) == 3  # sin(theta / 2), sin(-theta / 2), sin(theta): once each
+    ys, ts = np.meshgrid(np.linspace(-0.228, 0.228, 9), np.linspace(-0.5, 0.5, 9))
+    env = {"y": ys, "theta": ts}
+    for before, after in zip(form.terms, shared):
+        assert np.array_equal(numpy_backend.evaluate(before, env),
+                              numpy_backend.evaluate(after, env))
+
+
+def test_certificate_harness_states_inv_and_refuses_big_literals(agbot_cert):
+    from explorer.verify._harness import inductive_harness
+
+    agbot = get_system("agbot")
+    form = certificate_form(agbot, agbot_cert[1])
+    harness = inductive_harness(agbot, form)
+    assert "agbot_certificate(state) <= " in harness.source
+    assert set(harness.properties.values()) == {"invariant", "domain", "unsafe"}
+    assert "the certificate's V" in harness.encoding_summary()["claim"]
+    big = certificate_form(agbot, {**agbot_cert[1], "expression": "200.0 * abs(y)"})
+    with pytest.raises(ExplorerError, match="literal 200.0"):
+        inductive_harness(agbot, big)
+
+
+@pytest.mark.cbmc
+def test_cbmc_refutes_v1_whole_domain_at_the_row_edge_with_a_real_counterexample():
+    from explorer.errors import MissingToolError
+    from explorer.verify._inductive import verify_invariant_set
+
+    agbot = get_system("agbot")
+    form = make_form(agbot, "V1", "sublevel", max_level(agbot, "V1", agbot.domain))
+    try:
+        # at the row's edge heading out: every state there leaves D, by far more than
+        # the fixed-point program's rounding (at theta = 0 an edge state stays on the edge)
+        out = verify_invariant_set(agbot, form, timeout=120,
+                                   region={"y": (-0.228, -0.2), "theta": (-0.5, -0.25)})
+    except MissingToolError as error:
+        pytest.skip(str(error))
+    assert out["result"] == "FAILED"
+    (record,) = out["boxes"]
+    assert record["property"] == "domain"
+    cx = record["counterexample"]
+    assert cx["replay"] == "real" and cx["properties"]["in_invariant_set"]["exact"]
+    state = np.array(cx["state"])  # with its exact percept m*(x), the state leaves D
+    assert not agbot.in_domain(agbot.step(state, agbot.ground_truth(state))[None, :])[0]

@@ -31,6 +31,7 @@ Arithmetic (``HarnessOptions.arithmetic``):
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import re
 from collections.abc import Sequence
@@ -196,6 +197,14 @@ def claim(options: HarnessOptions, form: InvariantForm = DECREASE, *,
             "of the program's state and next state; checked by increments with proven "
             "bounds on every rounding and on each polynomial's error)",
         )
+    if form.terms:  # a certificate's V, a function of the state
+        return text.replace(
+            "satisfies V(m*(next)) <= V(m*(now))",
+            f"satisfies, whenever V(now) <= c = {form.level!r} for the certificate's V = "
+            f"{json.loads(form.certificate)['expression']} (evaluated in the program's "
+            "arithmetic, with the same sin and cos encodings; the state lies in Inv), that "
+            "the next state lies in the partition domain D, V(next) <= c",
+        )
     if form.sublevel:  # the same program, asked about the states of Inv_c only
         text = text.replace(
             "satisfies V(m*(next)) <= V(m*(now))",
@@ -246,15 +255,17 @@ def _enclose(expression: E.Expr, boxes: dict) -> tuple[float, float]:
 
 
 def transcendental_ranges(
-    system: System, invariant: str, boxes: dict
+    system: System, invariant: str, boxes: dict, extra: Sequence[E.Expr] = ()
 ) -> tuple[dict[str, tuple[float, float]], float | None]:
-    """Hull of the arguments of sin, cos and atan (a / b of atan2) over all call sites.
+    """Hull of the arguments of sin, cos and atan (a / b of atan2) over all call sites
+    (``extra``: more expressions the harness evaluates, a certificate's V now and next).
 
     Returns the ranges and the common constant divisor of atan2 (None if not constant).
     """
     roots = list(system.next_state_expressions().values())
     roots += list(system.invariant_expressions(invariant))
     roots.append(system.control)
+    roots += list(extra)
     sites: dict[str, list[E.Expr]] = {"sin": [], "cos": [], "atan": []}
     divisors: set[float | None] = set()
     seen: set[int] = set()
@@ -376,6 +387,8 @@ def ball_condition(norm: Norm, e0: str, e1: str, radius: float, lit: _Literals,
     like a literal S of 128 or more, does not fit the fixed-point type: it becomes 0 and the
     squares vanish (it admitted percepts at 1.12 and 1.14 r).
     """
+    if float(radius) == 0.0 and lit.fixed:  # the centre itself: no squares to compute
+        return f"({e0}) == 0 && ({e1}) == 0 /* r = 0: the centre */"
     if lit.fixed:  # the centre is the fixed-point program's: no slack for its rounding
         r = float(radius)
     else:
@@ -457,6 +470,81 @@ def invariant_comparison(
     return name, f"\n/* {invariant} = sqrt({name}): the assertion compares the radicands */\n{code}"
 
 
+CERTIFICATE_FUNCTION = "certificate"
+"""The harness's C function ``PREFIX_certificate(state)``: a certificate's V = max_k V_k(x)."""
+
+
+def certificate_c(form: InvariantForm, prefix: str, math: dict[str, str],
+                  fixed: bool) -> tuple[str, str]:
+    """The C function of a certificate's V at a state array, and its code (in double: the
+    fixed-point program converts it with the system's C).
+
+    One function per term V_k(x, y, theta), written by ``c_backend`` from the certificate's
+    expressions (one temporary per node), and their maximum by comparisons (exact in any
+    arithmetic). Fixed point: a literal of 128 or more does not fit fixedbv[32][24] (CBMC
+    6.6 casts it to 0), so every literal must stay below ``MAX_SCALE_FACTOR``.
+    """
+    if fixed:
+        for term in form.terms:
+            big = [n.value for n in E.walk(term)
+                   if isinstance(n, E.Const) and abs(n.value) >= MAX_SCALE_FACTOR]
+            if big:
+                raise ExplorerError(
+                    f"the certificate's V has the literal {big[0]!r}: fixed-point literals "
+                    f"must stay below {MAX_SCALE_FACTOR:g} (use --arithmetic double)")
+    name = f"{prefix}_{CERTIFICATE_FUNCTION}"
+    count = len(form.terms)
+    names = {axis: f"s[{k}]" for k, axis in enumerate(STATE_NAMES)}
+    terms = share_nodes(form.terms)  # sin(theta / 2) once, not once per occurrence
+    code = c_backend.c_function(f"static void {name}_terms(const double *s, double *v)",
+                                {f"v[{k}]": t for k, t in enumerate(terms)}, names, math)
+    body = [f"    double v[{count}];", f"    {name}_terms(s, v);", "    double top = v[0];"]
+    body += [f"    if (v[{k}] > top) top = v[{k}];" for k in range(1, count)]
+    maximum = "\n".join([f"static double {name}(const double *s) {{", *body,
+                         "    return top;", "}"]) + "\n"
+    return name, (f"\n/* the certificate's V = max_k V_k(x) (cert.json: {count} terms, "
+                  f"common subexpressions shared) */\n{code}\n{maximum}")
+
+
+def share_nodes(roots: Sequence[E.Expr]) -> list[E.Expr]:
+    """The expressions with structurally equal subexpressions made one node, so that the C
+    (one temporary per node) evaluates each once: fewer multiplications and encoding calls
+    for CBMC, the same values (the program's sin of one argument is one value)."""
+    canonical: dict[tuple, E.Expr] = {}
+
+    def visit(node: E.Expr) -> tuple[tuple, E.Expr]:
+        if isinstance(node, E.Const):
+            key, rebuilt = ("const", node.value), node
+        elif isinstance(node, E.Var):
+            key, rebuilt = ("var", node.name), node
+        elif isinstance(node, E.Saturate):  # kept as it is
+            key, rebuilt = ("node", id(node)), node
+        else:  # an operation: its type and its children's keys
+            parts = [visit(child) for child in node.children()]
+            key = (type(node).__name__, *(k for k, _ in parts))
+            rebuilt = type(node)(*(n for _, n in parts))
+        return key, canonical.setdefault(key, rebuilt)
+
+    return [visit(root)[1] for root in roots]
+
+
+def inductive_harness(system: System, form: InvariantForm, *, invariant: str = "V1",
+                      bounds: dict[str, Sequence[float]] | None = None,
+                      options: HarnessOptions = HarnessOptions(), title: str = "") -> Harness:
+    """The harness of "Inv is inductive under perfect perception": every state of ``bounds``
+    (default: all of D) inside Inv, with the percept m*(x) itself (A = I, b = 0, radius 0),
+    steps to a state in D with V <= c that is not unsafe. ``form``: a sublevel form (a
+    certificate's, or a tracking error's Inv_c)."""
+    if not form.sublevel:
+        raise ExplorerError("inductiveness is a property of an invariant set: give a "
+                            "sublevel form or a certificate")
+    box = bounds or {k: (lo, hi) for k, lo, hi in form.domain}
+    return build_harness(system, invariant=invariant, norm="l2", bounds=box,
+                         A=((1.0, 0.0), (0.0, 1.0)), b=(0.0, 0.0), radius=0.0,
+                         options=options, title=title or "Inv inductive under perfect "
+                         "perception", form=form)
+
+
 def build_harness(
     system: System,
     *,
@@ -524,7 +612,13 @@ def build_harness(
                 "large for it (use fewer fraction bits or --arithmetic double)"
             )
 
-    ranges, divisor = transcendental_ranges(system, invariant, boxes)
+    extra: list[E.Expr] = []
+    if form.terms:  # the certificate's V at the state and at the next state
+        nxt = system.next_state_expressions()
+        extra = [*form.terms, *(E.substitute(t, nxt) for t in form.terms)]
+        if piece is not None and piece.quantity not in STATE_QUANTITIES:
+            raise ExplorerError("a certificate's cell is cut into pieces by y or theta only")
+    ranges, divisor = transcendental_ranges(system, invariant, boxes, extra)
     encodings: dict[str, _encoding.Approximation] = {}
     for name, (lo, hi) in ranges.items():
         lo, hi = _widen(lo, hi, RANGE_SLACK[options.arithmetic])
@@ -557,6 +651,9 @@ def build_harness(
     system_c = system.c_source(prefix=prefix, math=math_names)
     compared, compared_c = invariant_comparison(system, invariant, prefix, math_names)
     system_c += compared_c
+    if form.terms:
+        certificate, certificate_code = certificate_c(form, prefix, math_names, fixed)
+        system_c += certificate_code
     if fixed:
         system_c = to_fixed_point(system_c)
     shown_radius = "inf" if everywhere else repr(radius)
@@ -666,7 +763,11 @@ def build_harness(
             if compared == f"{prefix}_{invariant}":
                 now_v = value_c
         state_assume += assumption_c(piece, value_c, lit)
-    if form.sublevel:
+    if form.terms:  # the certificate's V at the state arrays
+        level_assume, asserts, properties = sublevel_checks(
+            form, "V", f"{certificate}(state)", f"{certificate}(next)", lit)
+        state_assume += level_assume
+    elif form.sublevel:
         level_assume, asserts, properties = sublevel_checks(
             form, invariant, now_v, next_v, lit, squared=compared != f"{prefix}_{invariant}")
         state_assume += level_assume
@@ -737,7 +838,7 @@ def sublevel_checks(
     """
     level = float(form.level)
     bound = level * level if squared else level
-    assume = (f"    /* the state: in Inv_c = {{x in D : {invariant}(m*(x)) <= {level!r}}} */\n"
+    assume = (f"    /* the state: in Inv_c = {{x in D : {now_v} <= {level!r}}} */\n"
               f"    __CPROVER_assume({now_v} <= {lit(bound, 'up')});\n")
     text = f"invariant: {invariant}(next) <= c = {level!r}"
     asserts = [f'    __CPROVER_assert({next_v} <= {lit(bound, "down")}, "{text}");']

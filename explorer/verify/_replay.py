@@ -46,6 +46,7 @@ def exact_step(system: System, invariant: str, state, percept) -> dict[str, Any]
     v_now, v_next = exact(now_e, env), exact(next_e, env)
     unsafe = any(abs(next_state[b.variable]) > b.limit for b in system.unsafe)
     return {
+        "state_exact": [mpmath.mpf(v) for v in state],
         "next_state": [float(next_state[k]) for k in ("x", "y", "theta")],
         "next_state_exact": [next_state[k] for k in ("x", "y", "theta")],
         "v_now": v_now,
@@ -63,8 +64,14 @@ def sublevel_properties(
     c = form.level
     x, z = np.asarray(state, float), np.asarray(percept, float)
     nxt = system.step(x, z)
-    v_now = float(system.tracking_error(invariant, system.ground_truth(x)))
-    v_next = float(system.tracking_error(invariant, system.ground_truth(nxt)))
+    if form.terms:  # a certificate's V of the state, exactly and in double
+        exact = {**exact, "v_now": _certificate_exact(form, exact["state_exact"]),
+                 "v_next": _certificate_exact(form, exact["next_state_exact"])}
+        v_now = float(form.values(system, invariant, x[None, :])[0])
+        v_next = float(form.values(system, invariant, nxt[None, :])[0])
+    else:
+        v_now = float(system.tracking_error(invariant, system.ground_truth(x)))
+        v_next = float(system.tracking_error(invariant, system.ground_truth(nxt)))
 
     def in_domain(values) -> bool:
         return all(lo <= values[STATE_NAMES.index(a)] <= hi for a, lo, hi in form.domain)
@@ -74,6 +81,13 @@ def sublevel_properties(
         "invariant": {"exact": bool(exact["v_next"] <= c), "double": v_next <= c},
         "domain": {"exact": in_domain(exact["next_state_exact"]), "double": in_domain(nxt)},
     }
+
+
+def _certificate_exact(form: InvariantForm, state) -> mpmath.mpf:
+    """max_k V_k(state) at 60 digits (``state``: mpmath or float values of x, y, theta)."""
+    with mpmath.workdps(DIGITS):
+        env = dict(zip(STATE_NAMES, state))
+        return max(mpmath_backend.evaluate(t, env) for t in form.terms)
 
 
 def percept_distance(norm: str, centre, percept) -> float:
@@ -99,13 +113,16 @@ def classify(
     values: dict[str, float],
     arithmetic: str = "double",
     form: InvariantForm = DECREASE,
+    perfect: bool = False,
 ) -> dict[str, Any]:
     """The counterexample record for abstraction.json (state, percept, replay, cause...).
 
     ``kind`` is the failed property's kind: "invariant" (V(next) <= V(now)), "unsafe" (the
     next state is not unsafe), "encoding-range" or "harness". Both system properties are
     replayed whatever failed (``properties``: does each hold exactly and in double), and the
-    verdict ``replay`` is about the one that failed.
+    verdict ``replay`` is about the one that failed. ``perfect`` (the harness of perfect
+    perception, ``_harness.inductive_harness``): the state is replayed with its exact percept
+    m*(x), the percept of the mathematics that the program's rounded one stands for.
     """
     missing = [k for k in ("y", "theta", "d", "psi") if k not in values]
     state = [values.get("x", 0.0), values.get("y", math.nan), values.get("theta", math.nan)]
@@ -117,6 +134,11 @@ def classify(
         return record
     A = np.asarray(A, dtype=float).reshape(2, 2)
     b = np.asarray(b, dtype=float).reshape(2)
+    if perfect:
+        env = dict(zip(STATE_NAMES, state))
+        percept = [float(mpmath_backend.evaluate(system.ground_truth_exprs[p], env))
+                   for p in ("d", "psi")]
+        record.update(percept=percept, percept_program=[values["d"], values["psi"]])
     truth = system.ground_truth(np.asarray(state))
     centre = A @ truth + b
     distance = percept_distance(norm, centre, percept)

@@ -85,6 +85,7 @@ class BoxTask:
     sat: str  # back-end name, resolved again where the task runs
     timeout: float
     form: InvariantForm = DECREASE
+    perfect: bool = False  # the percept is m*(x) (``_harness.inductive_harness``)
 
 
 def check_box(task: BoxTask) -> dict[str, Any]:
@@ -120,7 +121,7 @@ def check_box(task: BoxTask) -> dict[str, Any]:
         record["counterexample"] = _replay.classify(
             get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
             b=task.b, radius=task.radius, kind=kind, values=outcome.values,
-            arithmetic=task.arithmetic, form=task.form,
+            arithmetic=task.arithmetic, form=task.form, perfect=task.perfect,
         )
     return {"record": record, "log": log, "output": output}
 
@@ -215,10 +216,6 @@ def verify_abstraction(
         raise ExplorerError(f"--split must be 0 or more, got {split}")
     invariant, norm = doc["invariant"], doc["norm"]
     form = form_from_json(doc)
-    if form.terms:
-        raise ExplorerError(f"{path}: its invariant set comes from a synthesized certificate, "
-                            "for which explorer verify has no CBMC harness yet (the harness "
-                            "encodes V(m*(x)) of the tracking error)")
     percept_domain = doc.get("percept_domain")
     folder = Path(folder) if folder else path.with_suffix(".cbmc")
     folder.mkdir(parents=True, exist_ok=True)
