@@ -307,3 +307,46 @@ def test_cbmc_refutes_v1_whole_domain_at_the_row_edge_with_a_real_counterexample
     assert cx["replay"] == "real" and cx["properties"]["in_invariant_set"]["exact"]
     state = np.array(cx["state"])  # with its exact percept m*(x), the state leaves D
     assert not agbot.in_domain(agbot.step(state, agbot.ground_truth(state))[None, :])[0]
+
+
+# ------------------------------------------------------------------ explorer run --certificate
+def test_run_certificate_file_and_auto_reach_the_abstract_steps(agbot_cert, tmp_path,
+                                                                monkeypatch):
+    from explorer.pipeline import run
+    from explorer.pipeline.run import CachedSteps
+    from explorer.pipeline.scales import get_scale
+
+    tiny = get_scale("agbot", "tiny")
+    given = CachedSteps("agbot", tiny, tmp_path / "steps", certificate=agbot_cert[0])
+    settings = given.abstract_settings("5x5", "V1")
+    assert json.loads(settings.cache_config()["certificate"]) == json.loads(
+        agbot_cert[0].read_text())
+    paper = CachedSteps("agbot", tiny, tmp_path / "steps").abstract_settings("5x5", "V1")
+    assert "certificate" not in paper.cache_config()
+    for kwargs, message in (({"certificate": agbot_cert[0], "form": "sublevel"}, "own form"),
+                            ({"certificate": agbot_cert[0], "system": "gem"}, "hash")):
+        with pytest.raises(ExplorerError, match=message):
+            CachedSteps(kwargs.pop("system", "agbot"), tiny, tmp_path / "steps", **kwargs)
+
+    # auto: a cached certificate step keyed by the definition hash and the options
+    monkeypatch.setattr(run, "CERTIFICATE_SYNTHESIS", {
+        "templates": ["quadratic"], "margin": MARGIN, "seed": 0, "rounds": 1,
+        "generations": 25})
+    spec = f"{Path(__file__).resolve()}:rotation_system"
+    auto = CachedSteps(spec, tiny, tmp_path / "steps", certificate="auto")
+    assert auto.log.steps == []  # nothing synthesized before an abstraction asks for it
+    text = auto.abstract_settings("2x2", "V1").certificate
+    assert auto.abstract_settings("2x2", "V1").certificate == text  # synthesized once
+    assert [s["cached"] for s in auto.log.steps] == [False]
+    entry = json.loads(text)["certificate"]
+    assert entry["system_hash"] == definition_hash(rotation_system())
+    assert entry["proof"]["status"] == "proven" and entry["template"] == "quadratic"
+    again = CachedSteps(spec, tiny, tmp_path / "steps", certificate="auto")
+    assert again.abstract_settings("2x2", "V1").certificate == text
+    assert [s["cached"] for s in again.log.steps] == [True]
+    config = again.certificate_config()
+    assert config["definition"] == entry["system_hash"] and config["generations"] == 25
+    monkeypatch.setattr(run, "CERTIFICATE_SYNTHESIS", {**run.CERTIFICATE_SYNTHESIS,
+                                                       "margin": 0.01})
+    assert CachedSteps(spec, tiny, tmp_path / "steps",
+                       certificate="auto").certificate_config() != config

@@ -31,6 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train", action="store_true",
                         help="train the CNN on the run's data instead of the shipped weights")
     add_form_arguments(parser)
+    parser.add_argument("--certificate", default=None, metavar="auto|CERT.json",
+                        help="every abstraction uses the sublevel form with this certificate's "
+                             "V and level: auto (synthesized by a cached certificate step, as "
+                             "`explorer certificate` does with its defaults) or a cert.json")
     add_model_arguments(parser, weights=False)
 
 
@@ -54,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     summary = run_pipeline(system.name, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides,
                            model=args.model, model_config=args.model_config,
-                           form=args.form, level=args.level)
+                           form=args.form, level=args.level, certificate=args.certificate)
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")

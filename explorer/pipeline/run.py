@@ -5,6 +5,7 @@ the stages' own entry points), each with its output in a folder named by content
 (``explorer.pipeline.cache``):
 
     data (train, and one per test set)  ->  perceive (the CNN fills z)
+        [certificate (--certificate auto: the invariant set's V, synthesized)]
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
         ->  evaluate (precision for every test set, heatmaps, CBMC on the chosen cells)
         ->  closed loop (V1 abstraction of the data partition: real CNN loop, abstract loops)
@@ -29,12 +30,24 @@ from pathlib import Path
 from typing import Any
 
 from explorer.abstraction.invariant_form import DEFAULT_FORM, check_form
+from explorer.abstraction.synthesis.checker import DEFAULT_MARGIN
+from explorer.abstraction.synthesis.learner import (
+    DEFAULT_GENERATIONS,
+    DEFAULT_ROUNDS,
+    DEFAULT_SEED,
+)
+from explorer.abstraction.synthesis.templates import TEMPLATES
 from explorer.errors import ExplorerError
 from explorer.pipeline import steps
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
 from explorer.pipeline.scales import Scale, TestSet, get_scale
 
 LOOP_MODES = "real,random,adversarial,perfect"
+CERTIFICATE_SYNTHESIS: dict[str, Any] = {
+    "templates": list(TEMPLATES), "margin": DEFAULT_MARGIN, "seed": DEFAULT_SEED,
+    "rounds": DEFAULT_ROUNDS, "generations": DEFAULT_GENERATIONS,
+}
+"""``explorer run --certificate auto``: the options of ``explorer certificate``'s defaults."""
 
 
 @dataclass
@@ -75,6 +88,11 @@ class CachedSteps:
         form, level: the invariant form of every abstraction (``explorer abstract --form
             --level``); part of the abstract steps' keys only when not the paper's form, so
             the data and perception steps (and the paper form's steps) are shared.
+        certificate: "auto" (a ``certificate`` step synthesizes one, ``explorer
+            certificate`` with ``CERTIFICATE_SYNTHESIS``, keyed by the system's definition
+            hash and those options), a cert.json path, or None; every abstraction then uses
+            the sublevel form with its V and level, and its content (not its path) is part
+            of the abstract steps' keys.
     """
 
     system: str
@@ -88,12 +106,14 @@ class CachedSteps:
     model_config: Any = None
     form: str = DEFAULT_FORM
     level: str | float | None = None
+    certificate: str | Path | None = None
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
             raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
         self.level = self._checked_level()
         self.root = Path(self.root)
+        self.certificate_text = self._checked_certificate()
         self.model_record: dict[str, Any] | None = None
         if self.model is None:
             if self.model_config is not None:
@@ -127,6 +147,62 @@ class CachedSteps:
             if level != "auto":
                 level = checked.level  # a float, as the document records it
         return level
+
+    def _checked_certificate(self) -> str | None:
+        """A given cert.json's content as sorted JSON text, checked against the system
+        before any step runs (None for none or "auto": the certificate step makes it)."""
+        if self.certificate is None:
+            return None
+        if self.form != DEFAULT_FORM or self.level is not None:
+            raise ExplorerError("a certificate brings its own form and level: give no "
+                                "--form or --level with --certificate")
+        if str(self.certificate) == "auto":
+            return None
+        from explorer.abstraction.synthesis.record import certificate_entry
+        from explorer.samples import read_json_object
+        from explorer.systems import get_system
+
+        document = read_json_object(self.certificate)
+        certificate_entry(document, get_system(self.system), str(self.certificate))
+        return json.dumps(document, sort_keys=True)
+
+    def certificate_config(self) -> dict[str, Any]:
+        """The certificate step's key: the system's definition hash and the synthesis
+        options (so a changed system or option synthesizes again, nothing else does)."""
+        from explorer.systems import definition_hash, get_system
+
+        return {"system": self.system, "definition": definition_hash(get_system(self.system)),
+                **CERTIFICATE_SYNTHESIS}
+
+    def synthesize_certificate(self) -> StepResult:
+        """``explorer certificate``: the invariant certificate every abstraction uses."""
+        from explorer.abstraction.synthesis import synthesize, write_certificate
+        from explorer.abstraction.synthesis.record import certificate_document
+        from explorer.systems import get_system
+
+        options = {k: v for k, v in CERTIFICATE_SYNTHESIS.items() if k != "templates"}
+
+        def build(folder: Path) -> None:
+            system = get_system(self.system)
+            found = synthesize(system, list(CERTIFICATE_SYNTHESIS["templates"]), **options)
+            write_certificate(folder / "cert.json",
+                              certificate_document(system, found, options["seed"]))
+            print(f"certificate: {found.candidate.label()} <= {found.level:.6g}, "
+                  f"{found.share:.1%} of D", flush=True)
+
+        return self.log.add(run_step(self.root, "certificate", self.certificate_config(), [],
+                                     build), "certificate")
+
+    def certificate_document_text(self) -> str | None:
+        """The certificate of the run as sorted JSON text (synthesized on first use for
+        "auto"); None without one."""
+        if self.certificate is None:
+            return None
+        if self.certificate_text is None:
+            step = self.synthesize_certificate()
+            self.certificate_text = json.dumps(
+                json.loads(step.path("cert.json").read_text()), sort_keys=True)
+        return self.certificate_text
 
     # ------------------------------------------------------------------ data
     def data(self, split: str, per_cell: int, env: tuple[str, ...] = (), *,
@@ -206,7 +282,8 @@ class CachedSteps:
         s = self.settings
         return steps.AbstractSettings(partition=partition, invariant=invariant,
                                       starts=s.starts, seed=s.seed, max_boxes=s.max_boxes,
-                                      form=self.form, level=self.level)
+                                      form=self.form, level=self.level,
+                                      certificate=self.certificate_document_text())
 
     def abstract(self, samples: StepResult, settings: steps.AbstractSettings) -> StepResult:
         """One abstraction of the training samples (``steps.abstract``)."""
@@ -334,6 +411,7 @@ def run_pipeline(
     model_config: str | None = None,
     form: str = DEFAULT_FORM,
     level: str | float | None = None,
+    certificate: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``).
 
@@ -341,6 +419,8 @@ def run_pipeline(
     CNN). ``form``, ``level``: the invariant form of every abstraction (``CachedSteps``);
     the sublevel form's summary and report are ``run-sublevel.json`` and
     ``report-sublevel.html`` beside the paper form's, sharing the steps folder.
+    ``certificate``: "auto" or a cert.json (``CachedSteps``); its summary and report are
+    ``run-certificate.json`` and ``report-certificate.html``.
     """
     settings = get_scale(system, scale, overrides)
     if train and model is not None:
@@ -353,8 +433,10 @@ def run_pipeline(
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
     root = Path(root) / f"{system}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
-                      model=model, model_config=model_config, form=form, level=level)
-    suffix = "" if form == DEFAULT_FORM else f"-{form}"
+                      model=model, model_config=model_config, form=form, level=level,
+                      certificate=certificate)
+    suffix = "-certificate" if certificate is not None else (
+        "" if form == DEFAULT_FORM else f"-{form}")
     start = time.perf_counter()
 
     train_data = run.train_data(images=train)
@@ -364,8 +446,10 @@ def run_pipeline(
                     for test in settings.test_sets}
 
     abstractions: list[dict[str, Any]] = []
+    # a certificate's Inv is the same whatever the tracking error: one abstraction each
+    invariants = settings.invariants if certificate is None else settings.invariants[:1]
     for partition in settings.partitions:
-        for invariant in settings.invariants:
+        for invariant in invariants:
             abstract = run.abstract(train_samples, run.abstract_settings(partition, invariant))
             evaluated = run.evaluate(abstract, invariant, test_samples)
             entry = {"partition": partition, "invariant": invariant,
@@ -383,7 +467,9 @@ def run_pipeline(
         "system": system,
         "scale": scale,
         "settings": asdict(settings),
-        "invariant_form": {"form": form, "level": level},
+        "invariant_form": {"form": form, "level": level} if certificate is None else
+        {"form": "sublevel", "certificate": str(certificate),
+         "level": json.loads(run.certificate_document_text())["certificate"]["level"]},
         "wall_seconds": round(time.perf_counter() - start, 2),
         "steps": run.log.steps,
         "abstractions": abstractions,
