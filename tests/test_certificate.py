@@ -199,6 +199,27 @@ def test_cli_writes_a_certificate_and_rejects_a_bad_template(tmp_path, capsys):
     assert "unknown template 'cubic'" in err[-1] and err[-1].startswith("explorer certificate:")
 
 
+@pytest.mark.cbmc
+def test_cli_records_the_cbmc_verdict_on_inductiveness(tmp_path, capsys):
+    from explorer.cli import main
+    from explorer.errors import MissingToolError
+    from explorer.verify import cbmc_version
+
+    try:
+        cbmc_version()
+    except MissingToolError as error:
+        pytest.skip(str(error))
+    spec = f"{Path(__file__).resolve()}:rotation_system"
+    # one box of D, a time limit too short for CBMC to decide it (it takes about a minute)
+    assert main(["certificate", spec, "--out", str(tmp_path / "cert.json"), "--rounds", "1",
+                 "--generations", "25", "--margin", "0.01", "--template", "quadratic",
+                 "--cbmc-boxes", "1", "--cbmc-timeout", "1"]) == 0, capsys.readouterr().err
+    cbmc = json.loads((tmp_path / "cert.json").read_text())["cbmc"]
+    assert cbmc["result"] == "TIMEOUT" and len(cbmc["boxes"]) == 1
+    assert "the certificate's V" in cbmc["claim"] and "the percept m*(x)" in cbmc["claim"]
+    assert "Inv inductive under perfect perception: TIMEOUT" in capsys.readouterr().out
+
+
 def test_failed_synthesis_names_its_best_candidate_and_counterexample():
     # a margin above 1 - rho**2: V shrinks by at most rho**2 per step, so nothing qualifies
     with pytest.raises(ExplorerError, match=r"quadratic\(p0=.*fails at state \{'y'") as error:

@@ -36,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS,
                         help=f"generations of the learner's differential evolution per round "
                              f"(default {DEFAULT_GENERATIONS})")
+    parser.add_argument("--cbmc-boxes", type=int, default=0, metavar="N",
+                        help="also check with CBMC that Inv is inductive under perfect "
+                             "perception on the generated C, D cut into N x N boxes (default 0: "
+                             "no CBMC); the verdict goes into cert.json's cbmc entry")
+    parser.add_argument("--cbmc-timeout", type=float, default=300.0, metavar="S",
+                        help="seconds per CBMC run (default 300)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -57,9 +63,24 @@ def main(args: argparse.Namespace) -> int:
               file=sys.stderr) as bar:
         found = synthesize(system, templates, margin=args.margin, seed=args.seed,
                            rounds=args.rounds, generations=args.generations, progress=lambda _: bar.update(1))
-    write_certificate(args.out, certificate_document(system, found, args.seed))
+    if args.cbmc_boxes < 0:
+        raise ExplorerError(f"--cbmc-boxes must be 0 or more, got {args.cbmc_boxes}")
+    document = certificate_document(system, found, args.seed)
+    write_certificate(args.out, document)
     print(f"explorer certificate: {system.name}: {found.candidate.label()} <= "
           f"{found.level:.6g}, margin {found.margin:g}, {found.share:.1%} of D; proven with "
           f"{found.check.boxes} boxes in {found.check.seconds:.2f} s "
           f"(synthesis {found.seconds:.1f} s) -> {args.out}")
+    if args.cbmc_boxes:
+        from explorer.abstraction.invariant_form import certificate_form
+        from explorer.verify import verify_invariant_set
+
+        form = certificate_form(system, document["certificate"])
+        document["cbmc"] = verify_invariant_set(system, form, boxes=args.cbmc_boxes,
+                                                timeout=args.cbmc_timeout)
+        write_certificate(args.out, document)
+        results = [r["result"] for r in document["cbmc"]["boxes"]]
+        counts = ", ".join(f"{results.count(r)} {r}" for r in sorted(set(results)))
+        print(f"explorer certificate: CBMC, Inv inductive under perfect perception: "
+              f"{document['cbmc']['result']} ({counts} of {args.cbmc_boxes ** 2} boxes)")
     return 0

@@ -45,7 +45,8 @@ range that the harness asserts). What VERIFIED means depends on the program's ar
 ``_harness.claim(options)`` returns the exact sentence, and every run stores it.
 
 Modules: ``_encoding`` (polynomials and error bounds), ``_harness`` (the C), ``_increments``
-(the invariant by increments), ``_cbmc``
+(the invariant by increments), ``_inductive`` (a certificate's Inv inductive under perfect
+perception, ``verify_invariant_set``), ``_cbmc``
 (running CBMC, the SAT back end, trace parsing), ``_replay`` (real or artefact), ``_verify``
 (cells in parallel, abstraction.json), ``_report`` (tables), ``_synthetic`` (small
 abstraction documents for tests and benchmarks), ``_pieces`` (a cell's check as pieces that
@@ -64,6 +65,7 @@ from explorer.verify._harness import HarnessOptions as HarnessOptions
 from explorer.verify._harness import build_harness as build_harness
 from explorer.verify._harness import claim as claim
 from explorer.verify._harness import generator_fingerprint as generator_fingerprint
+from explorer.verify._inductive import verify_invariant_set as verify_invariant_set
 from explorer.verify._report import markdown_table as markdown_table
 from explorer.verify._report import summary_lines as summary_lines
 from explorer.verify._report import text_table as text_table

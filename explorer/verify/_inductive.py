@@ -87,7 +87,7 @@ def verify_invariant_set(
             radius=0.0, mode="assume", arithmetic=options.arithmetic, sat=backend.name,
             timeout=timeout, form=form, perfect=True,
         )
-        records.append({"bounds": bounds, **check_box(task)["record"]})
+        records.append({"bounds": bounds, **check_box(task, system)["record"]})
         if records[-1]["result"] == "FAILED":
             break  # one state that leaves Inv refutes it
     return {

@@ -88,11 +88,12 @@ class BoxTask:
     perfect: bool = False  # the percept is m*(x) (``_harness.inductive_harness``)
 
 
-def check_box(task: BoxTask) -> dict[str, Any]:
+def check_box(task: BoxTask, system: System | None = None) -> dict[str, Any]:
     """Run CBMC on one harness and replay a counterexample (runs in a worker process).
 
     Works in a temporary folder (a Dask worker may not share the caller's disk) and returns
-    the record plus the CBMC log and JSON output for the caller to keep.
+    the record plus the CBMC log and JSON output for the caller to keep. ``system``: the
+    system to replay with, where the caller has it (default: loaded from ``task.system``).
     """
     sat = _cbmc.backend(task.sat, task.arithmetic)
     with tempfile.TemporaryDirectory(prefix="explorer-cbmc-") as tmp:
@@ -119,7 +120,7 @@ def check_box(task: BoxTask) -> dict[str, Any]:
         record["property"] = kind
         record["failed_property"] = text
         record["counterexample"] = _replay.classify(
-            get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
+            system or get_system(task.system), invariant=task.invariant, norm=task.norm, A=task.A,
             b=task.b, radius=task.radius, kind=kind, values=outcome.values,
             arithmetic=task.arithmetic, form=task.form, perfect=task.perfect,
         )

@@ -5,7 +5,8 @@
      "certificate": {"expression", "level", "margin", "template", "parameters",
                      "share_of_domain", "domain", "claim", "proof": {"boxes", "seconds",
                      "status"}, "system_hash"},
-     "synthesis": {"seed", "history"}}
+     "synthesis": {"seed", "history"},
+     "cbmc": {"result", "claim", "boxes": [...]}}   (explorer certificate --cbmc-boxes only)
 
 ``expression`` is Python text over the state names (``explorer.systems.python_backend``);
 ``system_hash`` is the digest of the system's definition that abstraction.json's
