@@ -300,7 +300,7 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     """The notebooks' Study and ``explorer run`` at the same (ci) scale: every step the study
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
     it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED).
-    (The session's ci study folder: where notebook 02 ran its Study("agbot", "ci") already,
+    (The worker's ci study folder: where notebook 02 ran its Study("agbot", "ci") already,
     this study finds its steps there, as the run does.)"""
     from explorer.pipeline.run import run_pipeline
     from explorer.ui.study import Study
