@@ -2,32 +2,15 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-CONFTEST = Path(__file__).with_name("conftest.py")
+from inner_suite import CONFTEST, run_inner_suite
 
 
 def _run(tmp_path: Path, ci: str | None, body: str, conftest: str | None = None,
          options: tuple[str, ...] = ()):
-    suite = tmp_path / "tests"
-    suite.mkdir()
-    (suite / "conftest.py").write_text(conftest or CONFTEST.read_text())
-    (suite / "test_inner.py").write_text(body)
-    env = {k: v for k, v in os.environ.items() if k != "CI"}
-    # the inner suite needs no plugin: importing the installed ones (nbval, hypothesis)
-    # took 7 of the child's 7.5 CPU seconds
-    env["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
-    if ci is not None:
-        env["CI"] = ci
-    return subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *options, "tests"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False,
-    )
+    return run_inner_suite(tmp_path, body, conftest=conftest, ci=ci, options=options)
 
 
 SKIPPING = "import pytest\n\ndef test_ok():\n    pass\n\ndef test_gone():\n    pytest.skip('tool missing')\n"

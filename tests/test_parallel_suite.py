@@ -5,12 +5,9 @@ real conftest."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
-CONFTEST = Path(__file__).with_name("conftest.py")
+from inner_suite import run_inner_suite
 
 INNER = '''
 import os
@@ -36,19 +33,12 @@ def test_slow():
 
 
 def _run(tmp_path: Path) -> list[tuple[str, str]]:
-    suite = tmp_path / "tests"
-    suite.mkdir()
-    (suite / "conftest.py").write_text(CONFTEST.read_text())
-    (suite / "test_inner.py").write_text(INNER)
-    (tmp_path / "pyproject.toml").write_text(
-        '[tool.pytest.ini_options]\nmarkers = ["slow: long", "xdist_group(name): one worker"]\n')
     log = tmp_path / "order.log"
-    env = {k: v for k, v in os.environ.items() if k != "CI"}
-    env.update(PYTEST_DISABLE_PLUGIN_AUTOLOAD="1", ORDER_LOG=str(log))
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "xdist",
-         "-n", "2", "--dist", "loadgroup", "--no-loadscope-reorder", "tests"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False)
+    done = run_inner_suite(
+        tmp_path, INNER, env={"ORDER_LOG": str(log)},
+        options=("-p", "xdist", "-n", "2", "--dist", "loadgroup", "--no-loadscope-reorder"),
+        pyproject='[tool.pytest.ini_options]\n'
+                  'markers = ["slow: long", "xdist_group(name): one worker"]\n')
     assert done.returncode == 0, done.stdout + done.stderr
     return [tuple(line.split()) for line in log.read_text().splitlines()]
 
