@@ -130,6 +130,19 @@ def test_cached_model_loads_a_rewritten_file_again(tmp_path):
     assert again.perceive(image)[0][0, 0] == 0.5
 
 
+def test_cached_model_of_one_adapter_is_built_per_system():
+    """One adapter file for two systems (``make(system)`` builds each system's CNN): the
+    process's cache serves each system its own model, never the other's (an AgBot study
+    once perceived with the GEM CNN that an earlier test had loaded)."""
+    from explorer.perception.models import cached_model
+
+    adapter = f"{TESTS / 'models' / 'biased_lanenet.py'}:make"
+    gem, agbot = cached_model("gem", adapter), cached_model("agbot", adapter)
+    assert gem is not agbot
+    assert cached_model("gem", adapter) is gem  # still cached per system
+    assert gem.image_shape != agbot.image_shape
+
+
 def test_an_edited_scene_file_is_read_again(tmp_path, monkeypatch):
     """``load_spec`` keys its cache by the scene file's content: an edit is seen in the same
     process (a notebook kernel), and ``load_scene`` builds the edited scene."""

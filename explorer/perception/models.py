@@ -407,9 +407,14 @@ def cached_model(system: str, spec: str | None, weights: str | None = None,
     """``load_model`` once per process (workers keep their model across jobs).
 
     Keyed by the model's content (``ModelSource.content_key``), not by its SPEC: a file
-    rewritten in place is loaded again. The cache keeps the last few models only."""
+    rewritten in place is loaded again; and by the system's definition, which the loaded
+    model is built for (a Python adapter's ``make(system)``, the scene camera's image size).
+    The cache keeps the last few models only."""
+    from explorer.systems import definition_hash, get_system
+
     source = resolve(system, spec, weights=weights, config=config)
-    key = (json.dumps(source.content_key(), sort_keys=True, default=str), threads)
+    key = (definition_hash(get_system(system)),
+           json.dumps(source.content_key(), sort_keys=True, default=str), threads)
     model = _CACHE.pop(key, None) or load_source(source, threads=threads)
     _CACHE[key] = model  # the most recently used last
     while len(_CACHE) > _CACHE_SIZE:
