@@ -92,14 +92,13 @@ class HarnessOptions:
         comparison: how the decrease form's V(m*(next)) <= V(m*(now)) is checked in the
             fixed-point program: "increment" (default) for the exact V, by increments
             (``_increments``; where V's expression allows it), "rounded" for V evaluated
-            twice in the program's fixed point (the earlier default). Measured:
-            docs/results.md, issue 16.
+            twice in the program's fixed point. Measured: docs/results.md.
         ball: the fixed-point l2 ball in assume mode: "narrow" (default): the differences
             first bounded by r (implied by the ball), scaled by a power of two so that r S
             lies in (1/2, 1], then squared in explorer_real (``ball_condition``: a superset of
             the exact ball's percepts, its radius larger by a factor below 1 + 6e-7); "wide"
             (and always in contract mode, whose ensures clause has no variables): squared exactly in
-            explorer_wide (the earlier default, a multiplier of twice the width).
+            explorer_wide (a multiplier of twice the width).
     """
 
     arithmetic: Arithmetic = "fixed"
@@ -572,50 +571,92 @@ def build_harness(
     (``_pieces``; a cell's pieces together make the same claim as the cell).
     """
     system.check_invariant(invariant)
-    precision, tolerance, max_degree = options.resolved()
+    options.resolved()  # an unknown option is refused before any work
     lit = _Literals(options)
-    fixed = lit.fixed
     A = np.asarray(A, dtype=float).reshape(2, 2)
     b = np.asarray(b, dtype=float).reshape(2)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
         raise ExplorerError("A and b must be finite")
+    state_box = _state_box(system, bounds, options)
+    radius = _checked_radius(radius, percept_domain)
+    boxes = {k: (np.array(lo), np.array(hi)) for k, (lo, hi) in state_box.items()}
+    box = percept_box(system, A, b, radius, percept_domain, boxes, options, lit)
+    boxes.update({k: (np.array(lo), np.array(hi)) for k, (lo, hi) in box.items()})
+    if lit.fixed:
+        _check_fixed_range(options, [*state_box.values(), *box.values()])
+    encodings, divisor = harness_encodings(system, invariant, form, piece, boxes, options)
+    parts, compared, certificate = _preamble_c(
+        system, invariant, norm, radius, state_box, encodings, divisor, options, title, form)
+    parts.append(perceive_c(norm, radius, box, state_box, options, lit))
+    state_assume, asserts, properties, comparison = property_checks(
+        system, invariant, form, piece, compared, certificate, encodings, boxes, options, lit)
+    parts.append(main_c(system.name, A, b, state_box, state_assume, asserts, lit))
+    return Harness("\n".join(parts), radius, box, encodings, options, properties, form,
+                   comparison)
+
+
+def _state_box(system: System, bounds: dict[str, Sequence[float]],
+               options: HarnessOptions) -> dict[str, tuple[float, float]]:
+    """The cell's states: x over the system's whole x range (it is not partitioned), y and
+    theta in the cell; in fixed point rounded outward to the grid (every fixed-point state
+    of the cell, and no fewer)."""
     y_lo, y_hi = (float(v) for v in bounds["y"])
     t_lo, t_hi = (float(v) for v in bounds["theta"])
-    if fixed:  # every fixed-point state of the cell, and no fewer
+    if options.arithmetic == "fixed":
         y_lo, t_lo = (float(_encoding.grid(v, options.fraction_bits, "down")) for v in (y_lo, t_lo))
         y_hi, t_hi = (float(_encoding.grid(v, options.fraction_bits, "up")) for v in (y_hi, t_hi))
+    x_lo, x_hi = (float(v) for v in system.x_range)
+    return {"x": (x_lo, x_hi), "y": (y_lo, y_hi), "theta": (t_lo, t_hi)}
+
+
+def _checked_radius(radius: float, percept_domain: dict[str, Sequence[float]] | None) -> float:
     radius = float(radius)
-    everywhere = math.isinf(radius)
-    if everywhere and percept_domain is None:
+    if math.isinf(radius) and percept_domain is None:
         raise ExplorerError("radius inf needs the abstraction's percept_domain")
     if not (radius >= 0) or math.isnan(radius):
         raise ExplorerError(f"radius must be >= 0, got {radius}")
+    return radius
 
-    x_lo, x_hi = (float(v) for v in system.x_range)
-    state_box = {"x": (x_lo, x_hi), "y": (y_lo, y_hi), "theta": (t_lo, t_hi)}
-    boxes = {k: (np.array(lo), np.array(hi)) for k, (lo, hi) in state_box.items()}
-    centre_exprs = _centre_expressions(system, A, b)
-    percept_box: dict[str, tuple[float, float]] = {}
-    if everywhere:
+
+def percept_box(system: System, A: np.ndarray, b: np.ndarray, radius: float,
+                percept_domain: dict[str, Sequence[float]] | None, boxes: dict,
+                options: HarnessOptions, lit: _Literals) -> dict[str, tuple[float, float]]:
+    """The box every percept lies in: the percept domain for radius inf, else the hull of
+    the ball's centres over the cell (``boxes``) widened by the radius, so that the ball's
+    squares are computed on bounded values (no overflow)."""
+    box: dict[str, tuple[float, float]] = {}
+    if math.isinf(radius):
         for name in ("d", "psi"):
             lo, hi = (float(v) for v in percept_domain[name])
-            percept_box[name] = (lo, hi)
-    else:
-        reach = radius * (1 + BALL_SLACK) + BALL_SLACK + 4 * lit.ulp
-        for name, expression in zip(("d", "psi"), centre_exprs):
-            lo, hi = _widen(*_enclose(expression, boxes), RANGE_SLACK[options.arithmetic])
-            percept_box[name] = (lo - reach * (1 + 1e-9), hi + reach * (1 + 1e-9))
-    boxes.update({k: (np.array(lo), np.array(hi)) for k, (lo, hi) in percept_box.items()})
-    if fixed:
-        limit = 2.0 ** (options.fixed_width - options.fraction_bits - 1) / 2
-        spans = [*state_box.values(), *percept_box.values()]
-        if max(max(abs(lo), abs(hi)) for lo, hi in spans) > limit:
-            raise ExplorerError(
-                f"fixedbv[{options.fixed_width}][{options.fraction_bits}] holds values up to "
-                f"{2 * limit:g} (checked: half of that): the state or percept range is too "
-                "large for it (use fewer fraction bits or --arithmetic double)"
-            )
+            box[name] = (lo, hi)
+        return box
+    reach = radius * (1 + BALL_SLACK) + BALL_SLACK + 4 * lit.ulp
+    for name, expression in zip(("d", "psi"), _centre_expressions(system, A, b)):
+        lo, hi = _widen(*_enclose(expression, boxes), RANGE_SLACK[options.arithmetic])
+        box[name] = (lo - reach * (1 + 1e-9), hi + reach * (1 + 1e-9))
+    return box
 
+
+def _check_fixed_range(options: HarnessOptions, spans: list[tuple[float, float]]) -> None:
+    """Refuse a state or percept range that fixedbv[W][F] cannot hold with room to spare."""
+    limit = 2.0 ** (options.fixed_width - options.fraction_bits - 1) / 2
+    if max(max(abs(lo), abs(hi)) for lo, hi in spans) > limit:
+        raise ExplorerError(
+            f"fixedbv[{options.fixed_width}][{options.fraction_bits}] holds values up to "
+            f"{2 * limit:g} (checked: half of that): the state or percept range is too "
+            "large for it (use fewer fraction bits or --arithmetic double)"
+        )
+
+
+def harness_encodings(
+    system: System, invariant: str, form: InvariantForm, piece: Piece | None, boxes: dict,
+    options: HarnessOptions,
+) -> tuple[dict[str, _encoding.Approximation], float | None]:
+    """The sound encoding of each of sin, cos and atan over its arguments' range in the
+    cell (``transcendental_ranges``, widened by ``RANGE_SLACK``), and atan2's constant
+    divisor (None if not constant)."""
+    precision, tolerance, max_degree = options.resolved()
+    fixed = options.arithmetic == "fixed"
     extra: list[E.Expr] = []
     if form.terms:  # the certificate's V at the state and at the next state
         nxt = system.next_state_expressions()
@@ -644,7 +685,20 @@ def build_harness(
             quotient_error=quotient, degree=options.degree, max_degree=max_degree,
             fraction_bits=options.fraction_bits,
         )
+    return encodings, divisor
 
+
+def _preamble_c(
+    system: System, invariant: str, norm: Norm, radius: float,
+    state_box: dict[str, tuple[float, float]], encodings: dict[str, _encoding.Approximation],
+    divisor: float | None, options: HarnessOptions, title: str, form: InvariantForm,
+) -> tuple[list[str], str, str | None]:
+    """The harness up to the abstraction: the comment naming the check, the header, the
+    encodings and the system's C (with the invariant's comparison and a certificate's V).
+
+    Returns (parts, the C function the invariant's assertion compares, the certificate's
+    C function or None)."""
+    fixed = options.arithmetic == "fixed"
     prefix = system.name
     math_names = {
         "sin": ENCODING_NAMES["sin"], "cos": ENCODING_NAMES["cos"],
@@ -655,12 +709,14 @@ def build_harness(
     system_c = system.c_source(prefix=prefix, math=math_names)
     compared, compared_c = invariant_comparison(system, invariant, prefix, math_names)
     system_c += compared_c
+    certificate = None
     if form.terms:
         certificate, certificate_code = certificate_c(form, prefix, math_names, fixed)
         system_c += certificate_code
     if fixed:
         system_c = to_fixed_point(system_c)
-    shown_radius = "inf" if everywhere else repr(radius)
+    shown_radius = "inf" if math.isinf(radius) else repr(radius)
+    (y_lo, y_hi), (t_lo, t_hi) = state_box["y"], state_box["theta"]
     parts = [
         f"/* CBMC harness generated by explorer.verify{': ' + title if title else ''}.",
         f" * system {system.name}, invariant {invariant}, norm {norm}, radius {shown_radius}",
@@ -688,18 +744,22 @@ def build_harness(
     parts.append("/* --- the system (explorer.systems c_source"
                  + (", in fixed point" if fixed else "") + ") --- */")
     parts.append(system_c)
+    return parts, compared, certificate
 
-    real = "explorer_real" if fixed else "double"
-    centre_c = [
-        f"{lit(A[k, 0])} * truth[0] + {lit(A[k, 1])} * truth[1] + {lit(b[k])}" for k in range(2)
-    ]
-    box = percept_box
+
+def perceive_c(norm: Norm, radius: float, box: dict[str, tuple[float, float]],
+               state_box: dict[str, tuple[float, float]], options: HarnessOptions,
+               lit: _Literals) -> str:
+    """The abstraction of the cell: the percept type and ``explorer_perceive``, which gives
+    any percept of the box ``box`` in the ball, by ``__CPROVER_assume`` (mode ``assume``)
+    or as a contract (mode ``contract``)."""
+    real = "explorer_real" if lit.fixed else "double"
     box_c = (
         f"d >= {lit(box['d'][0], 'down')} && d <= {lit(box['d'][1], 'up')} && "
         f"psi >= {lit(box['psi'][0], 'down')} && psi <= {lit(box['psi'][1], 'up')}"
     )
     ball_setup = ""
-    if everywhere:
+    if math.isinf(radius):
         ball_c = "1 /* radius inf: every percept of the percept domain */"
     else:
         # the narrow ball needs its scaled differences as variables: assume mode only
@@ -711,18 +771,19 @@ def build_harness(
                 scaled_difference_c(name, e, scale, lit)
                 for name, e in zip(scaled, ("d - centre_d", "psi - centre_psi")))
         ball_c = ball_condition(norm, "d - centre_d", "psi - centre_psi", radius, lit, scaled)
+    (y_lo, y_hi), (t_lo, t_hi) = state_box["y"], state_box["theta"]
     cell_c = (
         f"y >= {lit(y_lo)} && y <= {lit(y_hi)} && "
         f"theta >= {lit(t_lo)} && theta <= {lit(t_hi)}"
     )
-    parts.append("/* --- the abstraction of this cell --- */")
-    parts.append(f"typedef struct {{ {real} d; {real} psi; }} explorer_percept_t;")
+    heading = "/* --- the abstraction of this cell --- */"
+    percept_type = f"typedef struct {{ {real} d; {real} psi; }} explorer_percept_t;"
     signature = (
         f"explorer_percept_t explorer_perceive({real} y, {real} theta,\n"
         f"                                     {real} centre_d, {real} centre_psi)"
     )
     if options.mode == "contract":
-        parts.append(
+        function = (
             "/* The perception abstraction as a contract (the paper's listing): for a state in\n"
             " * the cell, the percept lies in the ball around A m*(x) + b. The body is never\n"
             " * analysed: goto-instrument --replace-call-with-contract replaces each call. */\n"
@@ -735,7 +796,7 @@ def build_harness(
             "}\n"
         )
     else:
-        parts.append(
+        function = (
             "/* The perception abstraction as an assumption: any percept in the ball. */\n"
             f"static {signature} {{\n"
             f"    __CPROVER_assert({cell_c}, \"abstraction: state in the cell\");\n"
@@ -750,25 +811,27 @@ def build_harness(
             "    return z;\n"
             "}\n"
         )
+    return f"{heading}\n{percept_type}\n{function}"
 
+
+def property_checks(
+    system: System, invariant: str, form: InvariantForm, piece: Piece | None, compared: str,
+    certificate: str | None, encodings: dict[str, _encoding.Approximation], boxes: dict,
+    options: HarnessOptions, lit: _Literals,
+) -> tuple[str, list[str], dict[str, str], Comparison]:
+    """What ``main`` assumes of the state and asserts of the step: a piece's restriction,
+    the invariant form's checks (the decrease V(m*(next)) <= V(m*(now)), by increments
+    where ``uses_increments``; the sublevel form's and a certificate's ``sublevel_checks``)
+    and the unsafe set.
+
+    Returns (assumption lines, assertion lines, {assertion text: kind}, the comparison)."""
+    prefix = system.name
     now_v = f"{compared}(truth[0], truth[1])"
     next_v = f"{compared}(next_truth[0], next_truth[1])"
-    fabs = "explorer_fabs" if fixed else "fabs"
     state_assume = ""
-    comparison: Comparison = "rounded"
     if piece is not None:
-        if piece.quantity not in (*STATE_QUANTITIES, invariant):
-            raise ExplorerError(f"a piece by {piece.quantity!r}: choose y, theta or {invariant}")
-        if piece.quantity in STATE_QUANTITIES:
-            value_c = f"state_{piece.quantity}"
-        else:  # V(now) once, for the piece and the assertions alike
-            value_c = "piece_v_now"
-            state_assume = f"    {real} piece_v_now = {prefix}_{invariant}(truth[0], truth[1]);\n"
-            if compared == f"{prefix}_{invariant}":
-                now_v = value_c
-        from explorer.verify._pieces import assumption_c  # measured, benchmark only
-
-        state_assume += assumption_c(piece, value_c, lit)
+        state_assume, now_v = _piece_assumption(piece, invariant, prefix, compared, now_v, lit)
+    comparison: Comparison = "rounded"
     if form.terms:  # the certificate's V at the state arrays
         level_assume, asserts, properties = sublevel_checks(
             form, "V", f"{certificate}(state)", f"{certificate}(next)", lit)
@@ -778,20 +841,64 @@ def build_harness(
             form, invariant, now_v, next_v, lit, squared=compared != f"{prefix}_{invariant}")
         state_assume += level_assume
     else:
-        invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
-        properties = {invariant_text: "invariant"}
-        asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
-        if uses_increments(options, form, system, invariant):
-            lines = _increments.increment_check(
-                system, invariant, encodings=encodings, state_boxes=boxes,
-                slack=RANGE_SLACK["fixed"],
-                fraction_bits=options.fraction_bits, fixed_width=options.fixed_width,
-                literal=lit, text=invariant_text,
-            )
-            comparison = "increment"
-            heading = (f"    /* {invariant}(m*(next)) <= {invariant}(m*(now)) for the exact "
-                       f"{invariant}, by increments (explorer.verify._increments) */")
-            asserts = [heading, *lines]
+        asserts, properties, comparison = decrease_checks(
+            system, invariant, form, now_v, next_v, encodings, boxes, options, lit)
+    unsafe_asserts, unsafe_properties = unsafe_checks(system, lit)
+    properties.update(unsafe_properties)
+    return state_assume, asserts + unsafe_asserts, properties, comparison
+
+
+def _piece_assumption(piece: Piece, invariant: str, prefix: str, compared: str, now_v: str,
+                      lit: _Literals) -> tuple[str, str]:
+    """The assumption restricting the state to ``piece`` (``_pieces``), and the C of
+    V(m*(now)) for the assertions (the piece's variable when it evaluated the same V)."""
+    if piece.quantity not in (*STATE_QUANTITIES, invariant):
+        raise ExplorerError(f"a piece by {piece.quantity!r}: choose y, theta or {invariant}")
+    real = "explorer_real" if lit.fixed else "double"
+    state_assume = ""
+    if piece.quantity in STATE_QUANTITIES:
+        value_c = f"state_{piece.quantity}"
+    else:  # V(now) once, for the piece and the assertions alike
+        value_c = "piece_v_now"
+        state_assume = f"    {real} piece_v_now = {prefix}_{invariant}(truth[0], truth[1]);\n"
+        if compared == f"{prefix}_{invariant}":
+            now_v = value_c
+    from explorer.verify._pieces import assumption_c  # measured, benchmark only
+
+    return state_assume + assumption_c(piece, value_c, lit), now_v
+
+
+def decrease_checks(
+    system: System, invariant: str, form: InvariantForm, now_v: str, next_v: str,
+    encodings: dict[str, _encoding.Approximation], boxes: dict, options: HarnessOptions,
+    lit: _Literals,
+) -> tuple[list[str], dict[str, str], Comparison]:
+    """The decrease form's assertion V(m*(next)) <= V(m*(now)): the program's two values
+    compared ("rounded"), or the exact V by increments (``_increments``, "increment").
+
+    Returns (assertion lines, {assertion text: kind}, the comparison)."""
+    invariant_text = f"invariant: {invariant}(next) <= {invariant}(now)"
+    properties = {invariant_text: "invariant"}
+    asserts = [f'    __CPROVER_assert({next_v} <= {now_v}, "{invariant_text}");']
+    if not uses_increments(options, form, system, invariant):
+        return asserts, properties, "rounded"
+    lines = _increments.increment_check(
+        system, invariant, encodings=encodings, state_boxes=boxes,
+        slack=RANGE_SLACK["fixed"],
+        fraction_bits=options.fraction_bits, fixed_width=options.fixed_width,
+        literal=lit, text=invariant_text,
+    )
+    heading = (f"    /* {invariant}(m*(next)) <= {invariant}(m*(now)) for the exact "
+               f"{invariant}, by increments (explorer.verify._increments) */")
+    return [heading, *lines], properties, "increment"
+
+
+def unsafe_checks(system: System, lit: _Literals) -> tuple[list[str], dict[str, str]]:
+    """One assertion per bound of the unsafe set: the next state is not unsafe.
+
+    Returns (assertion lines, {assertion text: "unsafe"})."""
+    fabs = "explorer_fabs" if lit.fixed else "fabs"
+    asserts, properties = [], {}
     for bound in system.unsafe:
         k = STATE_NAMES.index(bound.variable)
         text = f"unsafe: next state not unsafe, |{bound.variable}(next)| <= {bound.limit!r}"
@@ -799,7 +906,19 @@ def build_harness(
         asserts.append(
             f'    __CPROVER_assert({fabs}(next[{k}]) <= {lit(bound.limit)}, "{text}");'
         )
-    parts.append(
+    return asserts, properties
+
+
+def main_c(prefix: str, A: np.ndarray, b: np.ndarray, state_box: dict[str, tuple[float, float]],
+           state_assume: str, asserts: list[str], lit: _Literals) -> str:
+    """``main``: a nondeterministic state of the cell, its ground truth and ball centre
+    c = A m*(x) + b, a percept from ``explorer_perceive``, one step, then the checks."""
+    real = "explorer_real" if lit.fixed else "double"
+    centre_c = [
+        f"{lit(A[k, 0])} * truth[0] + {lit(A[k, 1])} * truth[1] + {lit(b[k])}" for k in range(2)
+    ]
+    (x_lo, x_hi), (y_lo, y_hi), (t_lo, t_hi) = (state_box[k] for k in ("x", "y", "theta"))
+    return (
         "int main(void) {\n"
         "    /* the state: nondeterministic in the cell (x is not partitioned) */\n"
         f"    {real} state_x = explorer_between({lit(x_lo)}, {lit(x_hi)});\n"
@@ -823,9 +942,6 @@ def build_harness(
         f"    {prefix}_ground_truth(next, next_truth);\n"
         + "\n".join(asserts)
         + "\n    return 0;\n}\n"
-    )
-    return Harness(
-        "\n".join(parts), radius, percept_box, encodings, options, properties, form, comparison
     )
 
 
