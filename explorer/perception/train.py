@@ -4,8 +4,9 @@
 
 1. the training set: a dataset folder from ``explorer data`` (``--data``), or one rendered
    here with the data generator from the configuration's ``data`` section;
-2. targets: lane-marking masks projected from the road geometry (GEM, ``labels``), or the
-   normalised ground truth (d*, psi*) (AgBot);
+2. targets, by the network's head (``TARGETS``): lane-marking masks projected from the road
+   geometry (``labels``) for lane logits, or the normalised ground truth (d*, psi*) for
+   percepts;
 3. the network (``lanenet.LaneNet`` / ``resnet.ResNet18``), AdamW with a one-cycle learning
    rate, a fixed number of epochs, mini-batches drawn by a seeded generator;
 4. ``SYSTEM.pt`` (the ``state_dict``) and ``SYSTEM.json`` (model shape, input size,
@@ -30,6 +31,7 @@ import platform
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -358,113 +360,167 @@ def train(
     Returns:
         The weights description (as written to ``SYSTEM.json``).
     """
-    import torch
-
+    from explorer.scene import load_scene
     from explorer.systems import get_system
 
     config = copy.deepcopy(dict(config))
-    name = config["system"]  # the shipped CNN's: NAME.pt, NAME.json
-    system = system or name
+    system = system or config["system"]
     definition = get_system(system)
-    lanes = infer.ARCHITECTURE_HEADS[config["model"]["kind"]] == "lane_logits"
+    head = infer.ARCHITECTURE_HEADS[config["model"]["kind"]]
     out_dir = Path(out_dir)
     report_dir = Path(report_dir) if report_dir else out_dir
     work_dir = Path(work_dir) if work_dir else Path("runs") / "perception-data"
     out_dir.mkdir(parents=True, exist_ok=True)
     report_dir.mkdir(parents=True, exist_ok=True)
     threads = int(config.get("threads", 2))
-    seed = int(config["seed"])
-    _seed_everything(seed, threads)
+    _seed_everything(int(config["seed"]), threads)
     timings: dict[str, float] = {}
 
-    # 1. data
     t0 = time.perf_counter()
     if data_dir is None:
-        data_dir = make_dataset(
-            system,
-            config["data"],
-            "train",
-            work_dir / _folder(definition.name, "train", config["data"]),
-            progress,
-            jobs=threads,
-        )
-    samples, manifest, images = load_images(system, Path(data_dir), progress)
+        data_dir = make_dataset(system, config["data"], "train",
+                                work_dir / _folder(definition.name, "train", config["data"]),
+                                progress, jobs=threads)
+    samples, manifest, small = _training_images(system, Path(data_dir), config, progress)
     timings["data_s"] = time.perf_counter() - t0
-    if len(samples) < 8:
-        raise ExplorerError(f"{data_dir} holds {len(samples)} samples; training needs more")
-    width, height = int(config["input"]["width"]), int(config["input"]["height"])
-    top = int(config["input"].get("top", 0))
-    small = infer.resize_batch(images[:, top:], width, height)
-    del images
 
-    # 2. targets
     t0 = time.perf_counter()
-    from explorer.scene import load_scene
-
     scene = load_scene(definition.scene)
-    states = samples.states()
-    meta: dict[str, Any] = {}
-    tc = config["train"]
-    if lanes:
-        from explorer.perception import labels
-
-        targets = labels.lane_masks(
-            scene,
-            states,
-            samples.env,
-            (height, width),
-            top=top,
-            far=float(config["labels"]["far"]),
-            supersample=int(config["labels"]["supersample"]),
-        )
-        loss_fn = _lane_loss(float(tc["pos_weight"]))
-        flip_fn = _flip_lane if tc.get("flip") else None
-        metric_fn = _iou
-    else:
-        z = samples.ground_truth()
-        mean = np.zeros(2)
-        scale = np.maximum(z.std(axis=0), 1e-6)
-        targets = ((z - mean) / scale).astype(np.float32)
-        meta["targets"] = {"mean": mean.tolist(), "scale": scale.tolist(), "names": ["d", "psi"]}
-        loss_fn = _regression_loss(str(tc.get("loss", "smooth_l1")))
-        flip_fn = _flip_crop if tc.get("flip") else None
-
-        def metric_fn(out: np.ndarray, y: np.ndarray) -> dict[str, float]:
-            err = (out - y) * scale
-            return {
-                "d_rmse": round(float(np.sqrt((err[:, 0] ** 2).mean())), 4),
-                "psi_rmse": round(float(np.sqrt((err[:, 1] ** 2).mean())), 4),
-            }
-
+    targets = TARGETS[head](config, scene, samples)
     timings["targets_s"] = time.perf_counter() - t0
 
-    # 3. split and train
+    t0 = time.perf_counter()
+    model, history, split = _split_and_fit(config, small, targets, progress)
+    timings["train_s"] = time.perf_counter() - t0
+
+    data = {"folder": str(data_dir), "samples": len(samples), **split,
+            "content_hash": manifest.get("content_hash"),
+            "config_hash": manifest.get("config_hash"), "config": manifest.get("config")}
+    meta = _save_weights(model, config, head, scene, targets.meta, data, history, command,
+                         out_dir)
+
+    t0 = time.perf_counter()
+    pipe = infer.load_pipeline(system, out_dir / meta["weights_file"], threads=threads)
+    if test_dir is None:
+        test_dir = make_dataset(system, config["test"], "test",
+                                work_dir / _folder(definition.name, "test", config["test"]),
+                                progress, jobs=threads)
+    _evaluate(pipe, system, meta, Path(test_dir), history, timings, t0, out_dir, report_dir,
+              progress)
+    return meta
+
+
+def _training_images(system: str, folder: Path, config: Mapping[str, Any],
+                     progress: bool) -> tuple[Any, dict[str, Any], np.ndarray]:
+    """Step 1: the training set's samples, manifest and images, cut below the input's
+    first row and resized to the network's input."""
+    samples, manifest, images = load_images(system, folder, progress)
+    if len(samples) < 8:
+        raise ExplorerError(f"{folder} holds {len(samples)} samples; training needs more")
+    width, height = int(config["input"]["width"]), int(config["input"]["height"])
+    top = int(config["input"].get("top", 0))
+    return samples, manifest, infer.resize_batch(images[:, top:], width, height)
+
+
+@dataclass(frozen=True)
+class Targets:
+    """What a network head learns from (step 2): a target per image, the loss, the
+    mirror augmentation (None: off), the validation metric, and what ``SYSTEM.json``
+    records of the targets."""
+
+    values: np.ndarray
+    loss_fn: Any
+    flip_fn: Any
+    metric_fn: Any
+    meta: dict[str, Any]
+
+
+def _lane_targets(config: Mapping[str, Any], scene: Any, samples: Any) -> Targets:
+    """Lane-marking masks projected from the road geometry (``labels``), for a head of
+    lane logits."""
+    from explorer.perception import labels
+
+    tc = config["train"]
+    width, height = int(config["input"]["width"]), int(config["input"]["height"])
+    masks = labels.lane_masks(
+        scene,
+        samples.states(),
+        samples.env,
+        (height, width),
+        top=int(config["input"].get("top", 0)),
+        far=float(config["labels"]["far"]),
+        supersample=int(config["labels"]["supersample"]),
+    )
+    return Targets(masks, _lane_loss(float(tc["pos_weight"])),
+                   _flip_lane if tc.get("flip") else None, _iou, {})
+
+
+def _percept_targets(config: Mapping[str, Any], scene: Any, samples: Any) -> Targets:
+    """The ground truth (d*, psi*) divided by its spread, for a head of percepts."""
+    tc = config["train"]
+    z = samples.ground_truth()
+    mean = np.zeros(2)
+    scale = np.maximum(z.std(axis=0), 1e-6)
+
+    def metric_fn(out: np.ndarray, y: np.ndarray) -> dict[str, float]:
+        err = (out - y) * scale
+        return {
+            "d_rmse": round(float(np.sqrt((err[:, 0] ** 2).mean())), 4),
+            "psi_rmse": round(float(np.sqrt((err[:, 1] ** 2).mean())), 4),
+        }
+
+    return Targets(((z - mean) / scale).astype(np.float32),
+                   _regression_loss(str(tc.get("loss", "smooth_l1"))),
+                   _flip_crop if tc.get("flip") else None, metric_fn,
+                   {"targets": {"mean": mean.tolist(), "scale": scale.tolist(),
+                                "names": ["d", "psi"]}})
+
+
+# The targets of each network head (``infer.ARCHITECTURE_HEADS`` of the model kind).
+TARGETS = {"lane_logits": _lane_targets, "percepts": _percept_targets}
+
+
+def _split_and_fit(config: Mapping[str, Any], small: np.ndarray, targets: Targets,
+                   progress: bool) -> tuple[Any, dict[str, Any], dict[str, int]]:
+    """Step 3: a seeded validation split, the network, and its training (``_fit``).
+
+    Returns (model, history, {"train": n, "val": n})."""
+    seed = int(config["seed"])
+    tc = config["train"]
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
     n_val = round(float(tc.get("val_fraction", 0.0)) * len(small))
     perm = rng.permutation(len(small))
     val_idx, train_idx = np.sort(perm[:n_val]), np.sort(perm[n_val:])
     model = infer.build_model(config["model"])
-    t0 = time.perf_counter()
     history = _fit(
         model,
         small[train_idx],
-        targets[train_idx],
+        targets.values[train_idx],
         small[val_idx],
-        targets[val_idx],
-        loss_fn,
+        targets.values[val_idx],
+        targets.loss_fn,
         tc,
         seed,
         progress,
-        flip_fn,
-        metric_fn,
+        targets.flip_fn,
+        targets.metric_fn,
     )
-    timings["train_s"] = time.perf_counter() - t0
+    return model, history, {"train": len(train_idx), "val": len(val_idx)}
 
-    # 4. weights + description
+
+def _save_weights(model: Any, config: dict[str, Any], head: str, scene: Any,
+                  target_meta: dict[str, Any], data: dict[str, Any], history: dict[str, Any],
+                  command: str | None, out_dir: Path) -> dict[str, Any]:
+    """Step 4: ``NAME.pt`` (the state_dict) and ``NAME.json`` (what made it); returns the
+    description."""
+    import torch
+
+    name = config["system"]  # the shipped CNN's: NAME.pt, NAME.json
     pt = out_dir / f"{name}.pt"
     state = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
     torch.save(state, pt)
     spec = scene.spec.camera
+    meta = dict(target_meta)
     meta.update(
         {
             "schema": infer.WEIGHTS_SCHEMA,
@@ -485,19 +541,11 @@ def train(
                 "supersample": scene.spec.render.get("supersample"),
             },
             "scene_hash": scene.spec.hash,
-            "geometry": _geometry(config) if lanes else None,
+            "geometry": _geometry(config) if head == "lane_logits" else None,
             "config": config,
-            "seed": seed,
-            "threads": threads,
-            "data": {
-                "folder": str(data_dir),
-                "samples": len(samples),
-                "train": len(train_idx),
-                "val": len(val_idx),
-                "content_hash": manifest.get("content_hash"),
-                "config_hash": manifest.get("config_hash"),
-                "config": manifest.get("config"),
-            },
+            "seed": int(config["seed"]),
+            "threads": int(config.get("threads", 2)),
+            "data": data,
             "command": command,
             "history": {
                 "epoch": history["epoch"],
@@ -510,25 +558,22 @@ def train(
     )
     if meta["geometry"] is None:
         meta.pop("geometry")
-    js = out_dir / f"{name}.json"
-    _write_json(js, meta)
+    _write_json(out_dir / f"{name}.json", meta)
+    return meta
 
-    # 5. held-out evaluation + report
-    t0 = time.perf_counter()
-    pipe = infer.load_pipeline(system, pt, threads=threads)
-    if test_dir is None:
-        test_dir = make_dataset(
-            system,
-            config["test"],
-            "test",
-            work_dir / _folder(definition.name, "test", config["test"]),
-            progress,
-            jobs=threads,
-        )
-    test_samples, test_manifest, test_images = load_images(system, Path(test_dir), progress)
+
+def _evaluate(pipe: Any, system: str, meta: dict[str, Any], test_dir: Path,
+              history: dict[str, Any], timings: dict[str, float], started: float,
+              out_dir: Path, report_dir: Path, progress: bool) -> None:
+    """Step 5: the held-out evaluation of the trained ``pipe`` on ``test_dir``, written
+    into ``NAME.json`` (``meta``) and ``NAME_report.json``, and the report's pictures.
+    ``started``: when the step began (loading the weights and rendering the test set
+    count to it)."""
+    name = meta["system"]
+    test_samples, test_manifest, test_images = load_images(system, test_dir, progress)
     z, flags = pipe.perceive(test_images)
     stats = infer.error_stats(z, test_samples.ground_truth(), flags, test_samples.env)
-    timings["evaluate_s"] = time.perf_counter() - t0
+    timings["evaluate_s"] = time.perf_counter() - started
     timings["total_s"] = sum(v for k, v in timings.items())
     meta["evaluation"] = {
         "test_folder": str(test_dir),
@@ -537,25 +582,24 @@ def train(
         "per_env": stats,
     }
     meta["timings"] = {k: round(v, 1) for k, v in timings.items()}
-    _write_json(js, meta)
+    _write_json(out_dir / f"{name}.json", meta)
     report = {
         "system": name,
-        "weights": str(pt),
+        "weights": str(out_dir / meta["weights_file"]),
         "per_env": stats,
         "timings": meta["timings"],
         "history": history,
-        "config": config,
+        "config": meta["config"],
     }
     _write_json(out_dir / f"{name}_report.json", report)
     plot_history(
         history,
         report_dir / f"perception_{name}_loss.png",
-        title=f"{name}: {config['model']['kind']} training",
+        title=f"{name}: {meta['model']['kind']} training",
     )
     write_figures(pipe, test_samples, test_images, z, flags, report_dir)
     if progress:
         print(format_stats(stats))
-    return meta
 
 
 def write_figures(
