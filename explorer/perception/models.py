@@ -398,6 +398,8 @@ def _load_python(source: ModelSource) -> PerceptionModel:
                            flag_reasons=dict(reasons) if isinstance(reasons, dict) else None)
 
 
+# An explicit LRU rather than functools.lru_cache: its key is the resolved model's content
+# (``cached_model``), which the call's arguments do not show.
 _CACHE: dict[tuple[Any, ...], PerceptionModel] = {}
 _CACHE_SIZE = 4
 

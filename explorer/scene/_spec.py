@@ -54,7 +54,9 @@ class SceneSpec:
     def configuration(self, env: str) -> dict[str, Any]:
         """The merged ``{"world": ..., "light": ..., "camera": ...}`` of an environment value.
 
-        Cached per label and shared: treat the result as read-only.
+        Cached per label and shared: treat the result as read-only. The cache lives and
+        dies with the spec (a new content is a new spec), and the space's values bound it
+        (``EnvironmentSpace.parse`` refuses any other label).
         """
         cache = self.__dict__.setdefault("_configurations", {})
         config = cache.get(env)

@@ -40,13 +40,17 @@ ENTRY_POINT_GROUP = "explorer.systems"
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")
 
 _BUILTIN: dict[str, Callable[[], System]] = {"gem": gem.build, "agbot": agbot.build}
+# name -> build of ``register``: a registry, not a cache (an evicted entry would be a
+# registration forgotten); it holds what the process registered
 _REGISTERED: dict[str, Callable[[], System]] = {}
-# spec (canonical) + content key -> System; a file's content key is its bytes' digest, so
-# an edited file is loaded again rather than served stale
-_CACHE: dict[tuple[str, str], System] = {}
+# canonical spec -> (content key, System). A file's content key is its bytes' digest: an
+# edited file is loaded again and its entry replaced, never served stale; a name's and a
+# module's key is "" (Python imports a module once per process). One entry per spec the
+# process named, so those specs bound it
+_CACHE: dict[str, tuple[str, System]] = {}
 # name -> {source: System} of systems loaded from modules or files in this process, so
 # later lookups by the name alone (``get_system(doc["system"])``) find them when only one
-# source of that name was loaded
+# source of that name was loaded; a reloaded source replaces its entry
 _LOADED_BY_NAME: dict[str, dict[str, System]] = {}
 
 
@@ -64,8 +68,7 @@ def register(name: str, build: Callable[[], System]) -> None:
                             f"got {type(build).__name__}")
     _REGISTERED[key] = build
     _LOADED_BY_NAME.pop(key, None)
-    for cached in [k for k in _CACHE if k[0] == key]:
-        del _CACHE[cached]
+    _CACHE.pop(key, None)
 
 
 def known_names() -> tuple[str, ...]:
@@ -101,16 +104,17 @@ def load_system(spec: str | System) -> System:
         path = Path(target)
         if not path.is_file():
             raise ExplorerError(f"--system {spec}: no such file {path}")
-        key = (source, hashlib.sha256(path.read_bytes()).hexdigest())
+        content = hashlib.sha256(path.read_bytes()).hexdigest()
     else:
-        key = (source, "")
-    system = _CACHE.get(key)
-    if system is None:
-        build = _file_function(path, function, spec) if _is_file(target) \
-            else _module_function(target, function, spec)
-        system = _built(build, source, str(spec))
-        _remember_name(system, build)
-        _CACHE[key] = system
+        content = ""
+    cached = _CACHE.get(source)
+    if cached is not None and cached[0] == content:
+        return cached[1]
+    build = _file_function(path, function, spec) if _is_file(target) \
+        else _module_function(target, function, spec)
+    system = _built(build, source, str(spec))
+    _remember_name(system, build)
+    _CACHE[source] = (content, system)
     return system
 
 
@@ -204,9 +208,8 @@ def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
 
 
 def _by_name(name: str, spec: str) -> System:
-    key = (name, "")
-    if key in _CACHE:
-        return _CACHE[key]
+    if name in _CACHE:
+        return _CACHE[name][1]
     build = _BUILTIN.get(name) or _REGISTERED.get(name)
     if build is None:
         point = _entry_points().get(name)
@@ -226,7 +229,8 @@ def _by_name(name: str, spec: str) -> System:
         raise ExplorerError(f"unknown system {spec!r}; known systems: "
                             f"{', '.join(known_names())} (or give package.module:function "
                             "or FILE.py:function)")
-    system = _CACHE[key] = _built(build, name, spec)
+    system = _built(build, name, spec)
+    _CACHE[name] = ("", system)
     return system
 
 
