@@ -6,7 +6,7 @@
     >>> ExplorerApp(explorer, viewer=True)     # in JupyterLab
 
 Parts:
-    ``CellExplorer`` / ``CellView``    state and the click logic (``panel``)
+    ``CellExplorer`` / ``CellView``    the click logic (``panel``), what it shows (``panel_model``)
     ``HeatmapView``                    click-to-inspect precision heatmap (``heatmap_widget``)
     ``PerceptScatter``                 the paper's Figure 7 for a cell (``scatter``)
     ``Viewer3D``                       viser scene: road/field, poses, frustum, trajectories
@@ -29,9 +29,9 @@ _EXPORTS = {
     "SampleTable": "explorer.ui.model",
     "as_sample_table": "explorer.ui.model",
     "CellExplorer": "explorer.ui.panel",
-    "CellView": "explorer.ui.panel",
-    "CellSamples": "explorer.ui.panel",
-    "CellImage": "explorer.ui.panel",
+    "CellView": "explorer.ui.panel_model",
+    "CellSamples": "explorer.ui.panel_model",
+    "CellImage": "explorer.ui.panel_model",
     "HeatmapView": "explorer.ui.heatmap_widget",
     "plot_heatmap": "explorer.ui.heatmap_widget",
     "heatmap_grid": "explorer.ui.heatmap_widget",

@@ -2,8 +2,10 @@
 
 ``CellExplorer`` holds an abstraction, its test sets (and optionally the training samples),
 an image source and a perception for closed-loop runs. ``on_cell(i, j)`` returns a
-``CellView``: plain data that the widgets, the 3D viewer and the HTML report draw, and
-that tests inspect directly. Views listening with ``subscribe`` are told of every click.
+``CellView`` (``panel_model``): plain data that the widgets, the 3D viewer and the HTML
+report draw, and that tests inspect directly. Views listening with ``subscribe`` are told
+of every click. The images come through a cache, rendered ahead for the likely next cells
+(``prefetch``); background trajectories come from ``trajectory_worker``.
 
     >>> from explorer.ui import CellExplorer
     >>> explorer = CellExplorer("abstraction.json", test_sets={"two_lane": "data/test2"})
@@ -14,296 +16,33 @@ that tests inspect directly. Views listening with ``subscribe`` are told of ever
 from __future__ import annotations
 
 import atexit
-import re
 import threading
 import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.model import (
-    Abstraction,
-    CellRecord,
-    NormName,
-    norm_of,
-    radius_to_json,
-)
+from explorer.abstraction.model import Abstraction, norm_of
 from explorer.errors import ExplorerError
-from explorer.report import units
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
 from explorer.ui.images import ImageSource, SceneImages, annotated_image, default_images
 from explorer.ui.model import SampleTable, as_sample_table
+from explorer.ui.panel_model import (
+    CellImage,
+    CellSamples,
+    CellView,
+    Listener,
+    form_text,
+    note_text,
+)
+from explorer.ui.prefetch import ImageCache, Prefetcher
 from explorer.ui.render_process import ProcessImages
+from explorer.ui.trajectory_worker import TrajectoryWorker, tell_trajectories
 
-
-@dataclass
-class CellSamples:
-    """One test set's samples in a cell.
-
-    Attributes:
-        rows: row numbers in the test set's table.
-        truth: (n, 2) ground truths z*; percept: (n, 2) perceived z (NaN where perception
-            failed); centre: (n, 2) ball centres A z* + b; distance: (n,) ||z - centre||.
-        inside: (n,) whether z lies in the safe ball (failed percepts are outside).
-    """
-
-    name: str
-    rows: np.ndarray
-    truth: np.ndarray
-    percept: np.ndarray
-    centre: np.ndarray
-    distance: np.ndarray
-    inside: np.ndarray
-    failed: int
-    stored: dict[str, Any] | None  # the abstraction's own precision entry {value, n}
-
-    @property
-    def n(self) -> int:
-        return int(self.rows.size)
-
-    @property
-    def value(self) -> float | None:
-        """Fraction of samples inside the ball (None without samples)."""
-        return float(self.inside.mean()) if self.rows.size else None
-
-
-@dataclass
-class CellImage:
-    """A re-rendered camera image with the percept drawn on it."""
-
-    test_set: str
-    row: int
-    record: dict[str, Any]
-    image: np.ndarray  # (H, W, 3) uint8
-    inside: bool
-    distance: float
-    camera: Any = None  # posed camera (position, R, spec) for the 3D frustum
-
-
-@dataclass
-class CellView:
-    """Everything the panel shows about one cell (plain data)."""
-
-    system: str
-    index: tuple[int, ...]
-    position: int
-    cell: CellRecord
-    invariant: str
-    norm: NormName
-    precision: dict[str, CellSamples]
-    train_count: int | None
-    images: list[CellImage]
-    trajectories: dict[str, traj.Trajectories]
-    selected_image: int = 0
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    trajectories_ready: bool = True  # False until background trajectories arrive
-    form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
-
-    # ------------------------------------------------------------------ convenience
-    @property
-    def bounds(self) -> dict[str, tuple[float, float]]:
-        return self.cell.bounds
-
-    @property
-    def A(self) -> np.ndarray:
-        return self.cell.A
-
-    @property
-    def b(self) -> np.ndarray:
-        return self.cell.b
-
-    @property
-    def radius(self) -> float | None:
-        return self.cell.radius
-
-    @property
-    def radius_estimate(self) -> float | None:
-        return self.cell.radius_estimate
-
-    @property
-    def cbmc(self) -> dict[str, Any] | None:
-        return self.cell.cbmc
-
-    @property
-    def certified(self) -> bool:
-        """Whether the radius carries a rigorous certificate."""
-        cert = self.cell.certificate
-        if isinstance(cert, Mapping):
-            if "rigorous" in cert:
-                return bool(cert["rigorous"])
-            status = str(cert.get("status", cert.get("result", ""))).lower()
-            return status in ("proven", "certified", "proved", "ok", "valid")
-        return bool(cert) and self.radius is not None
-
-    @property
-    def title(self) -> str:
-        return f"Cell {tuple(self.index)}"
-
-    def summary(self) -> list[tuple[str, str]]:
-        """(label, value) rows of the cell's numbers, formatted for people."""
-        b = self.bounds
-        rows = [
-            ("cell", f"{tuple(self.index)}"),
-            ("y", units.interval(*b["y"], "m")),
-            ("theta", units.interval(*b["theta"], "deg")),
-            ("A", _matrix(self.A)),
-            ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
-            ("invariant / norm", f"{self.invariant}{self.form_text} / {self.norm}"),
-            ("radius (certified)", units.radius(self.radius, self.certified)),
-            ("radius estimate", units.radius(self.radius_estimate)),
-        ]
-        invariant_set = self.cell.raw.get("invariant_set")
-        if invariant_set:
-            rows.append(("invariant set", invariant_set_text(invariant_set)))
-        diagnostics = self.cell.diagnostics()
-        for key, label in DIAGNOSTICS.items():
-            if diagnostics.get(key) is not None:
-                rows.append((label, _diagnostic_text(key, diagnostics[key])))
-        cert = self.cell.certificate
-        if isinstance(cert, Mapping):
-            parts = [str(cert.get("status", cert.get("method", "")))]
-            if cert.get("lower_bound") is not None:
-                parts.append(
-                    f"r* in [{units.number(cert['lower_bound'])}, "
-                    f"{units.number(cert.get('upper_bound'))}]"
-                )
-            if cert.get("boxes") is not None:
-                parts.append(f"{cert['boxes']} boxes")
-            rows.append(("certificate", ", ".join(p for p in parts if p)))
-        if isinstance(self.cell.branches, Mapping):
-            for name, branch in self.cell.branches.items():
-                if isinstance(branch, Mapping) and "radius" in branch:
-                    rows.append(
-                        (
-                            f"branch {name}",
-                            f"{branch.get('status', '')}, radius "
-                            + units.radius(branch.get("radius")),
-                        )
-                    )
-        if self.train_count is not None and self.train_count != diagnostics.get("n_train"):
-            rows.append(("training samples in the cell", str(self.train_count)))
-        cbmc = self.cbmc or {}
-        result = cbmc.get("result", "not run")
-        seconds = cbmc.get("seconds")
-        rows.append(("CBMC", f"{result}" + (f" in {seconds:.1f} s" if seconds else "")))
-        if cbmc.get("counterexample"):
-            rows.append(("counterexample", state_text(cbmc["counterexample"])))
-        for name, s in self.precision.items():
-            stored = s.stored or {}
-            value = s.value
-            text = "no samples" if value is None else f"{units.percent(value)} of {s.n}"
-            if s.failed:
-                text += f" ({s.failed} perception failures)"
-            if stored.get("value") is not None:
-                text += f"; abstraction.json: {units.percent(float(stored['value']))}"
-            rows.append((f"precision {name}", text))
-        for mode, t in self.trajectories.items():
-            rows.append(
-                (
-                    f"trajectories {mode}",
-                    f"{int(t.unsafe.sum())} of {len(t.unsafe)} reach the unsafe set",
-                )
-            )
-        if not self.trajectories_ready:
-            rows.append(("trajectories", "computing..."))
-        return rows
-
-    def html_table(self, title: bool = True) -> str:
-        """The summary as a small HTML table (escaped)."""
-        import html
-
-        body = "".join(
-            f"<tr><th style='text-align:left;padding-right:1em'>{html.escape(k)}</th>"
-            f"<td style='font-family:monospace'>{html.escape(v)}</td></tr>"
-            for k, v in self.summary()
-        )
-        return (
-            f"<div class='explorer-cell' data-cell='{'_'.join(map(str, self.index))}'>"
-            + (f"<b>{html.escape(self.title)}</b>" if title else "")
-            + f"<table>{body}</table></div>"
-        )
-
-    def markdown(self) -> str:
-        lines = [f"**{self.title}**", "", "| | |", "|---|---|"]
-        lines += [f"| {k} | `{v}` |" for k, v in self.summary()]
-        return "\n".join(lines)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able numbers of the view (no images)."""
-        return {
-            "system": self.system,
-            "index": list(self.index),
-            "bounds": {k: list(v) for k, v in self.bounds.items()},
-            "A": self.A.tolist(),
-            "b": self.b.tolist(),
-            "radius": radius_to_json(self.radius),
-            "radius_estimate": radius_to_json(self.radius_estimate),
-            "certified": self.certified,
-            "cbmc": self.cbmc,
-            "precision": {
-                n: {"value": s.value, "n": s.n, "failed": s.failed}
-                for n, s in self.precision.items()
-            },
-            "trajectories": {
-                m: {"n": len(t.unsafe), "unsafe": int(t.unsafe.sum())}
-                for m, t in self.trajectories.items()
-            },
-        }
-
-
-# Regression diagnostics shown in the panel (all keys stay in ``CellRecord.raw``).
-DIAGNOSTICS = {
-    "n_train": "training pairs (regression)",
-    "r2": "R^2 (d, psi)",
-    "residual_std": "residual std (d, psi)",
-    "train_coverage": "training pairs in the ball",
-    "reason": "note",
-}
-
-
-def _matrix(a: np.ndarray) -> str:
-    return "[" + "; ".join(" ".join(f"{v:+.3f}" for v in row) for row in a) + "]"
-
-
-def _diagnostic_text(key: str, value: Any) -> str:
-    if key == "reason":
-        return note_text(str(value))
-    if key == "train_coverage" and isinstance(value, float):
-        return units.percent(value)
-    return units.number(value)
-
-
-_THETA_IN_RAD = re.compile(r"theta=([-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)")
-
-
-def note_text(note: str) -> str:
-    """A note of abstraction.json for people: its states' theta in degrees (the engine
-    writes radians)."""
-    return _THETA_IN_RAD.sub(lambda m: f"theta={units.degrees(float(m.group(1)))}", note)
-
-
-def state_text(value: Any) -> str:
-    """A state or counterexample record: y in m, theta in deg, other numbers plain."""
-    if not isinstance(value, Mapping):
-        return units.number(value)
-    parts = []
-    for key, item in value.items():
-        if key == "theta" and isinstance(item, (int, float)):
-            parts.append(f"theta {units.degrees(float(item))}")
-        elif key in ("x", "y") and isinstance(item, (int, float)):
-            parts.append(f"{key} {units.metres(float(item))}")
-        else:
-            parts.append(f"{key} {units.number(item)}")
-    return ", ".join(parts)
-
-
-Listener = Callable[[CellView], None]
-
-
+__all__ = ["CellExplorer", "CellImage", "CellSamples", "CellView", "note_text"]
 
 # Explorers with a prefetch thread: closed when the interpreter exits, so no thread is inside
 # the renderer while the process tears down (see CellExplorer.close).
@@ -417,20 +156,15 @@ class CellExplorer:
         self._lock = threading.RLock()  # clicks arrive from Jupyter and from viser's thread
         self._trajectory_listeners: list[Listener] = []
         self._numbers_listeners: list[Listener] = []
+        # the click's number: the work of an earlier click (prefetch, runs) is stale
         self._generation = 0
-        self._thread: threading.Thread | None = None
-        self._image_cache: dict[tuple[str, int], tuple[np.ndarray, Any]] = {}
-        # One render at a time: a click waits for at most the image being prefetched and
-        # never renders one twice.
-        self._render_lock = threading.Lock()
-        # One long-lived prefetch thread (the scene builds its worlds once per thread):
-        # each click replaces its request; _prefetch_idle is set while it has none.
-        self._prefetch_request: tuple[int, int, threading.Thread | None] | None = None
-        self._prefetch_wake = threading.Condition()
-        self._prefetch_idle = threading.Event()
-        self._prefetch_idle.set()
-        self._prefetch_worker: threading.Thread | None = None
-        self._prefetch_closed = False
+        self._trajectory_worker = TrajectoryWorker(
+            lambda position, cancelled: self.trajectories(position, cancelled=cancelled),
+            lambda: self._generation, self._lock, self._trajectory_listeners)
+        # self._render looked up at each render: a test may wrap it on the instance
+        self._image_cache = ImageCache(
+            lambda name, row: self._render(self.test_sets[name].record(row)))
+        self._prefetcher = Prefetcher(self._prefetch)
         self._fallback_images: ImageSource | None = None
         self.image_errors: list[str] = []
         # Cell membership of every test sample, once (positions into abstraction.cells).
@@ -438,6 +172,16 @@ class CellExplorer:
         for name, table in self.test_sets.items():
             self._members[name] = self._group(table)
         self._train_members = self._group(self.train) if self.train is not None else None
+
+    @property
+    def _thread(self) -> threading.Thread | None:
+        """The thread of the latest background trajectories (None before the first)."""
+        return self._trajectory_worker.thread
+
+    @property
+    def _prefetch_worker(self) -> threading.Thread | None:
+        """The prefetch thread (None before the first prefetch)."""
+        return self._prefetcher.thread
 
     # ------------------------------------------------------------------ structure
     @property
@@ -488,9 +232,7 @@ class CellExplorer:
 
     def wait_trajectories(self, timeout: float | None = 60.0) -> CellView | None:
         """Wait for the current cell's background trajectories; returns the current view."""
-        thread = self._thread
-        if thread is not None:
-            thread.join(timeout)
+        self._trajectory_worker.wait(timeout)
         return self.current
 
     # ------------------------------------------------------------------ numbers per cell
@@ -611,15 +353,10 @@ class CellExplorer:
             timings[f"listener:{getattr(listener, '__qualname__', 'view')}"] = _ms(t0)
         timings["total"] = _ms(started)
         if self.trajectory_mode == "background":
-            self._thread = threading.Thread(
-                target=self._background,
-                args=(view, self._generation),
-                daemon=True,
-                name="explorer-trajectories",
-            )
-            self._thread.start()
+            self._trajectory_worker.start(view, self._generation)
         if self.prefetch > 0 and self.images is not None:
-            self._request_prefetch(position, self._generation, self._thread)
+            _OPEN_EXPLORERS.add(self)  # closed at exit if nobody closed it (a kernel)
+            self._prefetcher.request(position, self._generation, self._thread)
         return view
 
     def _view(
@@ -647,31 +384,6 @@ class CellExplorer:
             trajectories_ready=self.trajectory_mode != "background",
             form_text=form_text(self.abstraction.data),
         )
-
-    def _background(self, view: CellView, generation: int) -> None:
-        started = time.perf_counter()
-        try:
-            # stopped when another click comes: its results would be dropped below
-            result = self.trajectories(view.position,
-                                       cancelled=lambda: generation != self._generation)
-        except Exception as error:  # noqa: BLE001 - a thread must not die silently
-            view.timings_ms["trajectories_error"] = 0.0
-            print(f"explorer: trajectories of cell {view.index} failed: {error}")
-            return
-        with self._lock:
-            if generation != self._generation:  # another click came: drop stale results
-                return
-            view.trajectories.update(result)
-            view.trajectories_ready = True
-            view.timings_ms["trajectories"] = _ms(started)
-            self._tell_trajectories(view)
-
-    def _tell_trajectories(self, view: CellView) -> None:
-        for listener in list(self._trajectory_listeners):
-            try:
-                listener(view)
-            except Exception as error:  # noqa: BLE001
-                print(f"explorer: a trajectory view failed: {error}")
 
     def select_image(self, k: int) -> CellView:
         """Make image ``k`` of the current cell the selected one (the 3D frustum's)."""
@@ -712,7 +424,7 @@ class CellExplorer:
         result = self.trajectories(view.position, ["cnn"], perceive=perceive)
         with self._lock:
             view.trajectories.update(result)
-            self._tell_trajectories(view)
+            tell_trajectories(self._trajectory_listeners, view)
             return view
 
     def on_point(self, y: float, theta: float) -> CellView | None:
@@ -738,43 +450,15 @@ class CellExplorer:
                 pass
         return list(dict.fromkeys(p for p in out if p != position))
 
-    def _request_prefetch(
-        self, position: int, generation: int, after: threading.Thread | None
-    ) -> None:
-        with self._prefetch_wake:
-            self._prefetch_request = (position, generation, after)
-            self._prefetch_idle.clear()
-            if self._prefetch_worker is None:
-                _OPEN_EXPLORERS.add(self)  # closed at exit if nobody closed it (a kernel)
-                self._prefetch_worker = threading.Thread(
-                    target=self._prefetch_loop, daemon=True, name="explorer-prefetch"
-                )
-                self._prefetch_worker.start()
-            self._prefetch_wake.notify()
-
-    def _prefetch_loop(self) -> None:
-        while True:
-            with self._prefetch_wake:
-                while self._prefetch_request is None:
-                    self._prefetch_idle.set()
-                    if self._prefetch_closed:
-                        return
-                    self._prefetch_wake.wait()
-                request, self._prefetch_request = self._prefetch_request, None
-            self._prefetch(*request)
-
     def close(self, timeout: float = 60.0) -> None:
         """Stop the background threads (the image under way is finished first). A process
         must not exit while a thread is inside the renderer: the C++ runtime aborts it
         ("terminate called without an active exception")."""
-        with self._prefetch_wake:
-            self._generation += 1  # the prefetch stops after the image under way
-            self._prefetch_closed = True
-            self._prefetch_request = None
-            self._prefetch_wake.notify_all()
-        for thread in (self._prefetch_worker, self._thread):
-            if thread is not None and thread is not threading.current_thread():
-                thread.join(timeout)
+        self._generation += 1  # the prefetch stops after the image under way
+        self._prefetcher.close(timeout)
+        thread = self._trajectory_worker.thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
         if isinstance(self.images, ProcessImages):
             self.images.close(timeout)  # after the image under way
 
@@ -793,13 +477,13 @@ class CellExplorer:
                 for row in self._image_rows(samples):
                     if generation != self._generation:
                         return
-                    self._cached_render(name, int(samples.rows[row]))
+                    self._image_cache.get(name, int(samples.rows[row]))
         except Exception as error:  # noqa: BLE001 - a thread must not die silently
             print(f"explorer: prefetching images near cell {position} failed: {error}")
 
     def wait_prefetch(self, timeout: float | None = 60.0) -> None:
         """Wait for the images being rendered for the likely next cells."""
-        self._prefetch_idle.wait(timeout)
+        self._prefetcher.wait(timeout)
 
     # ------------------------------------------------------------------ parts
     def _image_rows(self, samples: CellSamples | None) -> list[int]:
@@ -813,26 +497,12 @@ class CellExplorer:
         )
         return [int(order[p]) for p in picks[::-1]]
 
-    def _cached_render(self, name: str, row: int) -> tuple[np.ndarray, Any]:
-        """The (image, camera) of test set ``name``'s row, rendered once."""
-        key = (name, row)
-        cached = self._image_cache.get(key)
-        if cached is None:
-            with self._render_lock:
-                cached = self._image_cache.get(key)  # the prefetch may have just made it
-                if cached is None:
-                    cached = self._render(self.test_sets[name].record(row))
-                    if len(self._image_cache) > 512:
-                        self._image_cache.clear()
-                    self._image_cache[key] = cached
-        return cached
-
     def _images(self, samples: CellSamples | None) -> list[CellImage]:
         out = []
         for k in self._image_rows(samples):
             row = int(samples.rows[k])
             record = self.test_sets[samples.name].record(row)
-            cached = self._cached_render(samples.name, row)
+            cached = self._image_cache.get(samples.name, row)
             out.append(
                 CellImage(
                     samples.name,
@@ -907,19 +577,3 @@ class CellExplorer:
 
 def _ms(since: float) -> float:
     return 1000.0 * (time.perf_counter() - since)
-
-
-def form_text(document: Mapping[str, Any]) -> str:
-    """" sublevel, c = 0.452" for a sublevel-form abstraction; "" for the paper's form."""
-    form = document.get("invariant_form") or {}
-    if form.get("form") != "sublevel":
-        return ""
-    return f" sublevel, c = {float(form['level']):.4g}"
-
-
-def invariant_set_text(entry: Mapping[str, Any]) -> str:
-    """The cell's place in Inv_c, in words (sublevel form)."""
-    if entry.get("status") == "outside":
-        return "outside the invariant (no state of the cell lies in Inv_c)"
-    share = 100 * float(entry.get("share", 0.0))
-    return "inside Inv_c" if entry.get("status") == "inside" else f"{share:.0f} % of the cell in Inv_c"

@@ -1,0 +1,301 @@
+"""What the panel shows of one cell: plain data (``CellView`` and its parts) and its text.
+
+``CellExplorer.on_cell`` (``explorer.ui.panel``) fills a ``CellView``; the widgets, the 3D
+viewer and the HTML report draw it, and tests inspect it directly. The text of the numbers
+(``CellView.summary``: units, diagnostics, certificates, CBMC) is written here once for
+all of them.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from explorer.abstraction.model import CellRecord, NormName, radius_to_json
+from explorer.report import units
+from explorer.ui import trajectories as traj
+
+
+@dataclass
+class CellSamples:
+    """One test set's samples in a cell.
+
+    Attributes:
+        rows: row numbers in the test set's table.
+        truth: (n, 2) ground truths z*; percept: (n, 2) perceived z (NaN where perception
+            failed); centre: (n, 2) ball centres A z* + b; distance: (n,) ||z - centre||.
+        inside: (n,) whether z lies in the safe ball (failed percepts are outside).
+    """
+
+    name: str
+    rows: np.ndarray
+    truth: np.ndarray
+    percept: np.ndarray
+    centre: np.ndarray
+    distance: np.ndarray
+    inside: np.ndarray
+    failed: int
+    stored: dict[str, Any] | None  # the abstraction's own precision entry {value, n}
+
+    @property
+    def n(self) -> int:
+        return int(self.rows.size)
+
+    @property
+    def value(self) -> float | None:
+        """Fraction of samples inside the ball (None without samples)."""
+        return float(self.inside.mean()) if self.rows.size else None
+
+
+@dataclass
+class CellImage:
+    """A re-rendered camera image with the percept drawn on it."""
+
+    test_set: str
+    row: int
+    record: dict[str, Any]
+    image: np.ndarray  # (H, W, 3) uint8
+    inside: bool
+    distance: float
+    camera: Any = None  # posed camera (position, R, spec) for the 3D frustum
+
+
+@dataclass
+class CellView:
+    """Everything the panel shows about one cell (plain data)."""
+
+    system: str
+    index: tuple[int, ...]
+    position: int
+    cell: CellRecord
+    invariant: str
+    norm: NormName
+    precision: dict[str, CellSamples]
+    train_count: int | None
+    images: list[CellImage]
+    trajectories: dict[str, traj.Trajectories]
+    selected_image: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    trajectories_ready: bool = True  # False until background trajectories arrive
+    form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
+
+    # ------------------------------------------------------------------ convenience
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return self.cell.bounds
+
+    @property
+    def A(self) -> np.ndarray:
+        return self.cell.A
+
+    @property
+    def b(self) -> np.ndarray:
+        return self.cell.b
+
+    @property
+    def radius(self) -> float | None:
+        return self.cell.radius
+
+    @property
+    def radius_estimate(self) -> float | None:
+        return self.cell.radius_estimate
+
+    @property
+    def cbmc(self) -> dict[str, Any] | None:
+        return self.cell.cbmc
+
+    @property
+    def certified(self) -> bool:
+        """Whether the radius carries a rigorous certificate."""
+        cert = self.cell.certificate
+        if isinstance(cert, Mapping):
+            if "rigorous" in cert:
+                return bool(cert["rigorous"])
+            status = str(cert.get("status", cert.get("result", ""))).lower()
+            return status in ("proven", "certified", "proved", "ok", "valid")
+        return bool(cert) and self.radius is not None
+
+    @property
+    def title(self) -> str:
+        return f"Cell {tuple(self.index)}"
+
+    def summary(self) -> list[tuple[str, str]]:
+        """(label, value) rows of the cell's numbers, formatted for people."""
+        b = self.bounds
+        rows = [
+            ("cell", f"{tuple(self.index)}"),
+            ("y", units.interval(*b["y"], "m")),
+            ("theta", units.interval(*b["theta"], "deg")),
+            ("A", _matrix(self.A)),
+            ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
+            ("invariant / norm", f"{self.invariant}{self.form_text} / {self.norm}"),
+            ("radius (certified)", units.radius(self.radius, self.certified)),
+            ("radius estimate", units.radius(self.radius_estimate)),
+        ]
+        invariant_set = self.cell.raw.get("invariant_set")
+        if invariant_set:
+            rows.append(("invariant set", invariant_set_text(invariant_set)))
+        diagnostics = self.cell.diagnostics()
+        for key, label in DIAGNOSTICS.items():
+            if diagnostics.get(key) is not None:
+                rows.append((label, _diagnostic_text(key, diagnostics[key])))
+        cert = self.cell.certificate
+        if isinstance(cert, Mapping):
+            parts = [str(cert.get("status", cert.get("method", "")))]
+            if cert.get("lower_bound") is not None:
+                parts.append(
+                    f"r* in [{units.number(cert['lower_bound'])}, "
+                    f"{units.number(cert.get('upper_bound'))}]"
+                )
+            if cert.get("boxes") is not None:
+                parts.append(f"{cert['boxes']} boxes")
+            rows.append(("certificate", ", ".join(p for p in parts if p)))
+        if isinstance(self.cell.branches, Mapping):
+            for name, branch in self.cell.branches.items():
+                if isinstance(branch, Mapping) and "radius" in branch:
+                    rows.append(
+                        (
+                            f"branch {name}",
+                            f"{branch.get('status', '')}, radius "
+                            + units.radius(branch.get("radius")),
+                        )
+                    )
+        if self.train_count is not None and self.train_count != diagnostics.get("n_train"):
+            rows.append(("training samples in the cell", str(self.train_count)))
+        cbmc = self.cbmc or {}
+        result = cbmc.get("result", "not run")
+        seconds = cbmc.get("seconds")
+        rows.append(("CBMC", f"{result}" + (f" in {seconds:.1f} s" if seconds else "")))
+        if cbmc.get("counterexample"):
+            rows.append(("counterexample", state_text(cbmc["counterexample"])))
+        for name, s in self.precision.items():
+            stored = s.stored or {}
+            value = s.value
+            text = "no samples" if value is None else f"{units.percent(value)} of {s.n}"
+            if s.failed:
+                text += f" ({s.failed} perception failures)"
+            if stored.get("value") is not None:
+                text += f"; abstraction.json: {units.percent(float(stored['value']))}"
+            rows.append((f"precision {name}", text))
+        for mode, t in self.trajectories.items():
+            rows.append(
+                (
+                    f"trajectories {mode}",
+                    f"{int(t.unsafe.sum())} of {len(t.unsafe)} reach the unsafe set",
+                )
+            )
+        if not self.trajectories_ready:
+            rows.append(("trajectories", "computing..."))
+        return rows
+
+    def html_table(self, title: bool = True) -> str:
+        """The summary as a small HTML table (escaped)."""
+        import html
+
+        body = "".join(
+            f"<tr><th style='text-align:left;padding-right:1em'>{html.escape(k)}</th>"
+            f"<td style='font-family:monospace'>{html.escape(v)}</td></tr>"
+            for k, v in self.summary()
+        )
+        return (
+            f"<div class='explorer-cell' data-cell='{'_'.join(map(str, self.index))}'>"
+            + (f"<b>{html.escape(self.title)}</b>" if title else "")
+            + f"<table>{body}</table></div>"
+        )
+
+    def markdown(self) -> str:
+        lines = [f"**{self.title}**", "", "| | |", "|---|---|"]
+        lines += [f"| {k} | `{v}` |" for k, v in self.summary()]
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able numbers of the view (no images)."""
+        return {
+            "system": self.system,
+            "index": list(self.index),
+            "bounds": {k: list(v) for k, v in self.bounds.items()},
+            "A": self.A.tolist(),
+            "b": self.b.tolist(),
+            "radius": radius_to_json(self.radius),
+            "radius_estimate": radius_to_json(self.radius_estimate),
+            "certified": self.certified,
+            "cbmc": self.cbmc,
+            "precision": {
+                n: {"value": s.value, "n": s.n, "failed": s.failed}
+                for n, s in self.precision.items()
+            },
+            "trajectories": {
+                m: {"n": len(t.unsafe), "unsafe": int(t.unsafe.sum())}
+                for m, t in self.trajectories.items()
+            },
+        }
+
+
+Listener = Callable[[CellView], None]
+"""A view told of a cell (``CellExplorer.subscribe`` and its kin)."""
+
+
+# Regression diagnostics shown in the panel (all keys stay in ``CellRecord.raw``).
+DIAGNOSTICS = {
+    "n_train": "training pairs (regression)",
+    "r2": "R^2 (d, psi)",
+    "residual_std": "residual std (d, psi)",
+    "train_coverage": "training pairs in the ball",
+    "reason": "note",
+}
+
+
+def _matrix(a: np.ndarray) -> str:
+    return "[" + "; ".join(" ".join(f"{v:+.3f}" for v in row) for row in a) + "]"
+
+
+def _diagnostic_text(key: str, value: Any) -> str:
+    if key == "reason":
+        return note_text(str(value))
+    if key == "train_coverage" and isinstance(value, float):
+        return units.percent(value)
+    return units.number(value)
+
+
+_THETA_IN_RAD = re.compile(r"theta=([-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)")
+
+
+def note_text(note: str) -> str:
+    """A note of abstraction.json for people: its states' theta in degrees (the engine
+    writes radians)."""
+    return _THETA_IN_RAD.sub(lambda m: f"theta={units.degrees(float(m.group(1)))}", note)
+
+
+def state_text(value: Any) -> str:
+    """A state or counterexample record: y in m, theta in deg, other numbers plain."""
+    if not isinstance(value, Mapping):
+        return units.number(value)
+    parts = []
+    for key, item in value.items():
+        if key == "theta" and isinstance(item, (int, float)):
+            parts.append(f"theta {units.degrees(float(item))}")
+        elif key in ("x", "y") and isinstance(item, (int, float)):
+            parts.append(f"{key} {units.metres(float(item))}")
+        else:
+            parts.append(f"{key} {units.number(item)}")
+    return ", ".join(parts)
+
+
+def form_text(document: Mapping[str, Any]) -> str:
+    """" sublevel, c = 0.452" for a sublevel-form abstraction; "" for the paper's form."""
+    form = document.get("invariant_form") or {}
+    if form.get("form") != "sublevel":
+        return ""
+    return f" sublevel, c = {float(form['level']):.4g}"
+
+
+def invariant_set_text(entry: Mapping[str, Any]) -> str:
+    """The cell's place in Inv_c, in words (sublevel form)."""
+    if entry.get("status") == "outside":
+        return "outside the invariant (no state of the cell lies in Inv_c)"
+    share = 100 * float(entry.get("share", 0.0))
+    return "inside Inv_c" if entry.get("status") == "inside" else f"{share:.0f} % of the cell in Inv_c"
