@@ -538,7 +538,7 @@ class CellExplorer:
 
     def warm_images(self) -> None:
         """Render one image per environment of every test set: each world of the scene is
-        built on its first render (about a second), which a session's first click would
+        built on its first render (about a second), which a notebook's first click would
         otherwise pay."""
         if self.images is None:
             return
