@@ -11,10 +11,11 @@ Writes ``SYSTEM.pt`` (state_dict), ``SYSTEM.json`` (description, held-out errors
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
+from pathlib import Path
 
 from explorer.cli._common import add_system_argument, perception_system
+from explorer.recorded_paths import recorded_command, recorded_path, run_relative
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,20 +70,25 @@ def main(args: argparse.Namespace) -> int:
         overrides["threads"] = int(args.threads)
     system = perception_system(args.system, "explorer train")
     config = T.load_config(system, args.config, overrides)
+    config["source"] = recorded_path(config["source"])
     weights = config["system"]  # the shipped CNN's name, that of the files written
     command = (
-        "explorer train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        "explorer train " + recorded_command(sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train"
         else None
     )
+
+    def folder(path: str | None) -> Path | None:  # as the description records it
+        return None if path is None else run_relative(path)
+
     meta = T.train(
         config,
-        args.out,
+        folder(args.out),
         system=system,
-        data_dir=args.data,
-        test_dir=args.test,
-        report_dir=args.report,
-        work_dir=args.work,
+        data_dir=folder(args.data),
+        test_dir=folder(args.test),
+        report_dir=folder(args.report),
+        work_dir=folder(args.work),
         progress=not args.quiet,
         command=command,
     )

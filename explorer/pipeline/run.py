@@ -42,6 +42,7 @@ from explorer.errors import ExplorerError
 from explorer.pipeline import steps
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
 from explorer.pipeline.scales import Scale, TestSet, get_scale
+from explorer.recorded_paths import recorded_path, run_relative
 
 LOOP_MODES = "real,random,adversarial,perfect"
 CERTIFICATE_SYNTHESIS: dict[str, Any] = {
@@ -268,8 +269,12 @@ class CachedSteps:
             passive_openmp()  # before torch is imported
             from explorer.perception.train import load_config, train
 
-            train(load_config(self.system), folder / "weights", data_dir=data.path("data"),
-                  progress=self.progress, system=self.system)
+            config = load_config(self.system)
+            config["source"] = recorded_path(config["source"])
+            # relative folders: the weights' description names no folder of this machine
+            train(config, run_relative(folder / "weights"),
+                  data_dir=run_relative(data.path("data")), progress=self.progress,
+                  system=self.system)
 
         return self.log.add(run_step(self.root, "train", {"system": self._name()}, [data],
                                      build), "train")
@@ -351,7 +356,7 @@ class CachedSteps:
 
         def build(folder: Path) -> None:
             document = folder / "abstraction.json"
-            # CBMC verdicts made already for this abstraction, by an interrupted attempt of
+            # CBMC verdicts made already for this abstraction, by an interrupted run of
             # this step or by its evaluate steps with other settings: read before the copy
             earlier = {} if cbmc_cells == 0 else steps.decided_cbmc_records(
                 [document, *self._evaluations_of(abstract, folder)])
