@@ -15,8 +15,8 @@ candidate (``--new FIELD=VALUE ...``: HarnessOptions changes, e.g. ``lemmas=true
 ``--new-split L``: the cell as 2^L x 2^L sub-boxes, VERIFIED only if all are;
 ``--new-pieces Q:K``: the cell as K pieces by intervals of Q (``y``, ``theta`` or the
 invariant's V(now), ``explorer.verify._pieces``), VERIFIED only if all are; ``--new-sat``:
-its SAT back end; ``--old FIELD=VALUE``: changes to the baseline, e.g. the encoding before
-the increment check) side by side: the runs of a cell go to the
+its SAT back end; ``--old FIELD=VALUE``: changes to the baseline, e.g. the rounded
+comparison without the increment check) side by side: the runs of a cell go to the
 executor one after the other, so with ``--jobs 2`` they run at the same time, under the
 same load. No splitting after a time-out there. It prints one line per cell and writes
 ``benchmarks/out/bench-cbmc-compare-SYSTEM-PARTITION.json``.
@@ -24,7 +24,7 @@ same load. No splitting after a time-out there. It prints one line per cell and 
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py --system gem --partition 8x10 \
         --cells 0,0 4,6 --compare --sat minisat --new-sat cadical --jobs 2
     .venv/bin/python benchmarks/bench_cbmc.py --abstraction gem-8x5.json --cells 0,0 1,1 \
-        --compare --old comparison=rounded ball=wide --jobs 2   # before the increment check
+        --compare --old comparison=rounded ball=wide --jobs 2   # without the increment check
 
 ``--breakdown`` measures where a cell's time goes, one CBMC run after the other: the CNF's
 size (variables, clauses) and CBMC's own timers (formula build = symex + convert SSA, SAT
@@ -32,7 +32,7 @@ solve) with all assertions, then with each of ``main``'s assertions alone (``--p
 invariant, unsafe, ...). It writes ``benchmarks/out/bench-cbmc-breakdown-SYSTEM-PARTITION.json``.
 
     nice -n 5 .venv/bin/python benchmarks/bench_cbmc.py \
-        --abstraction /work/wt/cbmc-runs/abs/gem-8x5.json --cells 1,1 --breakdown
+        --abstraction gem-8x5.json --cells 1,1 --breakdown
 """
 
 from __future__ import annotations
@@ -72,8 +72,8 @@ def main(argv: list[str] | None = None) -> int:
                              "max_degree=2 fraction_bits=20 fixed_width=24")
     parser.add_argument("--old", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="--compare: HarnessOptions changes for the baseline column, e.g. "
-                             "comparison=rounded ball=wide (the default before issue 16's "
-                             "increment check)")
+                             "comparison=rounded ball=wide (V compared as two rounded "
+                             "values, the wide ball: no increment check)")
     parser.add_argument("--new-split", type=int, default=0, metavar="LEVELS",
                         help="--compare: check the candidate on 2^L x 2^L sub-boxes of each "
                              "cell (the verdict their conjunction)")

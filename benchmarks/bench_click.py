@@ -1,6 +1,6 @@
 """Click-to-panel latency of the explorer (a benchmark, not a test).
 
-Goals (issue 17): a first visit to a cell <= 600 ms, a revisit <= 300 ms (medians), the
+Goals: a first visit to a cell <= 600 ms, a revisit <= 300 ms (medians), the
 viewer's "Next cell" <= 500 ms.
 
     .venv/bin/python benchmarks/bench_click.py                      # gem 8x10, scene images
@@ -26,8 +26,8 @@ prefetch (``--prefetch N``: the images of the N likely next cells rendered in a 
 as ``explorer view`` and the notebooks do) run then. "Next cell" is timed with the viewer
 alone (what ``explorer view`` serves), from cells never visited before.
 
-The worlds (one per environment value) are built before timing: the first click of a
-session that meets a new environment pays that once (about 1 s each) and is reported apart.
+The worlds (one per environment value) are built before timing: the first click in a
+kernel that meets a new environment pays that once (about 1 s each) and is reported apart.
 The numbers table is shown before a first visit's images are rendered; the time until
 then is ``numbers_median_ms``. Prints the median, 90th percentile and maximum over the
 clicks (wall time, mouse-down to panel complete), the same for
@@ -202,7 +202,7 @@ def in_process_clicks(args: argparse.Namespace) -> dict:
     )
     app = ExplorerApp(explorer, viewer=viewer or False)
     try:
-        # Build every world once (what the first click of a session would pay); the app's
+        # Build every world once (what a kernel's first click would pay); the app's
         # start click built the prefetch thread's.
         t0 = time.perf_counter()
         explorer.warm_images()

@@ -38,14 +38,14 @@ def executor_error() -> float:
     from explorer.errors import ExplorerError
     from explorer.executor import get_executor
 
-    def attempt():
+    def connect():
         try:
             get_executor(scheduler=UNREACHABLE)
         except ExplorerError as error:
             return str(error)
         raise SystemExit("get_executor did not refuse an unreachable scheduler")
 
-    seconds, _ = _timed(attempt)
+    seconds, _ = _timed(connect)
     return seconds
 
 

@@ -1,6 +1,6 @@
 """explorer: safe, intelligible, precise abstractions of CNN-based perception.
 
-The pipeline (see ``../shared/DESIGN.md``): ``systems`` holds each case study's mathematics
+The pipeline: ``systems`` holds each case study's mathematics
 once; ``scene`` and ``data`` render and label camera images; ``perception`` runs the CNNs;
 ``abstraction`` fits per-cell affine centres and proves safe radii; ``verify`` checks the
 composed C code with CBMC; ``report`` and ``ui`` show the results.

@@ -1,6 +1,6 @@
 """The samples table: one row per labelled (and later perceived) camera image.
 
-Columns (DESIGN.md, Formats):
+Columns:
 
     split     str      "train" or "test"
     cell      str      cell key of the partition the sample was drawn in, e.g. "3_4"

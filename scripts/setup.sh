@@ -358,7 +358,7 @@ main() {
   esac
   log "project $PROJECT (Debian $codename); venv $VENV; tools $TOOLS"
   if ! check_only; then
-    # One set-up at a time per tools folder (two engineers, or CI retries, may overlap).
+    # One set-up at a time per tools folder (two set-ups on one machine, or CI retries, may overlap).
     mkdir -p "$TOOLS"
     exec 9>>"$TOOLS/.setup.lock"
     flock 9

@@ -1,4 +1,4 @@
-"""The two invariant forms side by side on one case study (docs/results.md, issue 14).
+"""The two invariant forms side by side on one case study (measured in docs/results.md).
 
     python scripts/sublevel_compare.py --decrease D/abstraction.json --sublevel S.json \
         --test all_fields --loop LOOPDIR --png docs/results/sublevel_agbot.png

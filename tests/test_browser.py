@@ -193,7 +193,7 @@ def test_jupyterlab_notebook_click_fills_the_panel(browser, lab, tmp_path):
     assert 'data-cell="0_0"' in numbers.inner_html() or "data-cell='0_0'" in numbers.inner_html()
     _debug_screenshot(page, tmp_path / "ui_lab_clicked.png")
     # Nothing of the panel runs past its box: no scrollbar under the numbers or the images
-    # (a 926 px table in a 360 px box, 242 px images in 238 px boxes before issue 17).
+    # (e.g. a 926 px table in a 360 px box, or 242 px images in 238 px boxes).
     overflow = page.evaluate("""() => [...document.querySelectorAll(
             '.explorer-app .explorer-numbers, .explorer-app .widget-image')]
         .map(e => [e.className, e.scrollWidth, e.clientWidth, e.parentElement.scrollWidth,
@@ -304,7 +304,7 @@ def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_l
 ):
     # click (3, 1), change the test set, click (0, 0): the page outlines (0, 0) and shows
     # hover tips while the kernel is still busy with the click; then only (0, 0) stays
-    # outlined (the stale outline of issue 17)
+    # outlined (no stale outline of the earlier click)
     import cv2
 
     from explorer.report.heatmap import OUTLINE_RGB
@@ -394,4 +394,4 @@ def test_screenshot_helper_counts_pixels():
     blank[:20] = (0, 120, 0)
     _ok, png = cv2.imencode(".png", blank)
     assert _drawn_fraction(png.tobytes()) == pytest.approx(0.5, abs=0.01)
-    assert json.dumps(ARGS)  # the flags REFERENCE.md lists
+    assert json.dumps(ARGS)  # plain strings: the flags go to Chromium as they are

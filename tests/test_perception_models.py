@@ -22,7 +22,7 @@ from explorer.perception.models import load_model, resolve
 from explorer.scene import load_scene
 from explorer.systems import get_system
 
-N_IMAGES = 50  # the count; the renders are the test's cost
+N_IMAGES = 50  # enough to compare exports image by image; the renders are the test's cost
 
 
 @pytest.fixture(scope="module")

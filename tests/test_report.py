@@ -56,7 +56,7 @@ def test_precision_map_states(abstraction):
     assert hatches(ax) == {STYLES["no_ball"].hatch: 1, STYLES["no_data"].hatch: 1}
     assert legend_labels(ax) == [STYLES["no_ball"].label, STYLES["no_data"].label]
     texts = sorted(t.get_text() for t in ax.texts)
-    assert texts == ["0%", "50%", "90%"]  # issue 17: heatmap numbers carry their unit
+    assert texts == ["0%", "50%", "90%"]  # heatmap numbers carry their unit
     assert ax.get_xlim() == pytest.approx(abstraction.domain["y"])
 
 

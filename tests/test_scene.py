@@ -271,7 +271,8 @@ def test_scene_geometry():
 
 def test_rendering_prints_no_pybullet_banner():
     """pybullet announces its build time on import; a render in a fresh process prints
-    nothing of it (issue 17: four banners for one `explorer data`, red boxes in notebooks)."""
+    nothing of it (else one `explorer data` prints a banner per worker, and notebooks show red
+    stderr boxes)."""
     import subprocess
     import sys
 

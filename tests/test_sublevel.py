@@ -1,4 +1,4 @@
-"""The sublevel invariant form: Inv_c = {x in D : V(m*(x)) <= c} (issue 14).
+"""The sublevel invariant form: Inv_c = {x in D : V(m*(x)) <= c}.
 
 Certified radius against a dense-grid brute force, the form's bad input, the engine's
 "outside the invariant" cells, precision and closed-loop rates. CBMC checks are in

@@ -1,4 +1,4 @@
-"""CBMC on the sublevel form (issue 14): a certified cell VERIFIES (state in X_i ∩ Inv_c,
+"""CBMC on the sublevel form: a certified cell VERIFIES (state in X_i ∩ Inv_c,
 percept in the ball, next state in D, V(next) <= c, not unsafe); the same cell at 3x its
 radius FAILS with a counterexample that replays real; the AgBot corner cell that the paper's
 form certifies but that leaves D has no ball, so there is nothing to fail."""

@@ -1,4 +1,4 @@
-"""Issue 17's defects of the panel, the viewer and the heatmaps, each pinned by a test.
+"""The panel's, the viewer's and the heatmaps' layout and behaviour, each rule pinned by a test.
 
 Synthetic studies (``explorer.ui.synthetic``) stand in for rendered data; no browser here
 (``tests/test_browser.py`` has what only Chromium shows).

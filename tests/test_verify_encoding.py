@@ -212,9 +212,9 @@ def test_cadical_unsat_preset_runs_cadical_with_its_option(tmp_path, monkeypatch
     preset = _cbmc.backend("cadical-unsat", "fixed")
     flag, script = preset.options
     assert flag == "--external-sat-solver" and script != str(cadical)
-    done = subprocess.run([script, "/tmp/formula.cnf"], capture_output=True, text=True,
+    done = subprocess.run([script, "formula.cnf"], capture_output=True, text=True,
                           check=True)
-    assert done.stdout.strip() == "args: --unsat /tmp/formula.cnf"
+    assert done.stdout.strip() == "args: --unsat formula.cnf"
     assert _cbmc.backend("cadical-unsat", "fixed").options == preset.options  # written once
 
 

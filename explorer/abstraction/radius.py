@@ -56,7 +56,7 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "honor_original_bounds": "yes",
     "mu_strategy": "monotone",
 }
-"""Type-strict values (floats as floats); see REFERENCE.md 3."""
+"""Ipopt's options are type-strict: floats stay floats (``0.0``, not ``0``)."""
 
 _STATUS = {
     0: "optimal",

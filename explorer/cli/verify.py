@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--comparison", choices=("increment", "rounded"), default="increment",
                         help="fixed point, decrease form: check V(next) <= V(now) for the "
                              "exact V by increments (default), or compare V evaluated twice "
-                             "in the program's fixed point (rounded: the earlier default)")
+                             "in the program's fixed point (rounded: about twice the CPU "
+                             "time on GEM cells)")
     parser.add_argument("--tolerance", type=float, default=None,
                         help="target error bound of each sin/cos/atan2 encoding")
     parser.add_argument("--max-degree", type=int, default=None,

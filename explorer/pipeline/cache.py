@@ -61,7 +61,7 @@ def run_step(
     """Run ``build(folder)`` unless the step's output already exists.
 
     ``build`` writes its outputs into the folder it is given (possibly holding what an
-    interrupted earlier attempt wrote).
+    earlier run of the step wrote before it was interrupted).
     """
     key = step_key(name, config, upstream)
     folder = Path(root).resolve() / f"{name}-{key}"

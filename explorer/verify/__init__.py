@@ -37,7 +37,7 @@ range that the harness asserts). What VERIFIED means depends on the program's ar
   checked for the *exact* V (real arithmetic, the exact sin/cos/atan) at the percepts of the
   program's state and next state, by increments with proven error bounds (``_increments``;
   ``--comparison rounded`` compares V evaluated twice in the program's fixed point instead,
-  the earlier default).
+  about twice the CPU time on GEM cells).
 * ``double``: the IEEE binary64 program itself, with every sin/cos/atan2 result within the
   bound (covering any libm within 2**-50 of the exact value). Sound for the C code as
   written, but CBMC needs many minutes per cell.

@@ -1,4 +1,4 @@
-"""The decrease form's invariant in exact arithmetic, checked by increments (issue 16).
+"""The decrease form's invariant in exact arithmetic, checked by increments.
 
 The rounded comparison evaluates V(m*(next)) and V(m*(now)) as two separate fixed-point
 circuits, and the SAT solver has to find out, bit by bit, how the same polynomial behaves at
