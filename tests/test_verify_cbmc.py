@@ -1,7 +1,9 @@
 """explorer verify with CBMC: non-vacuity on small cells of both systems.
 
-* a certified radius verifies (GEM: a sub-box of a cell; AgBot: a whole 10x10 cell);
-* the same cells with the radius inflated 3x FAIL, and the counterexample replays as real;
+* a certified radius verifies through ``explorer verify`` (an AgBot 10x10 cell), and the
+  same cell with the radius inflated 3x FAILS, the counterexample replayed as real; GEM's
+  cells are decided by the engine-output tests below (VERIFIED at exactly the certified
+  radius, FAILED just above it), which prove more of GEM than a 0.7x / 3x pair would;
 * a harness with a planted bug in the controller's C (wrong saturation sign) FAILS;
 * AgBot's corner cell FAILS on the unsafe-set assertion, replayed as real (the dynamics);
 * the contract form of the abstraction (goto-instrument --replace-call-with-contract) verifies.
@@ -40,7 +42,6 @@ def cbmc_installed():
 
 
 # (system, partition, cell, sub-box of the cell as fractions (y0, y1, t0, t1))
-GEM = ("gem", "8x10", (2, 2), (0.0, 0.25, 0.0, 0.5))
 AGBOT = ("agbot", "10x10", (2, 2), (0.0, 1.0, 0.0, 1.0))
 
 
@@ -69,12 +70,10 @@ def _write(tmp_path, doc):
     return path
 
 
-@pytest.mark.parametrize("case", [pytest.param(GEM, marks=pytest.mark.slow), AGBOT],
-                         ids=["gem", "agbot"])
-def test_certified_radius_verifies_and_inflated_fails_real(tmp_path, case):
+def test_certified_radius_verifies_and_inflated_fails_real(tmp_path):
     from explorer.cli import main
 
-    system_name, spec, index, box = case
+    system_name, spec, index, box = AGBOT
     cell_arg = ",".join(map(str, index))
     (tmp_path / "safe").mkdir()
     safe = _write(tmp_path / "safe", _document(system_name, spec, index, box, 1.0))
