@@ -16,15 +16,25 @@
 
 Work functions must be importable module-level functions and items picklable. Each worker
 process keeps its module-level caches (e.g. a built pybullet world) across items.
+
+Inside ``with reused_pools():`` every ``LocalExecutor`` with ``jobs>1`` borrows one pool of
+that size, started once and shut down when the block ends, instead of starting and stopping
+its own: ``explorer run``'s steps (data, perception, radii, CBMC, closed loop) start their
+worker processes once per run, and each worker keeps its imports, worlds and loaded models
+from one step to the next, as the workers of a Dask cluster do. A work function's result
+depends only on its item, so which worker (fresh or not) computes it changes no result
+(tests/test_pipeline_run.py: the Dask workers', reused across steps, equal a fresh pool's).
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import as_completed as futures_as_completed
+from contextlib import contextmanager
 from typing import Any, Protocol, Self, TypeVar
 
 from explorer.errors import ExplorerError
@@ -33,6 +43,37 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 DASK_CONNECT_TIMEOUT_S = 5.0
+
+_shared_pools: dict[int, ProcessPoolExecutor] | None = None  # inside reused_pools(): size -> pool
+_shared_lock = threading.Lock()
+
+
+def _spawn_pool(jobs: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+@contextmanager
+def reused_pools() -> Iterator[None]:
+    """Within the block, local executors borrow one process pool per size (module
+    docstring); the pools are shut down when it ends (their pending work cancelled if it
+    ends with an error). Nested blocks use the outer block's pools."""
+    global _shared_pools
+    with _shared_lock:
+        outer = _shared_pools is not None
+        if not outer:
+            _shared_pools = {}
+    failed = False
+    try:
+        yield
+    except BaseException:
+        failed = True
+        raise
+    finally:
+        if not outer:
+            with _shared_lock:
+                pools, _shared_pools = _shared_pools or {}, None
+            for pool in pools.values():
+                pool.shutdown(wait=True, cancel_futures=failed)
 
 
 class Executor(Protocol):
@@ -62,12 +103,17 @@ class LocalExecutor:
             raise ExplorerError(f"jobs must be at least 1, not {jobs}")
         self.jobs = jobs
         self._pool: ProcessPoolExecutor | None = None
+        self._borrowed = False  # the pool is reused_pools()', not this executor's to shut down
 
     def _get_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.jobs, mp_context=multiprocessing.get_context("spawn")
-            )
+            with _shared_lock:
+                if _shared_pools is not None:
+                    if self.jobs not in _shared_pools:
+                        _shared_pools[self.jobs] = _spawn_pool(self.jobs)
+                    self._pool, self._borrowed = _shared_pools[self.jobs], True
+                else:
+                    self._pool, self._borrowed = _spawn_pool(self.jobs), False
         return self._pool
 
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
@@ -100,13 +146,16 @@ class LocalExecutor:
                 yield futures[future], future.result()
         except BaseException:
             # cancel what has not started; wait for running items (no orphan processes)
+            for future in futures:
+                future.cancel()
             self.close(cancel=True)
             raise
 
     def close(self, cancel: bool = False) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=cancel)
-            self._pool = None
+            if not self._borrowed:
+                self._pool.shutdown(wait=True, cancel_futures=cancel)
+            self._pool, self._borrowed = None, False
 
     def __enter__(self) -> Self:
         return self

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import operator
+import os
 
 import pytest
 
 from explorer.errors import ExplorerError
-from explorer.executor import DaskExecutor, LocalExecutor, get_executor
+from explorer.executor import DaskExecutor, LocalExecutor, get_executor, reused_pools
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
@@ -18,6 +19,32 @@ def test_local_map_keeps_order(jobs):
         assert list(ex.map(abs, items)) == [abs(i) for i in items]
         done = dict(ex.as_completed(operator.neg, items))
         assert done == {k: -i for k, i in enumerate(items)}
+
+
+def _pid(_: int) -> int:
+    return os.getpid()
+
+
+def _worker_pids(count: int = 6) -> set[int]:
+    with get_executor(2) as ex:
+        return set(ex.map(_pid, range(count)))
+
+
+def test_reused_pools_start_the_workers_once_per_block():
+    """Inside ``reused_pools()`` one pool serves every executor of its size (a run's steps
+    start their workers once); outside, each executor starts and stops its own; the
+    block's end stops the pool, an error inside it included."""
+    separate = [_worker_pids(), _worker_pids()]
+    assert os.getpid() not in separate[0] and not separate[0] & separate[1]
+    with reused_pools():
+        shared = [_worker_pids(), _worker_pids(), _worker_pids()]
+        with reused_pools():  # nested: the outer block's pool
+            shared.append(_worker_pids())
+    assert len(set().union(*shared)) <= 2 and os.getpid() not in set().union(*shared)
+    assert not _worker_pids() & set().union(*shared)  # that pool was shut down
+    with pytest.raises(TypeError), reused_pools(), get_executor(2) as ex:
+        list(ex.map(abs, [1, "x", 3]))
+    assert not _worker_pids() & set().union(*shared)
 
 
 def test_local_errors_propagate():

@@ -473,12 +473,24 @@ def run_pipeline(
         from explorer.executor import get_executor
 
         get_executor(jobs, scheduler).close()  # a bad address fails here, within seconds
+    from explorer.executor import reused_pools
     from explorer.systems import get_system
 
     root = Path(root) / f"{get_system(system).name}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
                       model=model, model_config=model_config, form=form, level=level,
                       certificate=certificate)
+    with reused_pools():  # the steps' worker processes start once, not once a step
+        return _run_steps(run, system, scale, settings, root, train=train, form=form,
+                          level=level, certificate=certificate)
+
+
+def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: Path, *,
+               train: bool, form: str, level: str | float | None,
+               certificate: str | Path | None) -> dict[str, Any]:
+    """The steps of ``run_pipeline`` in order, then its summary (``run.json``)."""
+    from explorer.systems import get_system
+
     suffix = "-certificate" if certificate is not None else (
         "" if form == DEFAULT_FORM else f"-{form}")
     start = time.perf_counter()

@@ -73,6 +73,9 @@ def build() -> System:
         # tiny scale checks one
         study_scales={"ci": {"cbmc_cells": 0,
                              "notes": "for the notebook tests: one partition, no CBMC"},
+                      # the tiny run is a test of wiring: 3 test images per cell and set
+                      # (its 512x256 renders are most of the time it takes)
+                      "tiny": {"test_per_cell": 3},
                       "medium": {"train_per_cell": 25, "test_per_cell": 25,
                                  "notes": "the paper's partitions with a twelfth of its "
                                           "samples"}},
