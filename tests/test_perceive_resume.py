@@ -98,7 +98,9 @@ def test_a_killed_perceive_process_resumes(tmp_path):
     import sys
     import time
 
-    config = DataConfig("agbot", "2x2", per_cell=4, split="test", seed=6, thumbnails=0)
+    # one field: each of the three processes builds one world, not five (0.9 s each)
+    config = DataConfig("agbot", "2x2", per_cell=4, split="test", seed=6, thumbnails=0,
+                        env="field=baby")
     data = generate(config, tmp_path / "data", progress=False).folder
     killed, whole = tmp_path / "killed", tmp_path / "whole"
 

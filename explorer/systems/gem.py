@@ -70,11 +70,10 @@ def build() -> System:
         perception="gem",
         test_sets={"all_roads": None, "two_lane": "road=2lane"},  # the paper's two
         # ci: no CBMC, which takes 30-40 CPU s on a GEM cell (coarser cells longer): the
-        # tiny scale checks one
-        study_scales={"ci": {"cbmc_cells": 0,
+        # tiny scale checks one. ci and tiny test wiring: few test images per cell and set
+        # (GEM's 512x256 renders are most of the time these studies take)
+        study_scales={"ci": {"cbmc_cells": 0, "test_per_cell": 2,
                              "notes": "for the notebook tests: one partition, no CBMC"},
-                      # the tiny run is a test of wiring: 3 test images per cell and set
-                      # (its 512x256 renders are most of the time it takes)
                       "tiny": {"test_per_cell": 3},
                       "medium": {"train_per_cell": 25, "test_per_cell": 25,
                                  "notes": "the paper's partitions with a twelfth of its "
