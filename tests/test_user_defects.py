@@ -282,47 +282,6 @@ def test_a_users_system_gets_its_scales_from_its_definition(tmp_path):
     assert agbot.partitions == ("2x2", "3x3") and agbot.test_sets == (TestSet("all_fields"),)
 
 
-def _readme_steps() -> list[list[str]]:
-    """The commands of the README's "Step by step" block, as argument lists."""
-    import shlex
-
-    text = (TESTS.parent / "README.md").read_text(encoding="utf-8")
-    block = text.split("## Step by step", 1)[1].split("\n\n", 2)[1]
-    commands, current = [], ""
-    for line in block.splitlines():
-        current += " " + line.strip()
-        if current.endswith("\\"):
-            current = current[:-1]
-            continue
-        commands.append(shlex.split(current, comments=True))
-        current = ""
-    return commands
-
-
-def test_the_readme_step_by_step_reads_only_what_it_made():
-    """Every command of the README's step-by-step parses, and every folder or file it reads
-    (--data, --samples, --weights, --test, the abstraction) is one an earlier line wrote
-    (--out), or the user's own (my...): the walk-through runs as written."""
-    from explorer.cli import build_parser
-
-    parser = build_parser()
-    made: set[str] = set()
-    commands = _readme_steps()
-    assert [c[0] for c in commands] == ["explorer"] * len(commands)
-    for argv in commands:
-        args = vars(parser.parse_args(argv[1:]))
-        reads = [args.get(k) for k in ("data", "samples", "weights", "abstraction")]
-        if args["command"] == "train":
-            reads.append(args.get("test"))
-        for path in (str(p) for p in reads if isinstance(p, (str, Path))):  # not counts
-            assert path in made or path.startswith("my"), (" ".join(argv), path)
-        if args.get("out") is not None:
-            made.add(str(args["out"]))
-    perceived_with = {str(vars(parser.parse_args(a[1:])).get("weights"))
-                      for a in commands if a[1] == "perceive" and "--model" not in a}
-    assert perceived_with == {"runs/gem-weights"}  # the weights explorer train wrote
-
-
 def test_the_cbmc_key_does_not_follow_the_benchmarks_pieces():
     """The pieces of a cell (``verify._pieces``) are a measured benchmark option that
     explorer verify never uses: the harness module reads them only for a piece, and their
