@@ -52,10 +52,12 @@ EXIT = {"verify": 1}  # a cell that timed out is not VERIFIED
 """Exit codes other than 0 that the tiny run gives, by command."""
 
 
-def readme_steps() -> list[list[str]]:
-    """The commands of the README's "Step by step" block, as argument lists."""
-    text = README.read_text(encoding="utf-8")
-    block = text.split("## Step by step", 1)[1].split("\n\n", 2)[1]
+def readme_steps(path: Path = README) -> list[list[str]]:
+    """The commands of the "Step by step" block of ``path`` (the README's by default): the
+    first indented paragraph after that heading, as argument lists."""
+    text = path.read_text(encoding="utf-8")
+    paragraphs = text.split("## Step by step", 1)[1].split("\n## ", 1)[0].split("\n\n")
+    block = next(p for p in paragraphs if p.strip() and p.startswith("    "))
     commands, current = [], ""
     for line in block.splitlines():
         current += " " + line.strip()
@@ -116,6 +118,14 @@ def test_the_readme_step_by_step_reads_only_what_it_made():
     perceived_with = {str(vars(parser.parse_args(a[1:])).get("weights"))
                       for a in commands if a[1] == "perceive" and "--model" not in a}
     assert perceived_with == {"runs/gem-weights"}  # the weights explorer train wrote
+
+
+def test_the_site_walk_through_is_the_readmes():
+    """The getting-started page's step by step is the README's (a part of it, in order), so
+    the run below covers it too."""
+    readme = readme_steps()
+    site = readme_steps(README.parent / "docs" / "getting_started.md")
+    assert len(site) >= 10 and [c for c in readme if c in site] == site
 
 
 def test_the_tiny_changes_fit_the_readme():

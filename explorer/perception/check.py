@@ -64,7 +64,8 @@ def check_model(model: Any, system_name: str, *, image_size: tuple[int, int] | N
     where = f"{model.name} on {count} check images of {system_name}"
     if not ok.any():
         raise ExplorerError(f"{where}: every percept is NaN (no percept on any image): "
-                            "wrong input size, normalisation or layout?")
+                            "wrong input size, normalisation or layout, or a CNN trained "
+                            "too briefly?")
     truth = system.ground_truth(states)
     (ylo, yhi), (tlo, thi) = system.domain["y"], system.domain["theta"]
     x = 0.5 * (system.x_range[0] + system.x_range[1])
