@@ -50,13 +50,14 @@ def legend_labels(ax) -> list[str]:
 def test_precision_map_states(abstraction):
     paint = precision_paint(abstraction, "t")
     assert [(p.state, p.value) for p in paint] == [
-        ("no_ball", 0.0), ("value", 0.5), ("value", 0.9), ("no_data", None)]
+        ("no_ball", None), ("value", 0.5), ("value", 0.9), ("no_data", None)]
     ax = agg_figure(4, 3).add_subplot()
     draw_precision(ax, abstraction, "t")
     assert hatches(ax) == {STYLES["no_ball"].hatch: 1, STYLES["no_data"].hatch: 1}
     assert legend_labels(ax) == [STYLES["no_ball"].label, STYLES["no_data"].label]
     texts = sorted(t.get_text() for t in ax.texts)
-    assert texts == ["0%", "50%", "90%"]  # heatmap numbers carry their unit
+    # numbers carry their unit; the no-ball cell has no precision to write (never "0%")
+    assert texts == ["50%", "90%", STYLES["no_ball"].text]
     assert ax.get_xlim() == pytest.approx(abstraction.domain["y"])
 
 

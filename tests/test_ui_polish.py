@@ -17,6 +17,7 @@ matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
 
 from explorer.report import units
+from explorer.report.cell_states import ZERO_BAND
 from explorer.ui.images import SchematicImages
 from explorer.ui.panel import CellExplorer, note_text
 from explorer.ui.synthetic import synthetic_study
@@ -61,8 +62,8 @@ def test_panel_rows_have_units_and_no_raw_numbers(explorer):
         for label, value in explorer.on_cell(*cell.index).summary():
             assert not re.search(r"\d\.\d{6,}", value), (label, value)  # no 17-digit floats
             assert "{" not in value and "'" not in value, (label, value)  # no raw dicts
-            if label.startswith("precision"):
-                assert "%" in value or value == "no samples"
+            if label.startswith("precision"):  # a cell without a ball has no "0 %"
+                assert ("%" in value or value == "no samples") == cell.has_ball, value
 
 
 def test_notes_give_theta_in_degrees():
@@ -215,6 +216,13 @@ def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
         legend = legend_html()
         for rgb in (COLOURS["perfect"], COLOURS["cnn"], COLOURS["worst_case"]):
             assert f"rgb{tuple(rgb)}" in legend
+        # the level set only where there is one (sublevel form), not for the paper's form
+        assert "level set" not in legend and "level set" in legend_html(sublevel=True)
+        # the status line first; a no-ball cell's poses are grey, not red "outside"
+        assert viewer._md.content.startswith("**Cell (4, 2)**")
+        assert "no certified ball" in viewer._md.content and "| A |" in viewer._details.content
+        colours = viewer._layers["poses"].batched_colors
+        assert (np.asarray(colours) == COLOURS["no_ball"]).all()
         assert viewer._sample.value == 1  # images numbered from 1, as in the notebook
         full = len(viewer._layers["perfect:lines"].points)
         viewer._time.value = viewer._time.max / 2
@@ -395,16 +403,21 @@ def test_hovering_a_heatmap_cell_shows_its_radius_and_precision(explorer):
     try:
         tips = {tuple(c["index"]): c["tip"] for c in heat.widget.cells}
         assert set(tips) == {c.index for c in explorer.abstraction.cells}
-        text = tips[(2, 3)]
-        assert text == heat.hover_text((2, 3))
-        cell = explorer.abstraction.cell(2, 3)
-        assert text.startswith("cell (2, 3): radius ") and units.radius(cell.radius) in text
+        # a cell without a ball: its state and reason, no precision (never "0 %")
+        assert not explorer.abstraction.cell(2, 3).has_ball
+        assert tips[(2, 3)] == heat.hover_text((2, 3)) == (
+            f"cell (2, 3): no certified ball\n{ZERO_BAND}")
+        ball = next(c for c in explorer.abstraction.cells if c.has_ball)
+        text = tips[ball.index]
+        assert text.startswith(f"cell {ball.index}: radius ")
+        assert units.radius(ball.radius) in text
         value = explorer.cell_samples(explorer.test_set,
-                                      explorer.abstraction.position((2, 3))).value
+                                      explorer.abstraction.position(ball.index)).value
         assert f"precision {explorer.test_set}: {units.percent(value)}" in text
         other = next(n for n in explorer.test_set_names if n != explorer.test_set)
         heat.redraw(other)  # another test set: its precision in the tips
-        assert f"precision {other}: " in heat.widget.cells[0]["tip"]
+        assert f"precision {other}: " in heat.widget.cells[
+            explorer.abstraction.position(ball.index)]["tip"]
     finally:
         heat.close()
 

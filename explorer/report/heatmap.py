@@ -10,8 +10,9 @@ A cell's look comes from its state (:data:`CellState`), defined once in :data:`S
 * ``"value"``: filled from the colour map by its number in [0, 1] (Greens: darker is more),
   the percentage written in small partitions;
 * ``"no_data"``: light grey with dots: no samples (test pairs, runs) in the cell;
-* ``"no_ball"``: hatched ``///``: no certified ball (radius null or 0, or no fit); the fill
-  still shows the cell's number if it has one (a closed-loop rate), white otherwise;
+* ``"no_ball"``: grey, hatched ``///``: no certified ball (radius null or 0, or no fit); the
+  fill still shows the cell's number if it has one (a closed-loop rate), grey otherwise (a
+  precision map gives such a cell no number: ``explorer.report.cell_states``);
 * ``"outside_domain"``: grey cross-hatch: the plane outside the partition's domain (drawn
   when ``extent`` reaches past it), where the abstraction says nothing;
 * ``"outside_invariant"``: pale blue, blue cross-hatch: (sublevel form) no state of the cell
@@ -57,7 +58,9 @@ class StateStyle:
 STYLES: dict[CellState, StateStyle] = {
     "value": StateStyle(None, None, EDGE, "share (colour bar)"),
     "no_data": StateStyle("#eeeeee", "..", "#aaaaaa", "no samples or runs in the cell"),
-    "no_ball": StateStyle("white", "///", "#b0b0b0", "no certified ball", "–"),
+    "no_ball": StateStyle("#d9d9d9", "///", "#a0a0a0",
+                          "no certified ball (nothing promised; not a perception score)",
+                          "no ball"),
     "outside_domain": StateStyle("#f4f4f4", "xx", "#c8c8c8", "outside the domain"),
     "outside_invariant": StateStyle("#dde6f0", "xx", "#6f8fb5", "outside the invariant set",
                                     "out"),

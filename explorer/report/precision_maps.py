@@ -1,8 +1,9 @@
 """Precision heatmaps like the paper's Figures 8-10, one test set per map.
 
 A cell's number is its precision (the share of its test percepts inside its safe ball);
-its state says when there is no number to show: no certified ball, or no test pairs
-(``explorer.report.heatmap``). Numbers come from the abstraction's stored precision or from
+its state (``explorer.report.cell_states``) says when there is no number to show: no
+certified ball, outside the invariant, or no test pairs. A cell without a ball has no
+precision at all (grey), never "0 %". Numbers come from the abstraction's stored precision or from
 ``values`` a caller computed (the notebook explorer computes them from samples).
 """
 
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.model import Abstraction, cell_number
+from explorer.report.cell_states import PAINT_STATE, cell_kind
 from explorer.report.figures import agg_figure, write_png
 from explorer.report.heatmap import CellPaint, paint_cells, share_colorbar
 
@@ -32,13 +34,9 @@ def precision_paint(abstraction: Abstraction, test_set: str | None,
     out = []
     for cell in abstraction.cells:
         value = _value(abstraction, cell, test_set, values)
-        if (cell.raw.get("invariant_set") or {}).get("status") == "outside":
-            state = "outside_invariant"  # sublevel form: nothing is claimed for the cell
-        elif not cell.has_ball:
-            state = "no_ball"
-        else:
-            state = "no_data" if value is None else "value"
-        out.append(CellPaint(cell.bounds, value, state))
+        kind = cell_kind(cell, value)
+        out.append(CellPaint(cell.bounds, value if kind == "precise" else None,
+                             PAINT_STATE[kind]))
     return out
 
 

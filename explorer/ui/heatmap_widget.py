@@ -3,7 +3,8 @@
 The heatmap is the report layer's precision map (``explorer.report.precision_maps``, one
 painter and one look for every per-cell map): y (m) across, theta (deg) up, one rectangle
 per cell, darker green for higher precision (the paper's Figures 8-10), grey dots where a
-cell has no test samples, and a hatch where the cell has no safe ball.
+cell has no test samples, and grey with a hatch where the cell has no certified ball (no
+precision there; its hover tip says why: ``explorer.report.cell_states``).
 
 ``HeatmapView`` renders that picture once per test set with Agg and hands it to
 ``HeatmapCanvas``, a small anywidget whose page script (``heatmap_widget.js``) draws it on
@@ -195,6 +196,9 @@ class HeatmapView:
         else:
             entry = cell.precision.get(self.test_set) or {}
             value, n = entry.get("value"), entry.get("n", 0)
+        meaning = explorer.meaning(position, self.test_set)
+        if meaning.kind in ("no_ball", "outside_invariant"):
+            return f"cell {tuple(index)}: {meaning.label}\n{meaning.reason}"
         return (f"cell {tuple(index)}: radius {units.radius(cell.radius)}\n"
                 f"precision {self.test_set}: {units.percent(value)} of {n}")
 

@@ -250,34 +250,27 @@ def draw_percept(
             for y, kind in drawn:
                 color = ROW_CENTRE if kind == "centre" else PERCEIVED
                 _draw_ground_line(out, cam, perceived, y, color, 2 * scale)
-    if label:
-        text = _label(record)
-        font = 0.33 * w / 320.0
-        cv2.rectangle(out, (0, 0), (w, int(16 * w / 320.0)), (0, 0, 0), -1)
-        cv2.putText(
-            out,
-            text,
-            (3, int(11 * w / 320.0)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            font,
-            (255, 255, 255),
-            1,
-            cv2.LINE_AA,
-        )
+    if label:  # two lines of about 8 px (at 256 px wide): readable where the image is shown
+        lines = _label(record)
+        k = w / 256.0
+        cv2.rectangle(out, (0, 0), (w, int((4 + 12 * len(lines)) * k)), (0, 0, 0), -1)
+        for row, text in enumerate(lines):
+            cv2.putText(out, text, (3, int((12 + 12 * row) * k)), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.36 * k, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 
-def _label(record: Mapping[str, Any]) -> str:
-    parts = []
+def _label(record: Mapping[str, Any]) -> list[str]:
+    """The percept and the truth, a line each (d in m, psi in deg)."""
+    def pair(d: Any, psi: Any) -> str:
+        return f"d {d:+.2f} m, psi {math.degrees(psi):+.1f} deg"
+
     d, psi = record.get("d"), record.get("psi")
-    if d is not None and np.isfinite(d):
-        parts.append(f"d={d:+.2f} psi={math.degrees(psi):+.1f}deg")
-    else:
-        parts.append("no percept")
+    lines = [f"percept {pair(d, psi)}" if d is not None and np.isfinite(d) else "no percept"]
     dt, pt = record.get("d_true"), record.get("psi_true")
     if dt is not None and np.isfinite(dt):
-        parts.append(f"(true {dt:+.2f}, {math.degrees(pt):+.1f})")
-    return " ".join(parts)
+        lines.append(f"true    {pair(dt, pt)}")
+    return lines
 
 
 # --------------------------------------------------------------------------- sources

@@ -26,6 +26,7 @@ import numpy as np
 
 from explorer.abstraction.model import Abstraction, norm_of
 from explorer.errors import ExplorerError
+from explorer.report.cell_states import CellMeaning, cell_meaning, zero_band
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
 from explorer.ui.images import ImageSource, SceneImages, annotated_image, default_images
@@ -172,6 +173,8 @@ class CellExplorer:
         for name, table in self.test_sets.items():
             self._members[name] = self._group(table)
         self._train_members = self._group(self.train) if self.train is not None else None
+        # decrease form: the cells where V = 0 (their "no ball" reason), found once
+        self.zero_band = zero_band(self.abstraction)
 
     @property
     def _thread(self) -> threading.Thread | None:
@@ -274,6 +277,19 @@ class CellExplorer:
                 value = entry.get("value") if isinstance(entry, Mapping) else None
             out[cell.index] = np.nan if value is None else float(value)
         return out
+
+    def meaning(self, position: int, name: str | None = None) -> CellMeaning:
+        """The state of the cell at ``position`` on test set ``name`` (default the shown
+        one), with its reason and fix (``explorer.report.cell_states``)."""
+        name = name or self.test_set
+        cell = self.abstraction.cells[position]
+        if name in self.test_sets:
+            value = self.cell_samples(name, position).value
+        else:
+            entry = cell.precision.get(name or "") or {}
+            value = entry.get("value") if isinstance(entry, Mapping) else None
+        return cell_meaning(cell, value, in_zero_band=bool(self.zero_band[position]),
+                            test_set=name)
 
     def precision_grid(self, name: str | None = None) -> np.ndarray:
         """Precision per cell of a test set (shape of the grid; NaN without samples).
@@ -383,6 +399,8 @@ class CellExplorer:
             timings_ms=timings,
             trajectories_ready=self.trajectory_mode != "background",
             form_text=form_text(self.abstraction.data),
+            in_zero_band=bool(self.zero_band[position]),
+            test_set=self.test_set,
         )
 
     def select_image(self, k: int) -> CellView:

@@ -17,6 +17,7 @@ import numpy as np
 
 from explorer.abstraction.model import CellRecord, NormName, radius_to_json
 from explorer.report import units
+from explorer.report.cell_states import CellMeaning, cbmc_verdict, cell_meaning
 from explorer.ui import trajectories as traj
 
 
@@ -82,6 +83,8 @@ class CellView:
     timings_ms: dict[str, float] = field(default_factory=dict)
     trajectories_ready: bool = True  # False until background trajectories arrive
     form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
+    in_zero_band: bool = False  # decrease form: V = 0 at a state of the cell
+    test_set: str | None = None  # the test set shown (images, scatter)
 
     # ------------------------------------------------------------------ convenience
     @property
@@ -122,6 +125,43 @@ class CellView:
     @property
     def title(self) -> str:
         return f"Cell {tuple(self.index)}"
+
+    def meaning(self, test_set: str | None = None) -> CellMeaning:
+        """The cell's state on ``test_set`` (default the one shown), with its reason."""
+        name = test_set or self.test_set or next(iter(self.precision), None)
+        samples = self.precision.get(name) if name else None
+        value = samples.value if samples is not None else None
+        if value is None and samples is not None and (samples.stored or {}).get("value") \
+                is not None:
+            value = float(samples.stored["value"])
+        return cell_meaning(self.cell, value, in_zero_band=self.in_zero_band, test_set=name)
+
+    def verdict(self) -> list[str]:
+        """The status line, most important first: the cell, its state or radius, CBMC,
+        precision per test set, the closed-loop outcome."""
+        meaning = self.meaning()
+        parts = [self.title]
+        if meaning.kind in ("no_ball", "outside_invariant"):
+            parts.append(f"{meaning.label}: {meaning.reason}")
+        else:
+            parts.append(f"radius {units.radius(self.radius, self.certified)}")
+        parts.append(cbmc_verdict(self.cbmc))
+        if meaning.kind not in ("no_ball", "outside_invariant"):
+            for name, s in self.precision.items():
+                parts.append(f"precision {name} "
+                             + ("no test percepts" if s.value is None and not s.stored
+                                else f"{units.percent(_share(s))} of {_count(s)}"))
+        loop = [f"{traj.LABELS.get(mode, mode)} {int(t.unsafe.sum())} of {len(t.unsafe)} unsafe"
+                for mode, t in self.trajectories.items()]
+        if loop:
+            parts.append("closed loop: " + ", ".join(loop))
+        elif not self.trajectories_ready:
+            parts.append("closed loop: computing...")
+        return parts
+
+    def fix(self) -> str:
+        """What would give the cell a ball ("" when it has one)."""
+        return self.meaning().fix if self.meaning().kind == "no_ball" else ""
 
     def summary(self) -> list[tuple[str, str]]:
         """(label, value) rows of the cell's numbers, formatted for people."""
@@ -172,9 +212,14 @@ class CellView:
         rows.append(("CBMC", f"{result}" + (f" in {seconds:.1f} s" if seconds else "")))
         if cbmc.get("counterexample"):
             rows.append(("counterexample", state_text(cbmc["counterexample"])))
+        ball = self.meaning().kind not in ("no_ball", "outside_invariant")
         for name, s in self.precision.items():
             stored = s.stored or {}
             value = s.value
+            if not ball:  # nothing is promised: no share to be inside of (never "0 %")
+                rows.append((f"precision {name}", (f"none: {self.meaning().label} "
+                             f"({s.n} test percepts in the cell)")))
+                continue
             text = "no samples" if value is None else f"{units.percent(value)} of {s.n}"
             if s.failed:
                 text += f" ({s.failed} perception failures)"
@@ -192,8 +237,26 @@ class CellView:
             rows.append(("trajectories", "computing..."))
         return rows
 
+    def verdict_html(self, title: bool = True) -> str:
+        """The status line as HTML (escaped): bold cell, grey for a cell without a ball."""
+        import html
+
+        parts = self.verdict()
+        if not title:
+            parts = parts[1:]
+        grey = self.meaning().kind in ("no_ball", "outside_invariant")
+        head = (f"<b>{html.escape(parts[0])}</b> · " if title else "") + " · ".join(
+            html.escape(p) for p in parts[1 if title else 0:])
+        fix = self.fix()
+        style = "background:#ececec;color:#444" if grey else "background:#eef6ee"
+        return (f"<div class='explorer-verdict' data-state='{self.meaning().kind}' "
+                f"style='{style};padding:3px 6px;margin-bottom:3px'>{head}"
+                + (f"<br><small>What would certify it: {html.escape(fix)}</small>" if fix else "")
+                + "</div>")
+
     def html_table(self, title: bool = True) -> str:
-        """The summary as a small HTML table (escaped)."""
+        """The status line, then the summary as a small HTML table (escaped) in a
+        collapsible block."""
         import html
 
         body = "".join(
@@ -203,13 +266,19 @@ class CellView:
         )
         return (
             f"<div class='explorer-cell' data-cell='{'_'.join(map(str, self.index))}'>"
-            + (f"<b>{html.escape(self.title)}</b>" if title else "")
-            + f"<table>{body}</table></div>"
+            + self.verdict_html(title)
+            + f"<details open><summary>details</summary><table>{body}</table></details></div>"
         )
 
-    def markdown(self) -> str:
-        lines = [f"**{self.title}**", "", "| | |", "|---|---|"]
-        lines += [f"| {k} | `{v}` |" for k, v in self.summary()]
+    def markdown(self, table: bool = True) -> str:
+        """The status line in bold, then (``table``) the summary as a table."""
+        parts = self.verdict()
+        lines = [f"**{parts[0]}** · " + " · ".join(parts[1:])]
+        if self.fix():
+            lines += ["", f"*What would certify it:* {self.fix()}"]
+        if table:
+            lines += ["", "| | |", "|---|---|"]
+            lines += [f"| {k} | `{v}` |" for k, v in self.summary()]
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -233,6 +302,26 @@ class CellView:
                 for m, t in self.trajectories.items()
             },
         }
+
+
+def _share(s: CellSamples) -> float | None:
+    """The samples' share inside the ball, else the abstraction's stored one."""
+    if s.value is not None:
+        return s.value
+    stored = (s.stored or {}).get("value")
+    return None if stored is None else float(stored)
+
+
+def _count(s: CellSamples) -> int:
+    return s.n if s.n else int((s.stored or {}).get("n", 0))
+
+
+def caption_mark(inside: bool, has_ball: bool) -> tuple[str, str]:
+    """(word, colour) of an image caption: green "in ball", red "outside the ball", or
+    neutral grey where the cell has no ball to be inside of (no CNN failure)."""
+    if not has_ball:
+        return "no ball to test", "#666666"
+    return ("in ball", "#2ca02c") if inside else ("outside the ball", "#d62728")
 
 
 Listener = Callable[[CellView], None]

@@ -19,6 +19,7 @@ import numpy as np
 
 from explorer.report.html import HtmlPage, escape, figure_tag, fmt, jpeg_tag, table
 from explorer.ui.images import image_label
+from explorer.ui.panel_model import caption_mark
 
 SCENE_NOTE = (
     "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
@@ -142,11 +143,12 @@ def write_report(
             page.heading(view.title)
             parts.append(view.html_table(title=False))
             if view.images:
+                has_ball = view.meaning().kind not in ("no_ball", "outside_invariant")
                 tags = [
                     jpeg_tag(
                         im.image,
                         f"{image_label(k)}, {im.test_set} row {im.row}: "
-                        f"{'in ball' if im.inside else 'outside'}",
+                        f"{caption_mark(im.inside, has_ball)[0]}",
                     )
                     for k, im in enumerate(view.images)
                 ]

@@ -33,6 +33,11 @@ from explorer.systems import System
 
 Perceive = Callable[[np.ndarray], np.ndarray]
 MODES = ("perfect", "cnn", "worst_case")
+LABELS = {  # what the panel, the viewer and the legends call each mode
+    "perfect": "perfect perception",
+    "cnn": "CNN in the loop",
+    "worst_case": "abstraction worst case",
+}
 WORST_NOTE = ("worst percept on each ball's boundary; the ball's centre where no radius is "
               "certified; perfect perception outside the partition")
 

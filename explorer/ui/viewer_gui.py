@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import form_from_json
 from explorer.report.heatmap import OUTLINE_RGB
 from explorer.ui.viewer_world import COLOURS, LABELS, _rgb
 
@@ -25,6 +26,8 @@ class ViewerGui:
     def _build_gui(self) -> None:
         """Every control, each wired to its action."""
         gui = self.server.gui
+        # The verdict first, then the navigation, the test set and its heatmap: at 1280x800
+        # they are all above the fold; the cell's numbers follow in a folder.
         self._md = gui.add_markdown("Pick a cell (heatmap in the notebook, or below).")
         self._cell_dropdown = self._test_dropdown = self._heatmap = None
         if self.explorer is not None:
@@ -65,9 +68,14 @@ class ViewerGui:
             def _(_event: Any) -> None:
                 self.go_to_cell()
 
-        # numbered as in the notebook (explorer.ui.images.image_label): 1..n
+        with gui.add_folder("cell details", expand_by_default=False):
+            self._details = gui.add_markdown("")
+
+        # numbered as in the notebook (explorer.ui.images.image_label): 1..n; shown only
+        # where there are camera images (a system without a scene has none)
+        has_images = bool(getattr(self.explorer, "images", None))
         self._sample = gui.add_slider("image", min=1, max=2, step=1, initial_value=1,
-                                      disabled=True)
+                                      disabled=True, visible=has_images)
 
         @self._sample.on_update
         def _(_event: Any) -> None:
@@ -112,8 +120,12 @@ class ViewerGui:
             def _(_event: Any) -> None:
                 self.run_cnn()
 
-        self._image = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="selected image")
-        gui.add_html(legend_html(getattr(self.explorer, "perceive_label", LABELS["cnn"])))
+        self._image = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="selected image",
+                                    visible=has_images)
+        document = self.explorer.abstraction.data if self.explorer is not None else {}
+        gui.add_html(legend_html(getattr(self.explorer, "perceive_label", LABELS["cnn"]),
+                                 sublevel=form_from_json(document).sublevel
+                                 if document else False))
 
     # ------------------------------------------------------------------ GUI actions
     def _dt(self) -> float:
@@ -193,20 +205,18 @@ class ViewerGui:
         self._heatmap.image = marked
 
     def _markdown(self, view: Any) -> str:
-        labels = dict(LABELS)
-        if self.explorer is not None:
-            labels["cnn"] = getattr(self.explorer, "perceive_label", LABELS["cnn"])
-        legend = " · ".join(
-            f"{labels[m]}: {len(t.unsafe)} runs, {int(t.unsafe.sum())} unsafe"
-            for m, t in view.trajectories.items()
-        )
-        if not getattr(view, "trajectories_ready", True):
-            legend = "trajectories: computing..."
-        return view.markdown() + "\n\n" + legend
+        """The status line (the verdict: state or radius, CBMC, precision, closed loop)."""
+        return view.markdown(table=False)
+
+    def _show_text(self, view: Any) -> None:
+        """The status line at the top of the panel, the numbers in the details folder."""
+        self._md.content = self._markdown(view)
+        self._details.content = view.markdown()
 
 
-def legend_html(cnn_label: str = LABELS["cnn"]) -> str:
-    """What the 3D view's colours mean (a swatch per kind of object)."""
+def legend_html(cnn_label: str = LABELS["cnn"], sublevel: bool = False) -> str:
+    """What the 3D view's colours mean (a swatch per kind of object); the level set's
+    only for a sublevel-form abstraction, which has one."""
     from explorer.report.precision_maps import LEVEL_SET_COLOUR
 
     def swatch(rgb: tuple[int, int, int]) -> str:
@@ -220,11 +230,13 @@ def legend_html(cnn_label: str = LABELS["cnn"]) -> str:
         (COLOURS["unsafe"], "unsafe set; trajectory steps inside it"),
         (COLOURS["inside"], "sample pose, percept in the safe ball"),
         (COLOURS["outside"], "sample pose, percept outside the ball"),
+        (COLOURS["no_ball"], "sample pose of a cell without a certified ball"),
         ((230, 0, 126), "camera of the selected image"),
         ((235, 200, 40), "centre line"),
         ((200, 200, 200), "partition on the ground before the start (y across, theta along)"),
-        (_rgb(LEVEL_SET_COLOUR), "level set V(m*(x)) = c (sublevel form)"),
     ]
+    if sublevel:
+        rows.append((_rgb(LEVEL_SET_COLOUR), "level set V(m*(x)) = c (sublevel form)"))
     body = "".join(f"<div>{swatch(c)}{text}</div>" for c, text in rows)
     return f"<div class='explorer-legend' style='font-size:0.8em'><b>Legend</b>{body}</div>"
 

@@ -72,7 +72,7 @@ class CellLayers:
         software WebGL about half a second each), and text sent with it waited for them."""
         self.view = view
         with self.server.atomic():
-            self._md.content = self._markdown(view)
+            self._show_text(view)
             if self._cell_dropdown is not None:
                 value = ",".join(str(k) for k in view.index)
                 if self._cell_dropdown.value != value:
@@ -112,7 +112,7 @@ class CellLayers:
             colours[unsafe] = COLOURS["unsafe"]
             self._put_lines(key, f"/cell/trajectories/{mode}", segments, colours, look.line)
         if text:
-            self._md.content = self._markdown(view)
+            self._show_text(view)
         self._apply_visibility()
 
     def _put_lines(self, key: str, name: str, segments: np.ndarray, colours: Any,
@@ -156,9 +156,11 @@ class CellLayers:
                 np.full(len(states), body[2] / 2 + 0.02),
             ]
         ).astype(np.float32)
-        colours = np.where(
-            samples.inside[:, None], np.array(COLOURS["inside"]), np.array(COLOURS["outside"])
-        ).astype(np.uint8)
+        if view.meaning().kind in ("no_ball", "outside_invariant"):  # neutral, not "outside"
+            colours = np.tile(np.array(COLOURS["no_ball"], np.uint8), (len(states), 1))
+        else:
+            colours = np.where(samples.inside[:, None], np.array(COLOURS["inside"]),
+                               np.array(COLOURS["outside"])).astype(np.uint8)
         wxyz = yaw_wxyz(states[:, 2])
         handle = self._layers.get("poses")
         self._empty.discard("poses")

@@ -28,11 +28,7 @@ COLOURS = {
     "unsafe": (214, 39, 40),
     "inside": (44, 160, 44),
     "outside": (214, 39, 40),
-}
-LABELS = {
-    "perfect": "perfect perception",
-    "cnn": "CNN in the loop",
-    "worst_case": "abstraction worst case",
+    "no_ball": (150, 150, 150),  # a pose of a cell without a ball: nothing to be inside of
 }
 
 

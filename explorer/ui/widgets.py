@@ -22,6 +22,7 @@ import numpy as np
 from explorer.report.figures import agg_figure
 from explorer.ui.heatmap_widget import HeatmapView
 from explorer.ui.images import image_label
+from explorer.ui.panel_model import caption_mark
 from explorer.ui.scatter import LEGEND_HTML, PerceptScatter
 
 # The numbers table wraps its long values (matrices, notes) inside the panel's box.
@@ -112,6 +113,8 @@ class ExplorerApp:
             style={"button_width": "auto", "description_width": "initial"},
         )
         self.image_select.observe(self._on_image, names="value")
+        if not explorer.images or explorer.n_images < 1:  # no camera: nothing to choose
+            self.image_select.layout.display = "none"
         self.status = widgets.HTML()  # what is running, for people (never timings)
         self.cnn_button = None
         self.cnn_progress = None
@@ -214,6 +217,7 @@ class ExplorerApp:
         numbers, then the images, then the scatter, each sent as soon as it is set."""
         started = time.perf_counter()
         self.numbers.value = view.html_table()
+        has_ball = view.meaning().kind not in ("no_ball", "outside_invariant")
         for k, (im, cap) in enumerate(zip(self.image_widgets, self.captions)):
             if k < len(view.images):
                 item = view.images[k]
@@ -224,8 +228,7 @@ class ExplorerApp:
                     self._jpegs[key] = _encode(item.image)
                 im.value = self._jpegs[key]
                 im.layout.visibility = "visible"
-                mark = "in ball" if item.inside else "outside"
-                colour = "#2ca02c" if item.inside else "#d62728"
+                mark, colour = caption_mark(item.inside, has_ball)
                 env = html.escape(str(item.record.get("env", "")))
                 cap.value = (
                     f"<small><b>{image_label(k)}</b>: <span style='color:{colour}'>{mark}</span>"
