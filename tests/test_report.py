@@ -122,3 +122,85 @@ def test_run_report_reads_the_abstractions_through_the_model(abstraction, tmp_pa
     assert ("<td>2x2</td><td>V1</td><td class='l'>decrease</td><td>4</td><td>2</td><td>0</td>"
             "<td>1</td><td>1</td>") in text
     assert "Precision heatmaps, V1" in text and text.count("data:image/png") == 1
+
+
+# ----------------------------------------------------------------------------- cell states
+def test_a_cell_without_a_ball_says_why_and_what_would_certify_it():
+    from explorer.abstraction.invariant_form import make_form
+    from explorer.report.cell_states import (
+        ZERO_BAND,
+        ZERO_BAND_FIX,
+        cell_meaning,
+        cell_meanings,
+        zero_band,
+    )
+    from explorer.systems import get_system
+
+    radii = {(i, j): 0.1 for i in range(8) for j in range(5)}  # given: no certificate runs
+    radii.update({(0, 0): None, (0, 1): None, (0, 2): None})
+    doc = synthetic_abstraction("gem", "8x5", radii=radii)
+    cells = {tuple(c["index"]): c for c in doc["cells"]}
+    cells[(0, 0)].update(A=None, b=None, reason="too few samples: 3 usable (z*, z) pairs")
+    cells[(0, 1)]["certificate"] = {"status": "centre_unsafe",
+                                    "counterexample": {"y": -0.9, "theta": -0.1}}
+    a = Abstraction.load(doc)
+    band = zero_band(a)
+    # V1 = |psi* + atan(K d* / v)| is 0 on a line through the origin: the centre cells hold
+    # it, the corner cells do not
+    at_origin = a.position(tuple(a.cells[int(a.locate(np.array([0.01]),
+                                                       np.array([0.001]))[0])].index))
+    assert band[at_origin] and not band[a.position((0, 0))] and not band[a.position((7, 4))]
+    meanings = cell_meanings(a, [0.0] * len(a.cells), "t", band)
+    no_fit, centre, other = (meanings[a.position((0, k))] for k in range(3))
+    assert (no_fit.kind, no_fit.cause) == ("no_ball", "no_fit") and "3 usable" in no_fit.reason
+    assert centre.cause == "centre_unsafe" and "theta -5.73 deg" in centre.reason
+    assert other.label == "no certified ball" and other.fix
+    # a band cell without a ball gets the decrease form's reason and its fix
+    no_ball = Abstraction.load({**doc, "cells": [{**c, "radius": None} for c in doc["cells"]]})
+    meaning = cell_meaning(no_ball.cells[at_origin], None, in_zero_band=True)
+    assert (meaning.reason, meaning.fix) == (ZERO_BAND, ZERO_BAND_FIX)
+    assert "0 %" not in meaning.sentence() and "outside" not in meaning.sentence()
+    # a ball: precise with a number, no data without; the sublevel form has no band
+    ball = next(k for k, c in enumerate(a.cells) if c.has_ball)
+    assert meanings[ball].kind == "precise" and meanings[ball].reason == ""
+    assert cell_meanings(a, None, "t", band)[ball].kind == "no_data"
+    sublevel = {**doc, "invariant_form": make_form(get_system("gem"), "V1", "sublevel").to_json()}
+    assert not zero_band(Abstraction.load(sublevel)).any()
+
+
+def test_cbmc_verdict_names_the_property_and_the_replay():
+    from explorer.report.cell_states import cbmc_verdict
+
+    assert cbmc_verdict(None) == "CBMC not run"
+    assert cbmc_verdict({"result": "VERIFIED", "seconds": 3.0}) == "CBMC VERIFIED"
+    failed = {"result": "FAILED", "property": "decrease", "counterexample": {
+        "replay": "real", "cause": "mathematics", "detail": "fails in exact arithmetic"}}
+    text = cbmc_verdict(failed)
+    assert text.startswith("CBMC FAILED: property decrease") and "replays real" in text
+    assert "fails in exact arithmetic" in text
+    failed["counterexample"]["replay"] = "artefact"
+    assert "an artefact of the encoding" in cbmc_verdict(failed)
+
+
+def test_run_report_summary_names_each_failed_cell_and_how_to_open_the_run(tmp_path):
+    from explorer.abstraction.model import write_abstraction
+    from explorer.pipeline.report import write_run_report
+
+    doc = synthetic_abstraction("agbot", "2x2", radii={(0, 0): None, (0, 1): 0.1,
+                                                        (1, 0): "inf", (1, 1): 0.2})
+    doc["cells"][1]["cbmc"] = {"result": "FAILED", "property": "unsafe", "seconds": 1.0,
+                               "counterexample": {"state": [0.0, 0.1, 0.0], "percept": [0.1, 0.0],
+                                                  "property": "unsafe", "replay": "artefact",
+                                                  "cause": "encoding"}}
+    doc["cells"][3]["cbmc"] = {"result": "VERIFIED", "seconds": 1.0, "counterexample": None}
+    path = write_abstraction(tmp_path / "a.json", doc)
+    out = write_run_report("agbot", "tiny", [{"abstraction": str(path)}], tmp_path / "r.html",
+                           run_folder=tmp_path / "runs" / "agbot-tiny")
+    text = out.read_text()
+    summary = text[text.index("<h2>Summary"):text.index("<h2>Abstractions")]
+    assert "3 of 4 cells have a certified safe ball" in summary
+    assert "1 cells have no certified ball, which says nothing about the perception" in summary
+    assert "CBMC checked 2 cells: FAILED 1, VERIFIED 1" in summary
+    failed = next(line for line in summary.split("<li>") if line.startswith("FAILED"))
+    assert "cell (0, 1)" in failed and "property unsafe" in failed and "artefact" in failed
+    assert f"explorer view {tmp_path / 'runs' / 'agbot-tiny'}" in summary

@@ -305,10 +305,44 @@ def test_html_report_is_self_contained(explorer, tmp_path):
 
 
 # ----------------------------------------------------------------------------- CLI
+def _run_folder(root, doc, entries) -> None:
+    """A run folder as `explorer run` writes it: run.json listing (partition, invariant)
+    abstractions under steps/, the recorded paths of another machine (the run moved)."""
+    listed = []
+    for k, (partition, invariant) in enumerate(entries):
+        path = root / "steps" / f"evaluate-{k}" / "abstraction.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps(doc))
+        listed.append({"partition": partition, "invariant": invariant,
+                       "abstraction": f"/elsewhere/runs/gem-small/steps/evaluate-{k}/"
+                                      "abstraction.json"})
+    (root / "run.json").write_text(json.dumps({"system": "gem", "abstractions": listed}))
+
+
+def test_explorer_view_of_a_run_folder_picks_the_finest_v1(tmp_path, gem_study):
+    from explorer.errors import ExplorerError
+    from explorer.pipeline.run_index import choose, run_choices
+
+    root = tmp_path / "gem-small"
+    _run_folder(root, gem_study[0], [("8x5", "V1"), ("8x5", "V2"), ("8x20", "V2"),
+                                     ("8x20", "V1"), ("4x5", "V1")])
+    choices = run_choices(root)
+    assert [c.label for c in choices] == [
+        "8x20 V1 (decrease form)", "8x5 V1 (decrease form)", "8x5 V2 (decrease form)",
+        "8x20 V2 (decrease form)", "4x5 V1 (decrease form)"]
+    assert choices[0].path == root / "steps" / "evaluate-3" / "abstraction.json"
+    assert choose(choices, None) is choices[0] and choose(choices, "3") is choices[2]
+    assert choose(choices, "8x20 v2") is choices[3]
+    with pytest.raises(ExplorerError, match="names none of the run's abstractions: 1 8x20 V1"):
+        choose(choices, "9")
+    with pytest.raises(ExplorerError, match="not a run folder"):
+        run_choices(tmp_path)
+
+
 def test_explorer_view_prints_its_url_and_stops(tmp_path, gem_study):
     doc, _, tests = gem_study
-    path = tmp_path / "abstraction.json"
-    path.write_text(json.dumps(doc))
+    root = tmp_path / "gem-small"  # a run folder: the viewer opens its finest V1
+    _run_folder(root, doc, [("4x5", "V1"), ("8x5", "V1")])
     csv = _write_csv(tests["two_lane"], tmp_path / "two_lane.csv")
     port = _free_port()
     proc = subprocess.run(
@@ -317,7 +351,7 @@ def test_explorer_view_prints_its_url_and_stops(tmp_path, gem_study):
             "-m",
             "explorer.cli",
             "view",
-            str(path),
+            str(root),
             "--test",
             f"two_lane={csv}",
             "--port",
@@ -334,6 +368,8 @@ def test_explorer_view_prints_its_url_and_stops(tmp_path, gem_study):
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
+    assert (f"* 1 8x5 V1 (decrease form): {root / 'steps' / 'evaluate-1' / 'abstraction.json'}"
+            in proc.stdout), proc.stdout
     urls = re.findall(r"http://127\.0\.0\.1:(\d+)/", proc.stdout)
     assert urls and int(urls[0]) >= port, proc.stdout
     bad = subprocess.run(

@@ -1,5 +1,8 @@
-"""``explorer view abstraction.json``: the 3D viewer without Jupyter, on 127.0.0.1.
+"""``explorer view abstraction.json`` (or ``explorer view RUN_DIR``): the 3D viewer without
+Jupyter, on 127.0.0.1.
 
+Given an ``explorer run`` folder, it lists the run's abstractions and opens the finest V1
+one (``--pick N`` or ``--pick "8x20 V2"`` for another; ``explorer.pipeline.run_index``).
 Opens the abstraction, loads the test sets it records (``explorer precision`` writes their
 paths into the document) or those given with ``--test NAME=DIR``, starts the viser viewer
 on the loopback interface and prints its URL. The viewer's panel has what the notebook's
@@ -36,7 +39,15 @@ def _parse_cell(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("abstraction", type=Path, help="abstraction.json")
+    parser.add_argument("abstraction", type=Path,
+                        help="abstraction.json, or an explorer run folder (its run.json)")
+    parser.add_argument(
+        "--pick",
+        default=None,
+        metavar="N|LABEL",
+        help="with a run folder: the abstraction to open, by its number in the printed "
+        "list or its label (e.g. '8x20 V2'); default the finest V1",
+    )
     parser.add_argument(
         "--test",
         type=_parse_test,
@@ -83,10 +94,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from explorer.pipeline.run_index import choose, is_run_folder, run_choices
     from explorer.ui.app import build_explorer
     from explorer.ui.viewer3d import Viewer3D
 
-    explorer = build_explorer(args.abstraction, args.test, args.images, system=args.system)
+    path = args.abstraction
+    if is_run_folder(path):
+        choices = run_choices(path)
+        chosen = choose(choices, args.pick)
+        for k, choice in enumerate(choices, start=1):
+            mark = "*" if choice is chosen else " "
+            print(f"explorer view: {mark} {k} {choice.label}: {choice.path}")
+        path = chosen.path
+    elif args.pick is not None:
+        raise ExplorerError(f"--pick chooses among a run folder's abstractions; {path} is a "
+                            "file")
+    explorer = build_explorer(path, args.test, args.images, system=args.system)
     if not explorer.test_sets:
         print(
             "explorer view: no test samples found (pass --test NAME=DIR); showing the "

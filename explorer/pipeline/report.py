@@ -12,16 +12,30 @@ from typing import Any
 
 from explorer.abstraction.invariant_form import form_from_json
 from explorer.abstraction.model import Abstraction
+from explorer.closedloop.abstract import NOTES
 from explorer.report.html import HtmlPage, escape, fmt, png_file_tag, table
 from explorer.report.precision_maps import precision_grid_figure
+from explorer.report.summary import abstraction_summary
+
+MODE_WORDS = {
+    "real": "the rendered camera image and the CNN in the loop (the real system)",
+    "perfect": f"{NOTES['perfect']}: the true percept, the controller without perception error",
+    "random": NOTES["random"],
+    "adversarial": NOTES["adversarial"] + " (the abstraction's worst case)",
+}
+"""What each closed-loop mode runs, in plain words."""
+COVERED_WORDS = ("covered: runs whose every step lies in a cell with a certified ball (the "
+                 "runs the abstraction speaks for); V kept: V did not grow at a covered step, "
+                 "vacuous where no step is covered")
 
 
 def summarise(document: dict[str, Any] | Abstraction) -> dict[str, Any]:
-    """Counts and medians of one abstraction, for the table."""
+    """Counts and medians of one abstraction, for the table (radius estimates of the cells
+    with a ball only: a cell without one has no radius to estimate)."""
     a = Abstraction.load(document)
     finite = [c.radius for c in a.cells if c.radius is not None and c.radius < float("inf")]
-    estimates = [c.radius_estimate for c in a.cells
-                 if c.radius_estimate is not None and c.radius_estimate < float("inf")]
+    estimates = [c.radius_estimate for c in a.cells if c.has_ball
+                 and c.radius_estimate is not None and c.radius_estimate < float("inf")]
     cbmc = [c.cbmc.get("result") for c in a.cells if c.cbmc]
     return {
         "cells": len(a.cells),
@@ -33,9 +47,23 @@ def summarise(document: dict[str, Any] | Abstraction) -> dict[str, Any]:
     }
 
 
+def loop_summary(folder: Path) -> list[str]:
+    """The closed loop's outcome per mode in one line each: HTML list items."""
+    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    items = []
+    for mode in summary["settings"]["modes"]:
+        overall = summary["modes"][mode]["overall"]
+        safe = overall["safe"]
+        items.append(f"Closed loop, {escape(mode)} ({escape(MODE_WORDS.get(mode, mode))}): "
+                     f"{safe['k']} of {safe['n']} runs safe ({_rate(safe)}); "
+                     f"{overall['covered']} covered.")
+    return items
+
+
 def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, Any]],
-                     out: Path) -> Path:
-    """Write the report for the abstractions of a run (their ``abstraction`` JSON paths)."""
+                     out: Path, run_folder: Path | None = None) -> Path:
+    """Write the report for the abstractions of a run (their ``abstraction`` JSON paths);
+    ``run_folder``: where ``explorer view`` finds the run (its command is printed)."""
     from explorer.systems import get_system
 
     models = [Abstraction.read(a["abstraction"]) for a in abstractions]
@@ -43,7 +71,16 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
     page = HtmlPage(f"explorer: {title} ({scale})", h1=title)
     page.note(f"explorer run {system} --scale {scale}, {datetime.now(UTC):%Y-%m-%d %H:%M UTC}. "
               "Precision: the share of test percepts inside their cell's certified safe ball "
-              "(hatched: no certified ball).")
+              "(grey, hatched: no certified ball, so no precision).")
+    items = [item for a in models for item in abstraction_summary(a)]
+    for entry in abstractions:
+        if entry.get("closed_loop"):
+            items += loop_summary(Path(entry["closed_loop"]))
+    if run_folder is not None:
+        items.append("Open the run in the 3D explorer: <code>explorer view "
+                     f"{escape(str(run_folder))}</code> (the finest V1 abstraction; "
+                     "<code>--pick N</code> for another).")
+    page.heading("Summary").raw("<ul>" + "".join(f"<li>{i}</li>" for i in items) + "</ul>")
     rows = []
     for a in models:
         s = summarise(a)
@@ -91,15 +128,19 @@ def closed_loop_section(folder: Path) -> list[str]:
         f"(abstract modes) and {settings['real_samples']} per cell and environment in "
         f"{len(settings['real_cell_keys']) or 'no'} cells (real loop: render + CNN; "
         f"environments {escape(', '.join(settings['environments']) or '–')}). Safe: "
-        "never in the unsafe set; covered: every step in a cell with a certified radius; "
-        "V kept: V did not grow at a covered step. Brackets: Wilson 95 % intervals. "
+        f"never in the unsafe set; {COVERED_WORDS}. Brackets: Wilson 95 % intervals. "
         f"{escape(summary['conventions']['flagged_percepts'])}.</p>"),
         ("<table><tr><th>mode</th><th>env</th><th>runs</th><th>safe</th><th>in partition</th>"
         "<th>covered</th><th>safe | covered</th><th>V kept</th><th>percepts in balls</th>"
         "<th>flagged steps</th></tr>"),
     ]
+    parts.insert(2, "<ul class='note'>" + "".join(
+        f"<li>{escape(m)}: {escape(MODE_WORDS.get(m, m))}</li>" for m in settings["modes"])
+        + "</ul>")
     for mode in settings["modes"]:  # the order asked for (the JSON's keys are sorted)
         entry = summary["modes"][mode]
+        steps = entry["steps"]
+        vacuous = steps.get("certified", 0) + steps.get("everywhere", 0) == 0
         rows = [("all", entry["overall"], entry["steps"]["flagged"])]
         rows += [(env, e, e.get("flagged", 0)) for env, e in entry.get("environments", {}).items()
                  if len(entry.get("environments", {})) > 1]
@@ -108,7 +149,8 @@ def closed_loop_section(folder: Path) -> list[str]:
                 f"<tr><td class='l'>{mode}</td><td class='l'>{escape(env)}</td>"
                 f"<td>{r['n']}</td><td>{_rate(r['safe'])}</td><td>{_rate(r['in_partition'])}</td>"
                 f"<td>{r['covered']}</td><td>{_rate(r['safe_covered'])}</td>"
-                f"<td>{_rate(r['v_kept'])}</td><td>{_rate(r.get('in_balls'))}</td>"
+                f"<td>{'vacuous (no covered step)' if vacuous else _rate(r['v_kept'])}</td>"
+                f"<td>{_rate(r.get('in_balls'))}</td>"
                 f"<td>{flagged if mode == 'real' else '–'}</td></tr>"
             )
     parts.append("</table>")

@@ -428,10 +428,12 @@ class CachedSteps:
         config = {"system": self._name(), "scale": scale,
                   "abstractions": [a["abstraction"] for a in abstractions],
                   "closed_loops": [a["closed_loop"] for a in abstractions
-                                   if "closed_loop" in a]}
+                                   if "closed_loop" in a],
+                  "run_folder": str(self.root.parent)}
 
         def build(folder: Path) -> None:
-            write_run_report(self.system, scale, abstractions, folder / "report.html")
+            write_run_report(self.system, scale, abstractions, folder / "report.html",
+                             run_folder=self.root.parent)
 
         return self.log.add(run_step(self.root, "report", config, [], build), "report")
 

@@ -60,6 +60,7 @@ class CellMeaning:
     kind: CellKind
     reason: str = ""
     fix: str = ""
+    cause: str = ""  # no ball: a key of CAUSES
 
     @property
     def label(self) -> str:
@@ -98,29 +99,44 @@ def _at_state(state: Any) -> str:
     return f" (at {', '.join(parts)})" if parts else ""
 
 
-def no_ball_reason(cell: CellRecord, in_zero_band: bool = False) -> tuple[str, str]:
-    """(reason, fix) of a cell without a certified ball, from its record."""
+CAUSES = {
+    "no_fit": "too few training samples to fit the centre map",
+    "zero_band": "V = 0 inside the cell (the decrease form cannot certify it)",
+    "centre_unsafe": "the fitted centre percept already breaks the invariant",
+    "outside_domain": "the centre leaves the percept domain",
+    "radius_zero": "certified radius 0",
+    "other": "no radius for another reason (see the cell)",
+}
+"""Why a cell has no ball, in a few words each (the reports count cells by these)."""
+
+
+def no_ball_reason(cell: CellRecord, in_zero_band: bool = False) -> tuple[str, str, str]:
+    """(cause, reason, fix) of a cell without a certified ball, from its record; ``cause``
+    is a key of :data:`CAUSES`."""
     if not cell.fitted:
         reason = cell.reason or "too few training samples in the cell to fit its centre map"
-        return (f"no fit: {reason}",
+        return ("no_fit", f"no fit: {reason}",
                 "more training samples in the cell (a larger dataset or a coarser partition)")
     if in_zero_band:
-        return ZERO_BAND, ZERO_BAND_FIX
+        return "zero_band", ZERO_BAND, ZERO_BAND_FIX
     cert = cell.certificate if isinstance(cell.certificate, Mapping) else {}
     status = cert.get("status")
     finer = "a finer partition, so each cell's centre map follows the percepts more closely"
     if status == "centre_unsafe":
-        return (("the ball's centre, the fitted percept A z* + b, already breaks the invariant "
-                f"at a state of the cell{_at_state(cert.get('counterexample'))}"), finer)
+        reason = ("the ball's centre, the fitted percept A z* + b, already breaks the "
+                  f"invariant at a state of the cell{_at_state(cert.get('counterexample'))}")
+        return "centre_unsafe", reason, finer
     if status == "outside_domain":
-        return ("the ball's centre leaves the percept domain at a state of the cell",
+        return ("outside_domain",
+                "the ball's centre leaves the percept domain at a state of the cell",
                 finer + ", or a wider percept domain")
     if cell.radius == 0:
-        return (("the nearest unsafe percept is at the ball's centre: the certified radius "
-                "is 0"), finer + ", or the sublevel form")
+        return ("radius_zero",
+                "the nearest unsafe percept is at the ball's centre: the certified radius is 0",
+                finer + ", or the sublevel form")
     if status:
-        return f"the certificate gave no radius (status {status})", finer
-    return cell.reason or "the abstraction gives this cell no radius", finer
+        return "other", f"the certificate gave no radius (status {status})", finer
+    return "other", cell.reason or "the abstraction gives this cell no radius", finer
 
 
 def zero_band(abstraction: Abstraction) -> np.ndarray:
@@ -152,8 +168,8 @@ def cell_meaning(cell: CellRecord, value: float | None, *, in_zero_band: bool = 
     """The meaning of one cell whose number on ``test_set`` is ``value``."""
     kind = cell_kind(cell, value)
     if kind == "no_ball":
-        reason, fix = no_ball_reason(cell, in_zero_band)
-        return CellMeaning(kind, reason, fix)
+        cause, reason, fix = no_ball_reason(cell, in_zero_band)
+        return CellMeaning(kind, reason, fix, cause)
     if kind == "outside_invariant":
         return CellMeaning(kind, "no state of the cell lies in the invariant set Inv_c, so "
                                  "nothing is claimed here (not a failure)")

@@ -17,7 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from explorer.report.cell_states import legend_lines
 from explorer.report.html import HtmlPage, escape, figure_tag, fmt, jpeg_tag, table
+from explorer.report.summary import abstraction_summary
 from explorer.ui.images import image_label
 from explorer.ui.panel_model import caption_mark
 
@@ -52,8 +54,12 @@ def cells_table(explorer: Any) -> str:
 
 
 def pick_cells(explorer: Any, count: int = 3) -> list[tuple[int, int]]:
-    """Cells worth a close look: the lowest and the highest precision with samples."""
-    grid = explorer.precision_grid()
+    """Cells worth a close look: the lowest and the highest precision among the cells with
+    a certified ball and samples (a cell without a ball has no precision to be low)."""
+    grid = explorer.precision_grid().copy()
+    for cell in explorer.abstraction.cells:
+        if len(cell.index) == 2 and not cell.has_ball:
+            grid[cell.index] = np.nan
     finite = np.argwhere(np.isfinite(grid))
     if not len(finite):
         return [tuple(explorer.abstraction.cells[0].index[:2])]
@@ -105,6 +111,8 @@ def write_report(
     )
     if notes:
         page.paragraph(notes)
+    page.heading("Summary").raw("<ul>" + "".join(
+        f"<li>{item}</li>" for item in abstraction_summary(a)) + "</ul>")
 
     # One section per test set: its heatmap (extra figures follow under their captions).
     for name in explorer.test_set_names:
@@ -120,9 +128,8 @@ def write_report(
         parts.append(figure_tag(fig, f"heatmap {name}", dpi=100))
         plt.close(fig)
         parts.append(
-            "<p class='note'>Darker green: a larger share of the test set's "
-            "percepts lie inside the cell's proven-safe ball. Hatched: no safe ball. "
-            "Grey dots: no test samples.</p>"
+            "<p class='note'>" + " ".join(f"{escape(line)}." for line in legend_lines(
+                ("precise", "no_ball", "outside_invariant", "no_data"))) + "</p>"
         )
     for caption, fig in (figures or {}).items():
         page.heading(caption).figure(fig, caption, dpi=100)

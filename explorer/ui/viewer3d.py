@@ -25,11 +25,11 @@ import numpy as np
 
 from explorer.errors import ExplorerError
 from explorer.systems import System, get_system
+from explorer.ui.trajectories import LABELS
 from explorer.ui.viewer_gui import ViewerGui, legend_html, precision_picture
 from explorer.ui.viewer_layers import CellLayers
 from explorer.ui.viewer_world import (
     COLOURS,
-    LABELS,
     LOOKS,
     Look,
     add_partition_map,

@@ -15,7 +15,8 @@ import numpy as np
 
 from explorer.abstraction.invariant_form import form_from_json
 from explorer.report.heatmap import OUTLINE_RGB
-from explorer.ui.viewer_world import COLOURS, LABELS, _rgb
+from explorer.ui.trajectories import LABELS
+from explorer.ui.viewer_world import COLOURS, _rgb
 
 
 class ViewerGui:
