@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from explorer.report.cell_states import ZERO_BAND
 from explorer.ui.lab import CHROMIUM, ROOT, run_all, serve_lab, sized_canvas, write_notebook
 from explorer.ui.lab import CHROMIUM_ARGS as ARGS
 from explorer.ui.lab import free_port as _free_port
@@ -106,6 +107,8 @@ def test_live_viewer_draws_and_follows_clicks(browser, tmp_path):
     from explorer.ui.viewer3d import Viewer3D
 
     doc, train, tests = synthetic_study("gem", (8, 5), per_cell_train=30, per_cell_test=20)
+    checked = next(c for c in doc["cells"] if c["index"] == [2, 1])
+    checked["cbmc"] = {"result": "VERIFIED", "seconds": 2.0, "counterexample": None}
     explorer = CellExplorer(
         doc, tests, train=train, images=SchematicImages("gem", (256, 128)), horizon_s=6.0
     )
@@ -119,8 +122,20 @@ def test_live_viewer_draws_and_follows_clicks(browser, tmp_path):
         fraction = _wait_drawn(page, canvas, tmp_path / "ui_viewer.png")
         assert fraction > 0.05, f"the WebGL canvas looks blank ({fraction:.3f} drawn)"
         page.get_by_text("Cell (2, 1)").first.wait_for(timeout=30_000)
+        # the verdict first: the status line names the checked cell's CBMC verdict
+        page.get_by_text("CBMC VERIFIED").first.wait_for(timeout=30_000)
+        # at 1280x800 the navigation, the test set and the heatmap are above the fold
+        for control in (page.get_by_role("button", name="Next cell"),
+                        page.get_by_text("precision heatmap").first):
+            box = control.bounding_box()
+            assert box is not None and box["y"] + box["height"] <= 800, box
         page.get_by_role("button", name="Next cell").click()
         page.get_by_text("Cell (2, 2)").first.wait_for(timeout=30_000)
+        # (2, 2) holds V = 0: its state and the reason, no precision of "0 %"
+        assert not explorer.abstraction.cell(2, 2).has_ball
+        page.get_by_text(ZERO_BAND).first.wait_for(timeout=30_000)
+        status = page.get_by_text("no certified ball").first.inner_text()
+        assert "0 %" not in status and "0.0 %" not in status, status
         # the viewer sends a cell's text first, while the explorer's click may still run
         # on the server's thread (on a loaded machine seconds later)
         deadline = time.monotonic() + 30.0
@@ -222,6 +237,7 @@ SYNTHETIC_CELLS = [
     "from explorer.ui.synthetic import synthetic_study\n"
     "doc, train, tests = synthetic_study('gem', (8, 5), per_cell_train=30, per_cell_test=16, "
     "seed=5)\n"
+    "doc['cells'][0]['cbmc'] = {'result': 'VERIFIED', 'seconds': 2.0, 'counterexample': None}\n"
     "explorer = CellExplorer(doc, tests, train=train, images=False, trajectory_mode='off')\n"
     "app = ExplorerApp(explorer, start=(3, 1))\n"
     "app"),
@@ -362,6 +378,16 @@ def test_jupyterlab_outline_and_tip_need_no_kernel_and_the_outline_follows_the_l
     image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
     assert _outline_pixels(image, fractions(0, 0)) > 20
     assert _outline_pixels(image, fractions(3, 1)) == 0
+    # the status line first: (0, 0)'s CBMC verdict; then a cell without a ball: grey, its
+    # reason, and no "0 %" anywhere in the panel
+    page.locator(".explorer-verdict", has_text="CBMC VERIFIED").first.wait_for(timeout=30_000)
+    assert not local.abstraction.cell(4, 2).has_ball
+    page.mouse.click(*mouse(4, 2))
+    verdict = app.locator(".explorer-verdict[data-state='no_ball']", has_text="Cell (4, 2)")
+    verdict.first.wait_for(timeout=90_000)
+    assert ZERO_BAND in verdict.first.inner_text()
+    panel = app.locator(".explorer-numbers").first.inner_text()
+    assert "0.0 %" not in panel and "outside" not in panel, panel
     heat.close()
     page.close()
 

@@ -505,7 +505,9 @@ def test_the_live_scatter_titles_are_html_and_the_report_figure_keeps_them(explo
     try:
         assert app.scatter.ax_percept.get_title() == app.scatter.ax_residual.get_title() == ""
         caption = app.scatter_caption.value
-        assert "cell (2, 3): percepts, r = " in caption and "% inside" in caption
+        # (2, 3) has no ball: no radius and no share inside to show ("0 % inside")
+        assert "cell (2, 3): percepts, no certified ball" in caption
+        assert "% inside" not in caption
         figure = plot_percept_scatter(explorer.current, explorer.test_set)
         assert figure.axes[0].get_title().startswith("cell (2, 3): percepts")
     finally:

@@ -203,12 +203,16 @@ def scatter_titles(view: Any, name: str | None, samples: Any) -> tuple[str, str]
     cell = view.cell
     value = samples.value if samples is not None else None
     text = "no samples" if value is None else f"{100 * value:.0f} % inside ({samples.n})"
+    meaning = view.meaning(name)
+    if meaning.kind in ("no_ball", "outside_invariant"):  # no share to be inside of
+        text = f"{meaning.label} ({samples.n if samples is not None else 0} percepts)"
     radius = (
-        "none"
-        if cell.radius is None
+        meaning.label
+        if not cell.has_ball
         else ("inf" if math.isinf(cell.radius) else f"{cell.radius:.3g}")
     )
-    return (f"cell {tuple(view.index)}: percepts, r = {radius}",
+    return (f"cell {tuple(view.index)}: percepts, r = {radius}" if cell.has_ball
+            else f"cell {tuple(view.index)}: percepts, {radius}",
             f"z - (A z* + b): {name}, {text}")
 
 
