@@ -51,6 +51,10 @@ def test_units_module_writes_lengths_angles_shares():
     assert units.radius(None, rigorous=False) == "none (no safe ball)"
     assert units.radius(0.123456, rigorous=False) == "0.1235, not rigorous"
     assert units.percept_error([0.0123, 0.01]) == "d 0.012 m, psi 0.57 deg"
+    # percepts without a lane (NaN) are counted, not averaged into "nan"
+    errors = np.array([[0.0123, -0.01], [np.nan, np.nan]])
+    assert units.mean_percept_error(errors) == (
+        "d 0.012 m, psi 0.57 deg (1 of 2 percepts found no lane)")
 
 
 def test_panel_rows_have_units_and_no_raw_numbers(explorer):

@@ -64,3 +64,18 @@ def percept_error(mean_abs: Any) -> str:
     """The mean absolute percept error (d in m, psi in rad) as "d 0.123 m, psi 1.23 deg"."""
     d, psi = (float(v) for v in mean_abs)
     return f"d {metres(d, sign=False)}, psi {degrees(psi, sign=False)}"
+
+
+def mean_percept_error(errors: Any) -> str:
+    """The mean |z - z*| of percept errors (n, 2) (d in m, psi in rad) over the percepts
+    that found a lane, and how many did not: "d 0.123 m, psi 1.23 deg (2 of 800 percepts
+    found no lane)"."""
+    import numpy as np
+
+    errors = np.abs(np.asarray(errors, float).reshape(-1, 2))
+    found = np.isfinite(errors).all(axis=1)
+    if not found.any():
+        return f"none: no percept of {len(errors)} found a lane"
+    text = percept_error(errors[found].mean(axis=0))
+    missing = int((~found).sum())
+    return text + (f" ({missing} of {len(errors)} percepts found no lane)" if missing else "")
