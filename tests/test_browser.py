@@ -36,7 +36,8 @@ playwright_api = pytest.importorskip(
 if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} not found (apt-get install chromium)", allow_module_level=True)
 
-pytestmark = pytest.mark.timeout(420)
+# one worker runs the module (its tests share one JupyterLab)
+pytestmark = [pytest.mark.timeout(420), pytest.mark.xdist_group("browser")]
 
 
 @pytest.fixture(scope="module")
@@ -150,13 +151,24 @@ def test_live_viewer_draws_and_follows_clicks(browser, tmp_path):
 
 
 # ----------------------------------------------------------------------------- JupyterLab
-@pytest.fixture()
-def lab(tmp_path):
-    """JupyterLab on 127.0.0.1 serving a copy of notebook 03 (outputs never saved back)."""
-    work = tmp_path / "lab"
+@pytest.fixture(scope="module")
+def lab_server(tmp_path_factory):
+    """One JupyterLab on 127.0.0.1 for the module's notebook tests, serving a copy of
+    notebook 03 (outputs never saved back) and the two synthetic notebooks below; each test
+    opens its notebook in a workspace of its own."""
+    root = tmp_path_factory.mktemp("lab")
+    work = root / "lab"
     work.mkdir()
     shutil.copy(ROOT / "notebooks" / "03_bring_your_own.ipynb", work / "byo.ipynb")
-    yield from serve_lab(tmp_path, work, "byo.ipynb")
+    write_notebook(work / "synthetic.ipynb", SYNTHETIC_CELLS)
+    assert "perceive=" in CNN_CELLS[0]  # the replacement below found its text
+    write_notebook(work / "cnn.ipynb", CNN_CELLS)
+    yield from serve_lab(root, work, "byo.ipynb")
+
+
+@pytest.fixture()
+def lab(lab_server):
+    return {**lab_server, "url": lab_server["open"]("byo.ipynb")}
 
 
 def _register_notebook_system(notebook: Path) -> None:
@@ -265,21 +277,13 @@ CNN_CELLS = [
 
 
 @pytest.fixture()
-def synthetic_lab(tmp_path):
-    yield from _notebook_lab(tmp_path, SYNTHETIC_CELLS)
+def synthetic_lab(lab_server):
+    return {**lab_server, "url": lab_server["open"]("synthetic.ipynb")}
 
 
 @pytest.fixture()
-def cnn_lab(tmp_path):
-    yield from _notebook_lab(tmp_path, CNN_CELLS)
-
-
-def _notebook_lab(tmp_path: Path, cells: list[str]):
-    assert "perceive=" in CNN_CELLS[0]  # the replacement above found its text
-    work = tmp_path / "lab"
-    work.mkdir()
-    write_notebook(work / "synthetic.ipynb", cells)
-    yield from serve_lab(tmp_path, work, "synthetic.ipynb")
+def cnn_lab(lab_server):
+    return {**lab_server, "url": lab_server["open"]("cnn.ipynb")}
 
 
 def _outline_pixels(image: np.ndarray, box: tuple[float, float, float, float]) -> int:

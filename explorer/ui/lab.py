@@ -53,7 +53,8 @@ def write_notebook(path: Path, cells: Sequence[str]) -> Path:
 
 def serve_lab(tmp_path: Path, work: Path, notebook: str,
               env: dict[str, str] | None = None) -> Iterator[dict[str, Any]]:
-    """Run JupyterLab on ``work`` until the generator is closed; yields its URLs."""
+    """Run JupyterLab on ``work`` until the generator is closed; yields its URLs: ``url``
+    (``notebook``'s) and ``open(name)`` (any notebook of ``work``, in its own workspace)."""
     settings = tmp_path / "settings"
     shutil.copytree(ROOT / "nbconfig" / "lab" / "user-settings", settings)
     port, token = free_port(), "explorer-test-token"
@@ -99,8 +100,15 @@ def serve_lab(tmp_path: Path, work: Path, notebook: str,
                 time.sleep(0.5)
         else:
             raise RuntimeError("jupyter lab did not start in 90 s")
+        def open_url(name: str) -> str:
+            """The URL of notebook ``name`` in a workspace of its own (no other page's
+            tabs are restored in it)."""
+            return (f"http://127.0.0.1:{port}/lab/workspaces/{Path(name).stem}/tree/{name}"
+                    f"?token={token}")
+
         yield {
             "url": f"http://127.0.0.1:{port}/lab/tree/{notebook}?token={token}",
+            "open": open_url,
             "studies": tmp_path / "studies",
             "log": tmp_path / "lab.log",
         }
