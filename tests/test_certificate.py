@@ -48,10 +48,10 @@ MARGIN = 0.015  # 1 - (1 - MARGIN) / rho**2 = 0.5 % slack for the circle
 AGBOT_REACH = (1.1782611202618247, 0.07474240984511726, 0.04033445923644652)
 
 
-def rotation_system(rho: float = RHO) -> System:
+def rotation_system(rho: float = RHO, phi: float = PHI) -> System:
     """x' = rho R(phi) x over (y, theta); the controller is the identity inside D."""
     x, y, theta = E.Var("x"), E.Var("y"), E.Var("theta")
-    a, b = rho * math.cos(PHI), rho * math.sin(PHI)
+    a, b = rho * math.cos(phi), rho * math.sin(phi)
     control = E.saturate(E.Var("psi"), 100.0, inside=lambda raw: raw, above=100.0,
                          below=-100.0)
     return System(
@@ -371,3 +371,104 @@ def test_run_certificate_file_and_auto_reach_the_abstract_steps(agbot_cert, tmp_
                                                        "margin": 0.01})
     assert CachedSteps(spec, tiny, tmp_path / "steps",
                        certificate="auto").certificate_config() != config
+
+
+# ------------------------------------------------------------------ more templates
+def _circle_share(level: float) -> float:
+    """Share of a 201 x 201 grid of D = [-1, 1]^2 with y**2 + theta**2 <= level."""
+    ys, ts = np.meshgrid(np.linspace(-1, 1, 201), np.linspace(-1, 1, 201))
+    return float(np.mean(ys**2 + ts**2 <= level))
+
+
+def test_polynomial_learned_by_the_linear_program_matches_the_largest_circle():
+    system = rotation_system()
+    found = synthesize(system, ["poly2"], margin=MARGIN, rounds=1, sample_grid=31)
+    assert found.check.proven and found.candidate.template == "poly2"
+    assert len(found.candidate.parameters) == 5  # y, theta, y**2, y theta, theta**2
+    assert abs(found.share - _circle_share(1 / RHO**2)) < 0.02
+    # a proven level raised past the circle that leaves D leaks, with a real counterexample
+    raised = check_certificate(system, found.candidate, found.level * 1.2, margin=0.0)
+    assert raised.status == "refuted"
+    assert all(_leaves_inv(system, found.candidate, found.level * 1.2, cx["state"])
+               for cx in raised.counterexamples)
+
+
+def test_poly4_on_the_agbot_coarse_budget():
+    agbot = get_system("agbot")
+    found = synthesize(agbot, ["poly4"], rounds=1, sample_grid=31)
+    assert found.check.proven and found.share > 0.7
+    mesh = {"y": np.linspace(-0.228, 0.228, 5), "theta": np.linspace(-0.5, 0.5, 5)}
+    assert np.allclose(evaluate_text(found.candidate.text(), mesh),
+                       found.candidate.values(mesh), rtol=1e-12, atol=1e-12)
+
+
+def test_linear_templates_are_told_apart_from_the_others():
+    from explorer.abstraction.synthesis.lp_learner import features
+
+    agbot = get_system("agbot")
+    states = np.array([[0.1, 0.2], [-0.05, 0.3], [0.2, -0.4]])
+    poly = features(builtin_template("poly3", agbot), states, ("y", "theta"))
+    assert poly is not None and poly.shape == (1, 3, 9)
+    assert np.allclose(poly[0, :, 0], states[:, 0] / 0.228)  # the first monomial is u
+    for name in ("reach", "quadratic"):  # a fixed part, or parameters times parameters
+        assert features(builtin_template(name, agbot), states, ("y", "theta")) is None
+
+
+def test_polytope_is_a_max_of_linear_pieces_and_is_proven_on_a_contraction():
+    system = rotation_system(0.9, 0.0)  # x' = 0.9 x: every polytope about 0 is inductive
+    template = builtin_template("polytope", system, pieces=4)
+    assert len(template.terms) == 4 and len(template.parameters) == 8
+    found = synthesize(system, [template], margin=0.005, rounds=1, generations=10,
+                       sample_grid=21)
+    assert found.check.proven and found.share > 0.5
+    text = found.candidate.text()
+    assert text.startswith("max(") and "sin" not in text and "**" not in text
+    for pieces in (1, 13):
+        with pytest.raises(ExplorerError, match="--pieces must be in"):
+            builtin_template("polytope", system, pieces=pieces)
+
+
+def test_expression_template_is_read_safely():
+    from explorer.abstraction.synthesis.expression_template import expression_template
+
+    agbot = get_system("agbot")
+    assert len(expression_template("max(y + p0, theta, -y)", agbot).terms) == 3  # pieces
+    template = expression_template("max(y + p1 * tan(theta), -y - p1 * tan(theta)) + "
+                                   "p0 * theta ** 4", agbot)
+    assert template.parameters == ("p0", "p1") and len(template.terms) == 1
+    candidate = template.instantiate((2.0, 0.5))
+    mesh = {"y": np.linspace(-0.2, 0.2, 7), "theta": np.linspace(-0.5, 0.5, 7)}
+    want = np.abs(mesh["y"] + 0.5 * np.tan(mesh["theta"])) + 2.0 * mesh["theta"] ** 4
+    assert np.allclose(candidate.values(mesh), want, rtol=1e-12, atol=1e-12)
+    for text, message in (("y**2 + theta**2", "no free parameters"),
+                          ("p0 * z", "unknown name 'z'"),
+                          ("p0 * foo(y)", "unknown function 'foo'"),
+                          ("p0 * exp(y)", "exp has no interval enclosure"),
+                          ("p0 * y ** p1", "integer exponent"),
+                          ("p0 * y.real", "Attribute is not allowed"),
+                          ("__import__('os') + p0", "unknown function '__import__'"),
+                          ("p0 * (y", "not a formula")):
+        with pytest.raises(ExplorerError, match=message) as error:
+            expression_template(text, agbot)
+        assert "\n" not in str(error.value)
+
+
+def test_cli_synthesizes_a_formula_template_of_the_users_own(tmp_path, capsys):
+    from explorer.cli import main
+
+    spec = f"{Path(__file__).resolve()}:rotation_system"
+    text = "y**2 + p0*y*theta + p1*theta**2"
+    assert main(["certificate", spec, "--out", str(tmp_path / "cert.json"), "--rounds", "1",
+                 "--generations", "15", "--margin", "0.01", "--template", text,
+                 "--parameter-bounds=-1,5"]) == 0, capsys.readouterr().err
+    entry = json.loads((tmp_path / "cert.json").read_text())["certificate"]
+    assert entry["template"] == text and set(entry["parameters"]) == {"p0", "p1"}
+    assert entry["proof"]["status"] == "proven"
+    p = entry["parameters"]
+    mesh = {"y": np.linspace(-1, 1, 5), "theta": np.linspace(-1, 1, 5)}
+    assert np.allclose(evaluate_text(entry["expression"], mesh),
+                       mesh["y"]**2 + p["p0"] * mesh["y"] * mesh["theta"]
+                       + p["p1"] * mesh["theta"]**2)
+    assert main(["certificate", spec, "--out", str(tmp_path / "c.json"), "--template",
+                 "y + theta"]) == 2
+    assert "no free parameters" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -37,7 +37,7 @@ from explorer.abstraction.synthesis.learner import (
     DEFAULT_ROUNDS,
     DEFAULT_SEED,
 )
-from explorer.abstraction.synthesis.templates import TEMPLATES
+from explorer.abstraction.synthesis.templates import DEFAULT_TEMPLATES
 from explorer.errors import ExplorerError
 from explorer.pipeline import steps
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
@@ -46,7 +46,7 @@ from explorer.recorded_paths import recorded_path, run_relative
 
 LOOP_MODES = "real,random,adversarial,perfect"
 CERTIFICATE_SYNTHESIS: dict[str, Any] = {
-    "templates": list(TEMPLATES), "margin": DEFAULT_MARGIN, "seed": DEFAULT_SEED,
+    "templates": list(DEFAULT_TEMPLATES), "margin": DEFAULT_MARGIN, "seed": DEFAULT_SEED,
     "rounds": DEFAULT_ROUNDS, "generations": DEFAULT_GENERATIONS,
 }
 """``explorer run --certificate auto``: the options of ``explorer certificate``'s defaults."""

@@ -24,6 +24,8 @@ FUNCTIONS = {
     "sin": np.sin, "cos": np.cos,
     "tan": np.tan, "atan": np.arctan, "sqrt": np.sqrt, "exp": np.exp,
 }
+POWERS = range(1, 9)
+"""Integer exponents ``**`` may have in a formula read into expressions."""
 _OPERATORS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd)
 
 
@@ -98,8 +100,8 @@ def evaluate_text(text: str, env: Mapping[str, np.ndarray | float]) -> np.ndarra
 
 def from_python(text: str) -> list[E.Expr]:
     """The terms of formula ``text`` as expressions: V = max(terms) for a top-level max,
-    else the one term. Nested max and min are written with |.|; tan and exp, which no back
-    end of explorer has, are an error."""
+    else the one term. Nested max and min are written with |.|, tan as sin / cos, x ** n
+    (n = 1 to 8) by squaring; exp, which no back end of explorer has, is an error."""
     try:
         tree = ast.parse(text, mode="eval").body
     except SyntaxError as error:
@@ -123,14 +125,16 @@ def _to_expr(node: ast.AST) -> E.Expr:
     if isinstance(node, ast.BinOp) and type(node.op) in binary:
         return binary[type(node.op)](_to_expr(node.left), _to_expr(node.right))
     if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow) \
-            and isinstance(node.right, ast.Constant) and node.right.value == 2:
-        return E.Square(_to_expr(node.left))
+            and isinstance(node.right, ast.Constant) and node.right.value in POWERS:
+        return _power(_to_expr(node.left), int(node.right.value))
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
         args = [_to_expr(a) for a in node.args]
         unary = {"abs": E.Abs, "sin": E.Sin, "cos": E.Cos, "sqrt": E.Sqrt}
         name = node.func.id
         if name in unary and len(args) == 1:
             return unary[name](args[0])
+        if name == "tan" and len(args) == 1:
+            return E.Sin(args[0]) / E.Cos(args[0])
         if name == "atan" and len(args) == 1:
             return E.Atan2(args[0], E.Const(1.0))
         if name in ("max", "min") and len(args) >= 2:
@@ -140,5 +144,14 @@ def _to_expr(node: ast.AST) -> E.Expr:
                 out = 0.5 * (out + other + sign * E.fabs(out - other))
             return out
     raise ExplorerError(f"formula part {ast.unparse(node)[:60]!r} has no expression in "
-                        "explorer's back ends (numbers, state names, + - * /, ** 2, abs, sin, "
-                        "cos, sqrt, atan, min, max)")
+                        "explorer's back ends (numbers, names, + - * /, ** 1 to 8, abs, sin, "
+                        "cos, tan, sqrt, atan, min, max)")
+
+
+def _power(base: E.Expr, n: int) -> E.Expr:
+    """base ** n by squaring (the interval arithmetic encloses a square tighter than a
+    product); the one ``base`` object is shared."""
+    if n == 1:
+        return base
+    half = _power(base, n // 2)
+    return E.Square(half) if n % 2 == 0 else base * E.Square(half)

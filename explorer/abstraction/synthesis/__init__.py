@@ -1,10 +1,12 @@
 """Invariant certificates found by search: a set Inv = {x in D : V(x) <= c}, proven inductive.
 
-* ``templates``: parametrised candidates V (quadratic forms, the turn-back "reach" form, or
-  a user's own), each a maximum of expressions of ``explorer.systems.expr``;
+* ``templates``: parametrised candidates V (quadratic forms, the turn-back "reach" form,
+  polynomials up to degree 4, max-of-linear polytopes, or a user's own), each a maximum of
+  expressions of ``explorer.systems.expr``; ``expression_template``: a user's formula;
 * ``checker``: interval branch and bound that proves a candidate (V, c) or returns
   concrete counterexample states;
-* ``learner``: the counterexample-guided loop that proposes parameters and the level;
+* ``learner``: the counterexample-guided loop that proposes parameters and the level
+  (``lp_learner``: its linear program for templates linear in their parameters);
 * ``record``: the cert.json document (written atomically, tied to the system's hash).
 """
 

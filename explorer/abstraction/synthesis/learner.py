@@ -2,8 +2,9 @@
 parameters from sampled states, the checker proves them or returns counterexamples, which
 join the samples for the next round.
 
-Learner: ``scipy.optimize.differential_evolution`` (seeded, so the search is deterministic)
-maximises the share of the sampled states of D inside the sample-valid sublevel set: for
+Learner, for a template linear in its parameters (the polynomials, the polytope): the linear
+program of ``lp_learner``. Otherwise ``scipy.optimize.differential_evolution`` (seeded, so
+the search is deterministic) maximises the share of the sampled states of D inside the sample-valid sublevel set: for
 parameters p, V is evaluated at the samples and at their next states under perfect
 perception; a level c is sample-valid when every sample with V <= c has its next state in D
 and either V decreases there, V(x') <= (1 - margin) V(x), or V(x') <= (1 - margin)(1 - band) c
@@ -33,7 +34,13 @@ from explorer.abstraction.synthesis.checker import (
     check_certificate,
     closed_loop,
 )
-from explorer.abstraction.synthesis.templates import Candidate, Template, builtin_template
+from explorer.abstraction.synthesis.lp_learner import features, leaves_within, propose_linear
+from explorer.abstraction.synthesis.templates import (
+    DEFAULT_TEMPLATES,
+    Candidate,
+    Template,
+    builtin_template,
+)
 from explorer.errors import ExplorerError
 from explorer.systems import System, numpy_backend
 
@@ -84,11 +91,15 @@ class _Samples:
         self.next = np.empty((0, len(axes)))
         self.add(states)
 
+    def advance(self, states: np.ndarray) -> np.ndarray:
+        """One step of the closed loop under perfect perception, (N, axes) -> (N, axes)."""
+        env = {a: states[:, i] for i, a in enumerate(self.axes)}
+        return np.stack([np.broadcast_to(numpy_backend.evaluate(self.step[a], env),
+                                         (states.shape[0],)) for a in self.axes], axis=-1)
+
     def add(self, states: np.ndarray) -> None:
         states = np.asarray(states, float).reshape(-1, len(self.axes))
-        env = {a: states[:, i] for i, a in enumerate(self.axes)}
-        nxt = np.stack([np.broadcast_to(numpy_backend.evaluate(self.step[a], env),
-                                        (states.shape[0],)) for a in self.axes], axis=-1)
+        nxt = self.advance(states)
         self.states = np.concatenate([self.states, states])
         self.next = np.concatenate([self.next, nxt])
         self.stays = np.all((self.next >= self.lo) & (self.next <= self.hi), axis=1)
@@ -168,7 +179,7 @@ def synthesize(
         raise ExplorerError(f"the seed must be 0 or more, got {seed}")
     axes = tuple(system.domain)
     chosen = [builtin_template(t, system) if isinstance(t, str) else t
-              for t in (templates or ["reach", "quadratic"])]
+              for t in (templates or DEFAULT_TEMPLATES)]
     budget = {} if max_boxes is None else {"max_boxes": max_boxes}
     best: Synthesis | None = None
     # the refuted proposal of the largest sample share, for the error if nothing is proven
@@ -237,6 +248,37 @@ def _propose(template: Template, samples: _Samples, weight: np.ndarray, margin: 
              seed: int, generations: int) -> tuple[np.ndarray, float, float]:
     """The learner: parameters of the largest sample-valid share, that level and share."""
     axes = samples.axes
+    now_features = features(template, samples.states, axes) \
+        if template.learner == "auto" else None
+    if now_features is not None:
+        params = _propose_linear(template, samples, weight, margin, now_features)
+    else:
+        params = _evolve(template, samples, weight, margin, seed, generations)
+    now = _template_values(template, params[:, None], samples.states, axes)
+    nxt = _template_values(template, params[:, None], samples.next, axes)
+    level, share = sample_levels(now, nxt, samples.stays, weight, margin)
+    return params, float(level[0]), float(share[0])
+
+
+def _propose_linear(template: Template, samples: _Samples, weight: np.ndarray, margin: float,
+                    now_features: np.ndarray) -> np.ndarray:
+    """``lp_learner.propose_linear`` on the samples."""
+    after = features(template, samples.next, samples.axes)
+    assert after is not None  # linear at the states, so at their successors
+    leaves = leaves_within(samples.advance, samples.states, samples.lo, samples.hi)
+
+    def score(params: np.ndarray) -> float:
+        now = _template_values(template, params[:, None], samples.states, samples.axes)
+        nxt = _template_values(template, params[:, None], samples.next, samples.axes)
+        return float(sample_levels(now, nxt, samples.stays, weight, margin)[1][0])
+
+    return propose_linear(template, now_features, after, leaves, weight, margin, score)
+
+
+def _evolve(template: Template, samples: _Samples, weight: np.ndarray, margin: float,
+            seed: int, generations: int) -> np.ndarray:
+    """Differential evolution over the template's bounds (the sample-valid share)."""
+    axes = samples.axes
 
     def objective(params: np.ndarray) -> np.ndarray:
         params = params.reshape(len(template.parameters), -1)
@@ -248,11 +290,7 @@ def _propose(template: Template, samples: _Samples, weight: np.ndarray, margin: 
         objective, template.bounds, seed=seed, maxiter=generations, popsize=16, tol=1e-8,
         polish=False, vectorized=True, updating="deferred",
     )
-    params = np.asarray(found.x, float)
-    now = _template_values(template, params[:, None], samples.states, axes)
-    nxt = _template_values(template, params[:, None], samples.next, axes)
-    level, share = sample_levels(now, nxt, samples.stays, weight, margin)
-    return params, float(level[0]), float(share[0])
+    return np.asarray(found.x, float)
 
 
 def _bisect(system: System, candidate: Candidate, refuted_level: float, margin: float,

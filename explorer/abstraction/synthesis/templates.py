@@ -14,7 +14,17 @@ Built-in templates (scaled by the domain D = [-Y, Y] x [-T, T] so parameters are
   turns back at a constant rate (its turning radius times 1 - cos theta when heading away
   from the centre line, the p0 term; p2 the same when heading towards it), plus a tilt
   p1 sin(theta), without which V would be constant along the dynamics at theta = 0 and no
-  proof could close.
+  proof could close;
+* ``poly2``, ``poly3``, ``poly4``: V = sum of p_k u**i t**j over 1 <= i + j <= N with
+  u = y/Y, t = theta/T (5, 9 and 14 coefficients); no constant term (the level takes it);
+* ``polytope``: V = max over K pieces (``pieces``, default 4) of p_2k u + p_2k+1 t, so Inv
+  is D cut by K half-planes. A piece has no constant: a polytope around the centre of D,
+  {a_k . x + b_k <= c}, is {a_k . x / (c - b_k) <= 1}, and V(0) = 0 at the closed loop's
+  rest point is what lets V decrease along it (the linear program asks for that).
+
+The polynomials are linear in their parameters (a sum of parameter times state expression),
+which the learner's linear program needs (``lp_learner``); reach, quadratic and polytope go
+to differential evolution.
 """
 
 from __future__ import annotations
@@ -30,7 +40,16 @@ from explorer.systems import System, numpy_backend
 from explorer.systems import expr as E
 from explorer.systems.python_backend import max_text, to_python
 
-TEMPLATES = ("reach", "quadratic")
+DEFAULT_TEMPLATES = ("reach", "quadratic")
+"""What ``explorer certificate`` and ``explorer run --certificate auto`` search by default."""
+POLY_DEGREES = (2, 3, 4)
+TEMPLATES = ("reach", "quadratic", *(f"poly{n}" for n in POLY_DEGREES), "polytope")
+DEFAULT_PIECES = 4
+MAX_PIECES = 12
+LINEAR_BOUND = 100.0
+"""|p| of the polynomials (coefficients on the domain scaled to [-1, 1])."""
+PIECE_BOUND = 3.0
+"""|p| of the polytope's pieces, differential evolution's box (the level takes the scale)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +100,12 @@ class Template:
     parameters: tuple[str, ...]
     bounds: tuple[tuple[float, float], ...]
     terms: tuple[E.Expr, ...]
+    initial: tuple[float, ...] | None = None
+    """Parameters by which the linear program's first round assigns each sample the
+    largest term (pieces that differ), or None (all zero)."""
+    learner: str = "auto"
+    """"auto": the linear program when every term is linear in the parameters, else
+    differential evolution; "evolution": differential evolution always."""
 
     def __post_init__(self) -> None:
         if not self.parameters:
@@ -95,6 +120,12 @@ class Template:
         unused = [p for p in self.parameters if p not in used]
         if unused:
             raise ExplorerError(f"template {self.name!r}: parameters {unused} occur in no term")
+        if self.learner not in ("auto", "evolution"):
+            raise ExplorerError(f"template {self.name!r}: learner must be 'auto' or "
+                                f"'evolution', got {self.learner!r}")
+        if self.initial is not None and len(self.initial) != len(self.parameters):
+            raise ExplorerError(f"template {self.name!r}: {len(self.parameters)} parameters "
+                                f"but {len(self.initial)} initial values")
         for name, (lo, hi) in zip(self.parameters, self.bounds):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ExplorerError(f"template {self.name!r}: bounds of {name} must be "
@@ -129,11 +160,16 @@ def _scales(system: System) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def builtin_template(name: str, system: System) -> Template:
-    """The built-in template ``name`` for the domain of ``system``."""
+def builtin_template(name: str, system: System, pieces: int = DEFAULT_PIECES) -> Template:
+    """The built-in template ``name`` for the domain of ``system`` (``pieces``: the
+    polytope's)."""
     y_half, t_half = _scales(system)
     u = E.Var("y") * (1.0 / y_half)
     t = E.Var("theta") * (1.0 / t_half)
+    if name.startswith("poly") and name[4:] in {str(n) for n in POLY_DEGREES}:
+        return polynomial_template(int(name[4:]), u, t)
+    if name == "polytope":
+        return polytope_template(pieces, u, t)
     p0, p1 = E.Var("p0"), E.Var("p1")
     if name == "quadratic":
         return Template("quadratic", ("p0", "p1"), ((-1.0, 1.0), (0.05, 20.0)),
@@ -148,6 +184,49 @@ def builtin_template(name: str, system: System) -> Template:
                         (u + p0 * up + p2 * down + p1 * tilt,
                          -u + p0 * down + p2 * up - p1 * tilt))
     raise ExplorerError(f"unknown template {name!r}; choose one of {', '.join(TEMPLATES)}")
+
+
+def polynomial_template(degree: int, u: E.Expr, t: E.Expr) -> Template:
+    """``poly<degree>``: every monomial u**i t**j with 1 <= i + j <= degree, one parameter
+    each (powers by squaring, which the interval arithmetic encloses tighter than products)."""
+    powers_u, powers_t = _powers(u, degree), _powers(t, degree)
+    monomials = []
+    for total in range(1, degree + 1):
+        for i in range(total, -1, -1):
+            parts = [p for p in (powers_u[i], powers_t[total - i]) if p is not None]
+            monomials.append(parts[0] if len(parts) == 1 else parts[0] * parts[1])
+    names = tuple(f"p{k}" for k in range(len(monomials)))
+    return Template(f"poly{degree}", names, tuple((-LINEAR_BOUND, LINEAR_BOUND) for _ in names),
+                    (_weighted_sum(names, monomials),))
+
+
+def polytope_template(pieces: int, u: E.Expr, t: E.Expr) -> Template:
+    """``polytope``: max over the pieces of p_2k u + p_2k+1 t, searched by differential
+    evolution (the linear program's decrease along the closed loop, which a max of linear
+    pieces must meet at every sample, proved nothing on the AgBot or the unicycle)."""
+    if not 2 <= pieces <= MAX_PIECES:
+        raise ExplorerError(f"--pieces must be in [2, {MAX_PIECES}], got {pieces}")
+    names = tuple(f"p{k}" for k in range(2 * pieces))
+    terms = tuple(_weighted_sum(names[2 * k:2 * k + 2], (u, t)) for k in range(pieces))
+    return Template("polytope", names, tuple((-PIECE_BOUND, PIECE_BOUND) for _ in names),
+                    terms, learner="evolution")
+
+
+def _powers(x: E.Expr, degree: int) -> list[E.Expr | None]:
+    """x**0 .. x**degree (None for x**0), built by squaring where the power is even."""
+    out: list[E.Expr | None] = [None, x]
+    for k in range(2, degree + 1):
+        half = out[k // 2]
+        assert half is not None
+        out.append(E.square(half) if k % 2 == 0 else x * out[k - 1])
+    return out[:degree + 1]
+
+
+def _weighted_sum(names: Sequence[str], parts: Sequence[E.Expr]) -> E.Expr:
+    out = E.Var(names[0]) * parts[0]
+    for name, part in zip(names[1:], parts[1:]):
+        out = out + E.Var(name) * part
+    return out
 
 
 def _turned_away(angle: float) -> float:
