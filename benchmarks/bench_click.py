@@ -9,6 +9,7 @@ viewer's "Next cell" <= 500 ms.
     .venv/bin/python benchmarks/bench_click.py --system agbot --partition 10x10
     .venv/bin/python benchmarks/bench_click.py --images schematic --size full
     .venv/bin/python benchmarks/bench_click.py --abstraction A.json --test NAME=DIR
+    .venv/bin/python benchmarks/bench_click.py --browser --abstraction A.json --test NAME=DIR
 
 One click = the heatmap page's message for a mouse press on a cell (``HeatmapView.press``)
 -> ``CellExplorer.on_cell`` -> every view updated: the heatmap's selected cell (the page
@@ -45,7 +46,13 @@ the kernel's CPU time (every thread), the page's main-thread time (CDP
 ``Performance.getMetrics``: tasks, of them script, layout, style) and the websocket frames
 the page received (count, bytes, bytes by kind: ``traffic`` in the JSON). "Next cell" is
 timed the same way in the viewer's page; its first press after the page loaded is shown
-apart (in software WebGL it waits for the page's first frames).
+apart (in software WebGL it waits for the page's first frames). For each press it also
+gives the time to the server, the server's time until it sent the status line, the time
+from there until the page showed it, and what the server sent (``ServerTraffic``).
+
+``--browser --abstraction A.json --test NAME=DIR`` times the viewer's "Next cell" alone on
+that real study, built as ``explorer view`` builds it (its camera images from the scene,
+its prefetch); the notebook's clicks time the synthetic study.
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ import json
 import os
 import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -131,9 +139,22 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--test", action="append", default=[], metavar="NAME=DIR")
     parser.add_argument("--browser", action="store_true",
                         help="time the clicks in JupyterLab in headless Chromium")
+    parser.add_argument("--presses", type=int, default=6,
+                        help="viewer Next-cell presses timed in the browser")
     parser.add_argument("--json", default=None, help="write the numbers here")
     parser.add_argument("--seed", type=int, default=0)
     return parser
+
+
+def _test_sets(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """``--test NAME=DIR`` as (name, folder) pairs."""
+    pairs = []
+    for text in args.test:
+        name, sep, folder = text.partition("=")
+        if not sep or not name or not folder:
+            raise SystemExit(f"--test {text!r}: expected NAME=DIR")
+        pairs.append((name, folder))
+    return pairs
 
 
 def _images(args: argparse.Namespace):
@@ -176,8 +197,7 @@ def in_process_clicks(args: argparse.Namespace) -> dict:
     if args.abstraction:
         from explorer.ui.app import build_explorer
 
-        tests = [tuple(t.split("=", 1)) for t in args.test]
-        explorer = build_explorer(args.abstraction, tests, "none")
+        explorer = build_explorer(args.abstraction, _test_sets(args), "none")
         explorer.images, explorer.n_images = (images or None), args.n_images
         explorer.trajectory_mode = args.trajectories
         explorer.prefetch = args.prefetch
@@ -476,6 +496,67 @@ def _traffic(clicks: list[dict]) -> dict:
     }
 
 
+class ServerTraffic:
+    """What the viewer's server sends (viser's websocket lives in the page's web worker,
+    out of ``RECORD_FRAMES``' sight): bytes on the wire, and the messages by type with the
+    binary bytes (images, meshes) each carried, since the last ``take()``."""
+
+    def __init__(self) -> None:
+        from viser.infra._messages import Message
+        from websockets.asyncio.server import ServerConnection
+
+        self._lock = threading.Lock()
+        self.take()
+        send, serialize = ServerConnection.send, Message.as_serializable_dict
+        traffic = self
+
+        async def counted_send(connection, message, *rest, **named):
+            with traffic._lock:
+                traffic.wire += len(message)
+            return await send(connection, message, *rest, **named)
+
+        def counted(message, binary_buffers=None):
+            before = len(binary_buffers) if binary_buffers is not None else 0
+            out = serialize(message, binary_buffers)
+            extra = sum(b.nbytes for b in (binary_buffers or [])[before:])
+            with traffic._lock:
+                count, size = traffic.by_type.get(out["type"], (0, 0))
+                traffic.by_type[out["type"]] = (count + 1, size + extra)
+            return out
+
+        ServerConnection.send, Message.as_serializable_dict = counted_send, counted
+
+    def take(self) -> dict:
+        with self._lock:
+            out = {"kB": getattr(self, "wire", 0) / 1000,
+                   "by_type": {k: [n, round(b / 1000, 1)]
+                               for k, (n, b) in getattr(self, "by_type", {}).items()}}
+            self.wire, self.by_type = 0, {}
+        return out
+
+
+def _viewer_explorer(args: argparse.Namespace):
+    """The explorer the viewer's page follows: ``--abstraction``'s as ``explorer view``
+    builds it (its camera images from the system's scene, its prefetch), else the synthetic
+    study's."""
+    if args.abstraction:
+        from explorer.ui.app import build_explorer
+
+        explorer = build_explorer(args.abstraction, _test_sets(args),
+                                  "none" if args.images == "none" else args.images)
+        explorer.prefetch = args.prefetch
+        explorer.trajectory_mode = args.trajectories
+        return explorer
+    from explorer.ui.panel import CellExplorer
+    from explorer.ui.synthetic import synthetic_study
+
+    doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
+                                        per_cell_test=40)
+    return CellExplorer(doc, tests, train=train, images=_images(args),
+                        n_images=args.n_images, trajectory_mode=args.trajectories,
+                        prefetch=args.prefetch, render_process=args.render_process == "on")
+
+
 def browser_next_cell(args: argparse.Namespace, browser,
                       presses: int = 6) -> tuple[list[dict], dict]:
     """Mousedown on the viewer's "Next cell" to its panel showing the next cell, in ms
@@ -485,20 +566,29 @@ def browser_next_cell(args: argparse.Namespace, browser,
     frames, its shaders compiled: seconds)."""
     import psutil
 
-    from explorer.ui.panel import CellExplorer
-    from explorer.ui.synthetic import synthetic_study
     from explorer.ui.viewer3d import Viewer3D
 
-    doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
-                                        per_cell_test=40)
-    explorer = CellExplorer(doc, tests, train=train, images=_images(args),
-                            n_images=args.n_images, trajectory_mode=args.trajectories,
-                            prefetch=args.prefetch,
-                            render_process=args.render_process == "on")
+    traffic = ServerTraffic()
+    explorer = _viewer_explorer(args)
     explorer.warm_images()
     cells = explorer.abstraction.cells
     out = []
     with Viewer3D(explorer.system, explorer=explorer, port=_free_port()) as viewer:
+        # When the server got each press and when it had answered (epoch ms, as the page's
+        # performance.timeOrigin + now): the press's way there, the server's part, the way back.
+        served: list[tuple[float, float]] = []
+        step, flush = viewer._step_cell, viewer.server.flush
+
+        def timed_step(delta: int) -> None:
+            served.append((1000 * time.time(), None))
+            step(delta)
+
+        def timed_flush() -> None:  # the status line is flushed first, on its own
+            flush()
+            if served and served[-1][1] is None:
+                served[-1] = (served[-1][0], 1000 * time.time())
+
+        viewer._step_cell, viewer.server.flush = timed_step, timed_flush
         position = len(cells) // 2
         explorer.on_cell(*cells[position].index)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -510,6 +600,7 @@ def browser_next_cell(args: argparse.Namespace, browser,
         cdp = page.context.new_cdp_session(page)
         cdp.send("Performance.enable")
         server = psutil.Process()
+        traffic.take()
         for _ in range(presses + 1):
             position = (position + 1) % len(cells)
             page.evaluate(WATCH_TEXT, f"Cell {tuple(cells[position].index)}")
@@ -517,13 +608,61 @@ def browser_next_cell(args: argparse.Namespace, browser,
             began = time.perf_counter()
             button.click()
             page.wait_for_function("() => window.__bench.done !== null")
-            press = page.evaluate("() => window.__bench")
+            press = page.evaluate("() => ({...window.__bench, "
+                                  "origin: performance.timeOrigin + window.__bench.t0})")
+            got, answered = served[-1]
+            press["to_server"] = got - press["origin"]
+            press["server"] = answered - got
             press["kernel_cpu"] = _cpu(server) - server_cpu
             press["page_cpu"] = {k: v - page_cpu[k] for k, v in _page_cpu(cdp).items()}
-            out.append(press)
             time.sleep(max(0.0, args.think_ms / 1000 - (time.perf_counter() - began)))
+            press["sent"] = traffic.take()  # the press's messages, the prefetch's too
+            out.append(press)
         page.close()
     return out[1:], out[0]
+
+
+def _next_cell_rows(next_cell: list[dict], after_load: dict) -> dict[str, list[float]]:
+    return {
+        "viewer Next cell: numbers": [c["done"] for c in next_cell],
+        "viewer Next cell: first press after load": [after_load["done"]],
+        "viewer Next cell: press to the server": [c["to_server"] for c in next_cell],
+        "viewer Next cell: the server's text sent": [c["server"] for c in next_cell],
+        "viewer Next cell: text sent to shown": [
+            c["done"] - c["to_server"] - c["server"] for c in next_cell],
+        "viewer Next cell: server CPU": [c["kernel_cpu"] for c in next_cell],
+        "viewer Next cell: page CPU": [c["page_cpu"]["task"] for c in next_cell],
+    }
+
+
+def browser_viewer_clicks(args: argparse.Namespace) -> dict:
+    """``--browser --abstraction``: the viewer's "Next cell" on a real study, in headless
+    Chromium (the notebook's clicks time the synthetic study)."""
+    from playwright.sync_api import sync_playwright
+
+    from explorer.ui.lab import CHROMIUM, CHROMIUM_ARGS
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            next_cell, after_load = browser_next_cell(args, browser, presses=args.presses)
+        finally:
+            browser.close()
+    rows = _next_cell_rows(next_cell, after_load)
+    return {
+        "mode": "browser (explorer view's viewer, headless Chromium)",
+        "source": args.abstraction,
+        "tests": [name for name, _ in _test_sets(args)],
+        **{name: _stats(values) for name, values in rows.items()},
+        "server_sent_kB": _stats([c["sent"]["kB"] for c in next_cell]),
+        "server_messages": [c["sent"]["by_type"] for c in next_cell],
+        "page_cpu_ms": {"viewer Next cell": {
+            k: _stats([c["page_cpu"][k] for c in next_cell])["median"]
+            for k in ("script", "layout", "style")}},
+        "table": _table(rows, f"browser (viewer, Chromium), {args.abstraction}, images "
+                              f"{args.images}, prefetch {args.prefetch}, "
+                              f"load {os.getloadavg()[0]:.1f}"),
+    }
 
 
 def browser_clicks(args: argparse.Namespace) -> dict:
@@ -546,10 +685,10 @@ def browser_clicks(args: argparse.Namespace) -> dict:
     from explorer.ui.panel import CellExplorer
     from explorer.ui.synthetic import synthetic_study
 
-    if args.abstraction:
-        raise SystemExit("--browser times the synthetic study only (no --abstraction)")
     if not CHROMIUM.exists():
         raise SystemExit(f"{CHROMIUM} not found (apt-get install chromium)")
+    if args.abstraction:
+        return browser_viewer_clicks(args)
     # The same study here, to find each cell's pixel on the notebook's heatmap.
     doc, train, tests = synthetic_study(args.system, args.partition, per_cell_train=60,
                                         per_cell_test=40)
@@ -647,10 +786,7 @@ def browser_clicks(args: argparse.Namespace) -> dict:
         "revisit: panel complete": [c["done"] for c in again],
         "revisit: kernel CPU": [c["kernel_cpu"] for c in again],
         "revisit: page CPU": [c["page_cpu"]["task"] for c in again],
-        "viewer Next cell: numbers": [c["done"] for c in next_cell],
-        "viewer Next cell: first press after load": [after_load["done"]],
-        "viewer Next cell: server CPU": [c["kernel_cpu"] for c in next_cell],
-        "viewer Next cell: page CPU": [c["page_cpu"]["task"] for c in next_cell],
+        **_next_cell_rows(next_cell, after_load),
     }
     source = f"synthetic {args.system} {args.partition}"
     missed = sum(bool(c.get("missed")) for c in first + again + walk_first)

@@ -16,7 +16,7 @@ import numpy as np
 from explorer.abstraction.invariant_form import form_from_json
 from explorer.report.heatmap import OUTLINE_RGB
 from explorer.ui.trajectories import LABELS
-from explorer.ui.viewer_world import COLOURS, _rgb
+from explorer.ui.viewer_world import COLOURS, MAP_LINE_RGB, _rgb
 
 
 class ViewerGui:
@@ -234,7 +234,7 @@ def legend_html(cnn_label: str = LABELS["cnn"], sublevel: bool = False) -> str:
         (COLOURS["no_ball"], "sample pose of a cell without a certified ball"),
         ((230, 0, 126), "camera of the selected image"),
         ((235, 200, 40), "centre line"),
-        ((200, 200, 200), "partition on the ground before the start (y across, theta along)"),
+        (MAP_LINE_RGB, "partition map before the start (y across, theta along)"),
     ]
     if sublevel:
         rows.append((_rgb(LEVEL_SET_COLOUR), "level set V(m*(x)) = c (sublevel form)"))

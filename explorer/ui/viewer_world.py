@@ -31,6 +31,15 @@ COLOURS = {
     "no_ball": (150, 150, 150),  # a pose of a cell without a ball: nothing to be inside of
 }
 
+MAP_BOARD_RGB = (236, 240, 248)
+"""The partition map's board (pale blue-grey)."""
+MAP_LINE_RGB = (60, 100, 190)
+"""The partition map's cell lines (blue: a chart's grid, not road paint)."""
+
+AMBIENT_LIGHT = 1.8
+"""Strength of the ambient light that stands in for viser's environment map (about the
+same brightness of the ground and the road)."""
+
 
 @dataclass(frozen=True)
 class Look:
@@ -153,6 +162,11 @@ def add_world(server: Any, system: System, look: Look, env: str | None) -> None:
     # Nothing here casts a shadow, but the default lights render three shadow-map
     # cascades every frame: most of a frame in software WebGL (headless Chromium).
     scene.configure_default_lights(cast_shadow=False)
+    # The default environment map (image-based light) costs every pixel of every frame:
+    # in software WebGL about a second a frame on a shared 2-core machine, and a click's
+    # text waited for the frame under way. An ambient light gives the fill light instead.
+    scene.configure_environment_map(None)
+    scene.add_light_ambient("/world/ambient", intensity=AMBIENT_LIGHT)
     s = system
     x0, x1 = -10.0, max(s.x_range[1], 30.0) + 20.0
     length, mid = x1 - x0, 0.5 * (x0 + x1)
@@ -279,8 +293,18 @@ def add_partition_map(server: Any, abstraction: Any, look: Look) -> Any:
 
     scene = server.scene
     z = 2 * look.lift / 3
+    # Thin blue cell lines on a pale board above the road: a chart lying there, not road
+    # paint (grey lines straight on the asphalt read as a crosswalk).
+    (ylo, yhi), (tlo, thi) = abstraction.domain["y"], abstraction.domain["theta"]
+    corners = map_point(abstraction, np.array([ylo, yhi]), np.array([tlo, thi]))
+    (xa, ya), (xb, yb) = corners.min(axis=0), corners.max(axis=0)
+    margin = 0.05 * (yb - ya)
+    scene.add_box("/map/board", color=MAP_BOARD_RGB,
+                  dimensions=(xb - xa + 2 * margin, yb - ya + 2 * margin, 0.01),
+                  position=(0.5 * (xa + xb), 0.5 * (ya + yb), z - 0.02), opacity=0.8,
+                  cast_shadow=False, receive_shadow=False)
     outlines = np.concatenate([cell_outline(abstraction, c, z) for c in abstraction.cells])
-    scene.add_line_segments("/map/cells", outlines, (200, 200, 200), thickness=look.line / 3)
+    scene.add_line_segments("/map/cells", outlines, MAP_LINE_RGB, thickness=look.line / 4)
     level_set = None
     lines = level_set_lines(abstraction.data)
     if lines:
