@@ -319,6 +319,28 @@ def test_viewer_world_lights_without_the_environment_map_and_maps_cells_on_a_boa
 
 
 # ----------------------------------------------------------------------------- scatter
+def test_scatter_labels_psi_in_degrees_at_round_values(explorer):
+    """psi is in degrees in the scatter as everywhere else: the axis label says deg and the
+    tick labels are round degree values at their place in radians (the data's units)."""
+    from explorer.ui.scatter import PerceptScatter
+
+    scatter = PerceptScatter(test_set=explorer.test_set)
+    scatter.update(explorer.on_cell(4, 2))
+    scatter.figure.canvas.draw()
+    for ax in (scatter.ax_percept, scatter.ax_residual):
+        assert ax.get_ylabel() == "psi (deg)" and ax.get_xlabel() == "d (m)"
+        lo, hi = ax.get_ylim()
+        ticks = [t for t in ax.get_yticks() if lo <= t <= hi]
+        labels = [t.get_text().replace("\u2212", "-") for t in ax.get_yticklabels()
+                  if lo <= t.get_position()[1] <= hi]
+        assert 2 <= len(ticks) <= 5 and len(labels) == len(ticks)
+        degrees = np.degrees(ticks)
+        step = np.diff(degrees)[0]
+        assert np.allclose(degrees / step, np.round(degrees / step), atol=1e-6)  # round
+        assert [float(text) for text in labels] == pytest.approx(degrees, abs=1e-6)
+        assert max(abs(d) for d in degrees) > abs(hi - lo) * 5  # degrees, not radians
+
+
 def test_scatter_draws_the_ball_of_the_shown_sample(explorer):
     from explorer.abstraction.model import norm_of
     from explorer.ui.scatter import PerceptScatter

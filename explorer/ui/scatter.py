@@ -51,6 +51,19 @@ def ball_outline(
     return np.vstack([pts, pts[:1]])
 
 
+def degree_ticks(axis: Any, nbins: int = 4) -> None:
+    """Label a matplotlib axis that holds radians in degrees: at most ``nbins`` ticks at
+    round degree values."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    class DegreeLocator(MaxNLocator):
+        def tick_values(self, vmin: float, vmax: float) -> np.ndarray:
+            return np.radians(super().tick_values(math.degrees(vmin), math.degrees(vmax)))
+
+    axis.set_major_locator(DegreeLocator(nbins))
+    axis.set_major_formatter(FuncFormatter(lambda value, _: f"{math.degrees(value):.3g}"))
+
+
 class PerceptScatter:
     """Figure-7 scatter for one test set of a cell; call ``update(view)`` per click.
 
@@ -86,11 +99,13 @@ class PerceptScatter:
 
         for ax in (self.ax_percept, self.ax_residual):
             ax.set_xlabel("d (m)")
-            ax.set_ylabel("psi (rad)")
+            ax.set_ylabel("psi (deg)")
             ax.grid(alpha=0.25)
             # Few ticks: text is most of the drawing time, and a click redraws it.
             ax.xaxis.set_major_locator(MaxNLocator(4))
-            ax.yaxis.set_major_locator(MaxNLocator(4))
+            # psi is plotted in radians (the norm's own units: the l2 ball stays round)
+            # and labelled in degrees, at round degree values, as everywhere else.
+            degree_ticks(ax.yaxis)
         ax = self.ax_percept
         empty = np.zeros((0, 2))
         self._truth = ax.scatter(*empty.T, s=10, c=TRUTH, label="ground truth z*", zorder=2)
