@@ -271,32 +271,26 @@ def test_viewer_next_cell_updates_its_scene_nodes_in_place_text_first(explorer):
         assert text < sent.index("flush") < scene
 
 
-def test_viewer_world_lights_without_the_environment_map_and_maps_cells_on_a_board(explorer):
+def test_viewer_world_lights_maps_cells_on_a_board_and_embeds_narrow(explorer, monkeypatch):
     """The world has no environment map (in software WebGL it costs every pixel of every
     frame) but an ambient light; the partition map is a board above the road with blue
-    cell lines on it, not grey lines on the asphalt (which read as a crosswalk)."""
-    import viser
+    cell lines on it, not grey lines on the asphalt (which read as a crosswalk). Embedded
+    in a notebook (``iframe``), the panel narrows to EMBEDDED_PANEL_PX (at its usual width
+    it covered a third of the scene) in a 600 px frame (ExplorerApp's too)."""
+    import inspect
+
     from viser import _messages
+    from viser.infra._infra import WebsockServer
 
-    from explorer.ui.viewer3d import _quiet
-    from explorer.ui.viewer_world import (
-        MAP_LINE_RGB,
-        add_partition_map,
-        add_world,
-        cell_outline,
-        look_of,
-    )
+    from explorer.ui.viewer3d import EMBEDDED_PANEL_PX, Viewer3D
+    from explorer.ui.viewer_world import MAP_LINE_RGB, cell_outline
+    from explorer.ui.widgets import ExplorerApp
 
-    with _quiet(True):
-        server = viser.ViserServer(port=_free_port(), verbose=False)
-    try:
-        sent = []
-        interface = server.scene._websock_interface
-        queue = interface.queue_message
-        interface.queue_message = lambda message: (sent.append(message), queue(message))
-        look = look_of(explorer.system)
-        add_world(server, explorer.system, look, None)
-        add_partition_map(server, explorer.abstraction, look)
+    sent = []
+    queue = WebsockServer.queue_message
+    monkeypatch.setattr(WebsockServer, "queue_message",
+                        lambda self, message: (sent.append(message), queue(self, message)))
+    with Viewer3D("gem", explorer=explorer, port=_free_port()) as viewer:
         maps = [m for m in sent if isinstance(m, _messages.EnvironmentMapMessage)]
         assert maps and maps[-1].hdri_data is None
         assert any(isinstance(m, _messages.AmbientLightMessage) and m.props.intensity > 0
@@ -305,17 +299,26 @@ def test_viewer_world_lights_without_the_environment_map_and_maps_cells_on_a_boa
                  if isinstance(m, (_messages.BoxMessage, _messages.LineSegmentsMessage))}
         board, cells = named["/map/board"], named["/map/cells"]
         assert tuple(cells.props.colors.reshape(-1, 3)[0]) == MAP_LINE_RGB
-        position = next(m.position for m in sent if isinstance(m, _messages.SetPositionMessage)
-                        and m.name == "/map/board")
-        road_top = max(m.position[2] for m in sent if isinstance(m, _messages.SetPositionMessage)
-                       and m.name.startswith("/world/marking"))
+        placed = {m.name: m.position for m in sent
+                  if isinstance(m, _messages.SetPositionMessage)}
+        road_top = max(z for name, (_, _, z) in placed.items()
+                       if name.startswith("/world/marking"))
         points = np.concatenate([cell_outline(explorer.abstraction, c, 0.0)
                                  for c in explorer.abstraction.cells]).reshape(-1, 3)
         half = np.array(board.props.dimensions[:2]) / 2
+        position = placed["/map/board"]
         assert road_top < position[2] < cells.props.points[..., 2].min()
         assert (np.abs(points[:, :2] - np.array(position[:2])) <= half).all()
-    finally:
-        server.stop()
+
+        def widths() -> list[float]:  # None: viser's own reset to its default width
+            return [m.width for m in sent if isinstance(m, _messages.GuiSetPanelWidthMessage)
+                    and m.width is not None]
+
+        assert widths() == []
+        frame = viewer.iframe().value
+        assert widths() == [EMBEDDED_PANEL_PX] and EMBEDDED_PANEL_PX <= 250
+        assert "height:600px" in frame and viewer.url in frame
+    assert inspect.signature(ExplorerApp).parameters["iframe_height"].default == 600
 
 
 # ----------------------------------------------------------------------------- scatter

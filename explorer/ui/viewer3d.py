@@ -42,6 +42,8 @@ __all__ = ["COLOURS", "LABELS", "LOOKS", "Look", "Viewer3D", "legend_html", "loo
            "precision_picture"]
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+EMBEDDED_PANEL_PX = 240
+"""Width of the viewer's panel once it is embedded in a notebook (``Viewer3D.iframe``)."""
 
 @contextlib.contextmanager
 def _quiet(enabled: bool) -> Iterator[None]:
@@ -137,10 +139,13 @@ class Viewer3D(CellLayers, ViewerGui):
         return map_point(self.explorer.abstraction, y, theta)
 
     # ------------------------------------------------------------------ embedding
-    def iframe(self, height: int = 520, width: str = "100%") -> Any:
-        """An ipywidgets HTML holding an iframe to the live viewer (for notebooks)."""
+    def iframe(self, height: int = 600, width: str = "100%") -> Any:
+        """An ipywidgets HTML holding an iframe to the live viewer (for notebooks). The
+        viewer's panel narrows to ``EMBEDDED_PANEL_PX``: at its usual width it covered a
+        third of a notebook-wide scene (the notebook's own panel has the cell's numbers)."""
         import ipywidgets as widgets
 
+        self.server.gui.main_panel.set_width(EMBEDDED_PANEL_PX)
         return widgets.HTML(
             f"<iframe src='{self.url}' style='width:{width};height:{height}px;border:0' "
             f"title='explorer 3D view'></iframe>"

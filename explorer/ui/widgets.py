@@ -71,7 +71,7 @@ class ExplorerApp:
         viewer: Any = False,
         port: int = 8080,
         start: tuple[int, int] | None = None,
-        iframe_height: int = 480,
+        iframe_height: int = 600,
     ) -> None:
         import ipywidgets as widgets
 
