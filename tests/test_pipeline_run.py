@@ -489,6 +489,23 @@ def test_the_notebook_study_takes_the_invariant_form_as_explorer_run_does(tmp_pa
         Study("agbot", scale="ci", root=tmp_path, form="sublevel", level="-1")
 
 
+def test_a_notebook_study_announces_each_step_it_computes(tmp_path, capsys):
+    """Run All of a notebook shows what its minutes go to: a Study with progress prints one
+    line as a step starts computing, none for a cached step, none without progress."""
+    from explorer.ui.study import Study
+
+    built = []
+    for progress in (True, False):
+        steps = Study("agbot", scale="ci", root=tmp_path / str(progress),
+                      progress=progress).steps
+        for _ in range(2):  # the second call finds the step done
+            steps._run("report", {"n": 1}, [], built.append, "report")
+        out = capsys.readouterr().out
+        assert out.count("computing report (report-") == (1 if progress else 0), out
+        assert "\n" not in out.strip()
+    assert len(built) == 2
+
+
 def test_the_evaluate_key_follows_the_cbmc_check_only_where_cbmc_runs(tmp_path, monkeypatch):
     """A changed harness generator gives the evaluate steps that run CBMC a new key (their
     cells are checked again, not kept with verdicts of an old encoding); the steps without

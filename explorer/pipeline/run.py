@@ -58,6 +58,13 @@ class RunLog:
 
     steps: list[dict[str, Any]] = field(default_factory=list)
     quiet: bool = False
+    announce: bool = False  # a line on stdout as a step starts computing (notebooks)
+
+    def computing(self, label: str, folder: Path) -> None:
+        """Tell that a step is being computed (it was not cached): a notebook's Run All
+        shows what the minutes go to."""
+        if self.announce:
+            print(f"computing {label} ({folder.name}) ...", flush=True)
 
     def add(self, result: StepResult, label: str) -> StepResult:
         # what building the step took, also when this call found it cached
@@ -151,6 +158,15 @@ class CachedSteps:
                 level = checked.level  # a float, as the document records it
         return level
 
+    def _run(self, name: str, config: Any, upstream: list[StepResult], build: Any,
+             label: str) -> StepResult:
+        """``run_step``, told to the log: as the step starts computing and when it is done."""
+        def announced(folder: Path) -> None:
+            self.log.computing(label, folder)
+            build(folder)
+
+        return self.log.add(run_step(self.root, name, config, upstream, announced), label)
+
     def _name(self) -> str:
         """The system's name, as the keys of the steps after data hold it (its definition
         reaches them through the data step's key; a source path never does)."""
@@ -200,8 +216,7 @@ class CachedSteps:
             print(f"certificate: {found.candidate.label()} <= {found.level:.6g}, "
                   f"{found.share:.1%} of D", flush=True)
 
-        return self.log.add(run_step(self.root, "certificate", self.certificate_config(), [],
-                                     build), "certificate")
+        return self._run("certificate", self.certificate_config(), [], build, "certificate")
 
     def certificate_document_text(self) -> str | None:
         """The certificate of the run as sorted JSON text (synthesized on first use for
@@ -252,7 +267,7 @@ class CachedSteps:
             print(steps.dataset_line(dataset), flush=True)
 
         label = f"data {split}" + (f" ({', '.join(env)})" if env else "")
-        return self.log.add(run_step(self.root, "data", config, [], build), label)
+        return self._run("data", config, [], build, label)
 
     def train_data(self, *, images: bool = False) -> StepResult:
         return self.data("train", self.settings.train_per_cell, images=images)
@@ -276,8 +291,7 @@ class CachedSteps:
                   data_dir=run_relative(data.path("data")), progress=self.progress,
                   system=self.system)
 
-        return self.log.add(run_step(self.root, "train", {"system": self._name()}, [data],
-                                     build), "train")
+        return self._run("train", {"system": self._name()}, [data], build, "train")
 
     def perceive(self, data: StepResult, label: str,
                  weights: StepResult | None = None) -> StepResult:
@@ -301,8 +315,7 @@ class CachedSteps:
                              progress=self.progress)
 
         upstream = [data] + ([weights] if weights else [])
-        return self.log.add(run_step(self.root, "perceive", config, upstream, build),
-                            f"perceive {label}")
+        return self._run("perceive", config, upstream, build, f"perceive {label}")
 
     # ------------------------------------------------------------------ abstraction
     def abstract_settings(self, partition: str, invariant: str) -> steps.AbstractSettings:
@@ -323,10 +336,8 @@ class CachedSteps:
                            system=self.system, jobs=self.jobs, scheduler=self.scheduler,
                            progress=self.progress)
 
-        return self.log.add(
-            run_step(self.root, "abstract", settings.cache_config(), [samples], build),
-            f"abstract {settings.partition} {settings.invariant}",
-        )
+        return self._run("abstract", settings.cache_config(), [samples], build,
+                         f"abstract {settings.partition} {settings.invariant}")
 
     def evaluate_config(self, invariant: str, test_names: Iterable[str]) -> dict[str, Any]:
         """The evaluate step's key: its test sets and CBMC settings and, where it runs CBMC,
@@ -369,8 +380,8 @@ class CachedSteps:
                                      jobs=self.jobs, scheduler=self.scheduler, earlier=earlier)
 
         upstream = [abstract, *test_samples.values()]
-        return self.log.add(run_step(self.root, "evaluate", config, upstream, build),
-                            f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
+        return self._run("evaluate", config, upstream, build,
+                         f"evaluate {abstract.folder.name.split('-')[-1][:6]} ({invariant})")
 
     def _evaluations_of(self, abstract: StepResult, folder: Path) -> list[Path]:
         """The abstraction files of the finished evaluate steps of ``abstract`` other than
@@ -419,8 +430,8 @@ class CachedSteps:
         # the weights also reach the key through ``evaluated``; named here as well, so that
         # loops made before the real loop took the trained weights are not reused
         upstream = [evaluated] + ([weights] if weights else [])
-        return self.log.add(run_step(self.root, "closed-loop", config, upstream, build),
-                            f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
+        return self._run("closed-loop", config, upstream, build,
+                         f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
 
     def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
         from explorer.pipeline.report import write_run_report
@@ -435,7 +446,7 @@ class CachedSteps:
             write_run_report(self.system, scale, abstractions, folder / "report.html",
                              run_folder=self.root.parent)
 
-        return self.log.add(run_step(self.root, "report", config, [], build), "report")
+        return self._run("report", config, [], build, "report")
 
 
 def run_pipeline(

@@ -111,7 +111,8 @@ class Study:
         self.root = Path(self.root) if self.root else default_root()
         self.folder = self.root / f"{get_system(self.system).name}-{self.scale}"
         self.steps = CachedSteps(self.system, self.config, self.folder / "steps",
-                                 jobs=self.jobs, progress=self.progress, log=RunLog(quiet=True),
+                                 jobs=self.jobs, progress=self.progress,
+                                 log=RunLog(quiet=True, announce=self.progress),
                                  model=self.model, model_config=self.model_config,
                                  form=self.form, level=self.level)
         self._model: Any = None
