@@ -300,8 +300,25 @@ def test_html_report_is_self_contained(explorer, tmp_path):
     text = out.read_text()
     assert "Cell (2, 1)" in text and "data:image/png;base64," in text
     assert "<iframe class='scene' loading='lazy' srcdoc=" in text and "__VISER_EMBED_DATA__" in text
+    # each 3D scene holds the boxes its caption promises: the cell's test samples
+    for scene in _embedded_scenes(text):
+        assert b"/cell/poses" in scene and b"/map/cells" in scene
+    assert "Boxes: the cell's test samples" in text
     external = set(re.findall(r"(?:src|href)=['\"](https?://[^'\"]+)", text))
     assert not external, external
+
+
+def _embedded_scenes(html: str) -> list[bytes]:
+    """The scene messages of each of the report's viser exports (base64 of an 8-byte size
+    and a zstd stream)."""
+    import base64
+
+    import zstandard
+
+    found = re.findall(r'__VISER_EMBED_DATA__=(?:&quot;|")([A-Za-z0-9+/=]+)', html)
+    assert found
+    return [zstandard.ZstdDecompressor().decompressobj().decompress(base64.b64decode(b)[8:])
+            for b in found]
 
 
 # ----------------------------------------------------------------------------- CLI

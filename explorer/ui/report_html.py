@@ -25,9 +25,10 @@ from explorer.ui.panel_model import caption_mark
 
 SCENE_NOTE = (
     "<p class='note'>Drag to orbit. Boxes: the cell's test samples "
-    "(green in the ball, red outside); lines: closed-loop runs from the cell "
-    "(blue perfect perception, orange CNN, purple the abstraction's worst "
-    "case, red where unsafe); red strips: the unsafe set.</p>"
+    "(green in the ball, red outside; grey where the cell has no certified ball); lines: "
+    "closed-loop runs from the cell (blue perfect perception, orange CNN, purple the "
+    "abstraction's worst case, red where unsafe); red strips: the unsafe set; the blue grid "
+    "before the start: the partition, the cell outlined in magenta.</p>"
 )
 
 
@@ -142,7 +143,8 @@ def write_report(
     if own:
         from explorer.ui.viewer3d import Viewer3D
 
-        viewer = Viewer3D(explorer.system, port=_free_port())
+        # with the explorer (its test samples are the scene's boxes), not following it
+        viewer = Viewer3D(explorer.system, explorer=explorer, follow=False, port=_free_port())
     try:
         for index in cells:
             view = explorer.on_cell(*index)
