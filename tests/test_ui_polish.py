@@ -271,7 +271,79 @@ def test_viewer_next_cell_updates_its_scene_nodes_in_place_text_first(explorer):
         assert text < sent.index("flush") < scene
 
 
+def test_viewer_world_lights_maps_cells_on_a_board_and_embeds_narrow(explorer, monkeypatch):
+    """The world has no environment map (in software WebGL it costs every pixel of every
+    frame) but an ambient light; the partition map is a board above the road with blue
+    cell lines on it, not grey lines on the asphalt (which read as a crosswalk). Embedded
+    in a notebook (``iframe``), the panel narrows to EMBEDDED_PANEL_PX (at its usual width
+    it covered a third of the scene) in a 600 px frame (ExplorerApp's too)."""
+    import inspect
+
+    from viser import _messages
+    from viser.infra._infra import WebsockServer
+
+    from explorer.ui.viewer3d import EMBEDDED_PANEL_PX, Viewer3D
+    from explorer.ui.viewer_world import MAP_LINE_RGB, cell_outline
+    from explorer.ui.widgets import ExplorerApp
+
+    sent = []
+    queue = WebsockServer.queue_message
+    monkeypatch.setattr(WebsockServer, "queue_message",
+                        lambda self, message: (sent.append(message), queue(self, message)))
+    with Viewer3D("gem", explorer=explorer, port=_free_port()) as viewer:
+        maps = [m for m in sent if isinstance(m, _messages.EnvironmentMapMessage)]
+        assert maps and maps[-1].hdri_data is None
+        assert any(isinstance(m, _messages.AmbientLightMessage) and m.props.intensity > 0
+                   for m in sent)
+        named = {getattr(m, "name", None): m for m in sent
+                 if isinstance(m, (_messages.BoxMessage, _messages.LineSegmentsMessage))}
+        board, cells = named["/map/board"], named["/map/cells"]
+        assert tuple(cells.props.colors.reshape(-1, 3)[0]) == MAP_LINE_RGB
+        placed = {m.name: m.position for m in sent
+                  if isinstance(m, _messages.SetPositionMessage)}
+        road_top = max(z for name, (_, _, z) in placed.items()
+                       if name.startswith("/world/marking"))
+        points = np.concatenate([cell_outline(explorer.abstraction, c, 0.0)
+                                 for c in explorer.abstraction.cells]).reshape(-1, 3)
+        half = np.array(board.props.dimensions[:2]) / 2
+        position = placed["/map/board"]
+        assert road_top < position[2] < cells.props.points[..., 2].min()
+        assert (np.abs(points[:, :2] - np.array(position[:2])) <= half).all()
+
+        def widths() -> list[float]:  # None: viser's own reset to its default width
+            return [m.width for m in sent if isinstance(m, _messages.GuiSetPanelWidthMessage)
+                    and m.width is not None]
+
+        assert widths() == []
+        frame = viewer.iframe().value
+        assert widths() == [EMBEDDED_PANEL_PX] and EMBEDDED_PANEL_PX <= 250
+        assert "height:600px" in frame and viewer.url in frame
+    assert inspect.signature(ExplorerApp).parameters["iframe_height"].default == 600
+
+
 # ----------------------------------------------------------------------------- scatter
+def test_scatter_labels_psi_in_degrees_at_round_values(explorer):
+    """psi is in degrees in the scatter as everywhere else: the axis label says deg and the
+    tick labels are round degree values at their place in radians (the data's units)."""
+    from explorer.ui.scatter import PerceptScatter
+
+    scatter = PerceptScatter(test_set=explorer.test_set)
+    scatter.update(explorer.on_cell(4, 2))
+    scatter.figure.canvas.draw()
+    for ax in (scatter.ax_percept, scatter.ax_residual):
+        assert ax.get_ylabel() == "psi (deg)" and ax.get_xlabel() == "d (m)"
+        lo, hi = ax.get_ylim()
+        ticks = [t for t in ax.get_yticks() if lo <= t <= hi]
+        labels = [t.get_text().replace("\u2212", "-") for t in ax.get_yticklabels()
+                  if lo <= t.get_position()[1] <= hi]
+        assert 2 <= len(ticks) <= 5 and len(labels) == len(ticks)
+        degrees = np.degrees(ticks)
+        step = np.diff(degrees)[0]
+        assert np.allclose(degrees / step, np.round(degrees / step), atol=1e-6)  # round
+        assert [float(text) for text in labels] == pytest.approx(degrees, abs=1e-6)
+        assert max(abs(d) for d in degrees) > abs(hi - lo) * 5  # degrees, not radians
+
+
 def test_scatter_draws_the_ball_of_the_shown_sample(explorer):
     from explorer.abstraction.model import norm_of
     from explorer.ui.scatter import PerceptScatter
