@@ -28,6 +28,7 @@ depends only on its item, so which worker (fresh or not) computes it changes no 
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
 import threading
@@ -44,19 +45,26 @@ R = TypeVar("R")
 
 DASK_CONNECT_TIMEOUT_S = 5.0
 
-_shared_pools: dict[int, ProcessPoolExecutor] | None = None  # inside reused_pools(): size -> pool
+_shared_pools: dict[int, ProcessPoolExecutor] | None = None  # while shared: size -> pool
 _shared_lock = threading.Lock()
+_kept = False  # keep_pools() was called: the pools live until the process exits
 
 
 def _spawn_pool(jobs: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
+def _shut_down(pools: dict[int, ProcessPoolExecutor], cancel: bool) -> None:
+    for pool in pools.values():
+        pool.shutdown(wait=True, cancel_futures=cancel)
+
+
 @contextmanager
 def reused_pools() -> Iterator[None]:
     """Within the block, local executors borrow one process pool per size (module
     docstring); the pools are shut down when it ends (their pending work cancelled if it
-    ends with an error). Nested blocks use the outer block's pools."""
+    ends with an error). Inside another block, or after ``keep_pools()``, it uses the pools
+    already shared and leaves them running."""
     global _shared_pools
     with _shared_lock:
         outer = _shared_pools is not None
@@ -71,9 +79,29 @@ def reused_pools() -> Iterator[None]:
     finally:
         if not outer:
             with _shared_lock:
-                pools, _shared_pools = _shared_pools or {}, None
-            for pool in pools.values():
-                pool.shutdown(wait=True, cancel_futures=failed)
+                pools, _shared_pools = ({}, _shared_pools) if _kept else (_shared_pools, None)
+            _shut_down(pools or {}, cancel=failed)
+
+
+def keep_pools() -> None:
+    """From now on, local executors borrow the shared pools (as inside ``reused_pools()``)
+    until the process exits: for a long-lived process that runs many steps one call at a
+    time, such as a notebook's kernel (``explorer.ui.study.Study``)."""
+    global _shared_pools, _kept
+    with _shared_lock:
+        if _kept:
+            return
+        _kept = True
+        if _shared_pools is None:
+            _shared_pools = {}
+    atexit.register(_release_kept)
+
+
+def _release_kept() -> None:
+    global _shared_pools, _kept
+    with _shared_lock:
+        pools, _shared_pools, _kept = _shared_pools or {}, None, False
+    _shut_down(pools, cancel=True)
 
 
 class Executor(Protocol):

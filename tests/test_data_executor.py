@@ -30,10 +30,14 @@ def _worker_pids(count: int = 6) -> set[int]:
         return set(ex.map(_pid, range(count)))
 
 
-def test_reused_pools_start_the_workers_once_per_block():
+def test_reused_pools_start_the_workers_once_per_block(monkeypatch):
     """Inside ``reused_pools()`` one pool serves every executor of its size (a run's steps
     start their workers once); outside, each executor starts and stops its own; the
     block's end stops the pool, an error inside it included."""
+    from explorer import executor
+
+    monkeypatch.setattr(executor, "_kept", False)  # as in a process that ran no Study
+    monkeypatch.setattr(executor, "_shared_pools", None)
     separate = [_worker_pids(), _worker_pids()]
     assert os.getpid() not in separate[0] and not separate[0] & separate[1]
     with reused_pools():
@@ -45,6 +49,34 @@ def test_reused_pools_start_the_workers_once_per_block():
     with pytest.raises(TypeError), reused_pools(), get_executor(2) as ex:
         list(ex.map(abs, [1, "x", 3]))
     assert not _worker_pids() & set().union(*shared)
+
+
+KEPT = """
+import os, sys
+sys.path.insert(0, sys.argv[1])
+from test_data_executor import _worker_pids
+from explorer.executor import keep_pools, reused_pools
+keep_pools()
+first = _worker_pids()
+with reused_pools():
+    second = _worker_pids()
+third = _worker_pids()
+print(len(first | second | third), os.getpid() in first | second | third)
+"""
+
+
+def test_kept_pools_serve_every_later_executor_until_the_process_exits():
+    """``keep_pools()`` (a notebook's Study): every later executor, inside a
+    ``reused_pools()`` block or not, uses the same workers; the process exits cleanly."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    done = subprocess.run([sys.executable, "-c", KEPT, str(Path(__file__).parent)],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    workers, parent_worked = done.stdout.split()
+    assert int(workers) <= 2 and parent_worked == "False", done.stdout  # three executors
 
 
 def test_local_errors_propagate():

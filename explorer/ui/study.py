@@ -78,7 +78,8 @@ class Study:
         overrides: scale fields to replace (``train_per_cell=40``...), as ``explorer run``'s
             ``--train-per-cell`` and ``--cbmc-cells`` do.
         jobs: local worker processes (never part of a step's hash; default
-            ``notebook_jobs()``).
+            ``notebook_jobs()``). With more than one, the kernel starts them at its first
+            step and keeps them for every later one (``explorer.executor.keep_pools``).
         progress: show progress bars.
         model: the perception model, a SPEC of ``explorer.perception.models`` (ONNX,
             TorchScript, ``FILE.py:NAME``; None: the shipped CNN), as ``explorer run
@@ -147,6 +148,10 @@ class Study:
     # ------------------------------------------------------------------ steps (cached)
     def _step(self, label: str, make) -> StepResult:
         if label not in self._results:
+            if self.jobs > 1:
+                from explorer.executor import keep_pools
+
+                keep_pools()  # a cell runs a few steps: the workers outlive the call
             self._results[label] = make()
         return self._results[label]
 
