@@ -19,10 +19,12 @@ from explorer.abstraction.certify import certify_cell
 from explorer.abstraction.invariant_form import certificate_form, make_form, max_level
 from explorer.abstraction.problem import CellProblem
 from explorer.abstraction.synthesis import (
+    OBJECTIVES,
     Synthesis,
     Template,
     builtin_template,
     check_certificate,
+    choose_certificate,
     read_certificate,
     synthesize,
     write_certificate,
@@ -472,3 +474,120 @@ def test_cli_synthesizes_a_formula_template_of_the_users_own(tmp_path, capsys):
     assert main(["certificate", spec, "--out", str(tmp_path / "c.json"), "--template",
                  "y + theta"]) == 2
     assert "no free parameters" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+# ------------------------------------------------------------------ objectives
+def fast_rotation_system() -> System:
+    """The rotation with rho = 0.8: wide certified balls, so its abstractions take a second."""
+    return rotation_system(0.8)
+
+
+@pytest.fixture(scope="module")
+def fast_rotation(tmp_path_factory):
+    """The system (loaded from this file, so the engine's workers find it too), a folder of
+    its synthetic training samples, and the unit circle's V."""
+    from explorer.samples import write_samples
+    from explorer.systems import system_record
+
+    system = get_system(f"{Path(__file__).resolve()}:fast_rotation_system")
+    folder = tmp_path_factory.mktemp("samples") / "train"
+    write_samples(folder, synthetic_samples(system, 400, noise=(0.05, 0.05), seed=0),
+                  {"system_record": system_record(system)})
+    return system, folder, builtin_template("quadratic", system).instantiate([0.0, 1.0])
+
+
+def _proven(system: System, candidate: Candidate, level: float) -> Synthesis:
+    from explorer.abstraction.synthesis.learner import share_of_domain
+
+    check = check_certificate(system, candidate, level, MARGIN)
+    assert check.proven
+    return Synthesis(candidate, level, MARGIN, share_of_domain(system, candidate, level),
+                     check, 0.0)
+
+
+def test_radii_objective_chooses_the_certificate_of_wider_balls(fast_rotation, tmp_path):
+    from dataclasses import replace
+
+    from explorer.abstraction.engine import compute_abstraction
+    from explorer.abstraction.synthesis.objective import read_training_set
+    from explorer.partition import uniform_grid
+
+    system, folder, circle = fast_rotation
+    # the largest circle: x' = 0.8 R x of its level set touches D's edge, so its balls
+    # are thin; a smaller circle keeps a margin to D everywhere
+    largest, inner = _proven(system, circle, 1 / 0.8**2 - 1e-4), _proven(system, circle, 0.8)
+    found = replace(largest, proven=[largest, inner])
+    by_share = choose_certificate(system, found)
+    assert by_share.level == largest.level > inner.level and largest.share > inner.share
+    assert by_share.objective == {"name": "share", "value": largest.share}
+    by_radii = choose_certificate(system, found, "radii", samples=folder, partition="2x2")
+    values = [c["value"] for c in by_radii.objective["candidates"]]
+    assert by_radii.level == inner.level and values[1] > values[0] > 0
+    assert by_radii.objective["value"] == values[1]
+    # the value is the sum of the engine's certified radii, with the certificate's form
+    path = write_certificate(tmp_path / "cert.json", certificate_document(system, by_radii, 0))
+    entry = read_certificate(path, system).entry
+    assert entry["objective"]["name"] == "radii" and entry["objective"]["partition"] == "2x2"
+    pairs = read_training_set(system, folder)
+    document = compute_abstraction(system, uniform_grid(system.domain, "2x2"), pairs.zstar,
+                                   pairs.z, pairs.states, form=certificate_form(system, entry),
+                                   use_ipopt=False)
+    radii = [c["radius"] for c in document["cells"]]
+    assert all(isinstance(r, float) for r in radii)
+    assert math.isclose(sum(radii), entry["objective"]["value"], rel_tol=1e-12)
+    synthesis = json.loads(path.read_text())["synthesis"]
+    assert [c["level"] for c in synthesis["candidates"]] == [largest.level, inner.level]
+    assert synthesis["candidates"][1]["cells_with_ball"] == 4
+    schema = json.loads((Path(__file__).parents[1] / "explorer" / "schemas" /
+                         "abstraction.schema.json").read_text())
+    recorded = schema["properties"]["invariant_form"]["properties"]["certificate"]
+    assert recorded["properties"]["objective"]["properties"]["name"]["enum"] == list(OBJECTIVES)
+
+
+def test_precision_objective_with_lower_levels_of_one_certificate(fast_rotation):
+
+
+    system, folder, circle = fast_rotation
+    largest = _proven(system, circle, 1 / 0.8**2 - 1e-4)
+    chosen = choose_certificate(system, largest, "precision", samples=folder,
+                                partition="2x2", levels=2)
+    candidates = chosen.objective["candidates"]
+    assert [c["level"] for c in candidates] == [largest.level, largest.level / 2]
+    assert chosen.level == largest.level / 2  # more training pairs inside the wider balls
+    assert 0 < candidates[0]["value"] < candidates[1]["value"] <= 1
+
+
+def test_cli_objective_radii_and_its_bad_input(fast_rotation, tmp_path, capsys):
+    from explorer.cli import main
+    from explorer.samples import write_samples
+
+    _, folder, _ = fast_rotation
+    spec = f"{Path(__file__).resolve()}:fast_rotation_system"
+    out = tmp_path / "cert.json"
+    command = ["certificate", spec, "--out", str(out), "--template", "quadratic",
+               "--rounds", "1", "--generations", "15", "--margin", str(MARGIN)]
+    assert main([*command, "--objective", "radii", "--samples", str(folder),
+                 "--partition", "2x2", "--jobs", "1"]) == 0, capsys.readouterr().err
+    text = capsys.readouterr().out
+    assert "objective radii (total certified radius, 2x2 cells, candidates proven: 1)" in text
+    assert "it is also the one of the largest share of D" in text
+    objective = json.loads(out.read_text())["certificate"]["objective"]
+    assert objective["name"] == "radii" and objective["value"] > 0
+    out.unlink()
+    write_samples(tmp_path / "gem", synthetic_samples("gem", 50, seed=1), {"system": "gem"})
+    other = tmp_path / "other"  # the same name, another definition (rho = 0.99)
+    write_samples(other, synthetic_samples(rotation_system(), 50, seed=1),
+                  {"system_record": {"name": "rotation", "source": spec,
+                                     "hash": definition_hash(rotation_system())}})
+    for extra, message in ((["--objective", "radii"], "--objective radii needs --samples"),
+                           (["--objective", "coverage"], "unknown objective 'coverage'"),
+                           (["--samples", str(folder)], "apply to --objective radii or"),
+                           (["--objective", "radii", "--samples", str(tmp_path / "gem")],
+                            "made with 'gem'"),
+                           (["--objective", "radii", "--samples", str(other)], "changed"),
+                           (["--objective", "precision", "--samples", str(folder),
+                             "--levels", "0"], "--levels must be at least 1")):
+        assert main([*command, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert message in err[-1] and err[-1].startswith("explorer certificate:"), err
+        assert not out.exists()

@@ -7,6 +7,8 @@
   concrete counterexample states;
 * ``learner``: the counterexample-guided loop that proposes parameters and the level
   (``lp_learner``: its linear program for templates linear in their parameters);
+* ``objective``: what chooses among the proven certificates (the share of D, or the
+  certified radii or the training pairs covered by the abstraction each one makes);
 * ``record``: the cert.json document (written atomically, tied to the system's hash).
 """
 
@@ -16,6 +18,8 @@ from explorer.abstraction.synthesis.checker import CheckResult as CheckResult
 from explorer.abstraction.synthesis.checker import check_certificate as check_certificate
 from explorer.abstraction.synthesis.learner import Synthesis as Synthesis
 from explorer.abstraction.synthesis.learner import synthesize as synthesize
+from explorer.abstraction.synthesis.objective import OBJECTIVES as OBJECTIVES
+from explorer.abstraction.synthesis.objective import choose_certificate as choose_certificate
 from explorer.abstraction.synthesis.record import read_certificate as read_certificate
 from explorer.abstraction.synthesis.record import write_certificate as write_certificate
 from explorer.abstraction.synthesis.templates import TEMPLATES as TEMPLATES

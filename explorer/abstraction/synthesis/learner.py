@@ -14,15 +14,16 @@ and either V decreases there, V(x') <= (1 - margin) V(x), or V(x') <= (1 - margi
 Checker: ``checker.check_certificate``. When it refutes the proposed level, the
 counterexamples join the samples and the level is stepped down from the proposal until one is
 proven, then bisected between the two; the largest proven level stands for that round. The best proven certificate
-over the templates and rounds (by its share of D, on a regular grid) is the result; if none
-is proven, the error names the best candidate and its counterexample.
+over the templates and rounds (by its share of D, on a regular grid) is the result, and every
+proven one is kept beside it (``Synthesis.proven``) for the other objectives of
+``objective``; if none is proven, the error names the best candidate and its counterexample.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -68,6 +69,9 @@ class Synthesis:
         share: share of D's share grid in Inv.
         check: the checker's proof (boxes, seconds).
         history: one entry per template and round (proposal, verdict, proven level).
+        proven: every certificate the search proved (one per round that proved one, in
+            search order, this one among them), for ``objective.choose_certificate``.
+        objective: what chose this one: {"name", "value", ...} (``objective``).
     """
 
     candidate: Candidate
@@ -77,6 +81,8 @@ class Synthesis:
     check: CheckResult
     seconds: float
     history: list[dict[str, Any]] = field(default_factory=list)
+    proven: list[Synthesis] = field(default_factory=list)
+    objective: dict[str, Any] = field(default_factory=dict)
 
 
 class _Samples:
@@ -185,6 +191,7 @@ def synthesize(
     # the refuted proposal of the largest sample share, for the error if nothing is proven
     refuted: tuple[float, Candidate, float, dict[str, Any]] | None = None
     history: list[dict[str, Any]] = []
+    proven: list[Synthesis] = []
     for template in chosen:
         extra = template.state_names() - set(axes)
         if extra:
@@ -225,8 +232,10 @@ def synthesize(
                 continue
             share = share_of_domain(system, candidate, proven_level)
             entry["share"] = share
+            proven.append(Synthesis(candidate, proven_level, margin, share, proof, 0.0,
+                                    objective={"name": "share", "value": share}))
             if best is None or share > best.share:
-                best = Synthesis(candidate, proven_level, margin, share, proof, 0.0)
+                best = proven[-1]
             if result.proven:
                 break
     if best is None:
@@ -239,9 +248,7 @@ def synthesize(
             f"{system.name}: no certificate proven; the best candidate, {candidate.label()} "
             f"at level {level:.6g}, fails at state "
             f"{ {k: round(v, 6) for k, v in cx['state'].items()} } ({cx['reason']})")
-    best.seconds = time.perf_counter() - start
-    best.history = history
-    return best
+    return replace(best, seconds=time.perf_counter() - start, history=history, proven=proven)
 
 
 def _propose(template: Template, samples: _Samples, weight: np.ndarray, margin: float,

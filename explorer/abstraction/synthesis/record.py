@@ -4,14 +4,19 @@
      "system_record": {"name", "source", "hash"},
      "certificate": {"expression", "level", "margin", "template", "parameters",
                      "share_of_domain", "domain", "claim", "proof": {"boxes", "seconds",
-                     "status"}, "system_hash"},
-     "synthesis": {"seed", "history"},
+                     "status"}, "system_hash",
+                     "objective": {"name", "value", and for radii and precision
+                                   "partition", "norm", "samples": {"path", "hash"}}},
+     "synthesis": {"seed", "history", "seconds",
+                   "candidates": [...], "objective_seconds"},   (radii, precision only)
      "cbmc": {"result", "claim", "boxes": [...]}}   (explorer certificate --cbmc-boxes only)
 
 ``expression`` is Python text over the state names (``explorer.systems.python_backend``);
 ``system_hash`` is the digest of the system's definition that abstraction.json's
-``system_record`` uses. Written atomically with sorted keys: a re-run gives the same bytes
-but for ``proof.seconds`` and ``synthesis.seconds``.
+``system_record`` uses. ``objective`` says what chose this certificate among the proven
+ones (``objective.choose_certificate``); ``synthesis.candidates`` holds every proven one's
+share and objective value. Written atomically with sorted keys: a re-run gives the same bytes
+but for ``proof.seconds``, ``synthesis.seconds`` and ``synthesis.objective_seconds``.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from explorer.abstraction.synthesis.learner import Synthesis
+from explorer.abstraction.synthesis.objective import check_objective
 from explorer.abstraction.synthesis.templates import Candidate
 from explorer.errors import ExplorerError
 from explorer.samples import read_json_object, write_json
@@ -49,6 +55,12 @@ class Certificate:
 def certificate_document(system: System, found: Synthesis, seed: int) -> dict[str, Any]:
     """The cert.json document of a synthesis."""
     record = system_record(system)
+    objective = dict(found.objective or {"name": "share", "value": float(found.share)})
+    search: dict[str, Any] = {"seed": int(seed), "history": found.history,
+                              "seconds": round(float(found.seconds), 3)}
+    if "candidates" in objective:
+        search["candidates"] = objective.pop("candidates")
+        search["objective_seconds"] = objective.pop("seconds")
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -66,9 +78,9 @@ def certificate_document(system: System, found: Synthesis, seed: int) -> dict[st
             "proof": {"status": found.check.status, "boxes": int(found.check.boxes),
                       "seconds": round(float(found.check.seconds), 3)},
             "system_hash": record["hash"],
+            "objective": objective,
         },
-        "synthesis": {"seed": int(seed), "history": found.history,
-                      "seconds": round(float(found.seconds), 3)},
+        "synthesis": search,
     }
 
 
@@ -108,6 +120,9 @@ def certificate_entry(document: dict[str, Any], system: System, where: str) -> d
     try:
         float(entry["level"]), float(entry["margin"]), str(entry["expression"])
         {str(k): float(v) for k, v in entry["parameters"].items()}
+        if "objective" in entry:  # files written before objectives have none
+            float(entry["objective"]["value"])
+            check_objective(str(entry["objective"]["name"]))
     except (KeyError, TypeError, ValueError, AttributeError) as error:
         raise ExplorerError(f"{where}: malformed certificate ({error!r})") from None
     return entry
