@@ -78,6 +78,7 @@ nav:
       - A new environment or scene: howto/scenes.md
       - Retrain the CNNs: howto/retrain.md
       - The operating envelope: envelope.md
+      - Corner cases: corners.md
   - Reference:
       - Command line: reference/cli.md
       - Scales: reference/scales.md

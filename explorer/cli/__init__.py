@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "precision": ("explorer.cli.precision", "precision per cell and heatmap"),
     "verify": ("explorer.cli.verify", "check an abstraction's cells with CBMC"),
     "envelope": ("explorer.cli.envelope", "anytime-valid precise / imprecise map per cell"),
+    "corners": ("explorer.cli.corners", "CMA-ES search for percepts furthest outside a ball"),
     "loop": ("explorer.cli.loop", "closed-loop Monte Carlo: real CNN and abstraction"),
     "run": ("explorer.cli.run", "the whole pipeline"),
     "view": ("explorer.cli.view", "start the 3D viewer on 127.0.0.1"),

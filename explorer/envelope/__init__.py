@@ -8,6 +8,9 @@ Parts (one job each):
                     (``PoolSource``), resumable, into ``envelope.json`` and ``envelope.csv``
     ``render``      ``RenderSource``: without a pool, new test images rendered and
                     perceived where they are worth most, each from its own seed
+    ``corners``     ``run_corners``: per (cell, environment), a CMA-ES search for the
+                    percept furthest outside its ball, against uniform draws; the
+                    witnesses (``explorer corners``), kept out of every estimate
 
 Its pictures are ``explorer.report.envelope_maps``; the command is ``explorer envelope``.
 

@@ -334,25 +334,35 @@ def render_and_perceive(job: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Render a chunk of samples from their records and perceive them (runs in a worker).
 
     ``job``: ``system``, ``model`` (the SPEC, None: the system's default), ``model_config``,
-    ``weights`` (None: shipped), ``image_size``, ``batch_size``, ``states`` (n, 3),
-    ``env`` (n,), ``seed`` (n,). Returns ``(z (n, 2), flags (n,))``. The model is loaded
-    once per worker process, with one thread (the workers share the cores; one thread also
-    keeps the percepts independent of the worker count).
+    ``weights`` (None: shipped), ``image_size``, ``batch_size``, and the records as
+    :func:`render_images` takes them. Returns ``(z (n, 2), flags (n,))``. The model is
+    loaded once per worker process, with one thread (the workers share the cores; one
+    thread also keeps the percepts independent of the worker count).
     """
     from explorer.perception.models import cached_model
-    from explorer.scene import load_scene
-    from explorer.systems import get_system
 
     model = cached_model(job["system"], job.get("model"), job["weights"],
                          job.get("model_config"), threads=1)
+    return model.perceive(render_images(job), batch_size=job["batch_size"])
+
+
+def render_images(job: dict[str, Any]) -> np.ndarray:
+    """The camera images ``(n, H, W, 3)`` of a chunk of sample records: ``job``'s
+    ``system``, ``image_size``, ``states`` (n, 3), ``env`` (n,), ``seed`` (n,) and, where
+    the records set the lighting jitter's draws themselves, ``jitter`` (n, 3)
+    (``Scene.render``)."""
+    from explorer.scene import load_scene
+    from explorer.systems import get_system
+
     size = job["image_size"]
     scene = load_scene(get_system(job["system"]).scene, tuple(size) if size else None)
     spec = scene.camera_spec()
-    states, envs, seeds = job["states"], job["env"], job["seed"]
+    states, envs, seeds, jitter = job["states"], job["env"], job["seed"], job.get("jitter")
     images = np.empty((len(states), spec.height, spec.width, 3), dtype=np.uint8)
     for k in range(len(states)):
-        images[k] = scene.render(tuple(states[k]), str(envs[k]), int(seeds[k]))
-    return model.perceive(images, batch_size=job["batch_size"])
+        images[k] = scene.render(tuple(states[k]), str(envs[k]), int(seeds[k]),
+                                 jitter=None if jitter is None else jitter[k])
+    return images
 
 
 def error_stats(

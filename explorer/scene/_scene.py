@@ -104,20 +104,23 @@ class World:
 
 
 def light_arguments(
-    light: Mapping[str, Any], jitter: Mapping[str, Any] | None, rng: np.random.Generator | None
+    light: Mapping[str, Any], jitter: Mapping[str, Any] | None, rng: np.random.Generator | None,
+    draws: npt.ArrayLike | None = None,
 ) -> dict[str, Any]:
     """pybullet lighting keywords (all of them, every call) from a lighting value.
 
     ``light["direction"]`` points from the scene towards the light (pybullet's
-    convention). With ``rng``, the diffuse and ambient levels and the light's azimuth are
-    jittered by the fractions and degrees in ``jitter``.
+    convention). With ``rng`` (or the three ``draws`` u in [-1, 1] themselves, which win),
+    the diffuse and ambient levels and the light's azimuth are jittered by u times the
+    fractions and degrees in ``jitter``.
     """
     direction = np.asarray(light["direction"], dtype=float)
     ambient = float(light["ambient"])
     diffuse = float(light["diffuse"])
-    if rng is not None and jitter:
+    if (rng is not None or draws is not None) and jitter:
         # Draw all three every time, in a fixed order, so the draws never shift.
-        u = rng.uniform(-1.0, 1.0, size=3)
+        u = (rng.uniform(-1.0, 1.0, size=3) if draws is None  # type: ignore[union-attr]
+             else check_jitter(draws))
         diffuse *= 1.0 + float(jitter.get("diffuse", 0.0)) * u[0]
         ambient *= 1.0 + float(jitter.get("ambient", 0.0)) * u[1]
         a = math.radians(float(jitter.get("azimuth_deg", 0.0))) * u[2]
@@ -134,6 +137,19 @@ def light_arguments(
         "lightSpecularCoeff": float(light.get("specular", 0.0)),
         "shadow": 0,
     }
+
+
+JITTER_AXES = ("diffuse", "ambient", "azimuth_deg")
+"""The lighting jitter's three draws u in [-1, 1], in the order a seed draws them."""
+
+
+def check_jitter(draws: npt.ArrayLike) -> np.ndarray:
+    """Three jitter draws u, each in [-1, 1] (:data:`JITTER_AXES`), or a clear error."""
+    u = np.asarray(draws, dtype=float).reshape(-1)
+    if u.shape != (3,) or not np.all(np.abs(u) <= 1.0):
+        raise ExplorerError(f"bad lighting jitter {np.asarray(draws).tolist()!r}: three "
+                            f"numbers in [-1, 1] ({', '.join(JITTER_AXES)})")
+    return u
 
 
 def fill_sky(rgba: np.ndarray, mask: np.ndarray, sky: np.ndarray) -> np.ndarray:
@@ -240,10 +256,24 @@ class Scene:
             key = self._world_keys[env] = _world_key(self.spec.world_config(env))
         return get_world(self.spec.world_config(env), key)
 
-    def light(self, env: str, seed: int | None = None) -> dict[str, Any]:
-        """pybullet lighting keywords of ``env``; jittered from ``seed`` when given."""
+    def light(self, env: str, seed: int | None = None,
+              jitter: npt.ArrayLike | None = None) -> dict[str, Any]:
+        """pybullet lighting keywords of ``env``; jittered from ``seed`` when given, or by
+        the draws ``jitter`` themselves (:meth:`jitter_draws`)."""
         rng = None if seed is None or int(seed) < 0 else nuisance_rng(int(seed))
-        return light_arguments(self.spec.light_config(env), self.spec.render.get("jitter"), rng)
+        return light_arguments(self.spec.light_config(env), self.spec.render.get("jitter"), rng,
+                               jitter)
+
+    @property
+    def has_jitter(self) -> bool:
+        """Whether the scene jitters its lighting per sample (``render.jitter``)."""
+        jitter = self.spec.render.get("jitter") or {}
+        return any(float(jitter.get(axis, 0.0)) for axis in JITTER_AXES)
+
+    def jitter_draws(self, seed: int) -> np.ndarray:
+        """The three draws u in [-1, 1] the seed jitters the lighting by: rendering with
+        ``jitter=jitter_draws(seed)`` gives the image of ``seed``."""
+        return nuisance_rng(int(seed)).uniform(-1.0, 1.0, size=3)
 
     def sky(self, env: str, factor: int = 1) -> np.ndarray:
         """The ``(H, W, 3)`` sky image of ``env`` (cached); ``factor``: at that many times
@@ -275,7 +305,8 @@ class Scene:
         return [(a, b, f) for a, b, f in spans if b > a]
 
     def _draw(
-        self, state: npt.ArrayLike, env: str, seed: int | None, segmentation: bool
+        self, state: npt.ArrayLike, env: str, seed: int | None, segmentation: bool,
+        jitter: npt.ArrayLike | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """``(rgb, depth, segmentation or None)`` of a sample, span by span (``bands``)."""
         import cv2
@@ -284,7 +315,7 @@ class Scene:
         world = self.world(env)
         spec = self.camera_spec(env)
         state = self.render_state(state)
-        light = self.light(env, seed)
+        light = self.light(env, seed, jitter)
         bands = self.bands(env)
         if len(bands) == 1 and bands[0][2] == 1:
             rgba, depth, seg = world.render(spec.at(state), light, segmentation)
@@ -311,7 +342,8 @@ class Scene:
 
     # ------------------------------------------------------------------ rendering
     def render(
-        self, state: npt.ArrayLike, env: str, seed: int | None = None, *, segmentation: bool = False
+        self, state: npt.ArrayLike, env: str, seed: int | None = None, *, segmentation: bool = False,
+        jitter: npt.ArrayLike | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """The camera image ``(H, W, 3)`` uint8 RGB of ``state`` in environment ``env``.
 
@@ -320,8 +352,10 @@ class Scene:
             env: an environment label, e.g. ``"road=2lane,light=day"``.
             seed: the sample's seed (lighting jitter); ``None`` or negative: none.
             segmentation: also return the ``(H, W)`` body id of each pixel (-1: sky).
+            jitter: the lighting jitter's three draws u in [-1, 1] instead of the seed's
+                (:meth:`jitter_draws`; a search over the lighting sets them itself).
         """
-        rgb, _, seg = self._draw(state, env, seed, segmentation)
+        rgb, _, seg = self._draw(state, env, seed, segmentation, jitter)
         return (rgb, seg) if segmentation else rgb
 
     def render_layers(
@@ -398,14 +432,17 @@ def _scene(system: str, image_size: Size | None, spec_hash: str) -> Scene:
 def render_sample(
     system: str, record: Mapping[str, Any], *, image_size: Size | None = None
 ) -> np.ndarray:
-    """Re-render a sample's image exactly from its record (``x, y, theta, env, seed``).
+    """Re-render a sample's image exactly from its record (``x, y, theta, env, seed``, and
+    ``jitter`` where the record sets the lighting jitter's draws itself).
 
     ``image_size`` must be the size the dataset was made with (its manifest's
     ``image_size``) when that differs from the scene's default.
     """
     try:
         state = (float(record["x"]), float(record["y"]), float(record["theta"]))
-        env, seed = str(record["env"]), int(record.get("seed", -1))
+        env = str(record["env"])
+        seed = -1 if record.get("seed") is None else int(record["seed"])
     except (KeyError, TypeError, ValueError) as error:
         raise ExplorerError(f"sample record lacks x, y, theta, env or seed: {error}") from None
-    return load_scene(system, tuple(image_size) if image_size else None).render(state, env, seed)
+    scene = load_scene(system, tuple(image_size) if image_size else None)
+    return scene.render(state, env, seed, jitter=record.get("jitter"))
