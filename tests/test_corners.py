@@ -112,6 +112,8 @@ def test_pairs_are_chosen_by_measured_precision_never_without_a_ball():
 @pytest.mark.parametrize("options, message", [
     (["--cells", "0,2"], "cell 0,2 has no certified ball"),
     (["--budget", "0"], "bad budget 0"),
+    (["--pairs", "0"], "bad pairs 0"),
+    (["--patience", "-1"], "bad patience -1"),
     (["--env", "field=moon"], "unknown value field='moon'"),
     (["--env", "weather=rain"], "unknown environment parameter 'weather'"),
     (["--cells", "7,7"], "has no cell [7, 7]"),

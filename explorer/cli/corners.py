@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the search and draws (0)")
     parser.add_argument("--popsize", type=int, default=5,
                         help="CMA-ES population (5); its first step is half of each axis")
+    parser.add_argument("--patience", type=int, default=3,
+                        help="generations without a new worst before CMA-ES starts again "
+                             "from a random point (3; 0: never)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     add_model_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no line per pair")
@@ -60,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     config = CornersConfig(budget=args.budget, seed=args.seed, pairs=args.pairs,
-                           popsize=args.popsize)
+                           popsize=args.popsize, patience=args.patience)
     document = run_corners(args.abstraction, args.out, config, envs=args.env, cells=args.cells,
                            model=args.model, weights=args.weights,
                            model_config=args.model_config, progress=report)

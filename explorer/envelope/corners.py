@@ -66,9 +66,11 @@ class CornersConfig:
     """``budget``: renders per pair for the search (and as many uniform draws);
     ``pairs``: without ``cells``, how many (cell, environment) pairs to search, the lowest
     measured precision first; ``popsize``: CMA-ES's population (None: cma's default,
-    4 + 3 ln D, 9 for six axes); ``sigma0``: its first step, a share of each axis's range.
-    The defaults 5 and 0.5 (a first generation spread over the whole box, then about eight
-    generations in 40 renders) found failures more often than 9 and 0.3 on AgBot cells in a
+    4 + 3 ln D, 9 for six axes); ``sigma0``: its first step, a share of each axis's range;
+    ``patience``: generations without a new worst before it starts again from a random
+    point of the box, while no percept has left the ball (0: never). The defaults 5, 0.5 and 3 (a first generation spread over
+    the whole box, about eight generations in 40 renders, a restart where it settles)
+    found failures more often than cma's 9 and 0.3 without restarts on AgBot cells in a
     small seeded trial (docs/corners.md)."""
 
     budget: int = 40
@@ -76,6 +78,7 @@ class CornersConfig:
     pairs: int = 4
     popsize: int | None = 5
     sigma0: float = 0.5
+    patience: int = 3
 
     def checked(self) -> CornersConfig:
         for name in ("budget", "pairs"):
@@ -86,6 +89,9 @@ class CornersConfig:
             raise ExplorerError(f"bad seed {self.seed!r}: a whole number >= 0")
         if self.popsize is not None and (int(self.popsize) != self.popsize or self.popsize < 2):
             raise ExplorerError(f"bad popsize {self.popsize!r}: at least 2")
+        if isinstance(self.patience, bool) or int(self.patience) != self.patience \
+                or self.patience < 0:
+            raise ExplorerError(f"bad patience {self.patience!r}: a whole number >= 0")
         if not 0 < float(self.sigma0) <= 1:
             raise ExplorerError(f"bad sigma0 {self.sigma0!r}: in (0, 1]")
         return self
@@ -211,8 +217,9 @@ class Pair:
         return states, (values[:, 3:] if self.sensor.has_jitter else None)
 
     def search(self, budget: int, seed: int, config: CornersConfig) -> Evaluations:
-        """CMA-ES over the unit box, seeded by ``seed`` and the pair; ``budget`` renders
-        (the last generation cut to fit)."""
+        """CMA-ES over the unit box, seeded by ``seed`` and the pair, started again from a
+        random point after ``config.patience`` generations without a new worst while no
+        percept has left the ball; ``budget`` renders (the last generation cut to fit)."""
         import cma
 
         rng = np.random.default_rng(np.random.SeedSequence([seed, self._key()]))
@@ -221,16 +228,27 @@ class Pair:
             "verb_log": 0, "randn": lambda *shape: rng.standard_normal(shape)}
         if config.popsize is not None:
             options["popsize"] = int(config.popsize)
-        es = cma.CMAEvolutionStrategy(np.full(len(self.axes), 0.5), float(config.sigma0),
-                                      options)
+        start = np.full(len(self.axes), 0.5)
+        es = cma.CMAEvolutionStrategy(start, float(config.sigma0), options)
         done = Evaluations.empty()
+        best, stale = -math.inf, 0
         while len(done.states) < budget:
             unit = np.asarray(es.ask(), float)
             unit = unit[:budget - len(done.states)]
             states, jitter = self.points(unit)
             objective = self.evaluate(states, np.full(len(unit), -1, np.int64), jitter, done)
-            if len(unit) == es.popsize:
-                es.tell(list(unit), list(-np.where(np.isnan(objective), FAILED, objective)))
+            fitness = np.where(np.isnan(objective), FAILED, objective)
+            stale = 0 if fitness.max() > best else stale + 1
+            best = max(best, float(fitness.max()))
+            if config.patience and not any(done.outside) and (stale >= config.patience
+                                                              or es.stop()):
+                # settled where the CNN is good: start again from a random point of the box
+                # (once outside the ball, it stays to find the worst there)
+                es = cma.CMAEvolutionStrategy(rng.uniform(0.0, 1.0, len(self.axes)),
+                                              float(config.sigma0), options)
+                stale = 0
+            elif len(unit) == es.popsize:
+                es.tell(list(unit), list(-fitness))
         return done
 
     def uniform(self, budget: int, seed: int) -> Evaluations:
@@ -381,7 +399,9 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
         "objective": OBJECTIVE,
         "not_uniform": NOT_UNIFORM,
         "search": ("CMA-ES (cma) over the unit box of the search space, seeded by the seed "
-                   "and the pair, budget renders per pair, its last generation cut to fit"),
+                   "and the pair, started again from a random point after patience "
+                   "generations without a new worst while no percept has left the ball; "
+                   "budget renders per pair, its last generation cut to fit"),
         "uniform": ("as many draws as explorer envelope renders them: image k's seed from "
                     "the seed, the environment, the cell and k; its state uniform in the cell "
                     "and x_range; its lighting jitter from its seed"),
