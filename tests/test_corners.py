@@ -78,6 +78,18 @@ def test_a_cell_inside_everywhere_yields_no_failure(one_cell, tmp_path):
         assert row[method]["witness"]["outside"] is False
 
 
+def test_a_failed_perception_counts_as_outside(one_cell, tmp_path):
+    class Blind(CornerPerception):
+        def sense(self, states, env, seeds, jitter):
+            return np.full((len(states), 2), np.nan), np.ones(len(states), np.int32), None
+
+    document = run_corners(one_cell, tmp_path, CornersConfig(budget=6), envs=["field=baby"],
+                           sensor=Blind(0.0))
+    search = document["pairs"][0]["search"]
+    assert (search["failures"], search["first_failure"], search["worst"]) == (6, 1, None)
+    assert search["witness"]["flag"] == 1 and search["witness"]["objective"] is None
+
+
 def test_the_same_seed_gives_the_same_bytes(one_cell, tmp_path):
     for name in ("a", "b"):
         search(one_cell, tmp_path / name, 0.3, seed=3, budget=20)
