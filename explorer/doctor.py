@@ -120,6 +120,7 @@ PACKAGES: tuple[tuple[str, str, str], ...] = (
     ("onnx", "onnx", "onnx"),  # reading and exporting ONNX models
     ("dask", "dask", "dask"),  # --scheduler ADDRESS
     ("distributed", "distributed", "distributed"),
+    ("cma", "cma", "cma"),  # explorer corners (CMA-ES)
     ("viser", "viser", "viser"),
     ("jupyterlab", "jupyterlab", "jupyterlab"),
     ("ipywidgets", "ipywidgets", "ipywidgets"),
@@ -244,12 +245,13 @@ def _package_check(name: str) -> Callable[[], Component]:
 
 
 def checks() -> list[Callable[[], Component]]:
-    """The checks in report order: the numerical stack (with the ONNX models and a Dask
-    cluster), the solvers, then the UI parts."""
+    """The checks in report order: the numerical stack (with the ONNX models, a Dask
+    cluster and the corner-case search), the solvers, then the UI parts."""
     return [
         check_python,
         *(_package_check(name) for name in ("torch", "pybullet", "numpy", "pyomo",
-                                            "onnxruntime", "onnx", "dask", "distributed")),
+                                            "onnxruntime", "onnx", "dask", "distributed",
+                                            "cma")),
         check_ipopt,
         check_cbmc,
         *(_package_check(name)

@@ -227,9 +227,9 @@ def test_cli_doctor_exit_code() -> None:
 
 
 def test_doctor_checks_the_onnx_and_dask_packages(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``--model x.onnx`` needs onnxruntime and onnx, ``--scheduler`` dask and distributed:
-    the doctor reports each, and a missing one makes it fail."""
-    needed = {"onnxruntime", "onnx", "dask", "distributed"}
+    """``--model x.onnx`` needs onnxruntime and onnx, ``--scheduler`` dask and distributed,
+    ``explorer corners`` cma: the doctor reports each, and a missing one makes it fail."""
+    needed = {"onnxruntime", "onnx", "dask", "distributed", "cma"}
     real_check = doctor.check_package
 
     def check_package(name: str, module: str, distribution: str | None = None):
