@@ -284,3 +284,16 @@ def test_inside_ball_conventions():
     assert inside_ball({**cell, "radius": "inf"}, "l2", zstar, z).all()
     far = np.array([[9.0, 0.0]])  # outside the percept domain: "inf" does not cover it
     assert not inside_ball({**cell, "radius": "inf"}, "l2", zstar[:1], far).any()
+
+
+def test_abstract_summary_counts_a_zero_radius_as_no_ball(capsys, tmp_path):
+    """A radius of 0 is certified but leaves no percept error: the command's summary counts
+    it among the cells without a ball (it was counted nowhere)."""
+    from explorer.cli.abstract import _summary
+
+    cells = [{"radius": r} for r in (0.1, "inf", None, 0.0)]
+    document = {"system": "gem", "partition": {"name": "2x2"}, "invariant": "V1",
+                "norm": "l2", "cells": cells, "timing": {"wall_seconds": 1.0}}
+    _summary(document, tmp_path / "a.json")
+    out = capsys.readouterr().out
+    assert "1 cells with a certified ball, 1 inf, 2 without one" in out, out

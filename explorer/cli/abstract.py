@@ -91,7 +91,8 @@ def _summary(document: dict[str, Any], out: Path) -> None:
         f"{document['norm']}: "
         f"{sum(1 for r in finite if r > 0)} cells with a certified ball, "
         f"{sum(1 for r in radii if r == 'inf')} inf, "
-        f"{sum(1 for r in radii if r is None) - outside} without one"
+        # radius 0: certified, but no ball (no percept error is allowed there)
+        f"{sum(1 for r in radii if r is None or r == 0) - outside} without one"
         f"{f', {outside} outside the invariant' if outside else ''}; "
         f"{document['timing']['wall_seconds']:.1f} s -> {out}"
     )
