@@ -159,13 +159,13 @@ def system_for_document(doc: Mapping[str, Any], spec: str | None = None,
                                 "package.module:function or FILE.py:function")
         system = load_system(spec if spec is not None else str(named))
         if named is not None and spec is not None and system.name != str(named).lower():
-            raise ExplorerError(f"--system {spec} is {system.name!r}, but {what} was made "
-                                f"with {named!r}")
+            raise ExplorerError(f"system {spec} is {system.name!r}, not {named!r}, the "
+                                f"system of {what}")
         return system
     system = load_system(spec if spec is not None else str(record.get("source")))
     if spec is not None and system.name != record.get("name"):
-        raise ExplorerError(f"--system {spec} is {system.name!r}, but {what} was made "
-                            f"with {record.get('name')!r}")
+        raise ExplorerError(f"system {spec} is {system.name!r}, not "
+                            f"{record.get('name')!r}, the system of {what}")
     recorded = record.get("hash")
     if recorded is not None:
         actual = definition_hash(system)
