@@ -583,7 +583,7 @@ def test_cli_objective_radii_and_its_bad_input(fast_rotation, tmp_path, capsys):
                            (["--objective", "coverage"], "unknown objective 'coverage'"),
                            (["--samples", str(folder)], "apply to --objective radii or"),
                            (["--objective", "radii", "--samples", str(tmp_path / "gem")],
-                            "made with 'gem'"),
+                            "not 'gem', the system of the samples"),
                            (["--objective", "radii", "--samples", str(other)], "changed"),
                            (["--objective", "precision", "--samples", str(folder),
                              "--levels", "0"], "--levels must be at least 1")):
