@@ -30,7 +30,7 @@ range that the harness asserts). What VERIFIED means depends on the program's ar
 
 * ``fixed`` (default, tractable): the fixed-point program: the same generated C with every
   ``double`` replaced by ``__CPROVER_fixedbv[32][24]`` (32 bits, 24 after the point: range
-  +-128, resolution 6e-8; the authors used fixedbv[32][16]). For every fixed-point state in
+  +-128, resolution 6e-8; the authors used ``fixedbv[32][16]``). For every fixed-point state in
   the cell and every fixed-point percept in the ball, and every sin/cos/atan2 result within
   the encoding's bound of the exact value (plus one fixed-point ulp), the assertions hold.
   It says nothing about the double program's rounding. The decrease form's invariant is
