@@ -121,6 +121,25 @@ def test_pairs_are_chosen_by_measured_precision_never_without_a_ball():
     assert [(c.index, p) for c, _, p in given] == [((1, 2), 0.75), ((0, 0), 1.0)]
 
 
+def test_tied_environments_spread_over_the_cells():
+    """With a test set of every environment only, a cell's environments tie: the pairs take
+    one environment of each of the lowest cells (rotating which), not the lowest cell's
+    environments in label order (which never reached the last label)."""
+    from explorer.abstraction.model import Abstraction
+
+    document = abstraction_document()
+    for cell, value in zip(document["cells"], [1.0, 0.6, 0.0, 0.97, 0.9, 0.75]):
+        cell["precision"] = {"all": {"value": value, "n": 10}}
+    document["precision"] = {"all": {"env": None}}
+    envs = ["field=baby", "field=small", "field=late"]
+    chosen = choose_pairs(Abstraction.load(document), envs, None, 4)
+    assert [(c.index, p) for c, _, p in chosen] == [((0, 1), 0.6), ((1, 2), 0.75),
+                                                    ((1, 1), 0.9), ((1, 0), 0.97)]
+    assert len({env for _, env, _ in chosen}) == 3  # every environment, one cell each first
+    more = choose_pairs(Abstraction.load(document), envs, None, 6)
+    assert [c.index for c, _, _ in more[4:]] == [(0, 0), (0, 1)]  # then second ones
+
+
 @pytest.mark.parametrize("options, message", [
     (["--cells", "0,2"], "cell 0,2 has no certified ball"),
     (["--budget", "0"], "bad budget 0"),

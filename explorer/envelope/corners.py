@@ -122,7 +122,8 @@ def choose_pairs(abstraction: Abstraction, envs: Sequence[str], cells: Sequence[
                  count: int) -> list[tuple[CellRecord, str, float | None]]:
     """``(cell, environment, measured precision)`` to search: the given cells ("i,j") in
     every environment, or the ``count`` pairs of cells with a ball and the lowest measured
-    precision (unmeasured ones last); never a cell without a ball."""
+    precision (unmeasured ones last; environments that tie within a cell spread over the
+    cells); never a cell without a ball."""
     if cells:
         chosen = []
         for key in cells:
@@ -136,12 +137,25 @@ def choose_pairs(abstraction: Abstraction, envs: Sequence[str], cells: Sequence[
                                     "search outside of")
             chosen += [(cell, env, measured_precision(abstraction, cell, env)) for env in envs]
         return chosen
-    ranked = [(cell, env, measured_precision(abstraction, cell, env))
-              for cell in abstraction.cells if cell.has_ball for env in envs]
+    # Where a cell's environments tie (their precision comes from a test set of every
+    # environment), one of them goes before a second one of any cell, the first one
+    # rotating with the cell's position: a few pairs then cover more cells and every
+    # environment, not the lowest cell's environments in label order.
+    ranked, tie_rank = [], []
+    for position, cell in enumerate(abstraction.cells):
+        if not cell.has_ball:
+            continue
+        seen: dict[float | None, int] = {}
+        for i in range(len(envs)):
+            env = envs[(position + i) % len(envs)]
+            value = measured_precision(abstraction, cell, env)
+            ranked.append((cell, env, value))
+            tie_rank.append(seen.get(value, 0))
+            seen[value] = seen.get(value, 0) + 1
     if not ranked:
         raise ExplorerError("the abstraction has no cell with a certified ball: there is "
                             "nothing to search outside of")
-    order = sorted(range(len(ranked)), key=lambda k: (ranked[k][2] is None,
+    order = sorted(range(len(ranked)), key=lambda k: (ranked[k][2] is None, tie_rank[k],
                                                       ranked[k][2] or 0.0, k))
     return [ranked[k] for k in order[:count]]
 
