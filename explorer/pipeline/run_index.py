@@ -38,8 +38,13 @@ class RunChoice:
     @property
     def cells(self) -> int:
         """Cells of an "NxM" partition (0 for another name: never the default)."""
-        n, _, m = self.partition.lower().partition("x")
-        return int(n) * int(m) if n.isdigit() and m.isdigit() else 0
+        from explorer.partition import parse_shape
+
+        try:
+            n, m = parse_shape(self.partition)
+        except ExplorerError:
+            return 0
+        return n * m
 
     @property
     def label(self) -> str:
