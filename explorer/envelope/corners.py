@@ -8,7 +8,7 @@ objective is the percept's distance from the cell's centre A z* + b in the abstr
 norm over the radius (> 1: outside the ball); a failed perception (flag != 0) or a percept
 outside the percept domain Z is outside whatever its distance, as for precision. Each pair
 has a budget of renders; the same budget of uniform draws (image k from
-``explorer.envelope.render.image_seed``, as ``explorer envelope`` renders them) is the
+``explorer.envelope.render.pair_image``, as ``explorer envelope`` renders them) is the
 comparison: renders to the first failure and the worst margin, for both.
 
 The witness of a pair is its worst percept: state, environment, seed or jitter draws,
@@ -30,7 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from explorer.abstraction.model import Abstraction, CellRecord, norm_of, radius_to_json
-from explorer.envelope.render import image_seed
+from explorer.envelope.render import pair_image
 from explorer.envelope.study import file_hash
 from explorer.errors import ExplorerError
 from explorer.samples import atomic_write_bytes, write_json
@@ -185,6 +185,11 @@ class Evaluations:
         return max(range(len(keys)), key=lambda k: (keys[k], -k))
 
 
+def search_axes(has_jitter: bool) -> tuple[str, ...]:
+    """The axes of the search box: the state, and the lighting jitter where the scene has it."""
+    return STATE_AXES + (JITTER_AXES if has_jitter else ())
+
+
 class Pair:
     """A (cell, environment) pair: its search box and the ball test of its percepts."""
 
@@ -198,7 +203,7 @@ class Pair:
         if sensor.has_jitter:
             lo, hi = lo + [-1.0] * 3, hi + [1.0] * 3
         self.lo, self.hi = np.array(lo), np.array(hi)
-        self.axes = STATE_AXES + (JITTER_AXES if sensor.has_jitter else ())
+        self.axes = search_axes(sensor.has_jitter)
 
     def evaluate(self, states: np.ndarray, seeds: np.ndarray, jitter: np.ndarray | None,
                  into: Evaluations) -> np.ndarray:
@@ -266,19 +271,17 @@ class Pair:
         return done
 
     def uniform(self, budget: int, seed: int) -> Evaluations:
-        """``budget`` draws as the envelope renders a pair's test images: image k's seed from
-        ``image_seed``, its state uniform in the cell and ``x_range``, its lighting jitter
-        from the seed."""
-        from explorer.data import draw_sample
+        """``budget`` draws as the envelope renders a pair's test images
+        (``explorer.envelope.render.pair_image``), their lighting jitter from their seeds."""
         from explorer.scene import load_spec
 
         space = load_spec(self.system.scene).space.restrict(self.env)
         partition_cell = self.abstraction.partition().cells[self.abstraction.position(
             self.cell.index)]
-        seeds = np.array([image_seed(seed, self.env, self.cell.index, k) for k in range(budget)],
-                         np.int64)
-        states = np.array([draw_sample(int(s), partition_cell, self.system.x_range, space)[:3]
-                           for s in seeds])
+        draws = [pair_image(seed, self.env, partition_cell, k, self.system.x_range, space)
+                 for k in range(budget)]
+        seeds = np.array([d[0] for d in draws], np.int64)
+        states = np.array([d[1:4] for d in draws])
         done = Evaluations.empty()
         self.evaluate(states, seeds, None, done)
         return done
@@ -408,8 +411,7 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
                         "hash": file_hash(abstraction_path)},
         "system": system_record(system),
         "model": sensor.record,
-        "search_space": list(Pair(abstraction, chosen[0][0], chosen[0][1], system,
-                                  sensor).axes),
+        "search_space": list(search_axes(sensor.has_jitter)),
         "objective": OBJECTIVE,
         "not_uniform": NOT_UNIFORM,
         "search": ("CMA-ES (cma) over the unit box of the search space, seeded by the seed "

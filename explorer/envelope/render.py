@@ -34,6 +34,17 @@ def image_seed(seed: int, env: str, index: tuple[int, ...], k: int) -> int:
     return int(state[0] >> np.uint64(1))
 
 
+def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any,
+               space: Any) -> tuple[int, float, float, float, str]:
+    """Image ``k`` of the pair (``cell``, ``env``) as the envelope renders it: its seed
+    (:func:`image_seed`) and, from it, ``(x, y, theta, label)`` uniform in the cell and
+    ``x_range`` with the environment fixed (``space``: the scene's space restricted to it)."""
+    from explorer.data import draw_sample
+
+    image = image_seed(seed, env, cell.index, k)
+    return (image, *draw_sample(image, cell, x_range, space))
+
+
 class RenderSource:
     """Renders each pair's images on demand into ``DIR/rendered``.
 
@@ -86,7 +97,6 @@ class RenderSource:
 
     def grow(self, pairs: Pairs, images: np.ndarray) -> Pairs:
         """The pairs with at least ``images[k]`` rows each, rendering the missing ones."""
-        from explorer.data import draw_sample
         from explorer.perception.infer import render_and_perceive
 
         partition = self.abstraction.partition()
@@ -95,9 +105,8 @@ class RenderSource:
             position = k // len(self.envs)
             cell, env = partition.cells[position], pairs.envs[k]
             for j in range(len(pairs.outcomes[k]), int(images[k])):
-                seed = image_seed(self.seed, env, cell.index, j)
-                x, y, theta, label = draw_sample(seed, cell, self.system.x_range,
-                                                 self.spaces[env])
+                seed, x, y, theta, label = pair_image(self.seed, env, cell, j,
+                                                      self.system.x_range, self.spaces[env])
                 new.append({"cell": cell.key, "x": x, "y": y, "theta": theta, "env": label,
                             "seed": seed})
         if not new:
