@@ -97,8 +97,7 @@ def propose_linear(template: Template, now: np.ndarray, after: np.ndarray, leave
         raise ExplorerError(f"the margin {margin} leaves the linear program no decrease")
     stay, out = np.flatnonzero(~leaves), np.flatnonzero(leaves)
     total = max(float(weight.sum()), 1.0)
-    params = np.asarray(template.initial if template.initial is not None
-                        else np.zeros(size), float)
+    params = np.zeros(size)  # the first round assigns every sample the first piece
     best, best_score = params, -np.inf
     inner = np.zeros(n, bool)  # the first round asks every staying sample for decrease
     for _ in range(ROUNDS):

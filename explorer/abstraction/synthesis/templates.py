@@ -100,9 +100,6 @@ class Template:
     parameters: tuple[str, ...]
     bounds: tuple[tuple[float, float], ...]
     terms: tuple[E.Expr, ...]
-    initial: tuple[float, ...] | None = None
-    """Parameters by which the linear program's first round assigns each sample the
-    largest term (pieces that differ), or None (all zero)."""
     learner: str = "auto"
     """"auto": the linear program when every term is linear in the parameters, else
     differential evolution; "evolution": differential evolution always."""
@@ -123,9 +120,6 @@ class Template:
         if self.learner not in ("auto", "evolution"):
             raise ExplorerError(f"template {self.name!r}: learner must be 'auto' or "
                                 f"'evolution', got {self.learner!r}")
-        if self.initial is not None and len(self.initial) != len(self.parameters):
-            raise ExplorerError(f"template {self.name!r}: {len(self.parameters)} parameters "
-                                f"but {len(self.initial)} initial values")
         for name, (lo, hi) in zip(self.parameters, self.bounds):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ExplorerError(f"template {self.name!r}: bounds of {name} must be "
