@@ -25,14 +25,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
 import numpy as np
 
 from explorer.abstraction.model import Abstraction, CellRecord
 
 CellKind = Literal["precise", "no_ball", "outside_invariant", "no_data"]
-CELL_KINDS: tuple[CellKind, ...] = get_args(CellKind)
 
 LABELS: dict[CellKind, str] = {
     "precise": "precise",
@@ -65,10 +64,6 @@ class CellMeaning:
     @property
     def label(self) -> str:
         return LABELS[self.kind]
-
-    @property
-    def paint_state(self) -> str:
-        return PAINT_STATE[self.kind]
 
     def sentence(self) -> str:
         """"no certified ball: REASON. Fix: FIX." (just the label for a precise cell)."""
