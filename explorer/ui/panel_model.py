@@ -130,10 +130,7 @@ class CellView:
         """The cell's state on ``test_set`` (default the one shown), with its reason."""
         name = test_set or self.test_set or next(iter(self.precision), None)
         samples = self.precision.get(name) if name else None
-        value = samples.value if samples is not None else None
-        if value is None and samples is not None and (samples.stored or {}).get("value") \
-                is not None:
-            value = float(samples.stored["value"])
+        value = _share(samples) if samples is not None else None
         return cell_meaning(self.cell, value, in_zero_band=self.in_zero_band, test_set=name)
 
     def verdict(self) -> list[str]:
@@ -161,7 +158,8 @@ class CellView:
 
     def fix(self) -> str:
         """What would give the cell a ball ("" when it has one)."""
-        return self.meaning().fix if self.meaning().kind == "no_ball" else ""
+        meaning = self.meaning()
+        return meaning.fix if meaning.kind == "no_ball" else ""
 
     def summary(self) -> list[tuple[str, str]]:
         """(label, value) rows of the cell's numbers, formatted for people."""
