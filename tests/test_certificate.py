@@ -404,6 +404,18 @@ def test_poly4_on_the_agbot_coarse_budget():
                        found.candidate.values(mesh), rtol=1e-12, atol=1e-12)
 
 
+def test_a_zero_coefficient_leaves_its_monomial_out_of_v():
+    agbot = get_system("agbot")
+    template = builtin_template("poly4", agbot)
+    values = [0.0] * len(template.parameters)
+    values[2], values[13] = 0.9, -0.0  # u**2 kept; t**4 and the rest have coefficient 0
+    candidate = template.instantiate(values)
+    consts = [n.value for n in E.walk(candidate.terms[0]) if isinstance(n, E.Const)]
+    assert 0.0 not in consts and candidate.text().count("**") == 1
+    mesh = {"y": np.linspace(-0.228, 0.228, 7), "theta": np.linspace(-0.5, 0.5, 7)}
+    assert np.allclose(candidate.values(mesh), 0.9 * (mesh["y"] / 0.228) ** 2, rtol=1e-12)
+
+
 def test_linear_templates_are_told_apart_from_the_others():
     from explorer.abstraction.synthesis.lp_learner import features
 

@@ -281,6 +281,23 @@ def substitute(root: Expr, mapping: Mapping[str, Expr]) -> Expr:
                     if isinstance(node, Var) else None)
 
 
+def without_zero_terms(root: Expr) -> Expr:
+    """The expression with products by the constant 0 and sums with 0 folded away (a
+    learned coefficient of exactly 0 then costs no operation in any back end)."""
+    def zero(node: Expr) -> bool:
+        return isinstance(node, Const) and node.value == 0.0
+
+    def fold_zero(node: Expr, rebuild: Callable[[Expr], Expr]) -> Expr | None:
+        if not isinstance(node, (Add, Mul)):
+            return None
+        a, b = rebuild(node.a), rebuild(node.b)
+        if isinstance(node, Mul):
+            return Const(0.0) if zero(a) or zero(b) else Mul(a, b)
+        return b if zero(a) else a if zero(b) else Add(a, b)
+
+    return _rebuild(root, fold_zero)
+
+
 def replace_node(root: Expr, target: Expr, replacement: Expr) -> Expr:
     """The expression with the node ``target`` (by identity) replaced."""
     return _rebuild(root, lambda node, _: replacement if node is target else None)

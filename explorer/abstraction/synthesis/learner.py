@@ -22,7 +22,7 @@ proven one is kept beside it (``Synthesis.proven``) for the other objectives of
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -38,6 +38,7 @@ from explorer.abstraction.synthesis.checker import (
 from explorer.abstraction.synthesis.lp_learner import features, leaves_within, propose_linear
 from explorer.abstraction.synthesis.templates import (
     DEFAULT_TEMPLATES,
+    TEMPLATES,
     Candidate,
     Template,
     builtin_template,
@@ -247,8 +248,15 @@ def synthesize(
         raise ExplorerError(
             f"{system.name}: no certificate proven; the best candidate, {candidate.label()} "
             f"at level {level:.6g}, fails at state "
-            f"{ {k: round(v, 6) for k, v in cx['state'].items()} } ({cx['reason']})")
+            f"{ {k: round(v, 6) for k, v in cx['state'].items()} } ({cx['reason']})"
+            f"{_other_templates(chosen)}")
     return replace(best, seconds=time.perf_counter() - start, history=history, proven=proven)
+
+
+def _other_templates(tried: Sequence[Template]) -> str:
+    """The failure's hint: the built-in templates the search did not try."""
+    untried = [name for name in TEMPLATES if name not in {t.name for t in tried}]
+    return f"; other templates: --template {','.join(untried)}" if untried else ""
 
 
 def _propose(template: Template, samples: _Samples, weight: np.ndarray, margin: float,

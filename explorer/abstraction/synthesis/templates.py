@@ -40,8 +40,11 @@ from explorer.systems import System, numpy_backend
 from explorer.systems import expr as E
 from explorer.systems.python_backend import max_text, to_python
 
-DEFAULT_TEMPLATES = ("reach", "quadratic")
-"""What ``explorer certificate`` and ``explorer run --certificate auto`` search by default."""
+DEFAULT_TEMPLATES = ("poly4",)
+"""What ``explorer certificate`` and ``explorer run --certificate auto`` search by default:
+the quartic needs no knowledge of the system, proved the largest share of D on the user
+systems measured and within a point of ``reach`` on the AgBot, and its V has no sin or cos,
+so CBMC decides its cells several times faster (docs/certificates.md)."""
 POLY_DEGREES = (2, 3, 4)
 TEMPLATES = ("reach", "quadratic", *(f"poly{n}" for n in POLY_DEGREES), "polytope")
 DEFAULT_PIECES = 4
@@ -134,7 +137,7 @@ class Template:
             raise ExplorerError(f"template {self.name!r} takes {len(self.parameters)} "
                                 f"parameters, got {len(values)}")
         fixed = {p: E.Const(float(v)) for p, v in zip(self.parameters, values)}
-        terms = tuple(E.substitute(t, fixed) for t in self.terms)
+        terms = tuple(E.without_zero_terms(E.substitute(t, fixed)) for t in self.terms)
         return Candidate(self.name, tuple((p, float(v)) for p, v in zip(self.parameters, values)),
                          terms)
 
