@@ -195,7 +195,10 @@ def test_cli_writes_a_certificate_and_rejects_a_bad_template(tmp_path, capsys):
     entry = document["certificate"]
     assert entry["system_hash"] == document["system_record"]["hash"]
     assert entry["proof"]["status"] == "proven" and entry["template"] == "quadratic"
-    assert "proven with" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "proven with" in out
+    # the formula for people: the quadratic's leading u^2, the scaled states named once
+    assert "explorer certificate: V = u^2 " in out and "where u = y / " in out
     assert main([*command, "--template", "cubic"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "unknown template 'cubic'" in err[-1] and err[-1].startswith("explorer certificate:")

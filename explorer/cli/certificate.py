@@ -105,6 +105,7 @@ def main(args: argparse.Namespace) -> int:
 
     from explorer.abstraction.synthesis import synthesize, write_certificate
     from explorer.abstraction.synthesis.objective import choose_certificate, objective_inputs
+    from explorer.abstraction.synthesis.readable import readable_formula
     from explorer.abstraction.synthesis.record import certificate_document
     from explorer.errors import ExplorerError
     from explorer.systems import get_system
@@ -130,6 +131,7 @@ def main(args: argparse.Namespace) -> int:
           f"{chosen.level:.6g}, margin {chosen.margin:g}, {chosen.share:.1%} of D; proven with "
           f"{chosen.check.boxes} boxes in {chosen.check.seconds:.2f} s "
           f"(synthesis {chosen.seconds:.1f} s) -> {args.out}")
+    print(f"explorer certificate: {readable_formula(document['certificate'])}")
     if pairs is not None:
         print(_objective_line(chosen, document["synthesis"]["candidates"]))
     if args.cbmc_boxes:

@@ -89,6 +89,10 @@ class Study:
         form, level: the invariant form of every abstraction, as ``explorer run --form
             --level`` (``"decrease"``: the paper's; ``"sublevel"`` with a level or
             ``"auto"``); the data and perception steps are shared between the forms.
+        certificate: ``"auto"`` or a cert.json, as ``explorer run --certificate``: every
+            abstraction uses the sublevel form with the certificate's V and level ("auto":
+            the run's cached certificate step synthesizes it); ``certificate_templates``
+            the templates that step searches (None: ``explorer certificate``'s defaults).
     """
 
     system: str
@@ -101,6 +105,8 @@ class Study:
     model_config: Any = None
     form: str = DEFAULT_FORM
     level: str | float | None = None
+    certificate: str | Path | None = None
+    certificate_templates: Sequence[str] | None = None
     config: Scale = field(init=False)
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
@@ -115,7 +121,10 @@ class Study:
                                  jobs=self.jobs, progress=self.progress,
                                  log=RunLog(quiet=True, announce=self.progress),
                                  model=self.model, model_config=self.model_config,
-                                 form=self.form, level=self.level)
+                                 form=self.form, level=self.level,
+                                 certificate=self.certificate,
+                                 certificate_templates=None if self.certificate_templates is None
+                                 else tuple(self.certificate_templates))
         self._model: Any = None
 
     # ------------------------------------------------------------------ what it holds
@@ -140,6 +149,8 @@ class Study:
         )
 
     def _form_text(self) -> str:
+        if self.certificate is not None:
+            return f"the sublevel form of the certificate {self.certificate}"
         if self.steps.form == DEFAULT_FORM:
             return "the paper's decrease form"
         level = self.steps.level
@@ -196,6 +207,24 @@ class Study:
         from explorer.abstraction.model import read_abstraction
 
         return read_abstraction(self.abstraction_path(partition, invariant))
+
+    def certificate_document(self) -> dict[str, Any]:
+        """The cert.json of the study's certificate (synthesized on first use for "auto")."""
+        import json
+
+        if self.certificate is None:
+            raise ExplorerError("this study has no certificate: Study(..., certificate='auto' "
+                                "or a cert.json)")
+        return json.loads(self.steps.certificate_document_text())
+
+    def loop_folder(self, partition: str | None = None, invariant: str | None = None) -> Path:
+        """The closed-loop step's folder (``explorer loop``: the real loop and the abstract
+        ones) of one abstraction, by default the data partition's, which ``explorer run``
+        loops too (the same step)."""
+        evaluated = self._evaluated(partition or self.config.data_partition,
+                                    self._invariant(invariant))
+        return self._step(f"loop {evaluated.key}",
+                          lambda: self.steps.closed_loop(evaluated)).path("loop")
 
     def abstractions(self, invariant: str | None = None) -> dict[str, dict[str, Any]]:
         """Every partition's abstraction for one invariant."""

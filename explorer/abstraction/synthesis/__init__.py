@@ -9,7 +9,8 @@
   (``lp_learner``: its linear program for templates linear in their parameters);
 * ``objective``: what chooses among the proven certificates (the share of D, or the
   certified radii or the training pairs covered by the abstraction each one makes);
-* ``record``: the cert.json document (written atomically, tied to the system's hash).
+* ``record``: the cert.json document (written atomically, tied to the system's hash);
+* ``readable``: V written for people (coefficients to 4 digits, scaled states named).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from explorer.abstraction.synthesis.learner import Synthesis as Synthesis
 from explorer.abstraction.synthesis.learner import synthesize as synthesize
 from explorer.abstraction.synthesis.objective import OBJECTIVES as OBJECTIVES
 from explorer.abstraction.synthesis.objective import choose_certificate as choose_certificate
+from explorer.abstraction.synthesis.readable import readable_formula as readable_formula
 from explorer.abstraction.synthesis.record import read_certificate as read_certificate
 from explorer.abstraction.synthesis.record import write_certificate as write_certificate
 from explorer.abstraction.synthesis.templates import TEMPLATES as TEMPLATES
