@@ -221,7 +221,7 @@ def test_viewer_legend_time_slider_camera_and_test_sets(explorer):
         for rgb in (COLOURS["perfect"], COLOURS["cnn"], COLOURS["worst_case"]):
             assert f"rgb{tuple(rgb)}" in legend
         # the level set only where there is one (sublevel form), not for the paper's form
-        assert "level set" not in legend and "level set" in legend_html(sublevel=True)
+        assert "level set" not in legend and "level set" not in viewer._legend.content
         # the status line first; a no-ball cell's poses are grey, not red "outside"
         assert viewer._md.content.startswith("**Cell (4, 2)**")
         assert "no certified ball" in viewer._md.content and "| A |" in viewer._details.content
@@ -419,29 +419,57 @@ def test_progress_bars_are_tqdm_auto():
 
 
 def test_viewer_draws_the_sublevel_level_set_on_the_partition_map(gem_study):
-    from explorer.abstraction.invariant_form import make_form
+    """V1's level set and a certificate's: drawn on the 3D view's map and dashed on the
+    heatmap, named in the legend (a certificate's with its formula) and in the panel."""
+    from explorer.abstraction.invariant_form import certificate_form, make_form
+    from explorer.abstraction.model import Abstraction
+    from explorer.report.figures import agg_figure
+    from explorer.report.precision_maps import draw_precision
+    from explorer.report.summary import certificate_items
     from explorer.systems import get_system
     from explorer.ui.viewer3d import Viewer3D
 
     doc, train, tests = gem_study
     system = get_system("gem")
-    form = make_form(system, "V1", "sublevel", 0.2)  # inside D: a curve across the map
-    sublevel = {**doc, "invariant_form": form.to_json()}
-    ex = CellExplorer(sublevel, tests, train=train, images=False, horizon_s=1.0)
-    with Viewer3D("gem", explorer=ex, port=_free_port()) as viewer:
-        points = viewer._layers["level_set"].points.reshape(-1, 3)
-        assert len(points) > 10
-        # back from the ground to (y, theta): V(m*(x)) there is the level c
-        (tlo, thi), (ylo, yhi) = ex.abstraction.domain["theta"], ex.abstraction.domain["y"]
-        start = viewer.map_point(np.array([0.0]), np.array([tlo]))[0, 0]
-        end = viewer.map_point(np.array([0.0]), np.array([thi]))[0, 0]
-        theta = tlo + (points[:, 0] - start) / (end - start) * (thi - tlo)
-        states = np.column_stack([np.zeros(len(points)), points[:, 1], theta])
-        v = system.tracking_error("V1", system.ground_truth(states))
-        assert np.abs(v - form.level).max() < 0.02 * max(1.0, form.level)
-        assert ((points[:, 1] >= ylo - 1e-6) & (points[:, 1] <= yhi + 1e-6)).all()
-        ex.on_cell(2, 3)
-        assert "map_cell" in viewer._layers
+    domain = {k: list(v) for k, v in system.domain.items()}
+    certificate = {"expression": "((y * 0.8333333333333334) ** 2) + "
+                                 "((theta * 3.819718634205488) ** 2)",
+                   "level": 0.5, "template": "quadratic", "domain": domain,
+                   "share_of_domain": 0.5, "proof": {"boxes": 12, "seconds": 0.01}}
+    forms = {"V1(m*(x)) = c (sublevel form, c = 0.2)":  # inside D: a curve across the map
+             make_form(system, "V1", "sublevel", 0.2),
+             "V = c (certificate quadratic, c = 0.5), V = u^2 + t^2, where u = y / 1.2; "
+             "t = theta / 0.2618": certificate_form(system, certificate)}
+    for legend, form in forms.items():
+        sublevel = {**doc, "invariant_form": form.to_json()}
+        ex = CellExplorer(sublevel, tests, train=train, images=False, horizon_s=1.0)
+        with Viewer3D("gem", explorer=ex, port=_free_port()) as viewer:
+            assert f"level set {legend}" in viewer._legend.content
+            points = viewer._layers["level_set"].points.reshape(-1, 3)
+            assert len(points) > 10
+            # back from the ground to (y, theta): V there is the level c
+            (tlo, thi), (ylo, yhi) = ex.abstraction.domain["theta"], ex.abstraction.domain["y"]
+            start = viewer.map_point(np.array([0.0]), np.array([tlo]))[0, 0]
+            end = viewer.map_point(np.array([0.0]), np.array([thi]))[0, 0]
+            theta = tlo + (points[:, 0] - start) / (end - start) * (thi - tlo)
+            states = np.column_stack([np.zeros(len(points)), points[:, 1], theta])
+            v = form.values(system, "V1", states)
+            assert np.abs(v - form.level).max() < 0.02 * max(1.0, form.level)
+            assert ((points[:, 1] >= ylo - 1e-6) & (points[:, 1] <= yhi + 1e-6)).all()
+            view = ex.on_cell(2, 3)
+            assert "map_cell" in viewer._layers
+            rows = dict(view.summary())
+            assert rows["invariant / norm"].startswith(f"V1 {form.label()} /")
+            assert (rows.get("invariant set", "").endswith(legend.split("), ")[-1])
+                    == bool(form.terms))
+        # the report's summary says what the certificate is and how it was proven
+        items = certificate_items(sublevel)
+        assert len(items) == bool(form.terms)
+        assert all("<code>V = u^2 + t^2</code>" in i and "(12 boxes, 0.01 s)" in i and
+                   "50.0 % of D" in i for i in items)
+        ax = agg_figure(4.0, 3.0).add_subplot()
+        draw_precision(ax, Abstraction.load(sublevel), ex.test_set_names[0])
+        assert any(line.get_linestyle() == "--" for line in ax.lines)  # the dashed level set
     with Viewer3D("gem", explorer=CellExplorer(doc, tests, images=False), port=_free_port()) as v:
         assert "level_set" not in v._layers  # the paper's form has no level set
 

@@ -91,6 +91,22 @@ def draw_level_set(ax: Any, document: Mapping[str, Any], grid: int = 201) -> Non
                 zorder=4)
 
 
+def level_set_label(document: Mapping[str, Any]) -> str:
+    """What the dashed level set is, for a legend: "level set V1(m*(x)) = c (sublevel
+    form, c = 0.2)", or for a certificate "level set V = c (certificate poly4, c = 1.002),
+    V = 0.9078*u^2 + ..., where u = y / 0.228; ..."; "" for the paper's form."""
+    from explorer.abstraction.synthesis.readable import abstraction_formula
+
+    form = document.get("invariant_form") or {"form": "decrease"}
+    if form["form"] == "decrease":
+        return ""
+    level = f"c = {float(form['level']):.4g}"
+    formula = abstraction_formula(document)
+    if formula is None:
+        return f"level set {document['invariant']}(m*(x)) = c (sublevel form, {level})"
+    return f"level set V = c (certificate {form['certificate']['template']}, {level}), {formula}"
+
+
 def form_label(document: Mapping[str, Any]) -> str:
     """" sublevel c = 0.452" for a sublevel-form document (" certificate reach c = 0.9997"
     with a synthesized V), "" for the paper's form."""

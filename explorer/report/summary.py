@@ -23,6 +23,7 @@ def abstraction_summary(a: Abstraction) -> list[str]:
     balls = sum(m.kind != "no_ball" and m.kind != "outside_invariant" for m in meanings)
     name = f"{escape(a.partition_name)} {escape(a.invariant)} ({escape(form_from_json(a.data).label())})"
     items = [f"<b>{name}</b>: {balls} of {len(meanings)} cells have a certified safe ball."]
+    items += certificate_items(a.data)
     causes: dict[str, int] = {}
     for m in meanings:
         if m.kind == "no_ball":
@@ -52,3 +53,22 @@ def abstraction_summary(a: Abstraction) -> list[str]:
             if c.cbmc.get("result") == "FAILED":
                 items.append(f"FAILED {escape(_cell_name(c))}: {escape(cbmc_verdict(c.cbmc))}.")
     return items
+
+
+def certificate_items(document: dict[str, Any]) -> list[str]:
+    """The certificate of an abstraction made with one, in words: its formula, level, share
+    of D and proof (HTML list items; none for any other abstraction)."""
+    from explorer.abstraction.synthesis.readable import abstraction_formula
+
+    formula = abstraction_formula(document)
+    if formula is None:
+        return []
+    entry = document["invariant_form"]["certificate"]
+    proof = entry.get("proof") or {}
+    return [f"The invariant set Inv = {{x in D : V(x) &lt;= c}} was found by "
+            f"<code>explorer certificate</code> (template {escape(str(entry['template']))}) "
+            f"and proven by interval branch and bound ({proof.get('boxes', '?')} boxes, "
+            f"{float(proof.get('seconds', 0.0)):.2f} s): c = {float(entry['level']):.6g}, "
+            f"{escape(units.percent(entry.get('share_of_domain')))} of D. "
+            f"<code>{escape(formula.formula())}</code>"
+            + (f", where {escape('; '.join(formula.where))}" if formula.where else "") + "."]

@@ -36,6 +36,7 @@ from explorer.ui.panel_model import (
     CellSamples,
     CellView,
     Listener,
+    certificate_formula,
     form_text,
     note_text,
 )
@@ -399,6 +400,7 @@ class CellExplorer:
             timings_ms=timings,
             trajectories_ready=self.trajectory_mode != "background",
             form_text=form_text(self.abstraction.data),
+            formula=certificate_formula(self.abstraction.data),
             in_zero_band=bool(self.zero_band[position]),
             test_set=self.test_set,
         )

@@ -83,6 +83,7 @@ class CellView:
     timings_ms: dict[str, float] = field(default_factory=dict)
     trajectories_ready: bool = True  # False until background trajectories arrive
     form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
+    formula: str = ""  # a certificate's V for people (``certificate_formula``)
     in_zero_band: bool = False  # decrease form: V = 0 at a state of the cell
     test_set: str | None = None  # the test set shown (images, scatter)
 
@@ -171,6 +172,7 @@ class CellView:
             ("A", _matrix(self.A)),
             ("b", "[" + ", ".join(f"{v:+.4f}" for v in self.b) + "]"),
             ("invariant / norm", f"{self.invariant}{self.form_text} / {self.norm}"),
+            *((("invariant set", self.formula),) if self.formula else ()),
             ("radius (certified)", units.radius(self.radius, self.certified)),
             ("radius estimate", units.radius(self.radius_estimate)),
         ]
@@ -373,11 +375,21 @@ def state_text(value: Any) -> str:
 
 
 def form_text(document: Mapping[str, Any]) -> str:
-    """" sublevel, c = 0.452" for a sublevel-form abstraction; "" for the paper's form."""
-    form = document.get("invariant_form") or {}
-    if form.get("form") != "sublevel":
-        return ""
-    return f" sublevel, c = {float(form['level']):.4g}"
+    """" sublevel, c = 0.452" for a sublevel-form abstraction (" certificate poly4, c =
+    1.002" with a certificate's V); "" for the paper's form."""
+    from explorer.abstraction.invariant_form import form_from_json
+
+    form = form_from_json(dict(document))
+    return f" {form.label()}" if form.sublevel else ""
+
+
+def certificate_formula(document: Mapping[str, Any]) -> str:
+    """"Inv = {x in D : V(x) <= c}, V = ..., where ..." for an abstraction made with a
+    certificate; "" for any other."""
+    from explorer.abstraction.synthesis.readable import abstraction_formula
+
+    formula = abstraction_formula(document)
+    return "" if formula is None else f"Inv = {{x in D : V(x) <= c}}, {formula}"
 
 
 def invariant_set_text(entry: Mapping[str, Any]) -> str:

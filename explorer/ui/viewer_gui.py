@@ -8,13 +8,14 @@ them; the scene's per-cell layers are ``viewer_layers.CellLayers``.
 
 from __future__ import annotations
 
+import html
 import math
 from typing import Any
 
 import numpy as np
 
-from explorer.abstraction.invariant_form import form_from_json
 from explorer.report.heatmap import OUTLINE_RGB
+from explorer.report.precision_maps import level_set_label
 from explorer.ui.trajectories import LABELS
 from explorer.ui.viewer_world import COLOURS, MAP_LINE_RGB, _rgb
 
@@ -124,9 +125,9 @@ class ViewerGui:
         self._image = gui.add_image(np.zeros((8, 16, 3), np.uint8), label="selected image",
                                     visible=has_images)
         document = self.explorer.abstraction.data if self.explorer is not None else {}
-        gui.add_html(legend_html(getattr(self.explorer, "perceive_label", LABELS["cnn"]),
-                                 sublevel=form_from_json(document).sublevel
-                                 if document else False))
+        self._legend = gui.add_html(legend_html(
+            getattr(self.explorer, "perceive_label", LABELS["cnn"]),
+            level_set=level_set_label(document) if document else ""))
 
     # ------------------------------------------------------------------ GUI actions
     def _dt(self) -> float:
@@ -215,9 +216,10 @@ class ViewerGui:
         self._details.content = view.markdown()
 
 
-def legend_html(cnn_label: str = LABELS["cnn"], sublevel: bool = False) -> str:
-    """What the 3D view's colours mean (a swatch per kind of object); the level set's
-    only for a sublevel-form abstraction, which has one."""
+def legend_html(cnn_label: str = LABELS["cnn"], level_set: str = "") -> str:
+    """What the 3D view's colours mean (a swatch per kind of object); ``level_set``: what
+    the level set is (``precision_maps.level_set_label``), only for a sublevel-form
+    abstraction, which has one."""
     from explorer.report.precision_maps import LEVEL_SET_COLOUR
 
     def swatch(rgb: tuple[int, int, int]) -> str:
@@ -236,9 +238,9 @@ def legend_html(cnn_label: str = LABELS["cnn"], sublevel: bool = False) -> str:
         ((235, 200, 40), "centre line"),
         (MAP_LINE_RGB, "partition map before the start (y across, theta along)"),
     ]
-    if sublevel:
-        rows.append((_rgb(LEVEL_SET_COLOUR), "level set V(m*(x)) = c (sublevel form)"))
-    body = "".join(f"<div>{swatch(c)}{text}</div>" for c, text in rows)
+    if level_set:
+        rows.append((_rgb(LEVEL_SET_COLOUR), level_set))
+    body = "".join(f"<div>{swatch(c)}{html.escape(text)}</div>" for c, text in rows)
     return f"<div class='explorer-legend' style='font-size:0.8em'><b>Legend</b>{body}</div>"
 
 

@@ -67,7 +67,8 @@ def readable_formula(entry: Mapping[str, Any], digits: int = DIGITS) -> Readable
         raise ExplorerError(f"malformed certificate entry ({error!r})") from None
     scales = {}
     if entry.get("template") in TEMPLATES:  # the built-ins scale y and theta by D
-        scales = {k: hi for k, (lo, hi) in domain.items() if k in SCALED_NAMES and lo == -hi}
+        scales = {k: domain[k][1] for k in SCALED_NAMES  # y before theta, as written
+                  if k in domain and domain[k][0] == -domain[k][1]}
     writer = _Writer(scales, digits)
     polynomials = [writer.polynomial(t, angle=False) for t in terms]
     used = set().union(*(writer.names(p) for p in polynomials))
