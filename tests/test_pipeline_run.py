@@ -301,14 +301,14 @@ def test_notebook_study_and_explorer_run_give_the_same_steps(ci_studies):
     made (data, CNN, abstractions, precision and CBMC) has the hash ``explorer run`` gives
     it, so the run finds them all done; and the study ran CBMC (VERIFIED or FAILED).
     (The worker's ci study folder: where notebook 02 ran its Study("agbot", "ci") already,
-    this study finds its steps there, as the run does.)"""
+    this study finds its steps there, as the run does; the notebook's studies of the
+    certificate and of the sublevel form left their own steps there too.)"""
     from explorer.pipeline.run import run_pipeline
     from explorer.ui.study import Study
 
     study = Study("agbot", "ci", root=ci_studies, jobs=1, progress=False)
     paths = [study.abstraction_path(p, "V1") for p in study.config.partitions]
-    steps_folder = ci_studies / "agbot-ci" / "steps"
-    made = sorted(p.parent.name for p in steps_folder.glob("*/step.json"))
+    made = sorted(Path(step["folder"]).name for step in study.steps.log.steps)
     assert {name.split("-")[0] for name in made} == {"data", "perceive", "abstract", "evaluate"}
     counts = study.ran(study.config.partitions[-1])["cbmc_counts"]
     assert counts and set(counts) <= {"VERIFIED", "FAILED"}, counts

@@ -13,10 +13,16 @@ on the simulated runs, and say which runs the abstraction covers end to end:
   with a certified radius and every percept in its ball (``rows``: their row numbers);
 * ``covered_stay_safe``: of the covered runs, the share that stays in Inv_c and safe; the
   abstraction proves this is 1, so anything less is a bug or a wrong radius.
+
+``rates_against`` judges the runs of an ``explorer loop`` folder by another abstraction
+(a certificate's runs against V1's Inv_c = D, say) without running them again.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,3 +77,20 @@ def rescore(t: Trajectories, balls: Balls, system) -> Trajectories:
     status = balls.status(balls.locate(states)).reshape(n, steps)
     in_ball = balls.contains(system, states, percepts).reshape(n, steps)
     return replace(t, status=status, in_ball=in_ball)
+
+
+def rates_against(loop: str | os.PathLike, document: Mapping[str, Any],
+                  mode: str = "real") -> dict[str, Any] | None:
+    """The rates of the module docstring for the runs of ``mode`` in the ``explorer loop``
+    folder ``loop``, judged by the sublevel-form abstraction ``document`` (``rescore``),
+    with ``runs``, their number; None where the folder has no such runs or ``document`` is
+    of the paper's form."""
+    from explorer.closedloop.trajectories import read_trajectories
+    from explorer.systems import get_system
+
+    runs = read_trajectories(Path(loop) / "trajectories.npz").get(mode)
+    if runs is None:
+        return None
+    balls = Balls.from_abstraction(document)
+    rates = invariant_set_rates(rescore(runs, balls, get_system(document["system"])), balls)
+    return None if rates is None else {"runs": len(runs), **rates}

@@ -149,6 +149,9 @@ class Study:
         )
 
     def _form_text(self) -> str:
+        if str(self.certificate) == "auto":
+            templates = ", ".join(self.steps.certificate_config()["templates"])
+            return f"the sublevel form of a certificate synthesized from {templates}"
         if self.certificate is not None:
             return f"the sublevel form of the certificate {self.certificate}"
         if self.steps.form == DEFAULT_FORM:
