@@ -203,10 +203,11 @@ def test_precision_counts_only_pairs_in_the_invariant_set(sublevel_doc, tmp_path
     assert write_heatmap(doc, "t", tmp_path / "h.png").stat().st_size > 1000
 
 
-def test_closed_loop_runs_covered_end_to_end_stay_in_the_invariant_set(sublevel_doc):
+def test_closed_loop_runs_covered_end_to_end_stay_in_the_invariant_set(sublevel_doc, tmp_path):
     from explorer.closedloop.abstract import abstract_loop
     from explorer.closedloop.balls import Balls
-    from explorer.closedloop.invariant_set import invariant_set_rates
+    from explorer.closedloop.invariant_set import invariant_set_rates, rates_against
+    from explorer.closedloop.trajectories import write_trajectories
 
     system = get_system("agbot")
     balls = Balls.from_abstraction(sublevel_doc)
@@ -219,3 +220,11 @@ def test_closed_loop_runs_covered_end_to_end_stay_in_the_invariant_set(sublevel_
     assert rates["start_in_invariant"] == int(form.contains(system, "V1", x0).sum())
     assert rates["covered"]["k"] > 0
     assert rates["covered_stay_safe"]["rate"] == 1.0
+    # a loop folder's runs judged again, from its trajectories.npz: the same rates; none for
+    # a mode it did not run or for the paper's form, which has no invariant set
+    write_trajectories(tmp_path / "trajectories.npz", [runs], system=system, invariant="V1",
+                       envs=[], cell_keys=[])
+    assert rates_against(tmp_path, sublevel_doc, "random") == {"runs": 300, **rates}
+    assert rates_against(tmp_path, sublevel_doc) is None  # no real runs
+    paper = {**sublevel_doc, "invariant_form": {"form": "decrease"}}
+    assert rates_against(tmp_path, paper, "random") is None
