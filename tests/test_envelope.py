@@ -185,7 +185,8 @@ def test_the_command_writes_json_csv_and_one_map_per_environment(study, tmp_path
     assert [r["images"] for r in table] == [str(r["images"]) for r in document["pairs"]]
     assert document["abstraction"]["hash"].startswith("sha256:")
     pictures = sorted(p.name for p in out.glob("*.png"))
-    assert pictures == ["envelope_0_field_a.png", "envelope_1_field_b.png"]
+    assert pictures == ["envelope_0_field_a.png", "envelope_1_field_b.png",
+                        "envelope_worst.png"]
     assert (out / pictures[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -158,7 +158,7 @@ def test_panel_has_no_timing_line_and_numbers_images_from_one(explorer):
                                                                    "image 3"]
         assert "<b>image 1</b>" in app.captions[0].value
         assert app.image_select.style.button_width == "auto"  # labels are not cut
-        for box in app.widget.children[3].children:  # each image stays inside its column
+        for box in app.image_row.children:  # each image stays inside its column
             assert box.layout.overflow == "hidden"
         assert all(im.layout.width == "100%" and im.layout.margin == "0px"
                    for im in app.image_widgets)

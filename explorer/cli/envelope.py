@@ -10,9 +10,10 @@ one is worth most, until an anytime-valid test decides "precise" (the percept li
 the safe ball more than a share tau of the time) or "imprecise", or the budget is spent
 ("undecided"); cells without a certified ball draw nothing ("no ball"). The map's error
 rule is e-BH (false discovery rate, default) or Holm / Bonferroni (family-wise, ``--rule``).
-Writes envelope.json, envelope.csv and one envelope_<k>_<environment>.png per environment
-(``explorer.envelope``, ``explorer.report.envelope_maps``); a killed run resumes from
-DIR/state.json with the same decisions.
+Writes envelope.json, envelope.csv, one envelope_<k>_<environment>.png per environment and
+envelope_worst.png, each cell's worst environment (``explorer.envelope``,
+``explorer.report.envelope_maps``); a killed run resumes from DIR/state.json with the same
+decisions.
 """
 
 from __future__ import annotations

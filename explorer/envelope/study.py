@@ -49,6 +49,7 @@ from explorer.envelope.sequential import (
     rejections,
     wilson_decisions,
 )
+from explorer.envelope.worst import worst_by_cell
 from explorer.errors import ExplorerError
 from explorer.samples import atomic_write_bytes, read_json_object, read_samples, write_json
 
@@ -59,7 +60,8 @@ JSON_FILE = "envelope.json"
 CSV_FILE = "envelope.csv"
 DECISIONS = ("precise", "imprecise", "undecided", "no ball")
 CSV_COLUMNS = ("cell", "environment", "decision", "images", "inside", "lower", "upper",
-               "e_precise", "e_imprecise", "pool_images", "pool_inside", "fixed_decision")
+               "e_precise", "e_imprecise", "pool_images", "pool_inside", "fixed_decision",
+               "worst")
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,8 @@ def run_envelope(abstraction_path: str | os.PathLike, pool: str | os.PathLike | 
 def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
                       sources: dict[str, Any], rounds: int, *,
                       fixed_design: bool = True) -> dict[str, Any]:
-    """envelope.json: the settings, inputs, guarantee, totals and one row per pair.
+    """envelope.json: the settings, inputs, guarantee, totals, one row per pair and the
+    worst environment per cell (``explorer.envelope.worst``).
 
     ``fixed_design``: the pool is a fixed design to compare with (its columns and the
     comparison are null otherwise: images rendered for the envelope are not one)."""
@@ -341,6 +344,10 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
             "pool_inside": int(pool_s[k]) if fixed_design else None,
             "fixed_decision": fixed,
         })
+    cells = worst_by_cell(rows)
+    worst = {(c["cell"], c["environment"]) for c in cells}
+    for row in rows:  # the csv's column: the row of its cell's worst environment
+        row["worst"] = (row["cell"], row["environment"]) in worst
     hypotheses = 2 * int(pairs.ball.sum())
     totals = {d: sum(1 for r in rows if r["decision"] == d) for d in DECISIONS}
     fixed_totals = {d: sum(1 for r in rows if r["fixed_decision"] == d) for d in DECISIONS}
@@ -363,6 +370,7 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
         "fixed_totals": fixed_totals if fixed_design else None,
         "comparison": compare_with_fixed(rows) if fixed_design else None,
         "pairs": rows,
+        "cells": cells,
     }
 
 

@@ -123,19 +123,7 @@ class HeatmapView:
             self.test_set = test_set
         a = self.explorer.abstraction
         self.ax.clear()
-        values = self.explorer.precision_grid(self.test_set)
-        refined = any(len(c.index) > 2 for c in a.cells)
-        mesh = plot_heatmap(
-            self.ax,
-            a,
-            values,
-            title=f"{a.system} {a.partition_name} {a.invariant}: precision, {self.test_set}",
-            colorbar=False,
-            cell_values=self.explorer.precision_by_cell(self.test_set) if refined else None,
-        )
-        if self.colorbar is None:
-            self.colorbar = share_colorbar(self.figure, mesh, "precision", ax=self.ax,
-                                           fraction=0.05, pad=0.02)
+        self._paint()
         png = png_bytes(self.figure, dpi=self.figure.dpi)  # lays out, then renders
         width, height = (round(v) for v in self.figure.bbox.size)
         self.size = (width, height)
@@ -156,6 +144,23 @@ class HeatmapView:
                 for index, rect in zip(self._indices, self._rects)
             ]
             self.widget.selected = [] if current is None else list(current.index)
+
+    def _paint(self) -> None:
+        """Draw the test set's precision on ``self.ax`` (another map: override this and
+        ``hover_text``)."""
+        a = self.explorer.abstraction
+        refined = any(len(c.index) > 2 for c in a.cells)
+        mesh = plot_heatmap(
+            self.ax,
+            a,
+            self.explorer.precision_grid(self.test_set),
+            title=f"{a.system} {a.partition_name} {a.invariant}: precision, {self.test_set}",
+            colorbar=False,
+            cell_values=self.explorer.precision_by_cell(self.test_set) if refined else None,
+        )
+        if self.colorbar is None:
+            self.colorbar = share_colorbar(self.figure, mesh, "precision", ax=self.ax,
+                                           fraction=0.05, pad=0.02)
 
     # ------------------------------------------------------------------ geometry
     def cell_at(self, y: float, theta_deg: float) -> tuple[int, ...] | None:

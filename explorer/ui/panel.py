@@ -16,6 +16,7 @@ of every click. The images come through a cache, rendered ahead for the likely n
 from __future__ import annotations
 
 import atexit
+import os
 import threading
 import time
 import weakref
@@ -29,8 +30,10 @@ from explorer.errors import ExplorerError
 from explorer.report.cell_states import CellMeaning, cell_meaning, zero_band
 from explorer.systems import System, get_system
 from explorer.ui import trajectories as traj
+from explorer.ui.evidence import Evidence, witness_image
 from explorer.ui.images import ImageSource, SceneImages, annotated_image, default_images
 from explorer.ui.model import SampleTable, as_sample_table
+from explorer.ui.panel_evidence import CellEvidence
 from explorer.ui.panel_model import (
     CellImage,
     CellSamples,
@@ -85,6 +88,11 @@ class CellExplorer:
         render_process: render scene images (``SceneImages``) in a worker process
             (``explorer.ui.render_process``): PyBullet holds the GIL while it renders, which
             stalled the kernel's widget updates; the same images either way.
+        envelope: an ``explorer envelope`` folder of this abstraction: each cell's view
+            holds its rows (per environment) and its worst environment.
+        corners: an ``explorer corners`` folder of this abstraction: each cell's view holds
+            its witnesses, first (``explorer.ui.evidence``; both are checked against the
+            abstraction file's sha256).
     """
 
     def __init__(
@@ -106,8 +114,12 @@ class CellExplorer:
         horizon_s: float = 8.0,
         seed: int = 0,
         render_process: bool = True,
+        envelope: str | os.PathLike | None = None,
+        corners: str | os.PathLike | None = None,
     ) -> None:
         self.abstraction = Abstraction.load(abstraction)
+        self.evidence = (Evidence.load(self.abstraction, envelope=envelope, corners=corners)
+                         if envelope is not None or corners is not None else None)
         if system is None:
             self.system = self.abstraction.definition()
         else:
@@ -167,6 +179,7 @@ class CellExplorer:
             lambda name, row: self._render(self.test_sets[name].record(row)))
         self._prefetcher = Prefetcher(self._prefetch)
         self._fallback_images: ImageSource | None = None
+        self._witness_images: dict[tuple[str, str], np.ndarray | None] = {}
         self.image_errors: list[str] = []
         # Cell membership of every test sample, once (positions into abstraction.cells).
         self._members: dict[str, list[np.ndarray]] = {}
@@ -401,7 +414,23 @@ class CellExplorer:
             form_text=form_text(self.abstraction.data),
             in_zero_band=bool(self.zero_band[position]),
             test_set=self.test_set,
+            evidence=self.cell_evidence(cell.index),
         )
+
+    def cell_evidence(self, index: tuple[int, ...]) -> CellEvidence | None:
+        """The cell's envelope rows and witnesses (None without ``envelope`` or
+        ``corners``); each witness's image read once."""
+        if self.evidence is None:
+            return None
+        witnesses = self.evidence.witnesses(index)
+        images = []
+        for witness in witnesses:
+            key = (witness.cell, witness.environment)
+            if key not in self._witness_images:
+                self._witness_images[key] = witness_image(witness, self.system)
+            images.append(self._witness_images[key])
+        return CellEvidence(self.evidence.envelope_rows(index), self.evidence.worst(index),
+                            self.evidence.guarantee, witnesses, images)
 
     def select_image(self, k: int) -> CellView:
         """Make image ``k`` of the current cell the selected one (the 3D frustum's)."""

@@ -19,6 +19,7 @@ from explorer.abstraction.model import CellRecord, NormName, radius_to_json
 from explorer.report import units
 from explorer.report.cell_states import CellMeaning, cbmc_verdict, cell_meaning
 from explorer.ui import trajectories as traj
+from explorer.ui.panel_evidence import CellEvidence, evidence_html
 
 
 @dataclass
@@ -85,6 +86,7 @@ class CellView:
     form_text: str = ""  # the invariant form, for the sublevel form " sublevel, c = ..."
     in_zero_band: bool = False  # decrease form: V = 0 at a state of the cell
     test_set: str | None = None  # the test set shown (images, scatter)
+    evidence: CellEvidence | None = None  # envelope rows and corner witnesses, if given
 
     # ------------------------------------------------------------------ convenience
     @property
@@ -265,6 +267,7 @@ class CellView:
         return (
             f"<div class='explorer-cell' data-cell='{'_'.join(map(str, self.index))}'>"
             + self.verdict_html(title)
+            + evidence_html(self.evidence)
             + f"<details open><summary>details</summary><table>{body}</table></details></div>"
         )
 

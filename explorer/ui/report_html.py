@@ -55,8 +55,18 @@ def cells_table(explorer: Any) -> str:
 
 
 def pick_cells(explorer: Any, count: int = 3) -> list[tuple[int, int]]:
-    """Cells worth a close look: the lowest and the highest precision among the cells with
-    a certified ball and samples (a cell without a ball has no precision to be low)."""
+    """Cells worth a close look: the cell of the corner witness furthest outside its ball
+    (where the explorer has witnesses), then the lowest and the highest precision among
+    the cells with a certified ball and samples (a cell without a ball has no precision
+    to be low)."""
+    chosen = _precision_cells(explorer, count)
+    evidence = getattr(explorer, "evidence", None)
+    witnessed = [] if evidence is None else [
+        tuple(int(k) for k in w.cell.split(",")) for w in evidence.all_witnesses()[:1]]
+    return list(dict.fromkeys(witnessed + chosen))
+
+
+def _precision_cells(explorer: Any, count: int) -> list[tuple[int, int]]:
     grid = explorer.precision_grid().copy()
     for cell in explorer.abstraction.cells:
         if len(cell.index) == 2 and not cell.has_ball:
@@ -93,6 +103,9 @@ def write_report(
         include_3d: embed the 3D scene of every detailed cell (viser's static export, about
             0.85 MB each: its viewer code is most of it).
         viewer: a running ``Viewer3D`` to export from; default a temporary one.
+
+    An explorer given an envelope (``envelope=DIR``) adds its maps and guarantee; one given
+    corner witnesses (``corners=DIR``) shows them first in each detailed cell.
     """
     import matplotlib.pyplot as plt
 
@@ -134,6 +147,7 @@ def write_report(
         )
     for caption, fig in (figures or {}).items():
         page.heading(caption).figure(fig, caption, dpi=100)
+    envelope_section(page, explorer)
 
     # Cells in detail, each with its 3D scene. Each is selected in turn to gather its view;
     # the user's selection (the panel, the heatmap mark) is restored afterwards, so writing
@@ -151,6 +165,7 @@ def write_report(
             explorer.wait_trajectories()  # the view gets its trajectories in place
             page.heading(view.title)
             parts.append(view.html_table(title=False))
+            parts.append(witness_images(view))
             if view.images:
                 has_ball = view.meaning().kind not in ("no_ball", "outside_invariant")
                 tags = [
@@ -185,6 +200,44 @@ def write_report(
             explorer.on_cell(*selected)
     page.heading("All cells").raw(cells_table(explorer))
     return page.write(path)
+
+
+def envelope_section(page: HtmlPage, explorer: Any) -> None:
+    """The explorer's envelope (``CellExplorer(..., envelope=DIR)``): its guarantee in one
+    sentence, the map of each cell's worst environment, then every environment's map."""
+    from explorer.report.envelope_maps import envelope_figure, worst_figure
+
+    evidence = getattr(explorer, "evidence", None)
+    if evidence is None or evidence.envelope is None:
+        return
+    document, a = evidence.envelope, explorer.abstraction
+    settings = document["settings"]
+    page.heading("Operating envelope")
+    page.paragraph(evidence.guarantee)
+    page.note(f"explorer envelope: tau {settings['tau']:g}, alpha {settings['alpha']:g}, "
+              f"rule {settings['rule']}, at most {settings['budget']} images per cell and "
+              f"environment; {document['totals']['images']} images used. "
+              + str(document["interval"]) + ".")
+    figures = [(worst_figure(document, a), "envelope: the worst environment per cell")]
+    figures += [(envelope_figure(document, a, env), f"envelope {env}")
+                for env in evidence.environments]
+    for fig, alt in figures:
+        page.figure(fig, alt, dpi=100)
+
+
+def witness_images(view: Any) -> str:
+    """The cell's corner witnesses' images with their captions ("" without)."""
+    from explorer.ui.panel_evidence import TARGETED
+
+    evidence = view.evidence
+    if evidence is None or not any(image is not None for image in evidence.images):
+        return ""
+    tags = [jpeg_tag(image, f"corner witness {k + 1}, {w.environment}: distance / radius "
+                     f"{fmt(w.objective)}")
+            for k, (w, image) in enumerate(zip(evidence.witnesses, evidence.images))
+            if image is not None]
+    return (f"<p class='note'>Corner witnesses: {escape(TARGETED)}.</p>"
+            "<div class='images'>" + "".join(tags) + "</div>")
 
 
 def _free_port() -> int:

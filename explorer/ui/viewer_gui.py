@@ -69,6 +69,7 @@ class ViewerGui:
             def _(_event: Any) -> None:
                 self.go_to_cell()
 
+        self._build_evidence()
         with gui.add_folder("cell details", expand_by_default=False):
             self._details = gui.add_markdown("")
 
@@ -127,6 +128,34 @@ class ViewerGui:
         gui.add_html(legend_html(getattr(self.explorer, "perceive_label", LABELS["cnn"]),
                                  sublevel=form_from_json(document).sublevel
                                  if document else False))
+
+    def _build_evidence(self) -> None:
+        """For an explorer with an envelope or corner witnesses: their folder (the cell's
+        witnesses first, with the first one's image, then its envelope rows)."""
+        self._evidence_md = self._witness_image = None
+        self._evidence_of: tuple[int, ...] | None = None  # the cell whose evidence is shown
+        if getattr(self.explorer, "evidence", None) is None:
+            return
+        gui = self.server.gui
+        with gui.add_folder("envelope and corner witnesses", expand_by_default=True):
+            self._evidence_md = gui.add_markdown("")
+            self._witness_image = gui.add_image(np.zeros((8, 16, 3), np.uint8),
+                                                label="corner witness 1 (targeted search)",
+                                                visible=False)
+
+    def _show_evidence(self, view: Any) -> None:
+        from explorer.ui.panel_evidence import evidence_markdown
+
+        if self._evidence_md is None or self._evidence_of == tuple(view.index):
+            return  # (the text is shown again with every trajectory update: nothing new)
+        self._evidence_of = tuple(view.index)
+        evidence = view.evidence
+        self._evidence_md.content = (evidence_markdown(evidence)
+                                     or "No envelope rows or corner witnesses for this cell.")
+        image = evidence.images[0] if evidence is not None and evidence.images else None
+        self._witness_image.visible = image is not None
+        if image is not None:
+            self._witness_image.image = image
 
     # ------------------------------------------------------------------ GUI actions
     def _dt(self) -> float:
@@ -212,6 +241,7 @@ class ViewerGui:
     def _show_text(self, view: Any) -> None:
         """The status line at the top of the panel, the numbers in the details folder."""
         self._md.content = self._markdown(view)
+        self._show_evidence(view)
         self._details.content = view.markdown()
 
 

@@ -140,22 +140,26 @@ class ExplorerApp:
             self.viewer = Viewer3D(explorer.system, explorer=explorer, port=port)
         elif viewer:
             self.viewer = viewer
+        self._build_evidence()
+        self.image_row = widgets.HBox(
+            [widgets.VBox([im, cap], layout=widgets.Layout(
+                width=f"{100 / max(1, explorer.n_images):.0f}%", max_width="264px",
+                overflow="hidden"))
+             for im, cap in zip(self.image_widgets, self.captions)],
+            layout=widgets.Layout(width="100%", overflow="hidden"),
+        )
         self.widget = widgets.VBox(
             [
                 widgets.HTML(NUMBERS_CSS),
                 widgets.HBox(controls),
                 widgets.HBox([self.heatmap.widget, self.numbers]),
-                widgets.HBox(
-                    [widgets.VBox([im, cap], layout=widgets.Layout(
-                        width=f"{100 / max(1, explorer.n_images):.0f}%", max_width="264px",
-                        overflow="hidden"))
-                     for im, cap in zip(self.image_widgets, self.captions)],
-                    layout=widgets.Layout(width="100%", overflow="hidden"),
-                ),
+                self.witness_box,  # a cell's witnesses before its sample images
+                self.image_row,
                 self.image_select,
                 self.scatter_caption,
                 self.scatter_image,
                 widgets.HTML(LEGEND_HTML),
+                *self.envelope_section,
             ]
         )
         if self.viewer is not None:
@@ -237,10 +241,81 @@ class ExplorerApp:
             else:
                 im.layout.visibility = "hidden"
                 cap.value = ""
+        self._show_witnesses(view)
         if self.image_select.value != view.selected_image:
             self.image_select.value = view.selected_image
         self.scatter_image.value, self.scatter_caption.value = self._scatter_png(view)
         self.last_update_ms = 1000.0 * (time.perf_counter() - started)
+
+    # ------------------------------------------------------------------ envelope, witnesses
+    def _build_evidence(self) -> None:
+        """The witnesses' row (shown for a cell that has any) and, for an explorer with an
+        envelope, its map (``EnvelopeMapView``), the map's choice and its guarantee."""
+        import ipywidgets as widgets
+
+        from explorer.ui.panel_evidence import TARGETED
+
+        self.witness_title = widgets.HTML(
+            f"<b>Corner witnesses</b>: <small>{html.escape(TARGETED)}</small>")
+        self.witness_images = widgets.HBox(layout=widgets.Layout(width="100%",
+                                                                 overflow="hidden"))
+        self.witness_box = widgets.VBox([self.witness_title, self.witness_images],
+                                        layout=widgets.Layout(display="none"))
+        self.envelope_map = None
+        self.envelope_section: list[Any] = []
+        evidence = getattr(self.explorer, "evidence", None)
+        if evidence is None or evidence.envelope is None:
+            return
+        from explorer.ui.envelope_widget import EnvelopeMapView
+
+        self.envelope_map = EnvelopeMapView(self.explorer)
+        self.envelope_choice = widgets.Dropdown(options=self.envelope_map.choices,
+                                                value=self.envelope_map.environment,
+                                                description="envelope")
+        self.envelope_text = widgets.HTML(layout=widgets.Layout(width="320px"))
+        self.envelope_choice.observe(self._on_envelope_choice, names="value")
+        self._show_envelope_text()
+        self.envelope_section = [
+            widgets.HTML("<b>Operating envelope</b> (explorer envelope): hover a cell for "
+                         "its images, interval and e-values; click it to inspect it"),
+            widgets.HBox([self.envelope_map.widget,
+                          widgets.VBox([self.envelope_choice, self.envelope_text])]),
+        ]
+
+    def _on_envelope_choice(self, change: Any) -> None:
+        self.envelope_map.show(change["new"])
+        self._show_envelope_text()
+
+    def _show_envelope_text(self) -> None:
+        words = f"{self.explorer.evidence.guarantee} {self.envelope_map.key()}"
+        self.envelope_text.value = f"<small>{html.escape(words)}</small>"
+
+    def _show_witnesses(self, view: Any) -> None:
+        """The cell's witness images with their captions, before its sample images."""
+        import ipywidgets as widgets
+
+        evidence = view.evidence
+        if evidence is None or not evidence.witnesses:
+            self.witness_box.layout.display = "none"
+            self.witness_images.children = ()
+            return
+        items = []
+        for k, (witness, image) in enumerate(zip(evidence.witnesses, evidence.images)):
+            objective = witness.objective
+            caption = (f"<small><b>witness {k + 1}</b>, {html.escape(witness.environment)}: "
+                       + ("perception failed" if objective is None else
+                          f"distance / radius {objective:.3g}") + "</small>")
+            parts: list[Any] = [widgets.HTML(caption)]
+            if image is not None:
+                key = ("witness", witness.cell, witness.environment)
+                if key not in self._jpegs:
+                    self._jpegs[key] = _encode(image)
+                parts.insert(0, widgets.Image(value=self._jpegs[key], format="jpeg",
+                                              layout=widgets.Layout(width="100%",
+                                                                    max_width="256px")))
+            items.append(widgets.VBox(parts, layout=widgets.Layout(max_width="264px")))
+        self.witness_images.children = tuple(items)
+        self.witness_box.layout.display = "flex"
 
     def _scatter_png(self, view: Any) -> tuple[bytes, str]:
         image = view.images[view.selected_image] if view.images else None
@@ -311,6 +386,8 @@ class ExplorerApp:
         self.explorer.unsubscribe(self._listener)
         self.explorer.unsubscribe(self._on_trajectories)
         self.heatmap.close()
+        if self.envelope_map is not None:
+            self.envelope_map.close()
         if self.viewer is not None:
             self.viewer.close()
 
