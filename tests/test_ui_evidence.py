@@ -14,6 +14,7 @@ from test_corners import CornerPerception
 from test_envelope import abstraction_document, pool_samples
 
 from explorer.abstraction.model import write_abstraction
+from explorer.cli import main as cli_main
 from explorer.envelope import EnvelopeConfig, run_envelope
 from explorer.envelope.corners import CornersConfig, run_corners
 from explorer.envelope.worst import worst_by_cell
@@ -64,14 +65,20 @@ def test_the_worst_environment_is_the_imprecise_one_then_the_lowest_share():
          "lower": 0.91, "upper": 1.0},
         {"cell": "0,1", "environment": "b", "decision": "undecided", "images": 40,
          "inside": 39, "lower": 0.85, "upper": 1.0},
+        {"cell": "0,1", "environment": "c", "decision": "undecided", "images": 0,
+         "inside": 0, "lower": 0.0, "upper": 1.0},
         {"cell": "0,2", "environment": "a", "decision": "no ball", "images": 0, "inside": 0,
          "lower": None, "upper": None},
+        {"cell": "0,3", "environment": "a", "decision": "undecided", "images": 0,
+         "inside": 0, "lower": 0.0, "upper": 1.0},
     ]
     cells = {c["cell"]: c for c in worst_by_cell(rows)}
     assert (cells["0,0"]["environment"], cells["0,0"]["share"]) == ("c", 0.5)
     assert cells["0,0"]["imprecise"] == ["b", "c"]
-    assert cells["0,1"]["environment"] == "b"  # undecided before precise at the same share
+    # undecided before precise at the same share; a pair without images measured nothing
+    assert cells["0,1"]["environment"] == "b"
     assert cells["0,2"]["environment"] is None and cells["0,2"]["decision"] == "no ball"
+    assert cells["0,3"]["environment"] is None and cells["0,3"]["decision"] == "undecided"
 
 
 def test_envelope_files_name_each_cells_worst_environment(study):
@@ -113,7 +120,7 @@ def test_the_panel_shows_witnesses_first_then_the_envelope_rows(study):
     assert "precise: " in other.html_table()
 
 
-def test_an_envelope_of_another_abstraction_is_a_one_line_error(study, tmp_path):
+def test_an_envelope_of_another_abstraction_is_a_one_line_error(study, tmp_path, capsys):
     document = abstraction_document()
     document["cells"][0]["radius"] = 0.2
     write_abstraction(tmp_path / "abstraction.json", document)
@@ -125,6 +132,11 @@ def test_an_envelope_of_another_abstraction_is_a_one_line_error(study, tmp_path)
         CellExplorer(abstraction_document(), images=False, envelope=study / "envelope")
     with pytest.raises(ExplorerError, match="no envelope.json"):
         CellExplorer(study / "abstraction.json", images=False, envelope=tmp_path)
+    # the same from explorer view, before any viewer starts
+    assert cli_main(["view", str(tmp_path / "abstraction.json"), "--images", "none",
+                     "--envelope", str(study / "envelope"), "--seconds", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is of another abstraction" in err and len(err.splitlines()) == 1, err
 
 
 def test_the_app_shows_witnesses_first_and_the_envelope_map_hovers_and_clicks(study):

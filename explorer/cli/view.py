@@ -9,7 +9,8 @@ on the loopback interface and prints its URL. The viewer's panel has what the no
 has: the test-set choice and its precision heatmap, the cell (a dropdown, previous/next,
 "Go to cell" for the camera), the cell's numbers, the selected image, a time slider over
 the closed-loop trajectories, "Run CNN in the loop" (render + the system's CNN, with
-progress) and a legend; the scene shows the partition on the ground, the cell's samples,
+progress) and a legend (with ``--envelope`` / ``--corners``: the cell's envelope rows and
+corner witnesses, checked to be of this abstraction); the scene shows the partition on the ground, the cell's samples,
 the camera frustum and the trajectories.
 """
 
@@ -56,6 +57,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME=DIR",
         help="a test set (samples folder or CSV); repeatable; default the "
         "test sets the abstraction records",
+    )
+    parser.add_argument(
+        "--envelope",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="an explorer envelope folder of this abstraction: each cell's envelope rows "
+        "in the panel (and its maps in --report)",
+    )
+    parser.add_argument(
+        "--corners",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="an explorer corners folder of this abstraction: a cell's corner witnesses "
+        "first in the panel",
     )
     parser.add_argument(
         "--port",
@@ -109,7 +126,8 @@ def main(args: argparse.Namespace) -> int:
     elif args.pick is not None:
         raise ExplorerError(f"--pick chooses among a run folder's abstractions; {path} is a "
                             "file")
-    explorer = build_explorer(path, args.test, args.images, system=args.system)
+    explorer = build_explorer(path, args.test, args.images, system=args.system,
+                              envelope=args.envelope, corners=args.corners)
     if not explorer.test_sets:
         print(
             "explorer view: no test samples found (pass --test NAME=DIR); showing the "

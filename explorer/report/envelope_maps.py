@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from explorer.abstraction.model import Abstraction
+from explorer.envelope.worst import worst_cells
 from explorer.report.figures import agg_figure, write_png
 from explorer.report.heatmap import CellPaint, CellState, paint_cells
 
@@ -82,13 +83,8 @@ def envelope_figure(document: Mapping[str, Any], abstraction: Abstraction, env: 
 def worst_figure(document: Mapping[str, Any], abstraction: Abstraction) -> Any:
     """Per cell its worst environment (``explorer.envelope.worst``): coloured by that
     environment's decision, numbered by the environment (the key beside the map)."""
-    envs = list(document["environments"])
-    cells = worst_cells(document)
-    key = "; ".join(f"{k + 1}: {env}" for k, env in enumerate(envs))
-    fig, ax = _map_and_side(f"Numbers in the cells: the worst environment ({key}). "
-                            + document["guarantee"])
-    draw_envelope(ax, abstraction, cells,
-                  label=lambda c: str(envs.index(c["environment"]) + 1))
+    fig, ax = _map_and_side(f"{worst_key(document)} {document['guarantee']}")
+    cells = draw_worst(ax, document, abstraction)
     counts = {d: sum(1 for c in cells if c["decision"] == d) for d in _STATE}
     ax.set_title(f"{abstraction.system} {abstraction.partition_name} · the worst environment "
                  "per cell\n" + ", ".join(f"{v} {k}" for k, v in counts.items() if v),
@@ -96,12 +92,22 @@ def worst_figure(document: Mapping[str, Any], abstraction: Abstraction) -> Any:
     return fig
 
 
-def worst_cells(document: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The document's worst environment per cell (computed for an envelope.json written
-    before it kept them)."""
-    from explorer.envelope.worst import worst_by_cell
+def draw_worst(ax: Any, document: Mapping[str, Any], abstraction: Abstraction
+               ) -> list[dict[str, Any]]:
+    """Each cell's worst environment on ``ax``: its decision's colour, the environment's
+    number (``worst_key``) written in the cell; returns the cells drawn."""
+    envs = list(document["environments"])
+    cells = worst_cells(document)
+    draw_envelope(ax, abstraction, cells,
+                  label=lambda c: str(envs.index(c["environment"]) + 1)
+                  if c["environment"] else "")
+    return cells
 
-    return list(document.get("cells") or worst_by_cell(document["pairs"]))
+
+def worst_key(document: Mapping[str, Any]) -> str:
+    """What the numbers of the worst-environment map stand for."""
+    key = "; ".join(f"{k + 1}: {env}" for k, env in enumerate(document["environments"]))
+    return f"Numbers in the cells: the worst environment ({key})."
 
 
 def _map_and_side(words: str) -> tuple[Any, Any]:

@@ -8,6 +8,9 @@
 Parts:
     ``CellExplorer`` / ``CellView``    the click logic (``panel``), what it shows (``panel_model``)
     ``HeatmapView``                    click-to-inspect precision heatmap (``heatmap_widget``)
+    ``EnvelopeMapView``                the same for an envelope's maps (``envelope_widget``)
+    ``Evidence``                       an envelope's and a corner search's rows per cell
+                                       (``evidence``; ``CellExplorer(envelope=, corners=)``)
     ``PerceptScatter``                 the paper's Figure 7 for a cell (``scatter``)
     ``Viewer3D``                       viser scene: road/field, poses, frustum, trajectories
     ``ExplorerApp``                    the ipywidgets layout tying them together (``widgets``)
@@ -33,6 +36,8 @@ _EXPORTS = {
     "CellSamples": "explorer.ui.panel_model",
     "CellImage": "explorer.ui.panel_model",
     "HeatmapView": "explorer.ui.heatmap_widget",
+    "EnvelopeMapView": "explorer.ui.envelope_widget",
+    "Evidence": "explorer.ui.evidence",
     "plot_heatmap": "explorer.ui.heatmap_widget",
     "heatmap_grid": "explorer.ui.heatmap_widget",
     "PerceptScatter": "explorer.ui.scatter",
@@ -53,6 +58,8 @@ __all__ = [
     "CellImage",
     "CellSamples",
     "CellView",
+    "EnvelopeMapView",
+    "Evidence",
     "ExplorerApp",
     "HeatmapView",
     "PerceptScatter",

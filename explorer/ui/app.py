@@ -14,11 +14,13 @@ PREFETCH_CELLS = 4
 
 
 def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images: str = "scene",
-                   system: str | None = None):
+                   system: str | None = None, *, envelope: Path | None = None,
+                   corners: Path | None = None):
     """The CellExplorer ``explorer view`` serves (also used by tests).
 
     The system is the one the abstraction records (``system``, a ``--system`` spec, loads
-    it from elsewhere); a system without a scene shows no camera images.
+    it from elsewhere); a system without a scene shows no camera images. ``envelope``,
+    ``corners``: the folders of ``explorer envelope`` / ``explorer corners`` to show.
     """
     from explorer.abstraction.model import Abstraction
     from explorer.systems import system_for_document
@@ -40,7 +42,7 @@ def build_explorer(abstraction_path: Path, tests: list[tuple[str, Path]], images
     return CellExplorer(
         abstraction, test_sets, train=train, system=resolved, images=source,
         trajectory_mode="background", perceive=perceive, perceive_label=label,
-        prefetch=PREFETCH_CELLS,
+        prefetch=PREFETCH_CELLS, envelope=envelope, corners=corners,
     )
 
 

@@ -20,6 +20,8 @@ from explorer.ui.heatmap_widget import HeatmapView
 
 WORST = "worst environment"
 """The map choice of each cell's worst environment (the others are environment labels)."""
+FIGSIZE = (6.8, 4.0)
+"""Inches: wider than the precision heatmap's, for the decisions' legend under the map."""
 
 
 def envelope_tip(row: Mapping[str, Any]) -> str:
@@ -50,6 +52,7 @@ class EnvelopeMapView(HeatmapView):
                                 "explorer envelope folder of its abstraction)")
         self.evidence = evidence
         self.environment = self._checked(environment)
+        kwargs.setdefault("figsize", FIGSIZE)
         super().__init__(explorer, **kwargs)
 
     @property
@@ -70,21 +73,19 @@ class EnvelopeMapView(HeatmapView):
 
     def key(self) -> str:
         """What the numbers in the cells are, for beside the map."""
+        from explorer.report.envelope_maps import worst_key
+
         if self.environment != WORST:
             return "Numbers in the cells: images used."
-        return ("Numbers in the cells: the worst environment ("
-                + "; ".join(f"{k + 1}: {env}" for k, env in
-                            enumerate(self.evidence.environments)) + ").")
+        return worst_key(self.evidence.envelope)
 
     def _paint(self) -> None:
-        from explorer.report.envelope_maps import draw_envelope, worst_cells
+        from explorer.report.envelope_maps import draw_envelope, draw_worst
 
         a = self.explorer.abstraction
         settings = self.evidence.envelope["settings"]
         if self.environment == WORST:
-            envs = self.evidence.environments
-            draw_envelope(self.ax, a, worst_cells(self.evidence.envelope),
-                          label=lambda c: str(envs.index(c["environment"]) + 1))
+            draw_worst(self.ax, self.evidence.envelope, a)
         else:
             draw_envelope(self.ax, a, self.evidence.rows_of(self.environment))
         self.ax.set_title(f"{a.system} {a.partition_name}: envelope, {self.environment} "

@@ -93,7 +93,7 @@ class Evidence:
     def __init__(self, envelope: Mapping[str, Any] | None = None,
                  corners: Mapping[str, Any] | None = None,
                  corners_folder: Path | None = None) -> None:
-        from explorer.report.envelope_maps import worst_cells
+        from explorer.envelope.worst import worst_cells
 
         self.envelope = envelope
         self.corners = corners

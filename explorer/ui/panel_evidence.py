@@ -74,7 +74,8 @@ def envelope_text(row: Mapping[str, Any]) -> str:
 
 def worst_text(worst: Mapping[str, Any]) -> str:
     if worst.get("environment") is None:
-        return "none (no certified ball)"
+        return ("none (no certified ball)" if worst["decision"] == "no ball" else
+                "none yet (no image drawn)")
     share = worst.get("share")
     return (f"{worst['environment']} ({worst['decision']}"
             + ("" if share is None else f", {units.percent(share)} inside") + ")")

@@ -18,9 +18,11 @@ an ``ExplorerError`` naming the fix (``explorer doctor`` checks all three).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -273,6 +275,29 @@ class Study:
                 "counterexample": example.get("replay") if example else None,
             })
         return rows
+
+    def envelope(self, partition: str, invariant: str | None = None,
+                 test_set: str | None = None, **settings: Any) -> Path:
+        """The operating envelope of one abstraction from a test set's perceived images
+        (``explorer envelope --pool``: nothing rendered; default the first test set), in
+        ``folder/envelope/<partition>-<invariant>-<test set>-<key>`` (the key: a hash of
+        the abstraction file and the settings); its folder, for ``explorer(..., envelope=)``. ``settings``: ``EnvelopeConfig``'s (tau,
+        alpha, budget, rule, seed, batch). A second call finds it done."""
+        from explorer.envelope import EnvelopeConfig, run_envelope
+        from explorer.envelope.study import file_hash
+
+        path = self.abstraction_path(partition, invariant)
+        name = test_set or self.test_names[0]
+        if name not in self.test_names:
+            raise ExplorerError(f"unknown test set {name!r}; this study has "
+                                f"{', '.join(self.test_names)}")
+        config = EnvelopeConfig(**settings).checked()
+        key = json.dumps([file_hash(path), asdict(config)], sort_keys=True)
+        digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+        out = (self.folder / "envelope"
+               / f"{partition}-{self._invariant(invariant)}-{name}-{digest}")
+        run_envelope(path, self.samples_dir(name), out, config, progress=self.progress)
+        return out
 
     # ------------------------------------------------------------------ scenes, exploring
     def scene_images(self, state: Sequence[float] | None = None) -> dict[str, np.ndarray]:
