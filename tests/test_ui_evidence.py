@@ -54,24 +54,14 @@ def explorer(study, **kwargs):
 
 
 def test_the_worst_environment_is_the_imprecise_one_then_the_lowest_share():
-    rows = [
-        {"cell": "0,0", "environment": "a", "decision": "precise", "images": 10, "inside": 10,
-         "lower": 0.7, "upper": 1.0},
-        {"cell": "0,0", "environment": "b", "decision": "imprecise", "images": 10,
-         "inside": 8, "lower": 0.4, "upper": 0.89},
-        {"cell": "0,0", "environment": "c", "decision": "imprecise", "images": 10,
-         "inside": 5, "lower": 0.2, "upper": 0.8},
-        {"cell": "0,1", "environment": "a", "decision": "precise", "images": 40, "inside": 39,
-         "lower": 0.91, "upper": 1.0},
-        {"cell": "0,1", "environment": "b", "decision": "undecided", "images": 40,
-         "inside": 39, "lower": 0.85, "upper": 1.0},
-        {"cell": "0,1", "environment": "c", "decision": "undecided", "images": 0,
-         "inside": 0, "lower": 0.0, "upper": 1.0},
-        {"cell": "0,2", "environment": "a", "decision": "no ball", "images": 0, "inside": 0,
-         "lower": None, "upper": None},
-        {"cell": "0,3", "environment": "a", "decision": "undecided", "images": 0,
-         "inside": 0, "lower": 0.0, "upper": 1.0},
-    ]
+    def pair(cell, env, decision, images, inside):
+        return {"cell": cell, "environment": env, "decision": decision, "images": images,
+                "inside": inside, "lower": 0.0, "upper": 1.0}
+
+    rows = [pair("0,0", "a", "precise", 10, 10), pair("0,0", "b", "imprecise", 10, 8),
+            pair("0,0", "c", "imprecise", 10, 5), pair("0,1", "a", "precise", 40, 39),
+            pair("0,1", "b", "undecided", 40, 39), pair("0,1", "c", "undecided", 0, 0),
+            pair("0,2", "a", "no ball", 0, 0), pair("0,3", "a", "undecided", 0, 0)]
     cells = {c["cell"]: c for c in worst_by_cell(rows)}
     assert (cells["0,0"]["environment"], cells["0,0"]["share"]) == ("c", 0.5)
     assert cells["0,0"]["imprecise"] == ["b", "c"]

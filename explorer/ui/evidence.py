@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ class Witness:
     search: Mapping[str, Any]
     uniform: Mapping[str, Any]
     radius: Any
-    image_path: Path | None = field(default=None)
+    image_path: Path | None = None
 
     @property
     def objective(self) -> float | None:
