@@ -8,6 +8,7 @@ Parts (one job each):
                     (``PoolSource``), resumable, into ``envelope.json`` and ``envelope.csv``
     ``render``      ``RenderSource``: without a pool, new test images rendered and
                     perceived where they are worth most, each from its own seed
+    ``worst``       each cell's worst environment (envelope.json's ``cells``)
     ``corners``     ``run_corners``: per (cell, environment), a CMA-ES search for the
                     percept furthest outside its ball, against uniform draws; the
                     witnesses (``explorer corners``), kept out of every estimate
