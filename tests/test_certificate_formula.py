@@ -73,7 +73,7 @@ def test_the_formula_names_its_scaled_states_once_and_leaves_zero_terms_out():
                               "domain": domain})
     # p0 / R(T) = 1.176 / (1 - cos 30 deg) = 8.778, p1 / sin(T) = 0.1512; p2 = 0 left out
     assert shown.formula() == ("V = max(u + 8.778*R(theta) + 0.1512*sin(theta), "
-                               "-u + 8.778*R(-theta) - 0.1512*sin(theta))")
+                               "-u - 0.1512*sin(theta) + 8.778*R(-theta))")
     assert shown.where == ("u = y / 0.228", "R(a) = 1 - cos(a) for a > 0, else 0")
     poly = builtin_template("poly2", system).instantiate([0.0, 0.5, -0.0, 0.0, 1.0])
     shown = readable_formula({"expression": poly.text(), "template": "poly2", "domain": domain})
