@@ -372,12 +372,6 @@ def test_run_certificate_file_and_auto_reach_the_abstract_steps(agbot_cert, tmp_
     assert [s["cached"] for s in again.log.steps] == [True]
     config = again.certificate_config()
     assert config["definition"] == entry["system_hash"] and config["generations"] == 25
-    # another template is another step; naming the defaults keeps their key
-    assert CachedSteps(spec, tiny, tmp_path / "steps", certificate="auto",
-                       certificate_templates=("quadratic",)).certificate_config() == config
-    poly = CachedSteps(spec, tiny, tmp_path / "steps", certificate="auto",
-                       certificate_templates=("poly2",)).certificate_config()
-    assert poly == {**config, "templates": ["poly2"]}
     # the notebooks' Study hands both to the same steps as explorer run
     from explorer.ui.study import Study
 
@@ -385,10 +379,9 @@ def test_run_certificate_file_and_auto_reach_the_abstract_steps(agbot_cert, tmp_
     assert study.steps.abstract_settings("5x5", "V1") == settings
     assert study.certificate_document() == json.loads(agbot_cert[0].read_text())
     assert "certificate" in study.describe()
-    auto_study = Study(spec, "tiny", root=tmp_path, certificate="auto", progress=False,
-                       certificate_templates=["poly2"])
-    assert auto_study.steps.certificate_config() == poly
-    assert "certificate synthesized from poly2" in auto_study.describe()
+    auto_study = Study(spec, "tiny", root=tmp_path, certificate="auto", progress=False)
+    assert auto_study.steps.certificate_config() == config
+    assert "certificate synthesized from quadratic" in auto_study.describe()
     with pytest.raises(ExplorerError, match="no certificate"):
         Study("agbot", "tiny", root=tmp_path, progress=False).certificate_document()
     monkeypatch.setattr(run, "CERTIFICATE_SYNTHESIS", {**run.CERTIFICATE_SYNTHESIS,

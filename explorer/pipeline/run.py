@@ -103,9 +103,6 @@ class CachedSteps:
             hash and those options), a cert.json path, or None; every abstraction then uses
             the sublevel form with its V and level, and its content (not its path) is part
             of the abstract steps' keys.
-        certificate_templates: the templates the "auto" step searches (None: those of
-            ``CERTIFICATE_SYNTHESIS``, ``explorer certificate``'s defaults, and the key is
-            theirs); a notebook names a cheaper one, ``("poly4",)``.
     """
 
     system: str
@@ -120,7 +117,6 @@ class CachedSteps:
     form: str = DEFAULT_FORM
     level: str | float | None = None
     certificate: str | Path | None = None
-    certificate_templates: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
@@ -202,10 +198,7 @@ class CachedSteps:
         from explorer.systems import definition_hash, get_system
 
         return {"system": self._name(), "definition": definition_hash(get_system(self.system)),
-                **CERTIFICATE_SYNTHESIS, "templates": self._certificate_templates()}
-
-    def _certificate_templates(self) -> list[str]:
-        return list(self.certificate_templates or CERTIFICATE_SYNTHESIS["templates"])
+                **CERTIFICATE_SYNTHESIS}
 
     def synthesize_certificate(self) -> StepResult:
         """``explorer certificate``: the invariant certificate every abstraction uses."""
@@ -214,10 +207,11 @@ class CachedSteps:
         from explorer.systems import get_system
 
         options = {k: v for k, v in CERTIFICATE_SYNTHESIS.items() if k != "templates"}
+        templates = CERTIFICATE_SYNTHESIS["templates"]
 
         def build(folder: Path) -> None:
             system = get_system(self.system)
-            found = synthesize(system, self._certificate_templates(), **options)
+            found = synthesize(system, templates, **options)
             write_certificate(folder / "cert.json",
                               certificate_document(system, found, options["seed"]))
             print(f"certificate: {found.candidate.label()} <= {found.level:.6g}, "

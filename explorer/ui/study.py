@@ -93,8 +93,7 @@ class Study:
             ``"auto"``); the data and perception steps are shared between the forms.
         certificate: ``"auto"`` or a cert.json, as ``explorer run --certificate``: every
             abstraction uses the sublevel form with the certificate's V and level ("auto":
-            the run's cached certificate step synthesizes it); ``certificate_templates``
-            the templates that step searches (None: ``explorer certificate``'s defaults).
+            the run's cached certificate step synthesizes it).
     """
 
     system: str
@@ -108,7 +107,6 @@ class Study:
     form: str = DEFAULT_FORM
     level: str | float | None = None
     certificate: str | Path | None = None
-    certificate_templates: Sequence[str] | None = None
     config: Scale = field(init=False)
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
@@ -124,9 +122,7 @@ class Study:
                                  log=RunLog(quiet=True, announce=self.progress),
                                  model=self.model, model_config=self.model_config,
                                  form=self.form, level=self.level,
-                                 certificate=self.certificate,
-                                 certificate_templates=None if self.certificate_templates is None
-                                 else tuple(self.certificate_templates))
+                                 certificate=self.certificate)
         self._model: Any = None
 
     # ------------------------------------------------------------------ what it holds
