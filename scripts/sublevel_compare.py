@@ -1,13 +1,17 @@
-"""The two invariant forms side by side on one case study (measured in docs/results.md).
+"""Invariant forms side by side on one case study (measured in docs/extensions.md and
+docs/certificates.md).
 
     python scripts/sublevel_compare.py --decrease D/abstraction.json --sublevel S.json \
         --test all_fields --loop LOOPDIR --png docs/results/sublevel_agbot.png
+    python scripts/sublevel_compare.py --sublevel S.json --certificate C.json \
+        --test all_fields --loop LOOPDIR --png docs/results/certificate_agbot.png
 
 ``--decrease``: an evaluated abstraction of the paper's form (precision and CBMC results
 written by ``explorer precision`` / ``explorer verify``); ``--sublevel``: the same for
-``--form sublevel``; ``--loop``: an ``explorer loop`` folder whose real runs are judged by
-both abstractions (``closedloop.invariant_set.rescore``: the runs are not rendered again).
-Prints one Markdown table and writes a PNG with both heatmaps.
+``--form sublevel``; ``--certificate``: the same for ``--certificate`` (any two or all
+three); ``--loop``: an ``explorer loop`` folder whose real runs are judged by every
+abstraction (``closedloop.invariant_set.rescore``: the runs are not rendered again).
+Prints one Markdown table and writes a PNG with the heatmaps and the last one's radii.
 """
 
 from __future__ import annotations
@@ -165,24 +169,35 @@ def write_png(docs: list[tuple[str, dict[str, Any]]], test: str, path: Path) -> 
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def label(form: str, doc: dict[str, Any]) -> str:
+    """The table's name of an abstraction: its form, with the level (and template)."""
+    if form == "decrease":
+        return "decrease (paper)"
+    entry = doc.get("invariant_form") or {}
+    template = (entry.get("certificate") or {}).get("template")
+    level = form_from_json(doc).level
+    return f"certificate {template}, c = {level:.4g}" if template else f"sublevel, c = {level:.4g}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--decrease", type=Path, required=True)
-    parser.add_argument("--sublevel", type=Path, required=True)
+    for form in ("decrease", "sublevel", "certificate"):
+        parser.add_argument(f"--{form}", type=Path, default=None)
     parser.add_argument("--test", required=True, help="precision test set name")
     parser.add_argument("--loop", type=Path, default=None, help="explorer loop folder")
     parser.add_argument("--png", type=Path, required=True)
     args = parser.parse_args()
-    docs = [("decrease (paper)", read_abstraction(args.decrease)),
-            ("sublevel", read_abstraction(args.sublevel))]
-    level = form_from_json(docs[1][1]).level
-    print(f"| form | cells with a ball | no ball | outside Inv_c | precision ({args.test}) "
+    given = [(form, path) for form in ("decrease", "sublevel", "certificate")
+             if (path := getattr(args, form)) is not None]
+    if len(given) < 2:
+        parser.error("give at least two of --decrease, --sublevel, --certificate")
+    docs = [(label(form, doc), doc) for form, path in given
+            for doc in [read_abstraction(path)]]
+    print(f"| form | cells with a ball | no ball | outside Inv | precision ({args.test}) "
           "| CBMC | real closed loop |")
     print("|---|---|---|---|---|---|---|")
-    for label, doc in docs:
-        if label == "sublevel":
-            label = f"sublevel, c = {level:.4g}"
-        print("| " + " | ".join(row(label, doc, args.test, args.loop)) + " |")
+    for name, doc in docs:
+        print("| " + " | ".join(row(name, doc, args.test, args.loop)) + " |")
     write_png(docs, args.test, args.png)
     print(f"\n(heatmaps: {args.png})")
 
