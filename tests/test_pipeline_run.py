@@ -586,3 +586,116 @@ def test_evaluate_keeps_the_cbmc_verdicts_made_for_its_abstraction(tmp_path, mon
     assert seen[-1] == ["2,2"]
     records = read_abstraction(largest.path("abstraction.json"))["cells"]
     assert [",".join(map(str, c["index"])) for c in records if "cbmc" in c] == ["2,2"]
+
+
+ADAPTIVE_STUDY = {**SMALL_STUDY, "test_per_cell": 20}
+"""The small study with adaptive test sets of one environment (the budget per pair: 20):
+at tau 0.5 a pair whose percepts land in the ball decides after about 10 images; the fixed
+design would render 20 per cell."""
+
+
+def _adaptive_overrides() -> dict:
+    from explorer.pipeline.scales import TestSet
+
+    return {**ADAPTIVE_STUDY, "test_sets": (TestSet("day", ("road=2lane,light=day",)),)}
+
+
+@SMALL_RUN_GROUP
+def test_adaptive_run_renders_where_undecided_records_decisions_and_reuses(small_run,
+                                                                          tmp_path):
+    """``explorer run --adaptive`` on the small run's training steps: its test set is the
+    envelope's images (none where no ball, fewer than the fixed design), the decisions are
+    recorded per (cell, environment), precision says it is no uniform estimate, a second
+    run is all cache hits, a step whose records were lost resumes from its state without
+    rendering again, and the notebook Study finds the run's steps."""
+    import csv
+    import shutil
+
+    from explorer.pipeline.adaptive import AdaptiveDesign
+    from explorer.pipeline.run import run_pipeline
+    from explorer.pipeline.run_index import run_choices
+    from explorer.samples import read_samples
+    from explorer.ui.study import Study
+
+    root = small_run[0]
+    for folder in (root / "steps").glob("*"):
+        if folder.name.startswith(("data-", "perceive-", "abstract-")):
+            shutil.copytree(folder, tmp_path / "gem-tiny" / "steps" / folder.name)
+    design = AdaptiveDesign(tau=0.5, batch=4)
+    overrides = _adaptive_overrides()
+    summary = run_pipeline("gem", "tiny", root=tmp_path, jobs=1, overrides=overrides,
+                           adaptive=design)
+    folder = tmp_path / "gem-tiny"
+    assert not (folder / "run.json").exists() and (folder / "report-adaptive.html").is_file()
+    cached = {step["step"]: step["cached"] for step in summary["steps"]}
+    assert not cached["adaptive test day"] and not any(k.startswith("data") and k != "data train"
+                                                       for k in cached)
+    assert cached["data train"] and cached["perceive train"] and cached["abstract 4x2 V1"]
+
+    record = summary["test_design"]
+    entry = record["sets"]["day"]
+    assert record["design"] == "adaptive" and "no uniform estimate" in record["precision"]
+    assert entry["fixed_images"] == 20 * 8 and 0 < entry["images"] < entry["fixed_images"]
+    step = Path(entry["envelope"]).parent
+    with open(step / "envelope.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 8 and {r["environment"] for r in rows} == {"road=2lane,light=day"}
+    decided = [r for r in rows if r["decision"] in ("precise", "imprecise")]
+    assert decided and min(int(r["images"]) for r in decided) < 20  # stopped early
+    assert all(int(r["images"]) == 0 for r in rows if r["decision"] == "no ball")
+    assert all(int(r["images"]) <= 20 for r in rows)
+    samples, manifest = read_samples(step / "samples")
+    assert len(samples) == entry["images"] == sum(int(r["images"]) for r in rows)
+    per_cell = {r["cell"].replace(",", "_"): int(r["images"]) for r in rows}
+    assert all((samples.cell == cell).sum() == n for cell, n in per_cell.items())
+    assert manifest["test_design"]["design"] == "adaptive"
+
+    document = json.loads(Path(summary["abstractions"][0]["abstraction"]).read_text())
+    precision = document["precision"]["day"]
+    assert precision["n"] == entry["images"] and precision["design"]["tau"] == 0.5
+    assert "no uniform estimate" in precision["design"]["note"]
+    report = (folder / "report-adaptive.html").read_text()
+    assert f"{entry['images']} images rendered against the fixed design&#x27;s 160" in report
+    assert "(adaptive images)" in report
+    assert run_choices(folder)[0].label == "4x2 V1 (decrease form, adaptive test sets)"
+
+    again = run_pipeline("gem", "tiny", root=tmp_path, jobs=1, overrides=overrides,
+                         adaptive=design)
+    assert all(s["cached"] for s in again["steps"]) and again["test_design"] == record
+    # records lost after the last round: the step resumes from state.json, renders nothing
+    for name in ("step.json", "envelope.json", "envelope.csv"):
+        (step / name).unlink()
+    resumed = run_pipeline("gem", "tiny", root=tmp_path, jobs=1, overrides=overrides,
+                           adaptive=design)
+    assert next(s["step"] for s in resumed["steps"] if not s["cached"]) == "adaptive test day"
+    assert read_samples(step / "samples")[1]["content_hash"] == manifest["content_hash"]
+    assert resumed["test_design"] == record
+
+    study = Study("gem", "tiny", root=tmp_path, jobs=1, progress=False, overrides=overrides,
+                  adaptive=design)
+    assert study.samples_dir("day") == step / "samples"
+    assert str(study.abstraction_path("4x2", "V1")) == summary["abstractions"][0]["abstraction"]
+
+
+def test_adaptive_settings_are_checked_before_any_step(tmp_path):
+    """--tau / --alpha / --batch without --adaptive, a tau outside (0, 1), and --adaptive
+    with the sublevel form are one-line errors before anything is rendered."""
+    result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path), "--adaptive",
+                     "--tau", "1.5", timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "explorer run: error: bad tau 1.5: expected a number in (0, 1)"]
+    import argparse
+
+    from explorer.cli import run as cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    for argv, message in ((["--tau", "0.8"], "--tau set the adaptive design: give --adaptive"),
+                          (["--adaptive", "--alpha", "0"], "bad alpha 0"),
+                          (["--adaptive", "--batch", "0"], "bad batch 0"),
+                          (["--adaptive", "--form", "sublevel"], "decrease form only")):
+        with pytest.raises(ExplorerError, match=message):
+            cli.main(parser.parse_args(["gem", "--scale", "tiny", "--root", str(tmp_path),
+                                        *argv]))
+    assert not list(tmp_path.rglob("step.json"))

@@ -1,4 +1,5 @@
-"""``explorer run SYSTEM [--scale tiny|small|medium|paper] [--scheduler tcp://HOST:PORT]``."""
+"""``explorer run SYSTEM [--scale tiny|small|medium|paper] [--scheduler tcp://HOST:PORT]
+[--adaptive [--tau T] [--alpha A] [--batch N]]``."""
 
 from __future__ import annotations
 
@@ -36,6 +37,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "V and level: auto (synthesized by a cached certificate step, as "
                              "`explorer certificate` does with its defaults) or a cert.json")
     add_model_arguments(parser, weights=False)
+    parser.add_argument("--adaptive", action="store_true",
+                        help="adaptive test sets: render and perceive test images only where "
+                             "the operating envelope of the finest V1 abstraction is "
+                             "undecided (explorer envelope's rule, e-BH), at most "
+                             "--test-per-cell per (cell, environment), none where no ball; "
+                             "summary run-adaptive.json, report report-adaptive.html")
+    parser.add_argument("--tau", type=float, default=None,
+                        help="with --adaptive: precision threshold in (0, 1) (default 0.9)")
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="with --adaptive: error level in (0, 1) (default 0.05)")
+    parser.add_argument("--batch", type=int, default=None, metavar="N",
+                        help="with --adaptive: images per round (default 100)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -58,11 +71,33 @@ def main(args: argparse.Namespace) -> int:
     summary = run_pipeline(system.source or system.name, args.scale, root=args.root, jobs=args.jobs,
                            scheduler=args.scheduler, train=args.train, overrides=overrides,
                            model=args.model, model_config=args.model_config,
-                           form=args.form, level=args.level, certificate=args.certificate)
+                           form=args.form, level=args.level, certificate=args.certificate,
+                           adaptive=_adaptive(args))
     cached = sum(1 for s in summary["steps"] if s["cached"])
     print(f"explorer run: {args.system} --scale {args.scale}: {len(summary['steps'])} steps "
           f"({cached} cached) in {summary['wall_seconds']:.1f} s; report {summary['report']}")
+    design = summary["test_design"]
+    if design["design"] == "adaptive":
+        print(f"  adaptive test sets: {design['images']} images rendered (the fixed design: "
+              f"{design['fixed_images']}); decisions in "
+              + ", ".join(s["table"] for s in design["sets"].values()))
     return 0
+
+
+def _adaptive(args: argparse.Namespace):
+    """``--adaptive`` and its settings (None without it; --tau, --alpha, --batch alone are
+    an error: they set nothing for the fixed design)."""
+    from explorer.errors import ExplorerError
+    from explorer.pipeline.adaptive import AdaptiveDesign
+
+    given = {name: getattr(args, name) for name in ("tau", "alpha", "batch")
+             if getattr(args, name) is not None}
+    if not args.adaptive:
+        if given:
+            raise ExplorerError(f"--{', --'.join(given)} set the adaptive design: give "
+                                "--adaptive too")
+        return None
+    return AdaptiveDesign(**given)
 
 
 def _cbmc_cells(text: str) -> int | None:

@@ -46,19 +46,28 @@ def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any,
 
 
 class RenderSource:
-    """Renders each pair's images on demand into ``DIR/rendered``.
+    """Renders each pair's images on demand into ``DIR/rendered`` (``folder``: another name).
 
     ``env``: an environment selection (``road=2lane``; None: every label of the scene);
     ``model``, ``weights``, ``model_config``: the perception model, as ``explorer perceive``
-    takes them (None: the system's shipped CNN)."""
+    takes them (None: the system's shipped CNN); ``image_size``: "WxH" renders (None: the
+    camera's); ``jobs``, ``scheduler``: where each round's chunks of ``batch_size`` images
+    are rendered and perceived (``explorer.executor``; the chunks do not depend on them, so
+    neither do the percepts); ``manifest``: more fields for the samples folder's manifest
+    (``explorer run --adaptive`` describes its test set there)."""
 
     fixed_design = False
 
-    def __init__(self, env: str | None = None, *, model: str | None = None,
+    def __init__(self, env: str | list[str] | None = None, *, model: str | None = None,
                  weights: str | None = None, model_config: Any = None,
-                 batch_size: int = 32) -> None:
+                 batch_size: int = 32, image_size: tuple[int, int] | None = None,
+                 jobs: int = 1, scheduler: Any = None, folder: str = RENDERED,
+                 manifest: dict[str, Any] | None = None) -> None:
         self.env, self.model, self.weights = env, model, weights
         self.model_config, self.batch_size = model_config, int(batch_size)
+        self.image_size = None if image_size is None else list(image_size)
+        self.jobs, self.scheduler, self.name = jobs, scheduler, folder
+        self.manifest = dict(manifest or {})
 
     def open(self, abstraction: Abstraction, seed: int, folder: Path) -> tuple[Pairs, dict]:
         from explorer.abstraction.invariant_form import form_from_json
@@ -69,15 +78,17 @@ class RenderSource:
         if form_from_json(abstraction.data).sublevel:
             raise ExplorerError("rendering for a sublevel-form abstraction is not supported: "
                                 "give a perceived --pool (its rows outside Inv_c are left out)")
-        self.abstraction, self.seed, self.folder = abstraction, int(seed), folder / RENDERED
+        self.abstraction, self.seed, self.folder = abstraction, int(seed), folder / self.name
         self.system = system_for_document(abstraction.data, None, "the abstraction")
         space = load_spec(require_scene(self.system, "explorer envelope")).space
         self.envs = space.restrict(self.env).labels() if self.env else space.labels()
         self.spaces = {env: space.restrict(env) for env in self.envs}
-        model = cached_model(self.system.source or self.system.name, self.model, self.weights,
-                             self.model_config, threads=1)
-        self.settings = {"system": system_record(self.system), "model": model.record,
-                         "envs": self.envs, "seed": self.seed}
+        self.perception = cached_model(self.system.source or self.system.name, self.model,
+                                       self.weights, self.model_config, threads=1)
+        self.settings = {"system": system_record(self.system),
+                         "model": self.perception.record, "envs": self.envs, "seed": self.seed}
+        if self.image_size is not None:  # absent for the camera's own size
+            self.settings["image_size"] = self.image_size
         digest = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()
         self.record = {"path": str(self.folder.resolve()), "hash": f"sha256:{digest}",
                        "rendered": True, "envs": self.envs}
@@ -97,8 +108,6 @@ class RenderSource:
 
     def grow(self, pairs: Pairs, images: np.ndarray) -> Pairs:
         """The pairs with at least ``images[k]`` rows each, rendering the missing ones."""
-        from explorer.perception.infer import render_and_perceive
-
         partition = self.abstraction.partition()
         new: list[dict[str, Any]] = []
         for k in np.flatnonzero(images > np.array([len(o) for o in pairs.outcomes])):
@@ -113,20 +122,39 @@ class RenderSource:
             return pairs
         states = np.array([[r["x"], r["y"], r["theta"]] for r in new])
         envs = np.array([r["env"] for r in new])
-        z, flags = render_and_perceive({
-            "system": self.system.source or self.system.name, "model": self.model,
-            "model_config": self.model_config, "weights": self.weights, "image_size": None,
-            "batch_size": self.batch_size, "states": states, "env": envs,
-            "seed": np.array([r["seed"] for r in new], np.int64)})
+        z, flags = self._render_and_perceive(states, envs,
+                                             np.array([r["seed"] for r in new], np.int64))
         truth = self.system.ground_truth(states)
         rows = Samples.from_columns(
             split="test", cell=[r["cell"] for r in new], x=states[:, 0], y=states[:, 1],
             theta=states[:, 2], env=envs, d_true=truth[:, 0], psi_true=truth[:, 1],
             d=z[:, 0], psi=z[:, 1], seed=[r["seed"] for r in new], flag=flags)
         self.table = concat([self.table, rows])
+        from explorer.perception.infer import perception_manifest
         from explorer.systems import system_record
 
         write_samples(self.folder, self.table, {
-            "system": self.system.name, "system_record": system_record(self.system),
+            **self.manifest, "system": self.system.name,
+            "system_record": system_record(self.system), "split": "test",
+            **({} if self.image_size is None else {"image_size": self.image_size}),
+            "perception": perception_manifest(self.system.name, self.perception),
             "envelope_render": self.settings})
         return self._pairs()
+
+    def _render_and_perceive(self, states: np.ndarray, envs: np.ndarray,
+                             seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A round's images in chunks of ``batch_size`` (one batch of the model each)."""
+        from explorer.executor import get_executor
+        from explorer.perception.infer import render_and_perceive
+
+        z, flags = np.empty((len(states), 2)), np.empty(len(states), np.int32)
+        parts = [slice(k, k + self.batch_size) for k in range(0, len(states), self.batch_size)]
+        work = [{"system": self.system.source or self.system.name, "model": self.model,
+                 "model_config": self.model_config, "weights": self.weights,
+                 "image_size": self.image_size, "batch_size": self.batch_size,
+                 "states": states[part], "env": envs[part], "seed": seeds[part]}
+                for part in parts]
+        with get_executor(self.jobs, self.scheduler) as executor:
+            for j, (zj, fj) in executor.as_completed(render_and_perceive, work):
+                z[parts[j]], flags[parts[j]] = zj, fj
+        return z, flags

@@ -391,6 +391,17 @@ def error_stats(
     return out
 
 
+def perception_manifest(system: str, model: Any) -> dict[str, Any]:
+    """What perceived a samples table, for its manifest's "perception": the system, the
+    model's record, its flags' meanings."""
+    return {
+        "system": system,
+        "model": model.record,
+        "weights_sha256": model.record["sha256"],  # the name readers before "model" use
+        "flags": {str(k): v for k, v in sorted(model.flag_reasons.items())},
+    }
+
+
 def perceive_dataset(
     system: str,
     data: str | Path,
@@ -502,12 +513,9 @@ def perceive_dataset(
     for key in ("schema", "status", "content_hash", "counts", "columns"):
         new_manifest.pop(key, None)
     new_manifest["perception"] = {
-        "system": name,
+        **perception_manifest(name, pipe),
         "source": str(data),
         "source_hash": manifest.get("content_hash"),
-        "model": pipe.record,
-        "weights_sha256": pipe.record["sha256"],  # the name readers before "model" use
-        "flags": {str(k): v for k, v in sorted(pipe.flag_reasons.items())},
     }
     if out.resolve() != data.resolve():
         new_manifest["images"] = None  # the output folder holds the table only

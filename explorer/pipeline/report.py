@@ -61,9 +61,13 @@ def loop_summary(folder: Path) -> list[str]:
 
 
 def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, Any]],
-                     out: Path, run_folder: Path | None = None) -> Path:
+                     out: Path, run_folder: Path | None = None,
+                     test_design: dict[str, Any] | None = None) -> Path:
     """Write the report for the abstractions of a run (their ``abstraction`` JSON paths);
-    ``run_folder``: where ``explorer view`` finds the run (its command is printed)."""
+    ``run_folder``: where ``explorer view`` finds the run (its command is printed);
+    ``test_design``: an adaptive run's record of its test sets (``run.json``'s), told in
+    the summary."""
+    from explorer.pipeline.adaptive import design_lines
     from explorer.systems import get_system
 
     models = [Abstraction.read(a["abstraction"]) for a in abstractions]
@@ -72,7 +76,8 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
     page.note(f"explorer run {system} --scale {scale}, {datetime.now(UTC):%Y-%m-%d %H:%M UTC}. "
               "Precision: the share of test percepts inside their cell's certified safe ball "
               "(grey, hatched: no certified ball, so no precision).")
-    items = [item for a in models for item in abstraction_summary(a)]
+    items = [escape(line) for line in design_lines(test_design)] if test_design else []
+    items += [item for a in models for item in abstraction_summary(a)]
     for entry in abstractions:
         if entry.get("closed_loop"):
             items += loop_summary(Path(entry["closed_loop"]))
@@ -85,7 +90,8 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
     for a in models:
         s = summarise(a)
         precision = ", ".join(
-            f"{k}: {'n/a' if v is None else f'{100 * v:.1f} %'}" for k, v in s["precision"].items()
+            f"{k}: {'n/a' if v is None else f'{100 * v:.1f} %'}{_design_mark(a, k)}"
+            for k, v in s["precision"].items()
         )
         cbmc = ", ".join(f"{k} {v}" for k, v in s["cbmc"].items()) or "not run"
         rows.append([a.partition_name, escape(a.invariant), escape(form_from_json(a.data).label()),
@@ -107,6 +113,13 @@ def write_run_report(system: str, scale: str, abstractions: Sequence[dict[str, A
         if entry.get("closed_loop"):
             page.raw("\n".join(closed_loop_section(Path(entry["closed_loop"]))))
     return page.write(out)
+
+
+def _design_mark(abstraction: Abstraction, name: str) -> str:
+    """" (adaptive images)" after a precision measured on an adaptive test set (no
+    uniform estimate: the summary says why), else nothing."""
+    entry = (abstraction.data.get("precision") or {}).get(name) or {}
+    return " (adaptive images)" if entry.get("design") else ""
 
 
 def _rate(entry: dict[str, Any] | None) -> str:

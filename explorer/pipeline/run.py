@@ -5,6 +5,9 @@ the stages' own entry points), each with its output in a folder named by content
 (``explorer.pipeline.cache``):
 
     data (train, and one per test set)  ->  perceive (the CNN fills z)
+        [--adaptive: no test data step; each test set is an adaptive-test step after the
+         finest abstraction, rendering only where its envelope is undecided:
+         ``explorer.pipeline.adaptive``]
         [certificate (--certificate auto: the invariant set's V, synthesized)]
         ->  abstract (every partition x invariant: regression, Ipopt radius, certificate)
         ->  evaluate (precision for every test set, heatmaps, CBMC on the chosen cells)
@@ -40,6 +43,7 @@ from explorer.abstraction.synthesis.learner import (
 from explorer.abstraction.synthesis.templates import DEFAULT_TEMPLATES
 from explorer.errors import ExplorerError
 from explorer.pipeline import steps
+from explorer.pipeline.adaptive import AdaptiveDesign, design_record
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
 from explorer.pipeline.scales import Scale, TestSet, get_scale
 from explorer.recorded_paths import recorded_path, run_relative
@@ -103,6 +107,10 @@ class CachedSteps:
             hash and those options), a cert.json path, or None; every abstraction then uses
             the sublevel form with its V and level, and its content (not its path) is part
             of the abstract steps' keys.
+        adaptive: the test sets' design (``explorer.pipeline.adaptive``): None, the fixed
+            design (``test_per_cell`` images per cell, a data and a perceive step each); an
+            ``AdaptiveDesign``, an adaptive-test step each, rendering where the envelope of
+            the finest abstraction is undecided (the decrease form only).
     """
 
     system: str
@@ -117,10 +125,16 @@ class CachedSteps:
     form: str = DEFAULT_FORM
     level: str | float | None = None
     certificate: str | Path | None = None
+    adaptive: AdaptiveDesign | None = None
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
             raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
+        if self.adaptive is not None:
+            if self.form != DEFAULT_FORM or self.certificate is not None:
+                raise ExplorerError("--adaptive renders test images for the decrease form "
+                                    "only: give no --form sublevel or --certificate with it")
+            self.adaptive.envelope_config(self.settings.test_per_cell, self.settings.seed)
         self.level = self._checked_level()
         self.root = Path(self.root)
         self.certificate_text = self._checked_certificate()
@@ -274,6 +288,65 @@ class CachedSteps:
 
     def test_data(self, test: TestSet) -> StepResult:
         return self.data("test", self.settings.test_per_cell, test.env)
+
+    def test_samples(self, test: TestSet, weights: StepResult | None,
+                     decided_on: StepResult | None) -> StepResult:
+        """The perceived test set (its ``samples`` folder): of the fixed design (data, then
+        perceive) or, with ``adaptive``, the adaptive-test step on ``decided_on``, the
+        abstract step of ``envelope_abstraction``."""
+        if self.adaptive is None:
+            return self.perceive(self.test_data(test), f"test {test.name}", weights)
+        assert decided_on is not None
+        return self.adaptive_test(test, decided_on, weights)
+
+    def envelope_abstraction(self, train_samples: StepResult) -> StepResult:
+        """The abstract step the adaptive design decides on: the data partition's (the
+        finest) abstraction of the first invariant (V1 for the built-ins)."""
+        s = self.settings
+        return self.abstract(train_samples, self.abstract_settings(s.data_partition,
+                                                                   s.invariants[0]))
+
+    def adaptive_test(self, test: TestSet, abstract: StepResult,
+                      weights: StepResult | None = None) -> StepResult:
+        """One test set of the adaptive design: ``explorer.envelope``'s rounds on
+        ``abstract``'s abstraction, rendering and perceiving where a (cell, environment)
+        pair is undecided, at most ``test_per_cell`` images a pair. The step folder holds
+        ``samples`` (the images, a samples folder), ``envelope.json``, ``envelope.csv``,
+        the maps and ``state.json`` (a killed step resumes from it)."""
+        from explorer.abstraction.model import Abstraction
+        from explorer.envelope import run_envelope
+        from explorer.envelope.render import RenderSource
+        from explorer.pipeline.adaptive import STEP, samples_manifest
+        from explorer.report.envelope_maps import write_envelope_maps
+
+        assert self.adaptive is not None
+        s = self.settings
+        document = abstract.path("abstraction.json")
+        envelope = self.adaptive.envelope_config(s.test_per_cell, s.seed)
+        config = {"system": self._name(), **self.adaptive.step_config(envelope, document,
+                                                                      test.env)}
+        if self.model_record is not None:
+            config["model"] = self.model_record
+        if s.image_size is not None:
+            config["image_size"] = s.image_size
+
+        def build(folder: Path) -> None:
+            source = RenderSource(
+                list(test.env) or None, model=self.model, model_config=self.model_config,
+                weights=str(weights.path("weights")) if weights else None,
+                image_size=_image_size(s.image_size), jobs=self.jobs,
+                scheduler=self.scheduler, folder="samples",
+                manifest=samples_manifest(envelope, test.env))
+            result = run_envelope(document, source, folder, envelope, progress=self.progress)
+            write_envelope_maps(result.document, Abstraction.read(document), folder)
+            totals = result.document["totals"]
+            print(f"adaptive test {test.name}: {totals['images']} images; "
+                  f"{totals['precise']} precise, {totals['imprecise']} imprecise, "
+                  f"{totals['undecided']} undecided, {totals['no ball']} without a ball",
+                  flush=True)
+
+        upstream = [abstract] + ([weights] if weights else [])
+        return self._run(STEP, config, upstream, build, f"adaptive test {test.name}")
 
     # ------------------------------------------------------------------ perception
     def train(self, data: StepResult) -> StepResult:
@@ -433,7 +506,12 @@ class CachedSteps:
         return self._run("closed-loop", config, upstream, build,
                          f"closed loop {evaluated.folder.name.split('-')[-1][:6]}")
 
-    def report(self, scale: str, abstractions: list[dict[str, Any]]) -> StepResult:
+    def report(self, scale: str, abstractions: list[dict[str, Any]],
+               test_design: dict[str, Any] | None = None) -> StepResult:
+        """The run's HTML page; ``test_design``: ``run.json``'s record of the test sets
+        (an adaptive design's counts are part of the key; the fixed design's are not, so
+        its reports keep their keys)."""
+        from explorer.pipeline.adaptive import DESIGN
         from explorer.pipeline.report import write_run_report
 
         config = {"system": self._name(), "scale": scale,
@@ -441,10 +519,14 @@ class CachedSteps:
                   "closed_loops": [a["closed_loop"] for a in abstractions
                                    if "closed_loop" in a],
                   "run_folder": str(self.root.parent)}
+        adaptive = test_design is not None and test_design["design"] == DESIGN
+        if adaptive:
+            config["test_design"] = test_design
 
         def build(folder: Path) -> None:
             write_run_report(self.system, scale, abstractions, folder / "report.html",
-                             run_folder=self.root.parent)
+                             run_folder=self.root.parent,
+                             test_design=test_design if adaptive else None)
 
         return self._run("report", config, [], build, "report")
 
@@ -463,6 +545,7 @@ def run_pipeline(
     form: str = DEFAULT_FORM,
     level: str | float | None = None,
     certificate: str | Path | None = None,
+    adaptive: AdaptiveDesign | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the whole study; returns the run summary (also ``run.json``).
 
@@ -475,7 +558,9 @@ def run_pipeline(
     the sublevel form's summary and report are ``run-sublevel.json`` and
     ``report-sublevel.html`` beside the paper form's, sharing the steps folder.
     ``certificate``: "auto" or a cert.json (``CachedSteps``); its summary and report are
-    ``run-certificate.json`` and ``report-certificate.html``.
+    ``run-certificate.json`` and ``report-certificate.html``. ``adaptive``: the test sets'
+    adaptive design (``CachedSteps``); its summary and report end in ``-adaptive``
+    (``run-adaptive.json``, ``report-adaptive.html``), sharing the steps folder.
     """
     settings = get_scale(system, scale, overrides)
     if train and model is not None:
@@ -492,7 +577,7 @@ def run_pipeline(
     root = Path(root) / f"{get_system(system).name}-{scale}"
     run = CachedSteps(system, settings, root / "steps", jobs=jobs, scheduler=scheduler,
                       model=model, model_config=model_config, form=form, level=level,
-                      certificate=certificate)
+                      certificate=certificate, adaptive=adaptive)
     with reused_pools():  # the steps' worker processes start once, not once a step
         return _run_steps(run, system, scale, settings, root, train=train, form=form,
                           level=level, certificate=certificate)
@@ -504,22 +589,27 @@ def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: P
     """The steps of ``run_pipeline`` in order, then its summary (``run.json``)."""
     from explorer.systems import get_system
 
-    suffix = "-certificate" if certificate is not None else (
-        "" if form == DEFAULT_FORM else f"-{form}")
+    suffix = run_suffix(form, certificate, run.adaptive)
     start = time.perf_counter()
 
     train_data = run.train_data(images=train)
     weights = run.train(train_data) if train else None
     train_samples = run.perceive(train_data, "train", weights)
-    test_samples = {test.name: run.perceive(run.test_data(test), f"test {test.name}", weights)
+    # the adaptive design's test sets are rendered where the finest abstraction needs them
+    decided_on = run.envelope_abstraction(train_samples) if run.adaptive else None
+    test_samples = {test.name: run.test_samples(test, weights, decided_on)
                     for test in settings.test_sets}
+    test_design = design_record(test_samples, settings, run.adaptive,
+                                decided_on.path("abstraction.json") if decided_on else None)
 
     abstractions: list[dict[str, Any]] = []
     # a certificate's Inv is the same whatever the tracking error: one abstraction each
     invariants = settings.invariants if certificate is None else settings.invariants[:1]
     for partition in settings.partitions:
         for invariant in invariants:
-            abstract = run.abstract(train_samples, run.abstract_settings(partition, invariant))
+            first = (partition, invariant) == (settings.data_partition, invariants[0])
+            abstract = decided_on if decided_on and first else run.abstract(
+                train_samples, run.abstract_settings(partition, invariant))
             evaluated = run.evaluate(abstract, invariant, test_samples)
             entry = {"partition": partition, "invariant": invariant,
                      "abstraction": str(evaluated.path("abstraction.json")),
@@ -529,7 +619,7 @@ def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: P
                 entry["closed_loop"] = str(run.closed_loop(evaluated, weights).path("loop"))
             abstractions.append(entry)
 
-    report = run.report(scale, abstractions)
+    report = run.report(scale, abstractions, test_design)
     final = root / f"report{suffix}.html"
     shutil.copyfile(report.path("report.html"), final)
     summary = {
@@ -540,6 +630,7 @@ def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: P
         {"form": "sublevel", "certificate": str(certificate),
          "level": json.loads(run.certificate_document_text())["certificate"]["level"]},
         "wall_seconds": round(time.perf_counter() - start, 2),
+        "test_design": test_design,
         "steps": run.log.steps,
         "abstractions": abstractions,
         "report": str(final),
@@ -549,6 +640,14 @@ def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: P
     tmp.write_text(json.dumps(summary, indent=2))
     tmp.replace(root / f"run{suffix}.json")
     return summary
+
+
+def run_suffix(form: str, certificate: str | Path | None,
+               adaptive: AdaptiveDesign | None) -> str:
+    """The end of a run's summary and report names: ``run<suffix>.json``."""
+    suffix = "-certificate" if certificate is not None else (
+        "" if form == DEFAULT_FORM else f"-{form}")
+    return suffix + ("-adaptive" if adaptive is not None else "")
 
 
 def _image_size(text: str | None) -> tuple[int, int] | None:

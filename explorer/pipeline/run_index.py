@@ -1,8 +1,9 @@
 """The abstractions of an ``explorer run`` folder, for ``explorer view RUN_DIR``.
 
 A run folder holds ``run.json`` (the paper's decrease form) and, where those were run,
-``run-sublevel.json`` and ``run-certificate.json``; each lists its abstractions (partition,
-invariant, the evaluated ``abstraction.json``). :func:`run_choices` lists them all, the
+``run-sublevel.json``, ``run-certificate.json`` and ``run-adaptive.json`` (adaptive test
+sets); each lists its abstractions (partition, invariant, the evaluated
+``abstraction.json``). :func:`run_choices` lists them all, the
 default first choice being the finest V1 abstraction of ``run.json`` (most cells).
 Paths in the summaries are as the run wrote them; a moved run folder is found through
 its own ``steps/`` folder.
@@ -22,8 +23,9 @@ from pathlib import Path
 from explorer.errors import ExplorerError
 
 RUN_FILES = {"run.json": "decrease", "run-sublevel.json": "sublevel",
-             "run-certificate.json": "certificate"}
-"""The summaries a run folder may hold, and the invariant form of each."""
+             "run-certificate.json": "certificate", "run-adaptive.json": "decrease"}
+"""The summaries a run folder may hold, and the invariant form of each (``-adaptive``: the
+same form, the test sets of ``explorer run --adaptive``)."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,7 @@ class RunChoice:
     invariant: str
     form: str
     path: Path
+    adaptive: bool = False  # its precision is of adaptive test sets (run-adaptive.json)
 
     @property
     def cells(self) -> int:
@@ -48,7 +51,8 @@ class RunChoice:
 
     @property
     def label(self) -> str:
-        return f"{self.partition} {self.invariant} ({self.form} form)"
+        tests = ", adaptive test sets" if self.adaptive else ""
+        return f"{self.partition} {self.invariant} ({self.form} form{tests})"
 
 
 def is_run_folder(path: str | os.PathLike) -> bool:
@@ -88,7 +92,8 @@ def run_choices(folder: str | os.PathLike) -> list[RunChoice]:
             raise ExplorerError(f"{summary_path} is not an explorer run summary") from None
         for entry in entries:
             choices.append(RunChoice(str(entry["partition"]), str(entry["invariant"]), form,
-                                     _located(entry["abstraction"], folder)))
+                                     _located(entry["abstraction"], folder),
+                                     name.endswith("-adaptive.json")))
     if not choices:
         raise ExplorerError(f"{folder}: the run lists no abstractions")
     first = choices[0].form

@@ -189,12 +189,15 @@ def precision(abstraction: str | Path, samples: str | Path, name: str, heatmap: 
     table = select_rows(samples_table, split, env)
     per_cell = cell_precision(document, table.states(), table.ground_truth(), table.percepts(),
                               table.flag)
-    summary = add_precision(document, name, per_cell, {
+    meta = {
         "split": split,
         "env": env,
         "samples": {"path": str(Path(samples).resolve()), "hash": manifest.get("content_hash")},
         "heatmap": str(Path(heatmap).resolve()),
-    })
+    }
+    if manifest.get("test_design"):  # an adaptive test set: its share is no uniform estimate
+        meta["design"] = manifest["test_design"]
+    summary = add_precision(document, name, per_cell, meta)
     write_heatmap(document, name, heatmap)
     write_abstraction(abstraction, document)
     return summary

@@ -28,6 +28,7 @@ import numpy as np
 
 from explorer.abstraction.invariant_form import DEFAULT_FORM
 from explorer.errors import ExplorerError
+from explorer.pipeline.adaptive import AdaptiveDesign
 from explorer.pipeline.cache import StepResult
 from explorer.pipeline.run import CachedSteps, RunLog
 from explorer.pipeline.scales import SCALE_NAMES, Scale, get_scale
@@ -89,6 +90,10 @@ class Study:
         form, level: the invariant form of every abstraction, as ``explorer run --form
             --level`` (``"decrease"``: the paper's; ``"sublevel"`` with a level or
             ``"auto"``); the data and perception steps are shared between the forms.
+        adaptive: the test sets' adaptive design, as ``explorer run --adaptive``
+            (``explorer.pipeline.adaptive.AdaptiveDesign``; None: the fixed design): each
+            test set is rendered where the envelope of the finest V1 abstraction is
+            undecided, so that abstraction is made before the test sets.
     """
 
     system: str
@@ -101,6 +106,7 @@ class Study:
     model_config: Any = None
     form: str = DEFAULT_FORM
     level: str | float | None = None
+    adaptive: AdaptiveDesign | None = None
     config: Scale = field(init=False)
     _results: dict[str, StepResult] = field(default_factory=dict, init=False, repr=False)
 
@@ -115,7 +121,7 @@ class Study:
                                  jobs=self.jobs, progress=self.progress,
                                  log=RunLog(quiet=True, announce=self.progress),
                                  model=self.model, model_config=self.model_config,
-                                 form=self.form, level=self.level)
+                                 form=self.form, level=self.level, adaptive=self.adaptive)
         self._model: Any = None
 
     # ------------------------------------------------------------------ what it holds
@@ -131,10 +137,13 @@ class Study:
         c = self.config
         tests = ", ".join(f"{t.name} ({', '.join(t.env) or 'all environments'})"
                           for t in c.test_sets)
+        per_test = (f"{c.test_per_cell} per test set" if self.adaptive is None else
+                    f"adaptive test sets of at most {c.test_per_cell} per cell and "
+                    f"environment, tau {self.adaptive.tau:g}")
         return (
             f"{self.system} at scale {self.scale}: partitions {', '.join(c.partitions)}; "
             f"samples drawn per cell of {c.data_partition} ({c.train_per_cell} train, "
-            f"{c.test_per_cell} per test set); test sets {tests}; "
+            f"{per_test}); test sets {tests}; "
             f"invariants {', '.join(c.invariants)} ({self._form_text()}); CBMC on {_cbmc_cells(c.cbmc_cells)} of "
             f"each V1 abstraction; folder {self.folder}"
         )
@@ -162,6 +171,11 @@ class Study:
         return self._step(f"data {name}", lambda: self.steps.test_data(test))
 
     def _samples(self, name: str) -> StepResult:
+        if name != "train" and self.adaptive is not None:
+            test = self.config.test_set(name)
+            return self._step(f"adaptive {name}", lambda: self.steps.adaptive_test(
+                test, self._step("envelope abstraction", lambda: self.steps.envelope_abstraction(
+                    self._samples("train")))))
         label = "train" if name == "train" else f"test {name}"
         return self._step(f"perceive {name}",
                           lambda: self.steps.perceive(self._data(name), label))
@@ -176,8 +190,10 @@ class Study:
         return self._step(f"evaluate {partition} {invariant}", make)
 
     def make_data(self) -> dict[str, Path]:
-        """Render and label the training set and every test set (resumes, cached)."""
-        return {name: self._data(name).path("data") for name in self.sets}
+        """Render and label the training set and every test set (resumes, cached); an
+        adaptive test set is rendered and perceived in one step: its samples folder."""
+        return {name: self._data(name).path("data") if name == "train" or self.adaptive is None
+                else self._samples(name).path("samples") for name in self.sets}
 
     def perceive(self) -> dict[str, Path]:
         """The perception model (``model``, default the shipped CNN) over every set: samples
