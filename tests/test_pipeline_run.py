@@ -195,7 +195,8 @@ def test_run_overrides_reach_the_pipeline_and_bad_ones_are_clear(monkeypatch):
     def fake_run_pipeline(system, scale, **kwargs):
         seen.update(kwargs["overrides"])
         models.append(kwargs["model"])
-        return {"steps": [], "wall_seconds": 0.0, "report": "report.html"}
+        return {"steps": [], "wall_seconds": 0.0, "report": "report.html",
+                "test_design": {"design": "fixed"}}
 
     monkeypatch.setattr(run, "run_pipeline", fake_run_pipeline)
     parser = argparse.ArgumentParser()
@@ -405,7 +406,8 @@ def test_run_form_and_level_reach_the_abstract_steps_and_bad_ones_fail_first(mon
 
     def fake_run_pipeline(system, scale, **kwargs):
         seen.update(form=kwargs["form"], level=kwargs["level"])
-        return {"steps": [], "wall_seconds": 0.0, "report": "report.html"}
+        return {"steps": [], "wall_seconds": 0.0, "report": "report.html",
+                "test_design": {"design": "fixed"}}
 
     monkeypatch.setattr(run, "run_pipeline", fake_run_pipeline)
     parser = argparse.ArgumentParser()
