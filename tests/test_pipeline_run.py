@@ -630,9 +630,11 @@ def test_adaptive_run_renders_where_undecided_records_decisions_and_reuses(small
     folder = tmp_path / "gem-tiny"
     assert not (folder / "run.json").exists() and (folder / "report-adaptive.html").is_file()
     cached = {step["step"]: step["cached"] for step in summary["steps"]}
-    assert not cached["adaptive test day"] and not any(k.startswith("data") and k != "data train"
-                                                       for k in cached)
+    # no test data step: the test set is rendered where the envelope asks for images
+    assert [k for k in cached if k.startswith(("data", "perceive"))] == ["data train",
+                                                                         "perceive train"]
     assert cached["data train"] and cached["perceive train"] and cached["abstract 4x2 V1"]
+    assert not cached["adaptive test day"]
 
     record = summary["test_design"]
     entry = record["sets"]["day"]
@@ -677,6 +679,7 @@ def test_adaptive_run_renders_where_undecided_records_decisions_and_reuses(small
                   adaptive=design)
     assert study.samples_dir("day") == step / "samples"
     assert str(study.abstraction_path("4x2", "V1")) == summary["abstractions"][0]["abstraction"]
+    assert "precision day " in study.summary_text() and "(adaptive images)" in study.summary_text()
 
 
 def test_adaptive_settings_are_checked_before_any_step(tmp_path):

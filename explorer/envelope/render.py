@@ -51,8 +51,8 @@ class RenderSource:
     ``env``: an environment selection (``road=2lane``; None: every label of the scene);
     ``model``, ``weights``, ``model_config``: the perception model, as ``explorer perceive``
     takes them (None: the system's shipped CNN); ``image_size``: "WxH" renders (None: the
-    camera's); ``jobs``, ``scheduler``: where each round's chunks of ``batch_size`` images
-    are rendered and perceived (``explorer.executor``; the chunks do not depend on them, so
+    camera's); ``jobs``, ``scheduler``: where each round's chunks of at most ``batch_size``
+    images are rendered and perceived (``explorer.executor``; the chunks do not depend on them, so
     neither do the percepts); ``manifest``: more fields for the samples folder's manifest
     (``explorer run --adaptive`` describes its test set there)."""
 
@@ -143,12 +143,15 @@ class RenderSource:
 
     def _render_and_perceive(self, states: np.ndarray, envs: np.ndarray,
                              seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A round's images in chunks of ``batch_size`` (one batch of the model each)."""
+        """A round's images in equal chunks of at most ``batch_size`` (one batch of the
+        model each; equal, so that the workers finish a round together)."""
         from explorer.executor import get_executor
         from explorer.perception.infer import render_and_perceive
 
-        z, flags = np.empty((len(states), 2)), np.empty(len(states), np.int32)
-        parts = [slice(k, k + self.batch_size) for k in range(0, len(states), self.batch_size)]
+        n = len(states)
+        z, flags = np.empty((n, 2)), np.empty(n, np.int32)
+        size = -(-n // -(-n // self.batch_size))  # ceil(n / the number of chunks)
+        parts = [slice(k, k + size) for k in range(0, n, size)]
         work = [{"system": self.system.source or self.system.name, "model": self.model,
                  "model_config": self.model_config, "weights": self.weights,
                  "image_size": self.image_size, "batch_size": self.batch_size,

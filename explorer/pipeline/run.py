@@ -43,7 +43,13 @@ from explorer.abstraction.synthesis.learner import (
 from explorer.abstraction.synthesis.templates import DEFAULT_TEMPLATES
 from explorer.errors import ExplorerError
 from explorer.pipeline import steps
-from explorer.pipeline.adaptive import AdaptiveDesign, design_record
+from explorer.pipeline.adaptive import (
+    DESIGN,
+    STEP,
+    AdaptiveDesign,
+    design_record,
+    samples_manifest,
+)
 from explorer.pipeline.cache import COMPLETE, StepResult, run_step
 from explorer.pipeline.scales import Scale, TestSet, get_scale
 from explorer.recorded_paths import recorded_path, run_relative
@@ -316,7 +322,6 @@ class CachedSteps:
         from explorer.abstraction.model import Abstraction
         from explorer.envelope import run_envelope
         from explorer.envelope.render import RenderSource
-        from explorer.pipeline.adaptive import STEP, samples_manifest
         from explorer.report.envelope_maps import write_envelope_maps
 
         assert self.adaptive is not None
@@ -511,7 +516,6 @@ class CachedSteps:
         """The run's HTML page; ``test_design``: ``run.json``'s record of the test sets
         (an adaptive design's counts are part of the key; the fixed design's are not, so
         its reports keep their keys)."""
-        from explorer.pipeline.adaptive import DESIGN
         from explorer.pipeline.report import write_run_report
 
         config = {"system": self._name(), "scale": scale,

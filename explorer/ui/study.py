@@ -238,6 +238,8 @@ class Study:
         for name, entry in (doc.get("precision") or {}).items():
             value = entry.get("value")
             out[f"precision_{name}"] = None if value is None else round(value, 2)
+            if entry.get("design"):  # an adaptive test set's share: no uniform estimate
+                out[f"precision_{name}_design"] = entry["design"]["design"]
         out["cbmc"] = dict(sorted(((doc.get("cbmc") or {}).get("counts") or {}).items()))
         return out
 
@@ -248,8 +250,10 @@ class Study:
         for partition in self.config.partitions:
             for invariant in invariants or self.config.invariants:
                 s = self.summary(partition, invariant)
-                precision = ", ".join(f"{name} {units.percent(s[f'precision_{name}'], 0)}"
-                                      for name in self.test_names)
+                precision = ", ".join(
+                    f"{name} {units.percent(s[f'precision_{name}'], 0)}"
+                    + (" (adaptive images)" if s.get(f"precision_{name}_design") else "")
+                    for name in self.test_names)
                 cbmc = ", ".join(f"{n} {result}" for result, n in s["cbmc"].items()) or "not run"
                 lines.append(f"{partition} {s['invariant']}: {s['certified']} of {s['cells']} "
                              f"cells certified; precision {precision}; CBMC {cbmc}")
