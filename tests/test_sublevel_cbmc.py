@@ -3,7 +3,8 @@ percept in the ball, next state in D, V(next) <= c, not unsafe); the same cell a
 radius FAILS with a counterexample that replays real; the AgBot corner cell that the paper's
 form certifies but that leaves D has no ball, so there is nothing to fail. With a synthesized
 certificate's V (the AgBot's quartic) a finite-radius cell VERIFIES at its certified radius and
-FAILS, replayed real, at 1.2x."""
+FAILS, replayed real, at 1.2x; its own claim, Inv inductive under perfect perception, VERIFIES on
+a box of D inside Inv."""
 
 from __future__ import annotations
 
@@ -126,3 +127,15 @@ def test_certificate_cell_verifies_at_its_radius_and_fails_real_at_1_2x(tmp_path
     after = agbot.step(state, np.array(cex["percept"]))
     assert cex["distance"] <= 1.2 * radius * (1 + 1e-6)
     assert not form.contains(agbot, "V1", after[None, :])[0]
+
+
+def test_inductiveness_harness_verifies_the_quartic_on_a_box_of_inv():
+    from explorer.verify._inductive import verify_invariant_set
+
+    # 1/400 of D at the row's centre heading straight on: inside Inv, about 6 CPU s of CBMC
+    # (the refutation of V1's Inv_c = D is tests/test_certificate.py's)
+    out = verify_invariant_set(get_system("agbot"), _certificate_form(), timeout=300,
+                               region={"y": (0.0, 0.0228), "theta": (0.0, 0.05236)})
+    assert out["result"] == "VERIFIED", out
+    assert "the certificate's V" in out["claim"]
+    assert "the percept m*(x) the program computes" in out["claim"]
