@@ -81,13 +81,15 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _summary(document: dict[str, Any], out: Path) -> None:
+    from explorer.report.precision_maps import form_label
+
     cells = document["cells"]
     radii = [c["radius"] for c in cells]
     outside = sum(1 for c in cells if (c.get("invariant_set") or {}).get("status") == "outside")
     finite = [r for r in radii if isinstance(r, (int, float))]
     print(
         f"explorer abstract: {document['system']} {document['partition']['name']}"
-        f" ({len(cells)} cells), {document['invariant']}{_form_text(document)}, "
+        f" ({len(cells)} cells), {document['invariant']}{form_label(document)}, "
         f"{document['norm']}: "
         f"{sum(1 for r in finite if r > 0)} cells with a certified ball, "
         f"{sum(1 for r in radii if r == 'inf')} inf, "
@@ -96,13 +98,6 @@ def _summary(document: dict[str, Any], out: Path) -> None:
         f"{f', {outside} outside the invariant' if outside else ''}; "
         f"{document['timing']['wall_seconds']:.1f} s -> {out}"
     )
-
-
-def _form_text(document: dict[str, Any]) -> str:
-    from explorer.abstraction.invariant_form import form_from_json
-
-    form = form_from_json(document)
-    return f" {form.label()}" if form.sublevel else ""
 
 
 def _builtin_invariants() -> str:

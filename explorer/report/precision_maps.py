@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from explorer.abstraction.invariant_form import form_from_json
 from explorer.abstraction.model import Abstraction, cell_number
 from explorer.report.cell_states import PAINT_STATE, cell_kind
 from explorer.report.figures import agg_figure, write_png
@@ -108,14 +109,10 @@ def level_set_label(document: Mapping[str, Any]) -> str:
 
 
 def form_label(document: Mapping[str, Any]) -> str:
-    """" sublevel c = 0.452" for a sublevel-form document (" certificate reach c = 0.9997"
-    with a synthesized V), "" for the paper's form."""
-    form = document.get("invariant_form") or {"form": "decrease"}
-    if form["form"] == "decrease":
-        return ""
-    if "certificate" in form:
-        return f" certificate {form['certificate']['template']} c = {form['level']:.4g}"
-    return f" sublevel c = {form['level']:.4g}"
+    """" sublevel, c = 0.452" for a sublevel-form document (" certificate reach, c = 0.9997"
+    with a synthesized V), "" for the paper's form: ``InvariantForm.label``."""
+    form = form_from_json(dict(document))
+    return f" {form.label()}" if form.sublevel else ""
 
 
 def _invariant_name(abstraction: Abstraction) -> str:
