@@ -290,3 +290,42 @@ def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
     assert cli_main([*args, "--out", str(tmp_path / "c"), "--pool", str(tmp_path / "a" /
                                                                         "rendered")]) == 2
     assert "with --pool nothing is" in capsys.readouterr().err
+
+
+def test_a_sublevel_form_renders_only_states_of_inv(tmp_path, capsys):
+    """The same 1x1 cell under V1's sublevel form at a level that leaves about half of it
+    in Inv_c: every rendered state lies in Inv_c (each one counts towards precision), draws
+    outside it give way to the next attempt's seed, and every row re-draws from its seed."""
+    from explorer.abstraction.invariant_form import make_form
+    from explorer.abstraction.model import Abstraction
+    from explorer.data import draw_sample
+    from explorer.envelope.render import image_seed, pair_image
+    from explorer.samples import read_samples
+    from explorer.scene import load_spec
+    from explorer.systems import require_scene
+
+    agbot = get_system("agbot")
+    form = make_form(agbot, "V1", "sublevel", 0.0255)
+    document = abstraction_document()
+    box = {"y": [-0.05, 0.05], "theta": [-0.05, 0.05]}
+    document["partition"].update(shape=[1, 1], name="1x1", domain=box)
+    document["cells"] = [dict(document["cells"][0], index=[0, 0], bounds=box)]
+    document["invariant_form"] = form.to_json()
+    write_abstraction(tmp_path / "abstraction.json", document)
+    model = tmp_path / "off.py"
+    model.write_text("import numpy as np\n\n\ndef make():\n    return lambda images: "
+                     "(np.tile([1.0, 0.0], (len(images), 1)), np.zeros(len(images), np.int32))\n")
+    assert cli_main(["envelope", str(tmp_path / "abstraction.json"), "--env", "field=baby",
+                     "--model", f"{model}:make", "--budget", "10", "--batch", "2", "--quiet",
+                     "--out", str(tmp_path / "a")]) == 0, capsys.readouterr().err
+    rows, _ = read_samples(tmp_path / "a" / "rendered")
+    states = np.stack([rows.x, rows.y, rows.theta], axis=-1)
+    assert len(rows) == 4 and form.contains(agbot, "V1", states).all()
+    first_draws = [image_seed(0, "field=baby", (0, 0), k) for k in range(4)]
+    assert rows.seed.tolist() != first_draws  # some first draws fell outside Inv_c
+    cell = Abstraction.read(tmp_path / "abstraction.json").partition().cells[0]
+    space = load_spec(require_scene(agbot, "the test")).space.restrict("field=baby")
+    for row_seed, state in zip(rows.seed.tolist(), states, strict=True):
+        assert np.allclose(draw_sample(row_seed, cell, agbot.x_range, space)[:3], state)
+    with pytest.raises(ExplorerError, match=r"cell 0_0: no state of the invariant set in 1000"):
+        pair_image(0, "field=baby", cell, 0, agbot.x_range, space, lambda state: False)

@@ -682,9 +682,43 @@ def test_adaptive_run_renders_where_undecided_records_decisions_and_reuses(small
     assert "precision day " in study.summary_text() and "(adaptive images)" in study.summary_text()
 
 
+@SMALL_RUN_GROUP
+def test_adaptive_test_set_of_a_certificate_draws_its_states_in_inv(small_run, tmp_path):
+    """``--adaptive --certificate auto``: the envelope decides on the certificate's
+    abstraction, and every image it renders has its state in the certificate's Inv, so
+    each one counts towards precision."""
+    import shutil
+
+    import numpy as np
+
+    from explorer.abstraction.invariant_form import form_from_json
+    from explorer.abstraction.model import Abstraction
+    from explorer.pipeline.adaptive import AdaptiveDesign
+    from explorer.pipeline.run import CachedSteps
+    from explorer.samples import read_samples
+
+    for folder in (small_run[0] / "steps").glob("*"):
+        if folder.name.startswith(("data-", "perceive-")):
+            shutil.copytree(folder, tmp_path / "steps" / folder.name)
+    overrides = _adaptive_overrides()
+    steps = CachedSteps("gem", get_scale("gem", "tiny", overrides), tmp_path / "steps", jobs=1,
+                        certificate="auto", adaptive=AdaptiveDesign(tau=0.5, batch=4))
+    train = steps.perceive(steps.train_data(), "train", None)
+    decided_on = steps.envelope_abstraction(train)
+    assert [s["cached"] for s in steps.log.steps] == [True, True, False, False]
+    abstraction = Abstraction.read(decided_on.path("abstraction.json"))
+    form = form_from_json(abstraction.data)
+    assert form.certificate is not None
+    (test,) = overrides["test_sets"]
+    samples, manifest = read_samples(steps.test_samples(test, None, decided_on).path("samples"))
+    states = np.stack([samples.x, samples.y, samples.theta], axis=-1)
+    assert 0 < len(samples) <= 20 * 8 and manifest["test_design"]["design"] == "adaptive"
+    assert form.contains(abstraction.definition(), "V1", states).all()
+
+
 def test_adaptive_settings_are_checked_before_any_step(tmp_path):
-    """--tau / --alpha / --batch without --adaptive, a tau outside (0, 1), and --adaptive
-    with the sublevel form are one-line errors before anything is rendered."""
+    """--tau / --alpha / --batch without --adaptive, and a tau, alpha or batch out of range,
+    are one-line errors before anything is rendered."""
     result = run_cli("run", "gem", "--scale", "tiny", "--root", str(tmp_path), "--adaptive",
                      "--tau", "1.5", timeout=120)
     assert result.returncode == 2 and "Traceback" not in result.stderr
@@ -698,8 +732,7 @@ def test_adaptive_settings_are_checked_before_any_step(tmp_path):
     cli.add_arguments(parser)
     for argv, message in ((["--tau", "0.8"], "--tau set the adaptive design: give --adaptive"),
                           (["--adaptive", "--alpha", "0"], "bad alpha 0"),
-                          (["--adaptive", "--batch", "0"], "bad batch 0"),
-                          (["--adaptive", "--form", "sublevel"], "decrease form only")):
+                          (["--adaptive", "--batch", "0"], "bad batch 0")):
         with pytest.raises(ExplorerError, match=message):
             cli.main(parser.parse_args(["gem", "--scale", "tiny", "--root", str(tmp_path),
                                         *argv]))

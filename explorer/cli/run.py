@@ -41,8 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="adaptive test sets: render and perceive test images only where "
                              "the operating envelope of the finest V1 abstraction is "
                              "undecided (explorer envelope's rule, e-BH), at most "
-                             "--test-per-cell per (cell, environment), none where no ball; "
-                             "summary run-adaptive.json, report report-adaptive.html")
+                             "--test-per-cell per (cell, environment), none where no ball "
+                             "(with --form sublevel or --certificate: states drawn in Inv); "
+                             "summary run-adaptive.json, report report-adaptive.html (with "
+                             "a form: run-sublevel-adaptive.json, ...)")
     parser.add_argument("--tau", type=float, default=None,
                         help="with --adaptive: precision threshold in (0, 1) (default 0.9)")
     parser.add_argument("--alpha", type=float, default=None,

@@ -3,7 +3,10 @@
 Image k of the pair (cell, environment) has its own seed, from the run's seed, the
 environment label, the cell's index and k (:func:`image_seed`), and from it its state,
 uniform in the cell (``explorer.data.draw_sample`` with the environment fixed), so every
-image is re-renderable from its record. The rendered rows, percepts filled, are a samples
+image is re-renderable from its record. For a sublevel-form abstraction (V1's Inv_c, or a
+certificate's Inv) the state is uniform in the cell's part of Inv: a draw outside Inv is
+replaced by the next attempt's seed (rejection sampling; only states of Inv count towards
+precision, so none is rendered for nothing). The rendered rows, percepts filled, are a samples
 folder ``DIR/rendered`` (written after every round, before the state that counts them), so a
 resumed run renders nothing twice; images go through the same render-and-perceive function
 as ``explorer perceive``.
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,25 +28,38 @@ from explorer.errors import ExplorerError
 from explorer.samples import Samples, concat, read_samples, write_samples
 
 RENDERED = "rendered"
+MAX_DRAWS = 1000  # attempts at a state of Inv per image; a cell's part of Inv far smaller
+                  # than a thousandth of it is an error, not a silent gap in its evidence
 
 
-def image_seed(seed: int, env: str, index: tuple[int, ...], k: int) -> int:
-    """The seed of image ``k`` of a pair: 63 bits from ``SeedSequence``."""
+def image_seed(seed: int, env: str, index: tuple[int, ...], k: int, attempt: int = 0) -> int:
+    """The seed of image ``k`` of a pair (``attempt``: its draw after ``attempt`` states
+    outside Inv): 63 bits from ``SeedSequence``."""
     label = int.from_bytes(hashlib.sha256(env.encode()).digest()[:4], "little")
-    key = (label, len(index), *(int(i) for i in index), int(k))
+    key = (label, len(index), *(int(i) for i in index), int(k)) + ((int(attempt),) if attempt
+                                                                    else ())
     state = np.random.SeedSequence(int(seed), spawn_key=key).generate_state(1, np.uint64)
     return int(state[0] >> np.uint64(1))
 
 
-def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any,
-               space: Any) -> tuple[int, float, float, float, str]:
+def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any, space: Any,
+               in_inv: Callable[[np.ndarray], bool] | None = None,
+               ) -> tuple[int, float, float, float, str]:
     """Image ``k`` of the pair (``cell``, ``env``) as the envelope renders it: its seed
     (:func:`image_seed`) and, from it, ``(x, y, theta, label)`` uniform in the cell and
-    ``x_range`` with the environment fixed (``space``: the scene's space restricted to it)."""
+    ``x_range`` with the environment fixed (``space``: the scene's space restricted to it).
+    ``in_inv``: whether a state [x, y, theta] lies in Inv; draws outside it are replaced
+    by the next attempt's (None: every draw is kept, the decrease form)."""
     from explorer.data import draw_sample
 
-    image = image_seed(seed, env, cell.index, k)
-    return (image, *draw_sample(image, cell, x_range, space))
+    for attempt in range(MAX_DRAWS if in_inv is not None else 1):
+        image = image_seed(seed, env, cell.index, k, attempt)
+        drawn = draw_sample(image, cell, x_range, space)
+        if in_inv is None or in_inv(np.array(drawn[:3], float)):
+            return (image, *drawn)
+    raise ExplorerError(f"cell {cell.key}: no state of the invariant set in {MAX_DRAWS} "
+                        "uniform draws in the cell; its part of Inv is too small to sample "
+                        "(give a --pool, or a partition whose cells lie in Inv)")
 
 
 class RenderSource:
@@ -75,11 +92,13 @@ class RenderSource:
         from explorer.scene import load_spec
         from explorer.systems import require_scene, system_for_document, system_record
 
-        if form_from_json(abstraction.data).sublevel:
-            raise ExplorerError("rendering for a sublevel-form abstraction is not supported: "
-                                "give a perceived --pool (its rows outside Inv_c are left out)")
         self.abstraction, self.seed, self.folder = abstraction, int(seed), folder / self.name
         self.system = system_for_document(abstraction.data, None, "the abstraction")
+        form = form_from_json(abstraction.data)
+        self.in_inv = None
+        if form.sublevel:  # the same test as precision's (pair_outcomes' "counted")
+            system, invariant = self.system, abstraction.invariant
+            self.in_inv = lambda state: bool(form.contains(system, invariant, state[None, :])[0])
         space = load_spec(require_scene(self.system, "explorer envelope")).space
         self.envs = space.restrict(self.env).labels() if self.env else space.labels()
         self.spaces = {env: space.restrict(env) for env in self.envs}
@@ -115,7 +134,8 @@ class RenderSource:
             cell, env = partition.cells[position], pairs.envs[k]
             for j in range(len(pairs.outcomes[k]), int(images[k])):
                 seed, x, y, theta, label = pair_image(self.seed, env, cell, j,
-                                                      self.system.x_range, self.spaces[env])
+                                                      self.system.x_range, self.spaces[env],
+                                                      self.in_inv)
                 new.append({"cell": cell.key, "x": x, "y": y, "theta": theta, "env": label,
                             "seed": seed})
         if not new:

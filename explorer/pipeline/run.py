@@ -116,7 +116,7 @@ class CachedSteps:
         adaptive: the test sets' design (``explorer.pipeline.adaptive``): None, the fixed
             design (``test_per_cell`` images per cell, a data and a perceive step each); an
             ``AdaptiveDesign``, an adaptive-test step each, rendering where the envelope of
-            the finest abstraction is undecided (the decrease form only).
+            the finest abstraction is undecided (in a sublevel form, states drawn in its Inv).
     """
 
     system: str
@@ -137,9 +137,6 @@ class CachedSteps:
         if self.jobs < 1:
             raise ExplorerError(f"--jobs must be at least 1, got {self.jobs}")
         if self.adaptive is not None:
-            if self.form != DEFAULT_FORM or self.certificate is not None:
-                raise ExplorerError("--adaptive renders test images for the decrease form "
-                                    "only: give no --form sublevel or --certificate with it")
             self.adaptive.envelope_config(self.settings.test_per_cell, self.settings.seed)
         self.level = self._checked_level()
         self.root = Path(self.root)
@@ -308,7 +305,8 @@ class CachedSteps:
 
     def envelope_abstraction(self, train_samples: StepResult) -> StepResult:
         """The abstract step the adaptive design decides on: the data partition's (the
-        finest) abstraction of the first invariant (V1 for the built-ins)."""
+        finest) abstraction of the first invariant (V1 for the built-ins). In a sublevel
+        form its states are drawn in that abstraction's Inv (``explorer.envelope.render``)."""
         s = self.settings
         return self.abstract(train_samples, self.abstract_settings(s.data_partition,
                                                                    s.invariants[0]))
@@ -565,7 +563,8 @@ def run_pipeline(
     ``certificate``: "auto" or a cert.json (``CachedSteps``); its summary and report are
     ``run-certificate.json`` and ``report-certificate.html``. ``adaptive``: the test sets'
     adaptive design (``CachedSteps``); its summary and report end in ``-adaptive``
-    (``run-adaptive.json``, ``report-adaptive.html``), sharing the steps folder.
+    (``run-adaptive.json``, ``report-adaptive.html``; ``run-certificate-adaptive.json``
+    with a certificate), sharing the steps folder.
     """
     settings = get_scale(system, scale, overrides)
     if train and model is not None:

@@ -1,8 +1,8 @@
 """The abstractions of an ``explorer run`` folder, for ``explorer view RUN_DIR``.
 
 A run folder holds ``run.json`` (the paper's decrease form) and, where those were run,
-``run-sublevel.json``, ``run-certificate.json`` and ``run-adaptive.json`` (adaptive test
-sets); each lists its abstractions (partition, invariant, the evaluated
+``run-sublevel.json``, ``run-certificate.json`` and, with adaptive test sets, the same
+names ending in ``-adaptive`` (``run-adaptive.json`` for the decrease form); each lists its abstractions (partition, invariant, the evaluated
 ``abstraction.json``). :func:`run_choices` lists them all, the
 default first choice being the finest V1 abstraction of ``run.json`` (most cells).
 Paths in the summaries are as the run wrote them; a moved run folder is found through
@@ -23,7 +23,9 @@ from pathlib import Path
 from explorer.errors import ExplorerError
 
 RUN_FILES = {"run.json": "decrease", "run-sublevel.json": "sublevel",
-             "run-certificate.json": "certificate", "run-adaptive.json": "decrease"}
+             "run-certificate.json": "certificate", "run-adaptive.json": "decrease",
+             "run-sublevel-adaptive.json": "sublevel",
+             "run-certificate-adaptive.json": "certificate"}
 """The summaries a run folder may hold, and the invariant form of each (``-adaptive``: the
 same form, the test sets of ``explorer run --adaptive``)."""
 
