@@ -90,6 +90,39 @@ def test_a_failed_perception_counts_as_outside(one_cell, tmp_path):
     assert search["witness"]["flag"] == 1 and search["witness"]["objective"] is None
 
 
+def test_a_sublevel_form_searches_and_draws_in_inv_only(one_cell, tmp_path):
+    """V1's sublevel form at a level that leaves the cell's anti-diagonal band in Inv_c and
+    its (0.05, 0.05) corner, where the percept leaves the ball, outside: both methods sense
+    states of Inv_c only, all of the budget, and find no failure (the ball holds in Inv_c
+    only, so the corner is no counterexample)."""
+    from explorer.abstraction.invariant_form import make_form
+
+    form = make_form(SYSTEM, "V1", "sublevel", 0.0255)
+    document = json.loads(one_cell.read_text())
+    document["invariant_form"] = form.to_json()
+    write_abstraction(tmp_path / "abstraction.json", document)
+
+    class Recording(CornerPerception):
+        def __init__(self, scale: float) -> None:
+            super().__init__(scale)
+            self.sensed: list[np.ndarray] = []
+
+        def sense(self, states, env, seeds, jitter):
+            self.sensed.append(states)
+            return super().sense(states, env, seeds, jitter)
+
+    sensor = Recording(0.3)
+    (row,) = run_corners(tmp_path / "abstraction.json", tmp_path / "out",
+                         CornersConfig(budget=40, seed=0), envs=["field=baby"],
+                         sensor=sensor)["pairs"]
+    sensed = np.concatenate(sensor.sensed)
+    assert len(sensed) == 80 and form.contains(SYSTEM, "V1", sensed).all()
+    for method in ("search", "uniform"):
+        assert row[method]["renders"] == 40 and row[method]["failures"] == 0, row[method]
+    # the decrease form's search of the same cell does find the corner (the test above)
+    assert search(one_cell, tmp_path / "decrease", 0.3, 0, budget=40)["search"]["failures"] > 0
+
+
 def test_the_same_seed_gives_the_same_bytes(one_cell, tmp_path):
     for name in ("a", "b"):
         search(one_cell, tmp_path / name, 0.3, seed=3, budget=20)

@@ -11,6 +11,12 @@ has a budget of renders; the same budget of uniform draws (image k from
 ``explorer.envelope.render.pair_image``, as ``explorer envelope`` renders them) is the
 comparison: renders to the first failure and the worst margin, for both.
 
+In a sublevel form (V1's Inv_c, or a certificate's Inv) a ball holds only for states of
+Inv, so both methods render states of Inv only: the search gives a point outside Inv the
+lowest fitness without rendering it (at most ``MAX_PROPOSALS`` points per render of the
+budget are proposed), the uniform draws replace such a state by the next attempt's, as
+``explorer envelope`` does.
+
 The witness of a pair is its worst percept: state, environment, seed or jitter draws,
 percept, objective and image (PNG), in ``DIR/corners.json`` and ``DIR/images``; each can be
 rendered again from its record (``explorer.scene.render_sample``). Witnesses are not
@@ -41,6 +47,8 @@ IMAGES = "images"
 STATE_AXES = ("y", "theta", "x")
 JITTER_AXES = ("jitter_diffuse", "jitter_ambient", "jitter_azimuth")
 FAILED = 1e3  # the search's objective for a percept that is missing (flag != 0, NaN)
+OUTSIDE_INV = -1.0  # the search's fitness of a point outside Inv: below every percept's
+MAX_PROPOSALS = 20  # points the search may propose per render of its budget
 NOT_UNIFORM = ("The witnesses are the worst percepts a search found, not uniform samples of "
                "the cell: no precision estimate or envelope counts them.")
 OBJECTIVE = ("||z - (A z* + b)|| / r in the abstraction's norm (> 1: outside the safe ball); "
@@ -194,9 +202,11 @@ class Pair:
     """A (cell, environment) pair: its search box and the ball test of its percepts."""
 
     def __init__(self, abstraction: Abstraction, cell: CellRecord, env: str, system: Any,
-                 sensor: Sensor) -> None:
+                 sensor: Sensor, in_inv: Any = None) -> None:
+        """``in_inv``: states (n, 3) -> whether each lies in Inv (None: the decrease form,
+        every state of the cell counts)."""
         self.abstraction, self.cell, self.env = abstraction, cell, env
-        self.system, self.sensor = system, sensor
+        self.system, self.sensor, self.in_inv = system, sensor, in_inv
         (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
         lo = [ylo, tlo, float(system.x_range[0])]
         hi = [yhi, thi, float(system.x_range[1])]
@@ -251,12 +261,21 @@ class Pair:
         es = cma.CMAEvolutionStrategy(start, float(config.sigma0), options)
         done = Evaluations.empty()
         best, stale = -math.inf, 0
-        while len(done.states) < budget:
+        proposed = 0
+        while len(done.states) < budget and proposed < MAX_PROPOSALS * budget:
             unit = np.asarray(es.ask(), float)
-            unit = unit[:budget - len(done.states)]
+            proposed += len(unit)
             states, jitter = self.points(unit)
-            objective = self.evaluate(states, np.full(len(unit), -1, np.int64), jitter, done)
-            fitness = np.where(np.isnan(objective), FAILED, objective)
+            render = np.ones(len(unit), bool) if self.in_inv is None else self.in_inv(states)
+            room = budget - len(done.states)
+            cut = int(render.sum()) > room  # the last generation, cut to fit the budget
+            render &= np.cumsum(render) <= room
+            fitness = np.full(len(unit), OUTSIDE_INV)
+            if render.any():
+                objective = self.evaluate(states[render], np.full(int(render.sum()), -1,
+                                                                  np.int64),
+                                          None if jitter is None else jitter[render], done)
+                fitness[render] = np.where(np.isnan(objective), FAILED, objective)
             stale = 0 if fitness.max() > best else stale + 1
             best = max(best, float(fitness.max()))
             if config.patience and not any(done.outside) and (stale >= config.patience
@@ -266,7 +285,7 @@ class Pair:
                 es = cma.CMAEvolutionStrategy(rng.uniform(0.0, 1.0, len(self.axes)),
                                               float(config.sigma0), options)
                 stale = 0
-            elif len(unit) == es.popsize:
+            elif not cut:
                 es.tell(list(unit), list(-fitness))
         return done
 
@@ -278,7 +297,8 @@ class Pair:
         space = load_spec(self.system.scene).space.restrict(self.env)
         partition_cell = self.abstraction.partition().cells[self.abstraction.position(
             self.cell.index)]
-        draws = [pair_image(seed, self.env, partition_cell, k, self.system.x_range, space)
+        one = None if self.in_inv is None else (lambda state: bool(self.in_inv(state[None])[0]))
+        draws = [pair_image(seed, self.env, partition_cell, k, self.system.x_range, space, one)
                  for k in range(budget)]
         seeds = np.array([d[0] for d in draws], np.int64)
         states = np.array([d[1:4] for d in draws])
@@ -377,10 +397,12 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
 
     config = config.checked()
     abstraction = Abstraction.read(abstraction_path)
-    if form_from_json(abstraction.data).sublevel:
-        raise ExplorerError("the corner search of a sublevel-form abstraction is not "
-                            "supported (its balls hold only inside Inv_c)")
     system = system_for_document(abstraction.data, None, "the abstraction")
+    form = form_from_json(abstraction.data)
+    in_inv = None
+    if form.sublevel:  # the balls hold in Inv only: search and draw there
+        def in_inv(states: np.ndarray) -> np.ndarray:
+            return form.contains(system, abstraction.invariant, states)
     space = load_spec(require_scene(system, "explorer corners")).space
     labels: list[str] = []
     for selection in envs or [None]:
@@ -394,7 +416,7 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
     (folder / IMAGES).mkdir(parents=True, exist_ok=True)
     rows = []
     for position, (cell, env, precision) in enumerate(chosen):
-        pair = Pair(abstraction, cell, env, system, sensor)
+        pair = Pair(abstraction, cell, env, system, sensor, in_inv)
         row = {"cell": ",".join(map(str, cell.index)), "environment": env,
                "measured_precision": precision, "radius": radius_to_json(cell.radius),
                "search": _summary(pair.search(config.budget, config.seed, config), pair,
@@ -417,10 +439,12 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
         "search": ("CMA-ES (cma) over the unit box of the search space, seeded by the seed "
                    "and the pair, started again from a random point after patience "
                    "generations without a new worst while no percept has left the ball; "
-                   "budget renders per pair, its last generation cut to fit"),
+                   "budget renders per pair, its last generation cut to fit; in a sublevel "
+                   "form points outside Inv get the lowest fitness and are not rendered"),
         "uniform": ("as many draws as explorer envelope renders them: image k's seed from "
                     "the seed, the environment, the cell and k; its state uniform in the cell "
-                    "and x_range; its lighting jitter from its seed"),
+                    "(in a sublevel form, in its part of Inv) and x_range; its lighting "
+                    "jitter from its seed"),
         "pairs": rows,
     }
     write_json(folder / JSON_FILE, document)
