@@ -295,7 +295,7 @@ def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
 def test_a_sublevel_form_renders_only_states_of_inv(tmp_path, capsys):
     """The same 1x1 cell under V1's sublevel form at a level that leaves about half of it
     in Inv_c: every rendered state lies in Inv_c (each one counts towards precision), draws
-    outside it give way to the next attempt's seed, and every row re-draws from its seed."""
+    outside it give way to the next redraw's seed, and every row re-draws from its seed."""
     from explorer.abstraction.invariant_form import make_form
     from explorer.abstraction.model import Abstraction
     from explorer.data import draw_sample

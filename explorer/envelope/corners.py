@@ -14,7 +14,7 @@ comparison: renders to the first failure and the worst margin, for both.
 In a sublevel form (V1's Inv_c, or a certificate's Inv) a ball holds only for states of
 Inv, so both methods render states of Inv only: the search gives a point outside Inv the
 lowest fitness without rendering it (at most ``MAX_PROPOSALS`` points per render of the
-budget are proposed), the uniform draws replace such a state by the next attempt's, as
+budget are proposed), the uniform draws replace such a state by the next redraw's, as
 ``explorer envelope`` does.
 
 The witness of a pair is its worst percept: state, environment, seed or jitter draws,

@@ -5,7 +5,7 @@ environment label, the cell's index and k (:func:`image_seed`), and from it its 
 uniform in the cell (``explorer.data.draw_sample`` with the environment fixed), so every
 image is re-renderable from its record. For a sublevel-form abstraction (V1's Inv_c, or a
 certificate's Inv) the state is uniform in the cell's part of Inv: a draw outside Inv is
-replaced by the next attempt's seed (rejection sampling; only states of Inv count towards
+replaced by the next redraw's seed (rejection sampling; only states of Inv count towards
 precision, so none is rendered for nothing). The rendered rows, percepts filled, are a samples
 folder ``DIR/rendered`` (written after every round, before the state that counts them), so a
 resumed run renders nothing twice; images go through the same render-and-perceive function
@@ -28,15 +28,15 @@ from explorer.errors import ExplorerError
 from explorer.samples import Samples, concat, read_samples, write_samples
 
 RENDERED = "rendered"
-MAX_DRAWS = 1000  # attempts at a state of Inv per image; a cell's part of Inv far smaller
-                  # than a thousandth of it is an error, not a silent gap in its evidence
+MAX_DRAWS = 1000  # draws per image in search of a state of Inv: a cell whose part of Inv
+                  # is far below a thousandth of it is an error, not a silent gap in evidence
 
 
-def image_seed(seed: int, env: str, index: tuple[int, ...], k: int, attempt: int = 0) -> int:
-    """The seed of image ``k`` of a pair (``attempt``: its draw after ``attempt`` states
+def image_seed(seed: int, env: str, index: tuple[int, ...], k: int, redraw: int = 0) -> int:
+    """The seed of image ``k`` of a pair (``redraw``: its draw after ``redraw`` states
     outside Inv): 63 bits from ``SeedSequence``."""
     label = int.from_bytes(hashlib.sha256(env.encode()).digest()[:4], "little")
-    key = (label, len(index), *(int(i) for i in index), int(k)) + ((int(attempt),) if attempt
+    key = (label, len(index), *(int(i) for i in index), int(k)) + ((int(redraw),) if redraw
                                                                     else ())
     state = np.random.SeedSequence(int(seed), spawn_key=key).generate_state(1, np.uint64)
     return int(state[0] >> np.uint64(1))
@@ -49,11 +49,11 @@ def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any, space: Any,
     (:func:`image_seed`) and, from it, ``(x, y, theta, label)`` uniform in the cell and
     ``x_range`` with the environment fixed (``space``: the scene's space restricted to it).
     ``in_inv``: whether a state [x, y, theta] lies in Inv; draws outside it are replaced
-    by the next attempt's (None: every draw is kept, the decrease form)."""
+    by the next redraw's (None: every draw is kept, the decrease form)."""
     from explorer.data import draw_sample
 
-    for attempt in range(MAX_DRAWS if in_inv is not None else 1):
-        image = image_seed(seed, env, cell.index, k, attempt)
+    for redraw in range(MAX_DRAWS if in_inv is not None else 1):
+        image = image_seed(seed, env, cell.index, k, redraw)
         drawn = draw_sample(image, cell, x_range, space)
         if in_inv is None or in_inv(np.array(drawn[:3], float)):
             return (image, *drawn)
