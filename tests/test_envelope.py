@@ -328,4 +328,5 @@ def test_a_sublevel_form_renders_only_states_of_inv(tmp_path, capsys):
     for row_seed, state in zip(rows.seed.tolist(), states, strict=True):
         assert np.allclose(draw_sample(row_seed, cell, agbot.x_range, space)[:3], state)
     with pytest.raises(ExplorerError, match=r"cell 0_0: no state of the invariant set in 1000"):
-        pair_image(0, "field=baby", cell, 0, agbot.x_range, space, lambda state: False)
+        pair_image(0, "field=baby", cell, 0, agbot.x_range, space,
+                   lambda states: np.zeros(len(states), bool))

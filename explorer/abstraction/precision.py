@@ -16,6 +16,7 @@ only the test pairs whose state lies in Inv_c; the others are reported apart per
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -65,11 +66,20 @@ def pair_outcomes(
     abstraction = Abstraction.load(document)
     where = abstraction.locate(states[:, 1], states[:, 2])
     inside = abstraction.ball_contains(where, zstar, z) & ok
-    form = form_from_json(abstraction.data)
-    counted = np.ones(states.shape[0], bool)
-    if form.sublevel:  # only pairs whose state lies in Inv_c; the rest reported apart
-        counted = form.contains(abstraction.definition(), abstraction.invariant, states)
+    in_inv = inv_membership(abstraction)  # only pairs in Inv count; the rest reported apart
+    counted = np.ones(states.shape[0], bool) if in_inv is None else in_inv(states)
     return where, inside, counted
+
+
+def inv_membership(abstraction: Abstraction) -> Callable[[np.ndarray], np.ndarray] | None:
+    """states (n, 3) [x, y, theta] -> whether each lies in the abstraction's Inv (V1's Inv_c
+    or a certificate's Inv), the states whose test pairs count towards precision; None for
+    the paper's decrease form, where every state counts."""
+    form = form_from_json(abstraction.data)
+    if not form.sublevel:
+        return None
+    system, invariant = abstraction.definition(), abstraction.invariant
+    return lambda states: form.contains(system, invariant, states)
 
 
 def cell_precision(

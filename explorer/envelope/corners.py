@@ -28,7 +28,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -202,9 +202,11 @@ class Pair:
     """A (cell, environment) pair: its search box and the ball test of its percepts."""
 
     def __init__(self, abstraction: Abstraction, cell: CellRecord, env: str, system: Any,
-                 sensor: Sensor, in_inv: Any = None) -> None:
-        """``in_inv``: states (n, 3) -> whether each lies in Inv (None: the decrease form,
-        every state of the cell counts)."""
+                 sensor: Sensor,
+                 in_inv: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        """``in_inv``: states (n, 3) -> whether each lies in Inv
+        (``explorer.abstraction.precision.inv_membership``; None: the decrease form, every
+        state of the cell counts)."""
         self.abstraction, self.cell, self.env = abstraction, cell, env
         self.system, self.sensor, self.in_inv = system, sensor, in_inv
         (ylo, yhi), (tlo, thi) = cell.bounds["y"], cell.bounds["theta"]
@@ -297,9 +299,8 @@ class Pair:
         space = load_spec(self.system.scene).space.restrict(self.env)
         partition_cell = self.abstraction.partition().cells[self.abstraction.position(
             self.cell.index)]
-        one = None if self.in_inv is None else (lambda state: bool(self.in_inv(state[None])[0]))
-        draws = [pair_image(seed, self.env, partition_cell, k, self.system.x_range, space, one)
-                 for k in range(budget)]
+        draws = [pair_image(seed, self.env, partition_cell, k, self.system.x_range, space,
+                            self.in_inv) for k in range(budget)]
         seeds = np.array([d[0] for d in draws], np.int64)
         states = np.array([d[1:4] for d in draws])
         done = Evaluations.empty()
@@ -391,18 +392,14 @@ def run_corners(abstraction_path: str | Path, out: str | Path,
     ``envs``: environment selections (``field=baby``; None: every label of the scene);
     ``sensor``: the images and percepts (default ``RenderSensor`` with ``model``,
     ``weights``, ``model_config``); ``progress``: called with each pair's record."""
-    from explorer.abstraction.invariant_form import form_from_json
+    from explorer.abstraction.precision import inv_membership
     from explorer.scene import load_spec
     from explorer.systems import require_scene, system_for_document, system_record
 
     config = config.checked()
     abstraction = Abstraction.read(abstraction_path)
     system = system_for_document(abstraction.data, None, "the abstraction")
-    form = form_from_json(abstraction.data)
-    in_inv = None
-    if form.sublevel:  # the balls hold in Inv only: search and draw there
-        def in_inv(states: np.ndarray) -> np.ndarray:
-            return form.contains(system, abstraction.invariant, states)
+    in_inv = inv_membership(abstraction)  # the balls hold in Inv only: search and draw there
     space = load_spec(require_scene(system, "explorer corners")).space
     labels: list[str] = []
     for selection in envs or [None]:

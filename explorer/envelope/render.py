@@ -43,19 +43,20 @@ def image_seed(seed: int, env: str, index: tuple[int, ...], k: int, redraw: int 
 
 
 def pair_image(seed: int, env: str, cell: Any, k: int, x_range: Any, space: Any,
-               in_inv: Callable[[np.ndarray], bool] | None = None,
+               in_inv: Callable[[np.ndarray], np.ndarray] | None = None,
                ) -> tuple[int, float, float, float, str]:
     """Image ``k`` of the pair (``cell``, ``env``) as the envelope renders it: its seed
     (:func:`image_seed`) and, from it, ``(x, y, theta, label)`` uniform in the cell and
     ``x_range`` with the environment fixed (``space``: the scene's space restricted to it).
-    ``in_inv``: whether a state [x, y, theta] lies in Inv; draws outside it are replaced
-    by the next redraw's (None: every draw is kept, the decrease form)."""
+    ``in_inv``: states (n, 3) [x, y, theta] -> whether each lies in Inv
+    (``explorer.abstraction.precision.inv_membership``); a draw outside it is replaced by
+    the next redraw's (None: every draw is kept, the decrease form)."""
     from explorer.data import draw_sample
 
     for redraw in range(MAX_DRAWS if in_inv is not None else 1):
         image = image_seed(seed, env, cell.index, k, redraw)
         drawn = draw_sample(image, cell, x_range, space)
-        if in_inv is None or in_inv(np.array(drawn[:3], float)):
+        if in_inv is None or in_inv(np.array([drawn[:3]], float))[0]:
             return (image, *drawn)
     raise ExplorerError(f"cell {cell.key}: no state of the invariant set in {MAX_DRAWS} "
                         "uniform draws in the cell; its part of Inv is too small to sample "
@@ -87,18 +88,14 @@ class RenderSource:
         self.manifest = dict(manifest or {})
 
     def open(self, abstraction: Abstraction, seed: int, folder: Path) -> tuple[Pairs, dict]:
-        from explorer.abstraction.invariant_form import form_from_json
+        from explorer.abstraction.precision import inv_membership
         from explorer.perception.models import cached_model
         from explorer.scene import load_spec
         from explorer.systems import require_scene, system_for_document, system_record
 
         self.abstraction, self.seed, self.folder = abstraction, int(seed), folder / self.name
         self.system = system_for_document(abstraction.data, None, "the abstraction")
-        form = form_from_json(abstraction.data)
-        self.in_inv = None
-        if form.sublevel:  # the same test as precision's (pair_outcomes' "counted")
-            system, invariant = self.system, abstraction.invariant
-            self.in_inv = lambda state: bool(form.contains(system, invariant, state[None, :])[0])
+        self.in_inv = inv_membership(abstraction)  # the states precision counts
         space = load_spec(require_scene(self.system, "explorer envelope")).space
         self.envs = space.restrict(self.env).labels() if self.env else space.labels()
         self.spaces = {env: space.restrict(env) for env in self.envs}

@@ -2,9 +2,9 @@
 
 A run folder holds ``run.json`` (the paper's decrease form) and, where those were run,
 ``run-sublevel.json``, ``run-certificate.json`` and, with adaptive test sets, the same
-names ending in ``-adaptive`` (``run-adaptive.json`` for the decrease form); each lists its abstractions (partition, invariant, the evaluated
-``abstraction.json``). :func:`run_choices` lists them all, the
-default first choice being the finest V1 abstraction of ``run.json`` (most cells).
+names ending in ``-adaptive`` (``run-adaptive.json`` for the decrease form); each lists
+its abstractions (partition, invariant, the evaluated ``abstraction.json``).
+:func:`run_choices` lists them all, the default first choice being the finest V1 abstraction of ``run.json`` (most cells).
 Paths in the summaries are as the run wrote them; a moved run folder is found through
 its own ``steps/`` folder.
 
