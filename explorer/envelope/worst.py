@@ -3,8 +3,8 @@
 From an envelope's pairs (``explorer.envelope.study``): per cell the environment whose
 decision is worst, "imprecise" before "undecided" before "precise", and among equal
 decisions the lowest share of images inside the ball (then the label, so ties are
-deterministic); a pair that drew no image measured nothing and is left out. envelope.json keeps the result as its ``cells`` block, envelope.csv as
-its ``worst`` column.
+deterministic); a pair that drew no image measured nothing and is left out. envelope.json
+keeps the result as its ``cells`` block, envelope.csv as its ``worst`` column.
 """
 
 from __future__ import annotations
@@ -51,7 +51,6 @@ def worst_by_cell(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
                     "imprecise": sorted(r["environment"] for r in group
                                         if r["decision"] == "imprecise")})
     return out
-
 
 
 def worst_cells(document: Mapping[str, Any]) -> list[dict[str, Any]]:
