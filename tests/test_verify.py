@@ -340,6 +340,63 @@ def test_no_split_leaves_the_time_out(tmp_path, monkeypatch):
     assert seen == ["cell_2_2"] and summary["counts"] == {"TIMEOUT": 1}
 
 
+def test_a_deeper_split_runs_only_the_boxes_without_a_verdict(tmp_path, monkeypatch):
+    """Each box's own run is kept (keyed by harness, options and limit): --split 1 after
+    --split 0 runs just the four sub-boxes, the same run again runs nothing, --force all."""
+    from explorer.verify._verify import verify_abstraction
+
+    seen = _fake_runs(monkeypatch, ["VERIFIED"] * 4)
+    path = _abstraction(tmp_path, 0.1)
+    verify_abstraction(path, jobs=1, split=0)
+    assert seen == ["cell_2_2"]
+    seen.clear()
+    summary = verify_abstraction(path, jobs=1, split=1)
+    assert seen == ["cell_2_2_s0", "cell_2_2_s1", "cell_2_2_s2", "cell_2_2_s3"]
+    assert summary["counts"] == {"VERIFIED": 1}
+    seen.clear()
+    # another time limit is another key: the whole cell runs again
+    verify_abstraction(path, jobs=1, split=0, timeout=301.0)
+    assert seen == ["cell_2_2"]
+    seen.clear()
+    verify_abstraction(path, jobs=1, split=1, force=True)
+    assert seen == ["cell_2_2", "cell_2_2_s0", "cell_2_2_s1", "cell_2_2_s2", "cell_2_2_s3"]
+
+
+def test_an_interrupted_split_resumes_where_it_stopped(tmp_path, monkeypatch):
+    from explorer.verify import _verify
+
+    seen = _fake_runs(monkeypatch, ["VERIFIED", "VERIFIED", "FAILED", "VERIFIED"])
+    fake = _verify.check_box
+
+    def interrupted(task):
+        if task.name == "cell_2_2_s2":
+            raise KeyboardInterrupt
+        return fake(task)
+
+    monkeypatch.setattr(_verify, "check_box", interrupted)
+    path = _abstraction(tmp_path, 0.1)
+    with pytest.raises(KeyboardInterrupt):
+        _verify.verify_abstraction(path, jobs=1, split=1)
+    assert seen == ["cell_2_2", "cell_2_2_s0", "cell_2_2_s1"]
+    seen.clear()
+    monkeypatch.setattr(_verify, "check_box", fake)
+    summary = _verify.verify_abstraction(path, jobs=1, split=1)
+    assert seen == ["cell_2_2_s2", "cell_2_2_s3"]
+    assert summary["counts"] == {"FAILED": 1}
+
+
+def test_the_time_limit_counts_cpu_seconds_of_the_whole_group(tmp_path):
+    """A run that waits uses no CPU and is not stopped; a grandchild that spins is."""
+    import io
+    import sys
+
+    waiting = _cbmc._run(["sleep", "1.5"], 0.5, tmp_path, io.StringIO())
+    assert waiting[0] == 0
+    spin = f"{sys.executable} -c 'while True: pass'"
+    code, _, _, cpu = _cbmc._run(["sh", "-c", spin], 1.0, tmp_path, io.StringIO())
+    assert code is None and cpu >= 1.0
+
+
 def test_cells_go_through_the_executor_with_picklable_tasks(tmp_path, monkeypatch):
     """explorer verify --scheduler hands the runs to explorer.executor.get_executor; the work
     function is importable by name and its tasks pickle (for process pools and Dask)."""

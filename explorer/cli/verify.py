@@ -18,8 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cells", nargs="+", metavar="I,J",
                         help="cells to check, e.g. --cells 3,4 5,6 (default: all)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
-                        help="CBMC time limit per run (a cell or a sub-box) in seconds "
-                             "(default 300)")
+                        help="CPU seconds per CBMC run (a cell or a sub-box; CBMC and its SAT "
+                             "solver together, so the verdict does not depend on the "
+                             "machine's load; default 300)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N",
                         help="CBMC runs at once in local processes (default 2)")
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
@@ -28,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", type=int, default=SPLIT_LEVELS, metavar="LEVELS",
                         help="split a cell that times out into 2x2 sub-boxes, each with the "
                              "same time limit, up to LEVELS times (VERIFIED only if every "
-                             f"sub-box is; 0: never; default {SPLIT_LEVELS})")
+                             f"sub-box is; 0: never; default {SPLIT_LEVELS}); a box already "
+                             "run with the same harness and limit is not run again")
     parser.add_argument("--arithmetic", choices=("fixed", "double"), default="fixed",
                         help="the program's arithmetic: fixed = __CPROVER_fixedbv[32][24] "
                              "(tractable; the authors used fixed point; default), "

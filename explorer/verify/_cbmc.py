@@ -7,7 +7,8 @@ formula; on four GEM cells the preset needs 0.56-0.78 of CaDiCaL's default CPU, 
 0.5-0.8 of MiniSat's; docs/results.md), else CBMC's built-in MiniSat (1.3-1.7x faster
 than kissat there); and kissat for the double program (where MiniSat timed out and kissat
 did not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable.
-A run gets its own process group, so a time-out kills CBMC and the SAT solver it started.
+A run gets its own process group, so a time-out kills CBMC and the SAT solver it started;
+the time limit is CPU seconds of the group, so a verdict does not depend on the machine's load.
 Verdicts come from ``--json-ui``: CBMC's
 exit status 0 (all properties hold) or 10 (one fails) together with the properties'
 statuses; anything else is ERROR, and so is a run in which CBMC warned that it ignored a
@@ -30,6 +31,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
+
+import psutil
 
 from explorer import tools
 from explorer.errors import SETUP_COMMAND, MissingToolError
@@ -154,35 +157,72 @@ class Outcome:
     phases: dict[str, float] = field(default_factory=dict)  # PHASE_OPTIONS: CBMC's own timers
 
 
+WALL_FACTOR = 4.0
+"""A run is also stopped after this many times its CPU limit in wall-clock seconds (plus
+a minute): a backstop for a starved machine, far past what the CPU limit allows when a core
+is free."""
+POLL_SECONDS = 0.25
+
+
+def group_cpu_seconds(process: psutil.Process) -> float:
+    """CPU seconds of ``process``, of the children it has reaped (CBMC waits for its SAT
+    solver) and of its live descendants (the solver while it runs)."""
+    try:
+        times = process.cpu_times()
+        total = times.user + times.system + times.children_user + times.children_system
+        children = process.children(recursive=True)
+    except psutil.Error:
+        return 0.0
+    for child in children:
+        try:
+            times = child.cpu_times()
+        except psutil.Error:
+            continue
+        total += times.user + times.system
+    return total
+
+
 def _run(
-    command: list[str], timeout: float, cwd: Path, log
+    command: list[str], cpu_limit: float, cwd: Path, log
 ) -> tuple[int | None, str, str, float]:
-    """Run in a new process group; kill the whole group on time-out.
+    """Run in a new process group; kill the whole group when it has used ``cpu_limit``
+    CPU seconds (CBMC and its SAT solver together), so a time-out does not depend on how
+    busy the machine is (``WALL_FACTOR`` bounds the wall-clock time as a backstop).
 
     Returns (exit status or None when timed out, stdout, stderr, CPU seconds of the process
-    and the children it waited for, e.g. the SAT solver). Output goes through temporary
-    files, and ``os.wait4`` reaps the process to read its resource usage.
+    and the children it waited for, e.g. the SAT solver; at a time-out, the last reading of
+    the group's CPU). Output goes through temporary files, and ``os.wait4`` reaps the
+    process to read its resource usage.
     """
     with tempfile.TemporaryFile("w+") as out_file, tempfile.TemporaryFile("w+") as err_file:
         process = subprocess.Popen(
             command, cwd=cwd, stdout=out_file, stderr=err_file, text=True,
             start_new_session=True,
         )
-        timed_out = threading.Event()
+        watched = psutil.Process(process.pid)
+        finished, timed_out = threading.Event(), threading.Event()
+        used = [0.0]  # the watcher's last reading of the group's CPU seconds
+        wall_limit = WALL_FACTOR * cpu_limit + 60.0
 
-        def kill() -> None:
-            timed_out.set()
-            try:
-                os.killpg(process.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        def watch() -> None:
+            started = time.monotonic()
+            while not finished.wait(POLL_SECONDS):
+                used[0] = max(used[0], group_cpu_seconds(watched))
+                if used[0] >= cpu_limit or time.monotonic() - started >= wall_limit:
+                    timed_out.set()
+                    try:
+                        os.killpg(process.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    return
 
-        timer = threading.Timer(timeout, kill)
-        timer.start()
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
         try:
             _, status, usage = os.wait4(process.pid, 0)
         finally:
-            timer.cancel()
+            finished.set()
+            watcher.join()
         process.returncode = os.waitstatus_to_exitcode(status)
         try:  # the SAT solver may outlive CBMC in the group after a kill
             os.killpg(process.pid, signal.SIGKILL)
@@ -193,8 +233,9 @@ def _run(
         err_file.seek(0)
         out, err = out_file.read(), err_file.read()
     if timed_out.is_set():
-        log.write(f"$ {' '.join(command)}\n(timed out after {timeout:.0f} s)\n")
-        return None, out, err, cpu
+        log.write(f"$ {' '.join(command)}\n(stopped after {used[0]:.0f} CPU s, limit "
+                  f"{cpu_limit:.0f})\n")
+        return None, out, err, used[0]
     log.write(f"$ {' '.join(command)}\n(exit {process.returncode}, {cpu:.1f} CPU s)\n{err}\n")
     return process.returncode, out, err, cpu
 
@@ -207,7 +248,9 @@ def run(
     sat: Backend | None = None,
     extra_options: list[str] | None = None,
 ) -> Outcome:
-    """Check ``harness`` (a .c file); writes ``NAME.log`` and ``NAME.json`` beside it."""
+    """Check ``harness`` (a .c file); writes ``NAME.log`` and ``NAME.json`` beside it.
+
+    ``timeout``: CPU seconds for the whole check (goto tools, CBMC and the SAT solver)."""
     cbmc = tools.cbmc_path()
     sat = sat or backend()
     harness = Path(harness).resolve()
@@ -215,7 +258,6 @@ def run(
     stem = harness.stem
     include = ["-I", str(C_DIR)]
     start = time.monotonic()
-    deadline = start + timeout
     cpu = 0.0
     with open(workdir / f"{stem}.log", "w") as log:
         if mode == "contract":
@@ -227,8 +269,7 @@ def run(
                  "explorer_perceive", str(compiled), str(instrumented)],
             ]
             for step in steps:
-                code, out, err, used = _run(step, max(deadline - time.monotonic(), 1.0),
-                                            workdir, log)
+                code, out, err, used = _run(step, max(timeout - cpu, 1.0), workdir, log)
                 cpu += used
                 if code is None:
                     return Outcome("TIMEOUT", time.monotonic() - start, cpu_seconds=cpu)
@@ -243,8 +284,7 @@ def run(
             str(cbmc), *target, *BASE_OPTIONS, *(extra_options or []), *sat.options,
             "--trace", "--json-ui",
         ]
-        code, out, err, used = _run(command, max(deadline - time.monotonic(), 1.0), workdir,
-                                    log)
+        code, out, err, used = _run(command, max(timeout - cpu, 1.0), workdir, log)
         cpu += used
         seconds = time.monotonic() - start
         (workdir / f"{stem}.json").write_text(out)

@@ -13,7 +13,10 @@ abstraction to check. A cell that times out is split into 2 x 2 sub-boxes (``spl
 deep), each checked with the same harness restricted to the sub-box and the same time limit:
 the cell is VERIFIED only when every sub-box is, FAILED as soon as one sub-box is (its
 counterexample is a state of the cell), and TIMEOUT otherwise. A cell whose stored result
-came from the same harness text, CBMC options and split settings is reused unless ``force``.
+came from the same harness text, CBMC options and split settings is reused unless ``force``;
+so is each box's own run (``<folder>/<name>.verdict.json``, keyed by its harness, the options
+and the time limit, written atomically as it ends): an interrupted run, or a deeper ``split``
+after a shallower one, runs only the boxes that have no verdict yet.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from typing import Any
 from explorer.abstraction.invariant_form import DECREASE, InvariantForm, form_from_json
 from explorer.abstraction.model import parse_radius, read_abstraction, write_abstraction
 from explorer.errors import ExplorerError
+from explorer.samples import read_json_object, write_json
 from explorer.systems import System, get_system, system_for_document
 from explorer.verify import _cbmc, _replay
 from explorer.verify._harness import HarnessOptions, build_harness
@@ -184,7 +188,8 @@ def verify_abstraction(
     Args:
         path: abstraction.json.
         cells: cell indices like "3,4" (default: all).
-        timeout: seconds per CBMC run (the CBMC process group is killed after it).
+        timeout: CPU seconds per CBMC run (CBMC and its SAT solver; the process group is
+            killed when it has used them).
         jobs: CBMC runs at once (local process pool; ignored with a scheduler).
         options: the harness encoding (default ``HarnessOptions()``).
         sat: SAT back end, one of ``_cbmc.BACKENDS`` (``_cbmc.backend``; "auto" by default).
@@ -293,35 +298,68 @@ def verify_abstraction(
         if progress is not None:
             progress({"cell": cell, **record})
 
+    def box_key(box: _Box) -> str:
+        """What a box's own CBMC run depends on: its harness, the options, the time limit
+        (its split depth does not: that only decides what happens after a time-out)."""
+        return _key(box.harness.source, cbmc_options, timeout, 0)
+
+    def stored_record(box: _Box) -> dict[str, Any] | None:
+        """The box's record from an earlier run of the same key (``<name>.verdict.json``)."""
+        try:
+            stored = read_json_object(folder / f"{file_name(box)}.verdict.json")
+        except ExplorerError:
+            return None
+        if force or stored.get("key") != box_key(box):
+            return None
+        return stored.get("record")
+
+    def settle(box: _Box, record: dict[str, Any], level: int, running: dict[int, int],
+               following: list[_Box]) -> None:
+        """Take a box's record in round ``level``: split it (its sub-boxes go to
+        ``following``) or, when it was its cell's last box of the round (``running`` counts
+        them), decide the cell."""
+        box.record = record
+        if record["result"] == "TIMEOUT" and level < split:
+            # split what timed out, one level deeper, for the next round
+            box.children = [
+                new_box(box.cell, f"{box.path}{k}", sub)
+                for k, sub in enumerate(split_bounds(box.bounds))
+            ]
+            following.extend(box.children)
+        running[id(box.cell)] -= 1
+        if running[id(box.cell)] == 0 and not any(
+            child.cell is box.cell for child in following
+        ):
+            finish(roots_by_cell[id(box.cell)])
+
     roots_by_cell = {id(box.cell): box for box in pending}
     executor = get_executor(jobs, scheduler)
     with executor:
         level = 0
         while pending:
-            tasks = [task_for(box) for box in pending]
-            # boxes of each cell still running in this round; a cell is decided (and
+            # boxes of each cell still to settle in this round; a cell is decided (and
             # written, and reported) as soon as its last box is in and none is split
             running: dict[int, int] = {}
             for box in pending:
                 running[id(box.cell)] = running.get(id(box.cell), 0) + 1
             following: list[_Box] = []
+            # a box already run with the same key (an interrupted run, a deeper --split
+            # after a shallower one) keeps its record: only the others go to CBMC
+            to_run = []
+            for box in pending:
+                record = stored_record(box)
+                if record is None:
+                    to_run.append(box)
+                else:
+                    settle(box, record, level, running, following)
+            tasks = [task_for(box) for box in to_run]
             for index, result in executor.as_completed(check_box, tasks):
-                box = pending[index]
-                box.record = result["record"]
+                box = to_run[index]
                 (folder / f"{file_name(box)}.log").write_text(result["log"])
                 (folder / f"{file_name(box)}.json").write_text(result["output"])
-                if box.record["result"] == "TIMEOUT" and level < split:
-                    # split what timed out, one level deeper, for the next round
-                    box.children = [
-                        new_box(box.cell, f"{box.path}{k}", sub)
-                        for k, sub in enumerate(split_bounds(box.bounds))
-                    ]
-                    following += box.children
-                running[id(box.cell)] -= 1
-                if running[id(box.cell)] == 0 and not any(
-                    child.cell is box.cell for child in following
-                ):
-                    finish(roots_by_cell[id(box.cell)])
+                write_json(folder / f"{file_name(box)}.verdict.json",
+                           {"key": box_key(box), "record": result["record"]})
+                settle(box, result["record"], level, running, following)
             pending = following
             level += 1
     wall = time.monotonic() - started
