@@ -154,6 +154,32 @@ def next_threshold(count: int, rejected: int, alpha: float, rule: Rule = "ebh") 
     return float(np.log(count / (alpha * (rejected + 1))))
 
 
+def lowest_threshold(alpha: float, rule: Rule, hypotheses: int) -> float:
+    """The least e-value that can reject a hypothesis under ``rule`` over ``hypotheses``
+    (two per pair, of which at most one is rejected): e-BH's K / (alpha k) at k = K / 2,
+    Holm's last step (K / 2 + 1) / alpha, Bonferroni's K / alpha."""
+    count = max(int(hypotheses), 2)
+    return {"ebh": 2.0, "holm": count / 2 + 1.0, "bonferroni": float(count)}[rule] / alpha
+
+
+def fewest_images_precise(tau: float, alpha: float, rule: Rule = "ebh",
+                          hypotheses: int = 2, limit: int = 100_000) -> dict[str, int | None]:
+    """The fewest images, every one inside the ball, after which a pair can be precise.
+
+    ``any_test``: for any level-``alpha`` test of one pair, sequential or not: under
+    p = tau, n images all inside have probability tau^n, so a test that rejects p <= tau
+    on them needs tau^n <= alpha. ``this_map``: for this module's e-process at ``rule``'s
+    lowest threshold (:func:`lowest_threshold`; None when ``limit`` images do not reach
+    it). Below either count a budget allows only imprecise decisions.
+    """
+    any_test = int(np.ceil(np.log(alpha) / np.log(tau) - 1e-9))
+    n = np.arange(1, limit + 1, dtype=float)
+    passing = np.flatnonzero(
+        log_e_precise(n, n, tau) >= np.log(lowest_threshold(alpha, rule, hypotheses)))
+    return {"any_test": any_test,
+            "this_map": int(passing[0]) + 1 if passing.size else None}
+
+
 def wilson_decisions(s: np.ndarray, n: np.ndarray, tau: float,
                      alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """The fixed design's decisions from a two-sided Wilson interval at 1 - alpha, computed
@@ -165,6 +191,19 @@ def wilson_decisions(s: np.ndarray, n: np.ndarray, tau: float,
     some = n > 0
     lo, hi = wilson_interval(s, np.where(some, n, 1.0), float(ndtri(1 - alpha / 2)))
     return some & (lo > tau), some & (hi < tau)
+
+
+def budget_note(config_budget: int, tau: float, alpha: float, rule: Rule,
+                hypotheses: int) -> str | None:
+    """One line when ``config_budget`` images per pair cannot reach a precise decision."""
+    fewest = fewest_images_precise(tau, alpha, rule, hypotheses)
+    needed = fewest["this_map"]
+    if needed is not None and config_budget >= needed:
+        return None
+    return (f"note: a budget of {config_budget} images per pair allows only imprecise "
+            f"decisions: at tau {tau:g} and alpha {alpha:g} a pair is decided precise after "
+            f"{needed if needed is not None else 'more than 100000'} images at the least "
+            f"({rule}; {fewest['any_test']} for any valid test of one pair)")
 
 
 def guarantee(rule: Rule, tau: float, alpha: float, hypotheses: int) -> str:

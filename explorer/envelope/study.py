@@ -38,10 +38,12 @@ from explorer.abstraction.model import Abstraction
 from explorer.abstraction.precision import pair_outcomes, select_rows
 from explorer.envelope.sequential import (
     Rule,
+    budget_note,
     check_level,
     check_rule,
     confidence_sequence,
     e_value,
+    fewest_images_precise,
     guarantee,
     log_e_imprecise,
     log_e_precise,
@@ -273,6 +275,9 @@ def run_envelope(abstraction_path: str | os.PathLike, pool: str | os.PathLike | 
     caps = source.caps(pairs, config.budget)
     pairs = source.grow(pairs, state.images)  # a killed round's images, if any were lost
     hypotheses = 2 * int(pairs.ball.sum())
+    note = budget_note(config.budget, config.tau, config.alpha, config.rule, hypotheses)
+    if note is not None and progress:
+        print(note, file=sys.stderr)
     bar = tqdm(total=int(caps[pairs.ball].sum()), initial=int(state.images.sum()),
                desc="envelope", unit="image", file=sys.stderr, disable=None if progress else True,
                leave=False)
@@ -358,6 +363,9 @@ def envelope_document(pairs: Pairs, images: np.ndarray, config: EnvelopeConfig,
         "environments": sorted(set(pairs.envs)),
         "hypotheses": hypotheses,
         "guarantee": guarantee(config.rule, config.tau, config.alpha, hypotheses),
+        # the images, all inside the ball, a precise decision takes at the least
+        "fewest_images_precise": fewest_images_precise(config.tau, config.alpha, config.rule,
+                                                       hypotheses),
         "interval": (f"lower, upper: the pair's own Beta(1, 1)-mixture confidence sequence at "
                      f"{100 * (1 - config.alpha):g} % (time-uniform; not adjusted for the "
                      "map's many pairs)"),
