@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -275,14 +276,9 @@ def test_bad_inputs_are_one_line_errors(study, tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ without a pool: rendering
-def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
-    """A 1x1 AgBot cell near the row centre and a model whose percept is always 1 m off:
-    every image is outside the ball, so 'imprecise' after 4 rendered images; a run stopped
-    after one round resumes without rendering anything twice, and gives the same rows as an
-    uninterrupted run."""
-    from explorer.envelope.render import image_seed
-    from explorer.samples import read_samples
-
+def one_cell_off_by_a_metre(tmp_path) -> Path:
+    """``tmp_path/abstraction.json``: one AgBot cell near the row centre; returns the file of
+    a model (``FILE:make``) whose percept is always 1 m off, outside every ball."""
     document = abstraction_document()
     box = {"y": [-0.05, 0.05], "theta": [-0.05, 0.05]}
     document["partition"].update(shape=[1, 1], name="1x1", domain=box)
@@ -291,6 +287,18 @@ def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
     model = tmp_path / "off.py"
     model.write_text("import numpy as np\n\n\ndef make():\n    return lambda images: "
                      "(np.tile([1.0, 0.0], (len(images), 1)), np.zeros(len(images), np.int32))\n")
+    return model
+
+
+def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
+    """A 1x1 AgBot cell near the row centre and a model whose percept is always 1 m off:
+    every image is outside the ball, so 'imprecise' after 4 rendered images; a run stopped
+    after one round resumes without rendering anything twice, and gives the same rows as an
+    uninterrupted run."""
+    from explorer.envelope.render import image_seed
+    from explorer.samples import read_samples
+
+    model = one_cell_off_by_a_metre(tmp_path)
     args = ["envelope", str(tmp_path / "abstraction.json"), "--env", "field=baby",
             "--model", f"{model}:make", "--budget", "10", "--batch", "2", "--quiet"]
     assert cli_main([*args, "--out", str(tmp_path / "a"), "--max-batches", "1"]) == 0
@@ -310,6 +318,47 @@ def test_without_a_pool_it_renders_where_needed_and_resumes(tmp_path, capsys):
     assert cli_main([*args, "--out", str(tmp_path / "c"), "--pool", str(tmp_path / "a" /
                                                                         "rendered")]) == 2
     assert "with --pool nothing is" in capsys.readouterr().err
+
+
+def test_images_of_another_envelope_are_reused_not_rendered(tmp_path, capsys, monkeypatch):
+    """An envelope over field=baby given the rendered folder of one over field=baby and
+    field=adult (same system, model and seed) takes its field=baby rows, renders nothing,
+    and decides the same; a folder of another seed is refused."""
+    from explorer.envelope.render import RenderSource
+    from explorer.samples import read_samples
+
+    model = one_cell_off_by_a_metre(tmp_path)
+    run_envelope(tmp_path / "abstraction.json",
+                 RenderSource({"field": ["baby", "adult"]}, model=f"{model}:make"),
+                 tmp_path / "both", EnvelopeConfig(budget=10, batch=2), progress=False)
+    both, _ = read_samples(tmp_path / "both" / "rendered")
+    assert set(both.env.tolist()) == {"field=baby", "field=adult"}
+
+    rendered = []
+    render = RenderSource._render_and_perceive
+
+    def counted(self, states, envs, seeds):
+        rendered.extend(seeds.tolist())
+        return render(self, states, envs, seeds)
+
+    monkeypatch.setattr(RenderSource, "_render_and_perceive", counted)
+    source = RenderSource("field=baby", model=f"{model}:make",
+                          reuse=(tmp_path / "both" / "rendered",))
+    result = run_envelope(tmp_path / "abstraction.json", source, tmp_path / "baby",
+                          EnvelopeConfig(budget=10, batch=2), progress=False)
+    rows, manifest = read_samples(tmp_path / "baby" / "rendered")
+    baby = both.take(np.flatnonzero(both.env == "field=baby"))
+    held = len(baby)
+    assert 0 < held and rows.seed.tolist()[:held] == baby.seed.tolist()
+    assert np.array_equal(rows.d[:held], baby.d)  # the reused percepts, not new ones
+    assert rendered == rows.seed.tolist()[held:]  # only the images the folder lacked
+    assert manifest["reused"]["rows"] == held
+    assert result.document["pairs"][0]["decision"] == "imprecise"
+    other = RenderSource("field=baby", model=f"{model}:make",
+                         reuse=(tmp_path / "both" / "rendered",))
+    with pytest.raises(ExplorerError, match="another system, model, seed"):
+        run_envelope(tmp_path / "abstraction.json", other, tmp_path / "seed1",
+                     EnvelopeConfig(budget=10, batch=2, seed=1), progress=False)
 
 
 def test_a_sublevel_form_renders_only_states_of_inv(tmp_path, capsys):

@@ -693,8 +693,9 @@ def test_adaptive_test_set_of_a_certificate_draws_its_states_in_inv(small_run, t
 
     from explorer.abstraction.invariant_form import form_from_json
     from explorer.abstraction.model import Abstraction
-    from explorer.pipeline.adaptive import AdaptiveDesign
+    from explorer.pipeline.adaptive import AdaptiveDesign, design_record
     from explorer.pipeline.run import CachedSteps
+    from explorer.pipeline.scales import TestSet
     from explorer.samples import read_samples
 
     for folder in (small_run[0] / "steps").glob("*"):
@@ -714,6 +715,16 @@ def test_adaptive_test_set_of_a_certificate_draws_its_states_in_inv(small_run, t
     states = np.stack([samples.x, samples.y, samples.theta], axis=-1)
     assert 0 < len(samples) <= 20 * 8 and manifest["test_design"]["design"] == "adaptive"
     assert form.contains(abstraction.definition(), "V1", states).all()
+    # a later test set of the same environment takes every image from this one
+    first = steps.test_samples(test, None, decided_on)
+    again = steps.test_samples(TestSet("day_too", test.env), None, decided_on, [first])
+    rows, reused = read_samples(again.path("samples"))
+    assert reused["reused"]["rows"] == len(rows) == len(samples)
+    assert rows.seed.tolist() == samples.seed.tolist() and np.array_equal(rows.d, samples.d)
+    record = design_record({"day": first, "day_too": again}, steps.settings, steps.adaptive,
+                           None)
+    assert record["sets"]["day_too"]["rendered"] == 0
+    assert record["images"] == record["sets"]["day"]["images"] == len(samples)
 
 
 def test_adaptive_settings_are_checked_before_any_step(tmp_path):

@@ -9,7 +9,10 @@ replaced by the next redraw's seed (rejection sampling; only states of Inv count
 precision, so none is rendered for nothing). The rendered rows, percepts filled, are a samples
 folder ``DIR/rendered`` (written after every round, before the state that counts them), so a
 resumed run renders nothing twice; images go through the same render-and-perceive function
-as ``explorer perceive``.
+as ``explorer perceive``. An image's seed fixes its state and scene, so another envelope's
+rendered folder of the same system, model, seed and image size holds the same images for
+the environments both cover: ``reuse`` takes those rows instead of rendering them again
+(the GEM's two-lane test set is a part of its all-roads one).
 """
 
 from __future__ import annotations
@@ -72,7 +75,10 @@ class RenderSource:
     camera's); ``jobs``, ``scheduler``: where each round's chunks of at most ``batch_size``
     images are rendered and perceived (``explorer.executor``; the chunks do not depend on them, so
     neither do the percepts); ``manifest``: more fields for the samples folder's manifest
-    (``explorer run --adaptive`` describes its test set there)."""
+    (``explorer run --adaptive`` describes its test set there); ``reuse``: rendered folders
+    of other envelopes with the same settings but other environments, whose rows of the
+    same image seed are taken instead of rendered (their percepts came from another batch
+    of the same model: equal to a fresh render's within float32 rounding)."""
 
     fixed_design = False
 
@@ -80,8 +86,10 @@ class RenderSource:
                  weights: str | None = None, model_config: Any = None,
                  batch_size: int = 32, image_size: tuple[int, int] | None = None,
                  jobs: int = 1, scheduler: Any = None, folder: str = RENDERED,
-                 manifest: dict[str, Any] | None = None) -> None:
+                 manifest: dict[str, Any] | None = None,
+                 reuse: tuple[str | Path, ...] = ()) -> None:
         self.env, self.model, self.weights = env, model, weights
+        self.reuse = tuple(Path(folder) for folder in reuse)
         self.model_config, self.batch_size = model_config, int(batch_size)
         self.image_size = None if image_size is None else list(image_size)
         self.jobs, self.scheduler, self.name = jobs, scheduler, folder
@@ -105,7 +113,9 @@ class RenderSource:
                          "model": self.perception.record, "envs": self.envs, "seed": self.seed}
         if self.image_size is not None:  # absent for the camera's own size
             self.settings["image_size"] = self.image_size
-        digest = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()
+        self.reuse_table, self.reuse_rows, self.reuse_record = self._reusable()
+        keyed = {**self.settings, "reuse": self.reuse_record}
+        digest = hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()
         self.record = {"path": str(self.folder.resolve()), "hash": f"sha256:{digest}",
                        "rendered": True, "envs": self.envs}
         self.table = Samples.empty()
@@ -118,6 +128,25 @@ class RenderSource:
 
     def caps(self, pairs: Pairs, budget: int) -> np.ndarray:
         return np.full(len(pairs), budget, np.int64)
+
+    def _reusable(self) -> tuple[Samples, dict[int, int], list[str]]:
+        """The ``reuse`` folders' rows of this source's environments, their row by image
+        seed, and the folders' content hashes (part of this source's hash)."""
+        tables, hashes = [], []
+        for folder in self.reuse:
+            table, manifest = read_samples(folder)
+            theirs = {k: v for k, v in (manifest.get("envelope_render") or {}).items()
+                      if k != "envs"}
+            if theirs != {k: v for k, v in self.settings.items() if k != "envs"}:
+                raise ExplorerError(f"{folder} holds images of another system, model, seed "
+                                    "or image size: none of them can be reused here")
+            hashes.append(str(manifest.get("content_hash")))
+            tables.append(table.take(np.flatnonzero(np.isin(table.env, self.envs))))
+        table = concat(tables) if tables else Samples.empty()
+        by_seed: dict[int, int] = {}
+        for row, seed in enumerate(table.seed.tolist()):
+            by_seed.setdefault(int(seed), row)
+        return table, by_seed, hashes
 
     def _pairs(self) -> Pairs:
         return build_pairs(self.abstraction, self.table, None, self.envs)
@@ -137,16 +166,13 @@ class RenderSource:
                             "seed": seed})
         if not new:
             return pairs
-        states = np.array([[r["x"], r["y"], r["theta"]] for r in new])
-        envs = np.array([r["env"] for r in new])
-        z, flags = self._render_and_perceive(states, envs,
-                                             np.array([r["seed"] for r in new], np.int64))
-        truth = self.system.ground_truth(states)
-        rows = Samples.from_columns(
-            split="test", cell=[r["cell"] for r in new], x=states[:, 0], y=states[:, 1],
-            theta=states[:, 2], env=envs, d_true=truth[:, 0], psi_true=truth[:, 1],
-            d=z[:, 0], psi=z[:, 1], seed=[r["seed"] for r in new], flag=flags)
-        self.table = concat([self.table, rows])
+        fresh = [r for r in new if r["seed"] not in self.reuse_rows]
+        taken = [self.reuse_rows[r["seed"]] for r in new if r["seed"] in self.reuse_rows]
+        rows = concat([self._rows(fresh) if fresh else Samples.empty(),
+                       self.reuse_table.take(np.asarray(taken, np.int64))])
+        # back into the order of ``new``: the rendered rows first, then the reused ones
+        position = {int(seed): k for k, seed in enumerate(rows.seed.tolist())}
+        self.table = concat([self.table, rows.take([position[r["seed"]] for r in new])])
         from explorer.perception.infer import perception_manifest
         from explorer.systems import system_record
 
@@ -155,8 +181,26 @@ class RenderSource:
             "system_record": system_record(self.system), "split": "test",
             **({} if self.image_size is None else {"image_size": self.image_size}),
             "perception": perception_manifest(self.system.name, self.perception),
-            "envelope_render": self.settings})
+            "envelope_render": self.settings,
+            **({"reused": {"from": self.reuse_record, "rows": self.reused_count()}}
+               if self.reuse else {})})
         return self._pairs()
+
+    def reused_count(self) -> int:
+        """Rows of this source's table taken from the ``reuse`` folders, not rendered."""
+        return int(np.isin(self.table.seed, list(self.reuse_rows)).sum())
+
+    def _rows(self, new: list[dict[str, Any]]) -> Samples:
+        """The rows ``new`` (cell, state, environment, seed), rendered and perceived."""
+        states = np.array([[r["x"], r["y"], r["theta"]] for r in new])
+        envs = np.array([r["env"] for r in new])
+        z, flags = self._render_and_perceive(states, envs,
+                                             np.array([r["seed"] for r in new], np.int64))
+        truth = self.system.ground_truth(states)
+        return Samples.from_columns(
+            split="test", cell=[r["cell"] for r in new], x=states[:, 0], y=states[:, 1],
+            theta=states[:, 2], env=envs, d_true=truth[:, 0], psi_true=truth[:, 1],
+            d=z[:, 0], psi=z[:, 1], seed=[r["seed"] for r in new], flag=flags)
 
     def _render_and_perceive(self, states: np.ndarray, envs: np.ndarray,
                              seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

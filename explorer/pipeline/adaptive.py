@@ -95,7 +95,11 @@ def design_record(test_steps: dict[str, Any], settings: Any,
     for name, step in test_steps.items():
         document = json.loads(step.path("envelope.json").read_text(encoding="utf-8"))
         totals = document["totals"]
-        sets[name] = {"images": totals["images"], "fixed_images": fixed,
+        manifest = json.loads((step.path("samples") / "manifest.json").read_text(
+            encoding="utf-8"))
+        reused = int((manifest.get("reused") or {}).get("rows", 0))
+        sets[name] = {"images": totals["images"], "reused": reused,
+                      "rendered": totals["images"] - reused, "fixed_images": fixed,
                       "decisions": {k: totals[k] for k in
                                     ("precise", "imprecise", "undecided", "no ball")},
                       "pairs": totals["pairs"], "environments": document["environments"],
@@ -105,7 +109,8 @@ def design_record(test_steps: dict[str, Any], settings: Any,
     return {"design": DESIGN, "tau": design.tau, "alpha": design.alpha, "rule": design.rule,
             "batch": design.batch, "budget_per_pair": settings.test_per_cell,
             "abstraction": str(abstraction), "sets": sets,
-            "images": sum(s["images"] for s in sets.values()),
+            # rendered and perceived: an image two test sets share is counted once
+            "images": sum(s["rendered"] for s in sets.values()),
             "fixed_images": fixed * len(sets), "precision": PRECISION_NOTE}
 
 
@@ -121,7 +126,10 @@ def design_lines(record: dict[str, Any]) -> list[str]:
               "are the valid statement.")]
     for name, entry in record["sets"].items():
         d = entry["decisions"]
-        lines.append(f"{name}: {entry['images']} images (fixed design {entry['fixed_images']}); "
+        shared = (f", {entry['reused']} of them from an earlier test set"
+                  if entry.get("reused") else "")
+        lines.append(f"{name}: {entry['images']} images{shared} (fixed design "
+                     f"{entry['fixed_images']}); "
                      f"{d['precise']} precise, {d['imprecise']} imprecise, "
                      f"{d['undecided']} undecided, {d['no ball']} without a ball of "
                      f"{entry['pairs']} (cell, environment) pairs.")

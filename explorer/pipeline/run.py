@@ -28,7 +28,7 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -294,14 +294,16 @@ class CachedSteps:
         return self.data("test", self.settings.test_per_cell, test.env)
 
     def test_samples(self, test: TestSet, weights: StepResult | None,
-                     decided_on: StepResult | None) -> StepResult:
+                     decided_on: StepResult | None,
+                     earlier: Sequence[StepResult] = ()) -> StepResult:
         """The perceived test set (its ``samples`` folder): of the fixed design (data, then
         perceive) or, with ``adaptive``, the adaptive-test step on ``decided_on``, the
-        abstract step of ``envelope_abstraction``."""
+        abstract step of ``envelope_abstraction``, reusing the images of the ``earlier``
+        adaptive test sets where their environments overlap."""
         if self.adaptive is None:
             return self.perceive(self.test_data(test), f"test {test.name}", weights)
         assert decided_on is not None
-        return self.adaptive_test(test, decided_on, weights)
+        return self.adaptive_test(test, decided_on, weights, earlier)
 
     def envelope_abstraction(self, train_samples: StepResult) -> StepResult:
         """The abstract step the adaptive design decides on: the data partition's (the
@@ -312,12 +314,16 @@ class CachedSteps:
                                                                    s.invariants[0]))
 
     def adaptive_test(self, test: TestSet, abstract: StepResult,
-                      weights: StepResult | None = None) -> StepResult:
+                      weights: StepResult | None = None,
+                      earlier: Sequence[StepResult] = ()) -> StepResult:
         """One test set of the adaptive design: ``explorer.envelope``'s rounds on
         ``abstract``'s abstraction, rendering and perceiving where a (cell, environment)
         pair is undecided, at most ``test_per_cell`` images a pair. The step folder holds
         ``samples`` (the images, a samples folder), ``envelope.json``, ``envelope.csv``,
-        the maps and ``state.json`` (a killed step resumes from it)."""
+        the maps and ``state.json`` (a killed step resumes from it). An image that one of
+        the ``earlier`` adaptive test steps holds (the same seed: the same state and scene)
+        is taken from it, not rendered again: the GEM's two-lane images are a part of its
+        all-roads ones."""
         from explorer.abstraction.model import Abstraction
         from explorer.envelope import run_envelope
         from explorer.envelope.render import RenderSource
@@ -340,7 +346,8 @@ class CachedSteps:
                 weights=str(weights.path("weights")) if weights else None,
                 image_size=_image_size(s.image_size), jobs=self.jobs,
                 scheduler=self.scheduler, folder="samples",
-                manifest=samples_manifest(envelope, test.env))
+                manifest=samples_manifest(envelope, test.env),
+                reuse=tuple(step.path("samples") for step in earlier))
             result = run_envelope(document, source, folder, envelope, progress=self.progress)
             write_envelope_maps(result.document, Abstraction.read(document), folder)
             totals = result.document["totals"]
@@ -349,7 +356,7 @@ class CachedSteps:
                   f"{totals['undecided']} undecided, {totals['no ball']} without a ball",
                   flush=True)
 
-        upstream = [abstract] + ([weights] if weights else [])
+        upstream = [abstract] + ([weights] if weights else []) + list(earlier)
         return self._run(STEP, config, upstream, build, f"adaptive test {test.name}")
 
     # ------------------------------------------------------------------ perception
@@ -601,8 +608,10 @@ def _run_steps(run: CachedSteps, system: str, scale: str, settings: Any, root: P
     train_samples = run.perceive(train_data, "train", weights)
     # the adaptive design's test sets are rendered where the finest abstraction needs them
     decided_on = run.envelope_abstraction(train_samples) if run.adaptive else None
-    test_samples = {test.name: run.test_samples(test, weights, decided_on)
-                    for test in settings.test_sets}
+    test_samples: dict[str, StepResult] = {}
+    for test in settings.test_sets:
+        test_samples[test.name] = run.test_samples(test, weights, decided_on,
+                                                   list(test_samples.values()))
     test_design = design_record(test_samples, settings, run.adaptive,
                                 decided_on.path("abstraction.json") if decided_on else None)
 

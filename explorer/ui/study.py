@@ -185,9 +185,11 @@ class Study:
     def _samples(self, name: str) -> StepResult:
         if name != "train" and self.adaptive is not None:
             test = self.config.test_set(name)
+            # the test sets before it, whose images it reuses, as explorer run does
+            earlier = self.test_names[:self.test_names.index(name)]
             return self._step(f"adaptive {name}", lambda: self.steps.adaptive_test(
                 test, self._step("envelope abstraction", lambda: self.steps.envelope_abstraction(
-                    self._samples("train")))))
+                    self._samples("train"))), None, [self._samples(n) for n in earlier]))
         label = "train" if name == "train" else f"test {name}"
         return self._step(f"perceive {name}",
                           lambda: self.steps.perceive(self._data(name), label))
