@@ -362,6 +362,24 @@ def test_a_deeper_split_runs_only_the_boxes_without_a_verdict(tmp_path, monkeypa
     assert seen == ["cell_2_2", "cell_2_2_s0", "cell_2_2_s1", "cell_2_2_s2", "cell_2_2_s3"]
 
 
+def test_a_larger_limit_runs_again_only_the_boxes_that_timed_out(tmp_path, monkeypatch):
+    """After --split 1 (the cell and sub-box 1 TIMEOUT), --timeout 600 runs sub-box 1
+    alone: the VERIFIED sub-boxes hold under any limit, and the cell, whose sub-boxes were
+    run, is decided by them; a smaller limit than a TIMEOUT's runs nothing."""
+    from explorer.verify._verify import verify_abstraction
+
+    seen = _fake_runs(monkeypatch, ["VERIFIED", "TIMEOUT", "VERIFIED", "VERIFIED"])
+    path = _abstraction(tmp_path, 0.1)
+    verify_abstraction(path, jobs=1, split=1, timeout=300.0)
+    assert len(seen) == 5
+    seen.clear()
+    verify_abstraction(path, jobs=1, split=1, timeout=600.0)
+    assert seen == ["cell_2_2_s1"]
+    seen.clear()
+    summary = verify_abstraction(path, jobs=1, split=1, timeout=200.0)
+    assert seen == [] and summary["counts"] == {"TIMEOUT": 1}
+
+
 def test_an_interrupted_split_resumes_where_it_stopped(tmp_path, monkeypatch):
     from explorer.verify import _verify
 

@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="split a cell that times out into 2x2 sub-boxes, each with the "
                              "same time limit, up to LEVELS times (VERIFIED only if every "
                              f"sub-box is; 0: never; default {SPLIT_LEVELS}); a box already "
-                             "run with the same harness and limit is not run again")
+                             "VERIFIED or FAILED is not run again, nor one that timed out "
+                             "under at least this limit")
     parser.add_argument("--arithmetic", choices=("fixed", "double"), default="fixed",
                         help="the program's arithmetic: fixed = __CPROVER_fixedbv[32][24] "
                              "(tractable; the authors used fixed point; default), "

@@ -14,9 +14,12 @@ deep), each checked with the same harness restricted to the sub-box and the same
 the cell is VERIFIED only when every sub-box is, FAILED as soon as one sub-box is (its
 counterexample is a state of the cell), and TIMEOUT otherwise. A cell whose stored result
 came from the same harness text, CBMC options and split settings is reused unless ``force``;
-so is each box's own run (``<folder>/<name>.verdict.json``, keyed by its harness, the options
-and the time limit, written atomically as it ends): an interrupted run, or a deeper ``split``
-after a shallower one, runs only the boxes that have no verdict yet.
+so is each box's own run (``<folder>/<name>.verdict.json``, keyed by its harness and the
+options, with the time limit it ran under, written atomically as it ends): a VERIFIED or
+FAILED box is never run again, a TIMEOUT only under a larger limit, and then not the box
+itself when its sub-boxes were run (they decide it). So an interrupted run, a deeper
+``split`` after a shallower one, or a larger ``timeout`` after a smaller one runs only what
+is still undecided, at the finest level reached.
 """
 
 from __future__ import annotations
@@ -299,19 +302,36 @@ def verify_abstraction(
             progress({"cell": cell, **record})
 
     def box_key(box: _Box) -> str:
-        """What a box's own CBMC run depends on: its harness, the options, the time limit
-        (its split depth does not: that only decides what happens after a time-out)."""
-        return _key(box.harness.source, cbmc_options, timeout, 0)
+        """What a box's own verdict depends on: its harness and the options (not its split
+        depth, and not the time limit: VERIFIED and FAILED hold under any limit)."""
+        return _key(box.harness.source, cbmc_options, 0.0, 0)
 
-    def stored_record(box: _Box) -> dict[str, Any] | None:
-        """The box's record from an earlier run of the same key (``<name>.verdict.json``)."""
+    def stored(box: _Box) -> dict[str, Any] | None:
+        """``<name>.verdict.json`` of an earlier run of the box, if of the same key."""
         try:
-            stored = read_json_object(folder / f"{file_name(box)}.verdict.json")
+            data = read_json_object(folder / f"{file_name(box)}.verdict.json")
         except ExplorerError:
             return None
-        if force or stored.get("key") != box_key(box):
+        return None if force or data.get("key") != box_key(box) else data
+
+    def stored_record(box: _Box, level: int) -> dict[str, Any] | None:
+        """The box's earlier record where it still holds: a verdict; a TIMEOUT under at
+        least this limit; or a TIMEOUT under a smaller one whose sub-boxes have records
+        (it is not run again: its sub-boxes, run again where they timed out, decide it)."""
+        data = stored(box)
+        if data is None:
             return None
-        return stored.get("record")
+        record = data["record"]
+        if record["result"] in DECIDED:
+            return record
+        if record["result"] == "TIMEOUT" and float(data.get("limit", 0.0)) >= timeout:
+            return record
+        children = [new_box(box.cell, f"{box.path}{k}", sub)
+                    for k, sub in enumerate(split_bounds(box.bounds))]
+        if record["result"] == "TIMEOUT" and level < split and any(
+                stored(child) is not None for child in children):
+            return record
+        return None
 
     def settle(box: _Box, record: dict[str, Any], level: int, running: dict[int, int],
                following: list[_Box]) -> None:
@@ -343,11 +363,11 @@ def verify_abstraction(
             for box in pending:
                 running[id(box.cell)] = running.get(id(box.cell), 0) + 1
             following: list[_Box] = []
-            # a box already run with the same key (an interrupted run, a deeper --split
-            # after a shallower one) keeps its record: only the others go to CBMC
+            # a box whose earlier record still holds (stored_record) is not run again:
+            # only the others go to CBMC
             to_run = []
             for box in pending:
-                record = stored_record(box)
+                record = stored_record(box, level)
                 if record is None:
                     to_run.append(box)
                 else:
@@ -358,7 +378,8 @@ def verify_abstraction(
                 (folder / f"{file_name(box)}.log").write_text(result["log"])
                 (folder / f"{file_name(box)}.json").write_text(result["output"])
                 write_json(folder / f"{file_name(box)}.verdict.json",
-                           {"key": box_key(box), "record": result["record"]})
+                           {"key": box_key(box), "limit": timeout,
+                            "record": result["record"]})
                 settle(box, result["record"], level, running, following)
             pending = following
             level += 1
