@@ -168,19 +168,21 @@ def test_pool_decisions_agree_with_the_known_precision(study, tmp_path):
     small = run_envelope(study / "abstraction.json", study / "pool", tmp_path / "small",
                          EnvelopeConfig(budget=30, batch=20), progress=False).document
     assert max(r["images"] for r in small["pairs"]) == 30
-    assert small["fewest_images_precise"] == {"any_test": 29, "this_map": 51}
+    assert small["fewest_images_precise"] == {"any_test": 29, "any_e_process": 36,
+                                              "this_map": 51}
     assert by_pair(small)[("1,0", "field=b")]["decision"] == "undecided"
 
 
 def test_the_fewest_images_of_a_precise_decision():
     """No valid test decides "precise" at tau 0.9, alpha 0.05 before 29 images (0.9^29 <=
-    0.05 < 0.9^28); the e-process, never above that bound, first reaches e-BH's lowest
-    threshold 2/alpha at 51; the family-wise rules need more."""
+    0.05 < 0.9^28), no e-process reaches e-BH's lowest threshold 2/alpha = 40 before 36;
+    the shipped one, never above that bound, reaches it at 51; the family-wise rules need
+    more."""
     from explorer.envelope.sequential import budget_note, fewest_images_precise
 
     fewest = fewest_images_precise(0.9, 0.05)
-    assert fewest == {"any_test": 29, "this_map": 51}
-    assert 0.9**29 <= 0.05 < 0.9**28
+    assert fewest == {"any_test": 29, "any_e_process": 36, "this_map": 51}
+    assert 0.9**29 <= 0.05 < 0.9**28 and 0.9**-36 >= 40 > 0.9**-35
     n = np.arange(1, 301, dtype=float)
     log_e = log_e_precise(n, n, 0.9)
     assert np.all(log_e <= -n * np.log(0.9) + 1e-9)  # E <= 1 / P(all inside | p = tau)

@@ -168,15 +168,17 @@ def fewest_images_precise(tau: float, alpha: float, rule: Rule = "ebh",
 
     ``any_test``: for any level-``alpha`` test of one pair, sequential or not: under
     p = tau, n images all inside have probability tau^n, so a test that rejects p <= tau
-    on them needs tau^n <= alpha. ``this_map``: for this module's e-process at ``rule``'s
-    lowest threshold (:func:`lowest_threshold`; None when ``limit`` images do not reach
-    it). Below either count a budget allows only imprecise decisions.
+    on them needs tau^n <= alpha. ``any_e_process``: for any e-process at ``rule``'s
+    lowest threshold t (:func:`lowest_threshold`): its mean under p = tau is at most 1, so
+    on those images it is at most tau^-n, and t needs tau^-n >= t. ``this_map``: for this
+    module's e-process at that threshold (None when ``limit`` images do not reach it).
+    Below these counts a budget allows only imprecise decisions.
     """
-    any_test = int(np.ceil(np.log(alpha) / np.log(tau) - 1e-9))
+    threshold = lowest_threshold(alpha, rule, hypotheses)
     n = np.arange(1, limit + 1, dtype=float)
-    passing = np.flatnonzero(
-        log_e_precise(n, n, tau) >= np.log(lowest_threshold(alpha, rule, hypotheses)))
-    return {"any_test": any_test,
+    passing = np.flatnonzero(log_e_precise(n, n, tau) >= np.log(threshold))
+    return {"any_test": int(np.ceil(np.log(alpha) / np.log(tau) - 1e-9)),
+            "any_e_process": int(np.ceil(np.log(1 / threshold) / np.log(tau) - 1e-9)),
             "this_map": int(passing[0]) + 1 if passing.size else None}
 
 
