@@ -162,8 +162,13 @@ def lowest_threshold(alpha: float, rule: Rule, hypotheses: int) -> float:
     return {"ebh": 2.0, "holm": count / 2 + 1.0, "bonferroni": float(count)}[rule] / alpha
 
 
+FEWEST_LIMIT = 100_000
+"""The most images :func:`fewest_images_precise` looks through for this map's count."""
+
+
 def fewest_images_precise(tau: float, alpha: float, rule: Rule = "ebh",
-                          hypotheses: int = 2, limit: int = 100_000) -> dict[str, int | None]:
+                          hypotheses: int = 2, limit: int = FEWEST_LIMIT
+                          ) -> dict[str, int | None]:
     """The fewest images, every one inside the ball, after which a pair can be precise.
 
     ``any_test``: for any level-``alpha`` test of one pair, sequential or not: under
@@ -204,7 +209,7 @@ def budget_note(config_budget: int, tau: float, alpha: float, rule: Rule,
         return None
     return (f"note: a budget of {config_budget} images per pair allows only imprecise "
             f"decisions: at tau {tau:g} and alpha {alpha:g} a pair is decided precise after "
-            f"{needed if needed is not None else 'more than 100000'} images at the least "
+            f"{needed if needed is not None else f'more than {FEWEST_LIMIT}'} images at the least "
             f"({rule}; {fewest['any_test']} for any valid test of one pair)")
 
 

@@ -4,7 +4,8 @@ A run folder holds ``run.json`` (the paper's decrease form) and, where those wer
 ``run-sublevel.json``, ``run-certificate.json`` and, with adaptive test sets, the same
 names ending in ``-adaptive`` (``run-adaptive.json`` for the decrease form); each lists
 its abstractions (partition, invariant, the evaluated ``abstraction.json``).
-:func:`run_choices` lists them all, the default first choice being the finest V1 abstraction of ``run.json`` (most cells).
+:func:`run_choices` lists them all, the default first choice being the finest V1
+abstraction of ``run.json`` (most cells).
 Paths in the summaries are as the run wrote them; a moved run folder is found through
 its own ``steps/`` folder.
 

@@ -168,7 +168,8 @@ class _Box:
     bounds: dict[str, list[float]]
     harness: Any = None
     record: dict[str, Any] | None = None
-    children: list[_Box] | None = None
+    children: list[_Box] | None = None  # the sub-boxes that decide it, once it is split
+    quarters: list[_Box] | None = None  # its 2 x 2 sub-boxes, built once (``sub_boxes``)
 
 
 def verify_abstraction(
@@ -301,6 +302,13 @@ def verify_abstraction(
         if progress is not None:
             progress({"cell": cell, **record})
 
+    def sub_boxes(box: _Box) -> list[_Box]:
+        """The box's 2 x 2 sub-boxes with their harnesses, built on first use."""
+        if box.quarters is None:
+            box.quarters = [new_box(box.cell, f"{box.path}{k}", sub)
+                            for k, sub in enumerate(split_bounds(box.bounds))]
+        return box.quarters
+
     def box_key(box: _Box) -> str:
         """What a box's own verdict depends on: its harness and the options (not its split
         depth, and not the time limit: VERIFIED and FAILED hold under any limit)."""
@@ -326,10 +334,8 @@ def verify_abstraction(
             return record
         if record["result"] == "TIMEOUT" and float(data.get("limit", 0.0)) >= timeout:
             return record
-        children = [new_box(box.cell, f"{box.path}{k}", sub)
-                    for k, sub in enumerate(split_bounds(box.bounds))]
         if record["result"] == "TIMEOUT" and level < split and any(
-                stored(child) is not None for child in children):
+                stored(child) is not None for child in sub_boxes(box)):
             return record
         return None
 
@@ -341,10 +347,7 @@ def verify_abstraction(
         box.record = record
         if record["result"] == "TIMEOUT" and level < split:
             # split what timed out, one level deeper, for the next round
-            box.children = [
-                new_box(box.cell, f"{box.path}{k}", sub)
-                for k, sub in enumerate(split_bounds(box.bounds))
-            ]
+            box.children = sub_boxes(box)
             following.extend(box.children)
         running[id(box.cell)] -= 1
         if running[id(box.cell)] == 0 and not any(
