@@ -76,10 +76,10 @@ class CornersConfig:
     measured precision first; ``popsize``: CMA-ES's population (None: cma's default,
     4 + 3 ln D, 9 for six axes); ``sigma0``: its first step, a share of each axis's range;
     ``patience``: generations without a new worst before it starts again from a random
-    point of the box, while no percept has left the ball (0: never). The defaults 5, 0.5 and 3 (a first generation spread over
-    the whole box, about eight generations in 40 renders, a restart where it settles)
-    found failures more often than cma's 9 and 0.3 without restarts on AgBot cells in a
-    small seeded trial (docs/corners.md)."""
+    point of the box, while no percept has left the ball (0: never). The defaults 5, 0.5
+    and 3 (a first generation spread over the whole box, about eight generations in 40
+    renders, a restart where it settles) found failures more often than cma's 9 and 0.3
+    without restarts on AgBot cells in a small seeded trial (docs/corners.md)."""
 
     budget: int = 40
     seed: int = 0
@@ -227,8 +227,8 @@ class Pair:
                                     self.abstraction.percept_domain) & (flags == 0)
         distance = norm_of(z - self.cell.centres(truths), self.abstraction.norm)
         with np.errstate(invalid="ignore"):
-            objective = np.where((flags == 0) & np.isfinite(distance),
-                                 distance / float(self.cell.radius), np.nan)  # type: ignore[arg-type]
+            objective = np.where(  # type: ignore[arg-type]
+                (flags == 0) & np.isfinite(distance), distance / float(self.cell.radius), np.nan)
         for k in range(len(states)):
             into.states.append(states[k])
             into.seeds.append(int(seeds[k]))
