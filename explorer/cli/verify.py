@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cells to check, e.g. --cells 3,4 5,6 (default: all)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
                         help="CPU seconds per CBMC run (a cell or a sub-box; CBMC and its SAT "
-                             "solver together, so the verdict does not depend on other "
-                             "jobs sharing the cores; default 300)")
+                             "solver together: time spent waiting for a core does not "
+                             "count; default 300)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N",
                         help="CBMC runs at once in local processes (default 2)")
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",

@@ -8,8 +8,8 @@ formula; on four GEM cells the preset needs 0.56-0.78 of CaDiCaL's default CPU, 
 than kissat there); and kissat for the double program (where MiniSat timed out and kissat
 did not). ``cadical`` (CaDiCaL's default preset) and ``minisat`` stay selectable.
 A run gets its own process group, so a time-out kills CBMC and the SAT solver it started;
-the time limit is CPU seconds of the group, so a verdict does not depend on how many other
-jobs share the cores (it still depends on the machine's speed near the limit).
+the time limit is CPU seconds of the group, so time spent waiting for a core does not
+count (a verdict near the limit still depends on the machine's speed).
 Verdicts come from ``--json-ui``: CBMC's
 exit status 0 (all properties hold) or 10 (one fails) together with the properties'
 statuses; anything else is ERROR, and so is a run in which CBMC warned that it ignored a
